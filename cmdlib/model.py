@@ -71,6 +71,8 @@ __all__ = [
     "state_to_zeta",
     "zeta_to_state",
     "full_model_accelerations",
+    "simulate_open_loop",
+    "reduced_model_expressions",
 ]
 
 #: Paper's state order (Section III): body-frame velocities v_x, v_y.
@@ -520,19 +522,24 @@ class Plant:
     ----------
     params : RobotParams, optional
         Table I when omitted.
+    generalised_force : callable, optional
+        ``Q(zeta, zeta_dot, tau) -> (4,)``, an extra generalised force added to the
+        right-hand side of (11) (friction, disturbances); ``None`` for the paper's
+        frictionless model.
 
     Notes
     -----
-    ``zeta'' = M^{-1} (H tau - C zeta' - G)`` from (11); body-frame velocity
+    ``zeta'' = M^{-1} (H tau - C zeta' - G + Q)`` from (11); body-frame velocity
     rates follow from ``v = R(phi)^T [x', y']``:
     ``v_x' = cos(phi) x'' + sin(phi) y'' + phi' v_y``,
     ``v_y' = -sin(phi) x'' + cos(phi) y'' - phi' v_x``.
     """
 
-    def __init__(self, params: RobotParams | None = None):
+    def __init__(self, params: RobotParams | None = None, *, generalised_force=None):
         self.params = params if params is not None else RobotParams()
         self._p = self.params.as_vector()
         self._terms = numeric_functions().reduced_terms
+        self.generalised_force = generalised_force
 
     def __call__(self, x, u):
         """State derivative.
@@ -551,6 +558,8 @@ class Plant:
         c, s = np.cos(phi), np.sin(phi)
         zd = (c * vx - s * vy, s * vx + c * vy, phid, thd)
         M, w = self._terms((x0, y0, phi, th), zd, u, self._p)
+        if self.generalised_force is not None:
+            w = w + self.generalised_force(np.array([x0, y0, phi, th]), np.array(zd), u)
         zdd = np.linalg.solve(M, w)
         return np.array([
             zd[0], zd[1], phid, thd,
@@ -707,3 +716,84 @@ def full_model_accelerations(q, qd, tau, params=None):
     rhs = np.concatenate([E @ np.asarray(tau, float) - cq - gq, -Adq])
     sol = np.linalg.solve(kkt, rhs)
     return sol[:8], sol[8:]
+
+
+def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eval=None, rtol=1e-10, atol=1e-12):
+    """Integrate the nonlinear model (11) under a constant torque.
+
+    Parameters
+    ----------
+    x0 : (8,) array_like
+        Initial state in the paper's order.
+    u : (4,) array_like
+        Constant wheel torques, N m.
+    t_end : float
+        Final time, s.
+    params : RobotParams, optional
+    coriolis : {"projected", "paper"}
+        ``"projected"``: the reduced dynamics (default). ``"paper"``: ``C`` taken as the
+        Christoffel matrix of the reduced ``M`` as (11)'s wording suggests.
+    t_eval : (k,) array_like, optional
+        Output times; default 201 points.
+    rtol, atol : float
+        Integrator tolerances (DOP853).
+
+    Returns
+    -------
+    t : (k,) ndarray
+    x : (k, 8) ndarray
+    """
+    from scipy.integrate import solve_ivp
+
+    if coriolis not in ("projected", "paper"):
+        raise ValueError(f"coriolis must be 'projected' or 'paper', got {coriolis!r}")
+    nf = numeric_functions()
+    p = _pvec(params)
+    u = np.asarray(u, dtype=float)
+    Cfun = nf.coriolis_matrix if coriolis == "projected" else nf.paper_christoffel_C
+
+    def rhs(t, s):
+        z, zd = s[:4], s[4:]
+        w = nf.input_map(z, p) @ u - Cfun(z, zd, p) @ zd - nf.gravity_vector(z, p)
+        return np.concatenate([zd, np.linalg.solve(nf.mass_matrix(z, p), w)])
+
+    zeta0, zd0 = state_to_zeta(x0)
+    if t_eval is None:
+        t_eval = np.linspace(0.0, t_end, 201)
+    sol = solve_ivp(rhs, (0.0, t_end), np.concatenate([zeta0, zd0]), method="DOP853", rtol=rtol, atol=atol, t_eval=t_eval)
+    if not sol.success:
+        raise RuntimeError(f"open-loop integration failed: {sol.message}")
+    x = np.array([zeta_to_state(s[:4], s[4:]) for s in sol.y.T])
+    return sol.t, x
+
+
+def reduced_model_expressions(params: RobotParams | None = None, *, digits: int = 4):
+    """The reduced model (11) as sympy matrices with parameter values substituted.
+
+    For display: ``M(zeta)``, ``G(zeta)``, ``H(zeta)`` with the Table I values (or
+    ``params``), trigonometrically simplified and rounded to ``digits``
+    significant figures.
+
+    Parameters
+    ----------
+    params : RobotParams, optional
+    digits : int
+
+    Returns
+    -------
+    dict
+        ``{"M": (4, 4), "G": (4, 1), "H": (4, 4)}`` sympy matrices in
+        ``zeta = [x, y, phi, theta_p]``.
+    """
+    import sympy as sp
+
+    sm = derive_symbolic()
+    pr = params if params is not None else RobotParams()
+    vals = dict(zip(sm.p, [sp.nsimplify(v, [sp.pi]) if i < 4 else v for i, v in enumerate(pr.as_vector())]))
+
+    def clean(e):
+        e = sp.trigsimp(sp.expand_trig(e.subs(vals)))
+        e = e.xreplace({n: (0 if abs(n) < 1e-12 else n) for n in e.atoms(sp.Float)})
+        return sp.N(e, digits)
+
+    return {"M": sm.M.applyfunc(clean), "G": sm.G.applyfunc(clean), "H": sm.H.applyfunc(clean)}
