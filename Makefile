@@ -1,0 +1,82 @@
+# cmdlib workbench.  On a fresh machine with only Python 3.11:
+#   make book   # install into .venv, execute every notebook, build book/_build/html/index.html
+#   make test   # install into .venv, run the unit tests and execute every notebook
+#   make lab    # open the notebooks (MyST .md, via jupytext) in JupyterLab
+#   make cache  # regenerate the on-disk result caches in data/cache/
+#   make clean  # remove build products (keeps .venv and data/cache; see distclean)
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+VENV ?= .venv
+# Interpreter used once, to create $(VENV); python3.11 preferred.
+BOOTSTRAP_PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3 2>/dev/null)
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.cmdlib-install-stamp
+PYTEST_WORKERS ?= 2
+PYTEST_ARGS ?=
+BOOK_FLAGS ?= -W --keep-going
+# JupyterLab refuses to start as root unless told to (containers, CI machines).
+LAB_FLAGS ?= $(if $(filter 0,$(shell id -u)),--allow-root)
+
+# Jupyter tools (the book build, lab) must find this venv's python3 kernelspec
+# before any user-level one.
+export JUPYTER_PATH := $(abspath $(VENV))/share/jupyter$(if $(JUPYTER_PATH),:$(JUPYTER_PATH))
+
+LAB_OVERRIDES := $(VENV)/share/jupyter/lab/settings/overrides.json
+
+.PHONY: help install test book lab cache clean distclean
+
+help:
+	@echo "make book      install, execute the notebooks, build book/_build/html/index.html"
+	@echo "make test      install, run unit tests and execute every notebook"
+	@echo "make lab       open the notebooks in JupyterLab (.md opens as a notebook)"
+	@echo "make cache     regenerate data/cache/ (python -m cmdlib cache rebuild)"
+	@echo "make clean     remove book/_build and Python caches"
+	@echo "make distclean clean, and also remove $(VENV) and data/cache/"
+
+install: $(STAMP)
+
+# Re-installs only when pyproject.toml (the single source of dependencies) changes.
+$(STAMP): pyproject.toml
+	@if [ ! -x "$(PY)" ]; then \
+	  if [ -z "$(BOOTSTRAP_PYTHON)" ]; then echo "error: need python3.11 (or python3 >= 3.11) on PATH" >&2; exit 1; fi; \
+	  "$(BOOTSTRAP_PYTHON)" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
+	    || { echo "error: $(BOOTSTRAP_PYTHON) is older than Python 3.11" >&2; exit 1; }; \
+	  echo "creating $(VENV) with $(BOOTSTRAP_PYTHON)"; \
+	  "$(BOOTSTRAP_PYTHON)" -m venv "$(VENV)"; \
+	fi
+	"$(PY)" -m pip install --disable-pip-version-check -e ".[test,book]"
+	"$(PY)" -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (cmdlib)"
+	mkdir -p "$(dir $(LAB_OVERRIDES))"
+	printf '%s\n' '{' \
+	  '  "@jupyterlab/docmanager-extension:plugin": {' \
+	  '    "defaultViewers": {"markdown": "Jupytext Notebook", "myst": "Jupytext Notebook"}' \
+	  '  }' '}' > "$(LAB_OVERRIDES)"
+	touch "$(STAMP)"
+
+test: install
+	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
+
+# Built from the repository root so notebooks/ stays a top-level folder;
+# output goes to book/_build (--path-output book).
+book: install
+	"$(VENV)/bin/jupyter-book" build . --config book/_config.yml --toc book/_toc.yml \
+	  --path-output book $(BOOK_FLAGS)
+	@test -f book/_build/html/index.html
+	@echo "book: $(CURDIR)/book/_build/html/index.html"
+
+lab: install
+	"$(VENV)/bin/jupyter" lab $(LAB_FLAGS) notebooks/
+
+cache: install
+	"$(PY)" -m cmdlib cache rebuild
+
+clean:
+	rm -rf book/_build _build .pytest_cache
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
+	find notebooks -name .ipynb_checkpoints -type d -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf "$(VENV)" data/cache

@@ -1,0 +1,37 @@
+# Conda environment for cmdlib: the same package set as pyproject.toml
+# (dependencies + the [test] and [book] extras; tests/test_packaging.py checks
+# that the two lists agree).  Usage:
+#   conda env create -f environment.yml && conda activate cmdlib
+#   python -m ipykernel install --sys-prefix --name python3
+name: cmdlib
+channels:
+  - conda-forge
+dependencies:
+  - python=3.11
+  - pip
+  # runtime
+  - numpy>=1.26
+  - scipy>=1.11
+  - sympy>=1.12
+  - control>=0.10
+  - cvxpy>=1.5
+  - matplotlib>=3.8
+  - tqdm>=4.66
+  # test extra
+  - pytest>=8
+  - pytest-xdist>=3.5
+  - nbclient>=0.10
+  - ipykernel>=6.29
+  - jupytext>=1.16
+  - pyyaml>=6
+  # book extra
+  - jupyter>=1.0
+  - jupyter-book>=1.0,<2
+  - ipywidgets>=8.1
+  - pip:
+      # QP/LP solver wheels from PyPI
+      - clarabel>=0.9
+      - daqp>=0.6
+      - highspy>=1.7
+      # the workbench itself, editable
+      - -e .

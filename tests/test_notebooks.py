@@ -1,0 +1,187 @@
+"""Every notebook is a test.
+
+Each MyST Markdown notebook ``notebooks/*.md`` (jupytext) is converted and
+executed top to bottom with nbclient in a fresh kernel running *this*
+interpreter (so it imports the installed ``cmdlib``), with ``notebooks/`` as
+working directory and ``MPLBACKEND=Agg``.  A failure names the notebook, the
+failing cell (index and line in the ``.md`` file), its source and the
+traceback.  Static checks: text notebooks carry the jupytext/kernelspec front
+matter, hold no outputs, and never edit ``sys.path``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from pathlib import Path
+
+import jupytext
+import nbformat
+import pytest
+from jupyter_client.kernelspec import KernelSpecManager
+from jupyter_client.manager import AsyncKernelManager
+from nbclient import NotebookClient
+from traitlets import default
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOK_DIR = REPO_ROOT / "notebooks"
+NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.md"))
+CELL_TIMEOUT = 600  # seconds per cell
+KERNEL_NAME = "python3"
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+_PATH_HACKS = re.compile(r"\bsys\s*\.\s*path\b|\bsite\s*\.\s*addsitedir\b|\bPYTHONPATH\b")
+
+
+class ThisInterpreterKernelManager(AsyncKernelManager):
+    """Kernel manager whose ``python3`` kernel is always ``sys.executable``.
+
+    With no kernel directories to search, jupyter_client falls back to
+    ipykernel's built-in spec, whose command is the running interpreter, so a
+    user-level kernelspec can never substitute another Python.
+    """
+
+    @default("kernel_spec_manager")
+    def _kernel_spec_manager_default(self) -> KernelSpecManager:
+        return KernelSpecManager(kernel_dirs=[])
+
+
+def _display(path: Path) -> str:
+    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else str(path)
+
+
+def _line_of(text: str, source: str) -> int | None:
+    """1-based line in ``text`` where ``source`` starts, if found."""
+    if not source.strip():
+        return None
+    position = text.find(source)
+    return None if position < 0 else text.count("\n", 0, position) + 1
+
+
+def execute_notebook(path: Path, *, timeout: int = CELL_TIMEOUT) -> nbformat.NotebookNode:
+    """Execute a jupytext notebook; on error fail the test with cell details.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A ``.md`` text notebook.
+    timeout : int, optional
+        Seconds allowed per cell.
+
+    Returns
+    -------
+    nbformat.NotebookNode
+        The executed notebook (outputs are not written anywhere).
+    """
+    text = path.read_text(encoding="utf-8")
+    nb = jupytext.reads(text, fmt="md:myst")
+    started: list[int] = []
+    client = NotebookClient(
+        nb,
+        kernel_manager_class=ThisInterpreterKernelManager,
+        timeout=timeout,
+        kernel_name=KERNEL_NAME,
+        allow_errors=False,
+        resources={"metadata": {"path": str(path.parent)}},
+        on_cell_start=lambda cell, cell_index: started.append(cell_index),
+    )
+    failure = None
+    try:
+        client.execute()
+    except Exception as exc:  # CellExecutionError, CellTimeoutError, DeadKernelError, ...
+        index = started[-1] if started else None
+        cell = nb.cells[index] if index is not None else None
+        source = cell.source if cell is not None else ""
+        line = _line_of(text, source)
+        where = f"cell {index}" + (f" (line {line} of {path.name})" if line else "")
+        errors = [out for out in (cell.get("outputs", []) if cell is not None else []) if out.output_type == "error"]
+        if errors:
+            error = "\n".join(errors[-1].traceback)
+        else:  # timeout, dead kernel, ...
+            error = f"{type(exc).__name__}: {exc}"
+        failure = (
+            f"notebook {_display(path)} failed in {where}\n"
+            f"---- cell source ----\n{source}\n"
+            f"---- error ----\n{_ANSI.sub('', error)}"
+        )
+    if failure is not None:
+        pytest.fail(failure, pytrace=False)
+    return nb
+
+
+@pytest.mark.notebook
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_executes(path):
+    execute_notebook(path)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_is_clean_myst_text(path):
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("---\n"), f"{path.name}: missing YAML front matter"
+    nb = jupytext.reads(text, fmt="md:myst")
+    meta = nb.metadata
+    fmt = meta.get("jupytext", {}).get("text_representation", {}).get("format_name")
+    assert fmt == "myst", f"{path.name}: jupytext format_name must be 'myst', got {fmt!r}"
+    kernel = meta.get("kernelspec", {}).get("name")
+    assert kernel == KERNEL_NAME, f"{path.name}: kernelspec name must be {KERNEL_NAME!r}, got {kernel!r}"
+    code = [cell for cell in nb.cells if cell.cell_type == "code"]
+    assert code, f"{path.name}: no code cells"
+    for index, cell in enumerate(nb.cells):
+        assert not cell.get("outputs"), f"{path.name}: cell {index} stores outputs"
+        if cell.cell_type == "code":
+            assert not _PATH_HACKS.search(cell.source), (
+                f"{path.name}: cell {index} edits the import path; import the installed cmdlib instead:\n"
+                f"{cell.source}"
+            )
+
+
+def test_notebooks_are_text_only():
+    assert NOTEBOOKS, f"no notebooks found in {NOTEBOOK_DIR}"
+    stray = sorted(p.name for p in NOTEBOOK_DIR.glob("*.ipynb"))
+    assert not stray, f".ipynb files in notebooks/ (keep only MyST .md sources): {stray}"
+
+
+def test_kernel_runs_this_interpreter(tmp_path):
+    nb = nbformat.v4.new_notebook(
+        cells=[nbformat.v4.new_code_cell("import os, sys, cmdlib\nprint(sys.prefix)\nprint(os.getcwd())")]
+    )
+    nb.metadata["kernelspec"] = {"name": KERNEL_NAME, "display_name": "Python 3", "language": "python"}
+    path = tmp_path / "probe.md"
+    path.write_text(jupytext.writes(nb, fmt="md:myst"), encoding="utf-8")
+    executed = execute_notebook(path, timeout=120)
+    prefix, cwd = executed.cells[0].outputs[0]["text"].split()
+    assert prefix == sys.prefix
+    assert Path(cwd).resolve() == tmp_path.resolve()
+
+
+def test_failure_report_names_cell_and_source(tmp_path):
+    nb = nbformat.v4.new_notebook(
+        cells=[
+            nbformat.v4.new_markdown_cell("# probe"),
+            nbformat.v4.new_code_cell("x = 1"),
+            nbformat.v4.new_code_cell("y = x / 0  # the failing line"),
+        ]
+    )
+    nb.metadata["kernelspec"] = {"name": KERNEL_NAME, "display_name": "Python 3", "language": "python"}
+    path = tmp_path / "broken.md"
+    path.write_text(jupytext.writes(nb, fmt="md:myst"), encoding="utf-8")
+    with pytest.raises(pytest.fail.Exception) as info:
+        execute_notebook(path, timeout=120)
+    message = str(info.value)
+    assert "failed in cell 2" in message
+    assert "y = x / 0  # the failing line" in message
+    assert "ZeroDivisionError" in message
+    assert "\x1b[" not in message
+
+
+def test_default_kernelspec_is_this_interpreter():
+    """The ``python3`` spec Jupyter tools (the book build) find runs this Python."""
+    spec = KernelSpecManager().get_kernel_spec(KERNEL_NAME)
+    command = spec.argv[0]
+    if command in {"python", "python3", f"python{sys.version_info[0]}.{sys.version_info[1]}"}:
+        return  # jupyter_client substitutes sys.executable for these
+    assert os.path.abspath(command) == os.path.abspath(sys.executable), (
+        f"kernelspec {spec.resource_dir} runs {command}, not {sys.executable}; run `make install`"
+    )
