@@ -74,9 +74,10 @@ Departures from the printed equations (cited by the Section III notebook)
    :math:`W = 500` (the author's :math:`W = 10^{-12}` times his Lyapunov nudge
    :math:`1/(1 - (1 - 10^{-15})^2) \approx 5 \times 10^{14}`).
 8. (37)-(38): input rows :math:`|u_j| \le \bar\tau` at predicted steps
-   :math:`j \ge 0`, output rows at predicted steps :math:`j \ge 1`
-   (:math:`x_k` cannot be changed), i.e. the per-step block is
-   :math:`G = [G_u; G_y \Psi]`; the output rows carry slacks only after the
+   :math:`j \ge 0`, output rows at predicted steps :math:`j \ge` ``output_start``
+   (default 0: the current state, as (37) applies :math:`G` to :math:`Z_k`; its
+   individual slack only absorbs an existing violation).  With ``output_start = 1``
+   the per-step block is :math:`G = [G_u; G_y \Psi]`; the output rows carry slacks only after the
    MAS is computed (footnote 1).  Slacks enter with coefficient :math:`-1` in
    both the upper and lower bound row of a state (37).  They are not
    constrained to be non-negative: a negative slack only tightens the rows it
@@ -262,8 +263,16 @@ class ControllerSettings:
         steady states must satisfy :math:`G \\Psi_\\infty Z \\le (1 - \\epsilon) f`.
         Guarantees finite determination with the marginally stable model;
         ``0 < mas_eps < 1``.  Default 1e-3 (as :mod:`cmdlib.sets`); for the
-        paper settings any eps <= 1e-3 gives the identical set (436 rows,
-        determinedness 54), i.e. the tightening never binds there.
+        paper settings any eps <= 1e-3 gives the identical set, i.e. the
+        tightening never binds there.
+    output_start : {0, 1}
+        First predicted step that carries the soft output rows of (37).  0 (default)
+        applies them to the current state as (37) does (``G Z_k``): the first
+        individual slack then only absorbs a violation that already exists, and
+        ``n_i = 1`` means "no cheap slack on any future step".  1 starts at
+        :math:`x_{k+1}`; with the near-zero initial slack weights the controller
+        then violates v_x and phi_dot at every step by planning to violate only at
+        the next one (see the Section III notebook).
     """
 
     Ts: float = 0.035
@@ -280,6 +289,7 @@ class ControllerSettings:
     use_c_inf: bool = True
     mas_tol: float = 1e-9
     mas_eps: float = 1e-3
+    output_start: int = 0
 
     def __post_init__(self) -> None:
         setv = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -357,6 +367,9 @@ class ControllerSettings:
         if not 0 < v < 1:
             raise ValueError(f"mas_eps must satisfy 0 < mas_eps < 1, got {v!r}")
         setv("mas_eps", float(v))
+        if self.output_start not in (0, 1) or isinstance(self.output_start, bool):
+            raise ValueError(f"output_start must be 0 or 1, got {self.output_start!r}")
+        setv("output_start", int(self.output_start))
         if not isinstance(self.use_c_inf, (bool, np.bool_)):
             raise ValueError(f"use_c_inf must be a bool, got {self.use_c_inf!r}")
         setv("use_c_inf", bool(self.use_c_inf))
@@ -780,8 +793,9 @@ def _slack_columns(mas: Any, settings: ControllerSettings, scheme: str):
         if g < 2 * N_U:
             continue
         i = (g - 2 * N_U) % n_out
-        p = steps[q] + 1 if steps[q] >= 0 else np.inf  # predicted step of the output
-        individual = p <= settings.n_i[i]
+        start = settings.output_start
+        p = steps[q] + start if steps[q] >= 0 else np.inf  # predicted step of the output
+        individual = p < start + settings.n_i[i]
         if scheme == "shared":
             key = (i, int(p) if individual else np.inf)
         else:
@@ -932,14 +946,14 @@ def _compute_design(settings: ControllerSettings, params: Any, A: np.ndarray, B:
     S_cinf = N.T @ Q @ N + IKN.T @ R @ IKN
     S_cinf = 0.5 * (S_cinf + S_cinf.T)
 
-    # (37): per-step rows on Zh: u_j and outputs of x_{j+1}
+    # (37): per-step rows on Zh: u_j and outputs of x_{j + output_start}
     G_u = np.zeros((N_U, n_z))
     G_u[:, lay.x] = -K
     G_u[:, lay.c] = D_c1
     G_u[:, lay.r] = P
     E_y = np.zeros((len(OUTPUT_NAMES), n_z))
     E_y[np.arange(len(OUTPUT_NAMES)), list(OUTPUT_STATE_INDICES)] = 1.0
-    G_y = E_y @ Psi
+    G_y = E_y if settings.output_start == 0 else E_y @ Psi
     G = np.vstack([G_u, -G_u, G_y, -G_y])
     lim = settings.limits
     f = np.concatenate([np.full(2 * N_U, lim.torque), lim.output_vector, lim.output_vector])

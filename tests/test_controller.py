@@ -389,8 +389,9 @@ def test_mas_invariance_by_simulation(any_design):
 def test_shared_slacks_default(design):
     d = design
     assert d.n_s == 12
-    assert d.slack_labels == ("theta_p[1]", "theta_p[2]", "theta_p[3]", "theta_p[inf]", "v_x[1]", "v_x[inf]",
-                              "v_y[1]", "v_y[2]", "v_y[3]", "v_y[inf]", "phi_dot[1]", "phi_dot[inf]")
+    assert d.settings.output_start == 0
+    assert d.slack_labels == ("theta_p[0]", "theta_p[1]", "theta_p[2]", "theta_p[inf]", "v_x[0]", "v_x[inf]",
+                              "v_y[0]", "v_y[1]", "v_y[2]", "v_y[inf]", "phi_dot[0]", "phi_dot[inf]")
     np.testing.assert_array_equal(d.slack_weights, [1e4, 1e4, 1e4, 1e5, 1e-5, 1e5, 1e-5, 1e-5, 1e-5, 1e2,
                                                     1e-5, 1e2])
     # provenance of each softened row, recomputed here
@@ -401,9 +402,9 @@ def test_shared_slacks_default(design):
             assert cols.size == 0
             continue
         i = (row[q] - 2 * N_U) % 4
-        p = step[q] + 1 if step[q] >= 0 else None
+        p = step[q] if step[q] >= 0 else None  # output_start = 0: step 0 is the current state
         name = ctl.OUTPUT_NAMES[i]
-        expect = f"{name}[{p}]" if p is not None and p <= d.settings.n_i[i] else f"{name}[inf]"
+        expect = f"{name}[{p}]" if p is not None and p < d.settings.n_i[i] else f"{name}[inf]"
         assert cols.size == 1 and d.slack_labels[cols[0]] == expect
     np.testing.assert_array_equal(d.F_w[:, d.w_s], -d.slack_map)
     assert np.all(d.slack_map.sum(axis=0) >= 1)  # trimmed: every column used
