@@ -534,9 +534,10 @@ class _DAQPBase(QPSolver):
 class DAQPWarmSolver(_DAQPBase):
     """``"daqp"``: persistent, warm-started ``daqp.Model`` (updates bupper only).
 
-    The workspace is set up at the first solve.  Each later solve calls
-    ``update(bupper=b)`` (and ``f`` when it changes) and re-solves from the
-    previous working set.  Any failure of the warm attempt (negative return of
+    The workspace (factorisations of ``2H`` and ``A R^{-1}``) is set up once, at
+    construction, so that its cost is a design-time cost and not the first
+    control step's.  Each solve calls ``update(bupper=b)`` (and ``f`` when it
+    changes) and re-solves from the previous working set.  Any failure of the warm attempt (negative return of
     ``update``, a non-positive exit flag, a failed verification) triggers a
     fresh ``setup`` and a cold solve, reported in :attr:`QPSolution.fallback`.
     """
@@ -546,7 +547,9 @@ class DAQPWarmSolver(_DAQPBase):
     def __init__(self, H, A, settings):
         super().__init__(H, A, settings)
         self._with_f = False        # workspace set up with a linear term
-        self._model = None          # built at the first solve
+        self._model = None
+        self._empty_sense = np.zeros(self._m_solver, dtype=np.intc)
+        self._setup()               # b = 0 here; every solve loads its own bupper
 
     def _setup(self) -> int:
         """(Re)build the workspace from scratch for the loaded b, f; return DAQP's flag."""
@@ -558,13 +561,16 @@ class DAQPWarmSolver(_DAQPBase):
         return flag
 
     def reset(self) -> None:
-        """Forget the warm start: the next solve rebuilds the workspace (cold).
+        """Forget the warm start: the next solve starts from an empty working set.
 
-        A working-set reset (``update(sense=0)``) does not repair a workspace
-        corrupted by a failed update (see the module docstring), so the next
-        solve re-runs ``setup``; it costs about one cold solve.
+        The factorised workspace is kept and only its working set is cleared
+        (``update(sense=0)``, about 10 us); the next solve then equals a cold
+        ``daqp.solve``.  A workspace that a failed update corrupted (see the module
+        docstring) is never kept: every failure path rebuilds it with ``setup``, and
+        if clearing the working set itself fails the workspace is rebuilt too.
         """
-        self._model = None
+        if self._model is None or self._model.update(sense=self._empty_sense) < 0:
+            self._setup()
 
     def _solve_loaded(self) -> _Outcome:
         if self._f_given and not self._with_f:
