@@ -26,6 +26,13 @@ export JUPYTER_PATH := $(abspath $(VENV))/share/jupyter$(if $(JUPYTER_PATH),:$(J
 
 LAB_OVERRIDES := $(VENV)/share/jupyter/lab/settings/overrides.json
 
+# The workbench's matrices are small: multi-threaded BLAS only adds contention on a
+# 2-core machine (MAS builds measured 2x slower under load). Tests, notebook kernels
+# and the book build all run single-threaded BLAS; benchmarks pin it themselves.
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
+export MKL_NUM_THREADS ?= 1
+
 .PHONY: help install test book lab cache clean distclean
 
 help:

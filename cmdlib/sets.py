@@ -18,19 +18,26 @@ All LPs go through HiGHS (``highspy``). Problems with many LPs over one polyhedr
 redundancy removal, section polygons) keep one persistent HiGHS model of the *dual* LP
 ``min b'y s.t. A'y = c, y >= 0``: a new objective ``c`` only changes the equality right-hand
 sides, a new row of ``A`` is a new column, and dropping a row fixes its column at zero, so every
-solve is a warm-started dual simplex from the previous basis (the basis is ``n`` x ``n``, not
-``m`` x ``m``). On the ~85-variable MAS case this is about 1.5 times faster per LP than the primal
-model and several times faster than ``scipy.optimize.linprog``, whose per-call setup alone costs
-more than a warm solve. HiGHS still has a fixed cost of roughly 0.5-1 ms per solve, so the
-algorithms below avoid LPs wherever a cheap exact certificate exists:
+solve is a warm-started dual simplex (its basis is ``n`` x ``n``, not ``m`` x ``m``). Measured on
+the controller's MAS polytope (436 rows, 50 variables, random objectives, busy machine): about
+8 ms per LP against 17 ms for a persistent primal model and 40 ms for
+``scipy.optimize.linprog``; with the similar consecutive objectives of the algorithms below a
+warm solve takes about 1 ms, most of it HiGHS's fixed per-solve cost. So LPs are avoided
+wherever a cheap exact certificate exists:
 
-- a row is *not* redundant if some point known to lie in the set violates it (a pool of
-  LP maximisers kept inside the set by pulling them back towards an interior point), or if a
-  ray from an interior point leaves the polyhedron through that row alone;
-- only the remaining rows get an LP.
+- a row is *not* redundant if a point known to lie in the set violates it (a pool of LP
+  maximisers kept inside the set by pulling them towards an interior point), or if a ray from an
+  interior point leaves the polyhedron through that row alone;
+- in the MAS iteration a row *is* implied if the LP dual certificate of the same row one step
+  earlier, shifted by ``Psi``, already bounds it (see :class:`_MASBuilder`).
 
-Both certificates are exact: they can only skip an LP whose answer they already prove, so the
-result is the same as with one LP per row.
+Certificates only skip an LP whose answer they prove, so the result is the one a plain
+one-LP-per-row implementation gives. LPs are solved in an orthonormal basis of the row space
+(for the MAS: the observable subspace of ``(Psi, G)``), which drops directions the constraints
+never see (a common translation of positions and references, free decision variables): they
+would make the set unbounded and the simplex bases singular. If HiGHS's dual simplex still ends
+in an undecided status, the LP is re-solved cold with the primal simplex, then with the
+interior-point method; a remaining failure raises ``RuntimeError``.
 
 Tolerances
 ----------
@@ -39,6 +46,11 @@ implied (redundant) when ``max a z`` over the other rows is ``<= b + tol`` in th
 units, i.e. ``tol`` is a distance in the space of ``z``. HiGHS solves to its default feasibility
 tolerance of 1e-7, so rows implied to within less than about 1e-7 may go either way; both
 outcomes describe the same set to that accuracy.
+
+Performance note: these routines do many small matrix products. With OpenBLAS's default
+threading on a busy 2-core machine (pytest-xdist workers, notebook kernels) each small product
+can cost milliseconds; ``OPENBLAS_NUM_THREADS=1`` in the environment makes the MAS of the
+paper's controller 1.5-3 times faster under load.
 """
 
 from __future__ import annotations
@@ -58,6 +70,7 @@ except ImportError:  # pragma: no cover - other highspy layouts
     _HighsClass = highspy.Highs
 
 __all__ = [
+    "DEFAULT_EPS",
     "LPResult",
     "MASResult",
     "Section",
@@ -76,6 +89,9 @@ __all__ = [
 _INF = highspy.kHighsInf
 _MS = highspy.HighsModelStatus
 _BASIS_LOWER = highspy.HighsBasisStatus.kLower
+_DEFINITE_STATUSES = (_MS.kOptimal, _MS.kInfeasible, _MS.kUnbounded, _MS.kUnboundedOrInfeasible,
+                      _MS.kModelEmpty)
+_FALLBACK_SOLVERS = (("simplex_strategy", 4, 1), ("solver", "ipm", "simplex"))
 #: Default relative tightening of the steady-state rows of the MAS (see maximal_admissible_set).
 DEFAULT_EPS = 1e-3
 #: Rows whose norm is below this fraction of the largest row norm are treated as zero rows.
@@ -89,7 +105,7 @@ _RAY_SEED = 20190601
 # ----------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LPResult:
     """Result of :func:`maximise_linear`.
 
@@ -114,7 +130,7 @@ class LPResult:
     unbounded: bool
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MASResult:
     """Maximal admissible set ``{Z : F Z <= t}`` from :func:`maximal_admissible_set`.
 
@@ -171,7 +187,7 @@ class MASResult:
         return np.all(inside, axis=-1)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Section:
     """2-D projection polygon from :func:`section_polygon`.
 
@@ -208,7 +224,7 @@ class Section:
     max_gap: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GridSection:
     """The paper's grid method (:func:`grid_section`): the p2-range at each fixed p1.
 
@@ -422,16 +438,28 @@ class _PrimalLP:
                 m, np.full(m, -_INF), np.asarray(b, dtype=float), int(mask.sum()), starts,
                 np.nonzero(mask)[1].astype(np.int32), A[mask],
             )
-        self._c = np.zeros(n)
+        self._rhs = np.asarray(b, dtype=float).copy()
 
     def set_rhs(self, b: np.ndarray) -> None:
+        self._rhs = np.asarray(b, dtype=float).copy()
         if self.m:
             self._h.changeRowsBounds(self.m, self._ridx, np.full(self.m, -_INF), b)
 
     def _run(self, c: np.ndarray):
         self._h.changeColsCost(self.n, self._cidx, c)
         self._h.run()
-        return self._h.getModelStatus()
+        status = self._h.getModelStatus()
+        # The dual simplex can end in "unknown" (failing to prove infeasibility of a nearly
+        # feasible slice): retry cold with the primal simplex, then the interior-point solver.
+        for option, value, default in _FALLBACK_SOLVERS:
+            if status in _DEFINITE_STATUSES:
+                break
+            self._h.clearSolver()
+            self._h.setOptionValue(option, value)
+            self._h.run()
+            self._h.setOptionValue(option, default)
+            status = self._h.getModelStatus()
+        return status
 
     def maximise(self, c: np.ndarray):
         """Return (status str, value, z or None, number of solves)."""
@@ -457,7 +485,11 @@ class _PrimalLP:
             return "infeasible", -math.inf, None, solves
         if status == _MS.kUnbounded:
             return "unbounded", math.inf, None, solves
-        if status == _MS.kModelEmpty:
+        if status == _MS.kModelEmpty:  # no columns (or no rows): rows read 0 <= b
+            if self.m and np.min(self._rhs) < 0:
+                return "infeasible", -math.inf, None, solves
+            if np.any(c != 0):
+                return "unbounded", math.inf, None, solves
             return "optimal", 0.0, np.zeros(self.n), solves
         return self._h.modelStatusToString(status).lower(), math.nan, None, solves
 
@@ -555,8 +587,12 @@ def _maximise_reduced(c: np.ndarray, A: np.ndarray, b: np.ndarray):
     feasible problem unbounded. Removing them keeps the LP basis nonsingular.
     """
     Q = _row_space_basis(A)
+    _, _, _, nonzero = _normalise_rows(A, b)
+    if np.any(~nonzero & (b < 0)):
+        return "infeasible", -math.inf, None  # a zero row with 0 <= b < 0
     c_row = Q @ (Q.T @ c)
-    model = _PrimalLP(A @ Q, b, np.full(Q.shape[1], -np.inf), np.full(Q.shape[1], np.inf))
+    A_red = A[nonzero] @ Q
+    model = _PrimalLP(A_red, b[nonzero], np.full(Q.shape[1], -np.inf), np.full(Q.shape[1], np.inf))
     if np.linalg.norm(c - c_row) > 1e-12 * max(1.0, float(np.linalg.norm(c))):
         status, _, w, _ = model.maximise(np.zeros(Q.shape[1]))
         if status == "optimal":
@@ -590,29 +626,28 @@ def _ray_certificates(An, bn, z0, D, tol, candidates):
     second hit ``s2`` is later and the midpoint ``z0 + (s1 + s2)/2 d`` violates the first row by
     more than ``tol`` while satisfying every other row: then that row is not implied.
     """
-    certified = np.zeros(An.shape[0], dtype=bool)
-    slack = bn - An @ z0
-    if An.shape[0] == 0 or D.shape[1] == 0:
+    m = An.shape[0]
+    certified = np.zeros(m, dtype=bool)
+    if m == 0 or D.shape[1] == 0:
         return certified
+    slack = bn - An @ z0
     for start in range(0, D.shape[1], 512):
-        S = An @ D[:, start:start + 512]
+        S = D[:, start:start + 512].T @ An.T  # (k, m): one ray per row of S
         with np.errstate(divide="ignore", invalid="ignore"):
-            T = np.where(S > 1e-14, slack[:, None] / S, np.inf)
-        if T.shape[0] == 1:
-            first = np.zeros(T.shape[1], dtype=int)
-            s1 = T[0]
-            s2 = np.full(T.shape[1], np.inf)
+            T = np.where(S > 1e-14, slack[None, :] / S, np.inf)
+        rays = np.arange(T.shape[0])
+        first = np.argmin(T, axis=1)
+        s1 = T[rays, first]
+        if m > 1:
+            T[rays, first] = np.inf
+            s2 = T.min(axis=1)
         else:
-            part = np.argpartition(T, 1, axis=0)
-            first = part[0]
-            cols = np.arange(T.shape[1])
-            s1 = T[first, cols]
-            s2 = T[part[1], cols]
+            s2 = np.full(T.shape[0], np.inf)
         ok = np.isfinite(s1) & (s2 > s1)
-        s_mid = np.where(np.isfinite(s2), 0.5 * (s1 + s2), s1 + 1.0 + s1)
-        cols = np.nonzero(ok)[0]
-        violation = S[first[cols], cols] * (s_mid[cols] - s1[cols])
-        good = cols[violation > tol]
+        s1 = np.where(ok, s1, 0.0)
+        s_mid = np.where(np.isfinite(s2), 0.5 * (s1 + s2), 2.0 * s1 + 1.0)
+        violation = S[rays, first] * (s_mid - s1)
+        good = ok & (violation > tol)
         certified[first[good]] = True
     return certified & candidates
 
@@ -630,7 +665,12 @@ def _redundancy_pass(lp: _SupportLP, An, bn, tol, z0, hint_points, order, rng):
         n_random = max(256, 8 * n)
         dirs = [rng.standard_normal((n, n_random)), An.T]
         if hint_points is not None and len(hint_points):
-            dirs.append((np.asarray(hint_points) - z0).T)
+            H = np.asarray(hint_points) - z0
+            H = H[np.linalg.norm(H, axis=1) > 0]
+            H = H / np.linalg.norm(H, axis=1, keepdims=True)
+            n_pairs = min(4000, 10 * m)
+            pairs = H[rng.integers(0, len(H), n_pairs)] + H[rng.integers(0, len(H), n_pairs)]
+            dirs += [H.T, pairs.T]  # rays through known boundary points and between pairs
         D = np.hstack(dirs)
         certified = _ray_certificates(An, bn, z0, D, tol, np.ones(m, dtype=bool))
         rest = ~certified
@@ -715,8 +755,30 @@ def remove_redundant_rows(A, b, *, tol: float = 1e-9) -> np.ndarray:
     lp = _SupportLP(n)
     lp.add_rows(An_c, bn_c)
     rng = np.random.default_rng(_RAY_SEED)
-    keep, _ = _redundancy_pass(lp, An_c, bn_c, tol, z0, None, np.arange(candidates.size), rng)
+    keep, _ = _redundancy_pass(lp, An_c, bn_c, tol, z0, None, _similarity_order(An_c), rng)
     return candidates[keep]
+
+
+def _similarity_order(An: np.ndarray) -> np.ndarray:
+    """Greedy chain through the unit rows, each followed by its most similar unvisited row.
+
+    Consecutive LPs of the redundancy pass then have similar objectives, so each warm start
+    begins close to the next optimum.
+    """
+    m = An.shape[0]
+    if m <= 2:
+        return np.arange(m)
+    S = An @ An.T
+    visited = np.zeros(m, dtype=bool)
+    order = np.empty(m, dtype=int)
+    k = 0
+    for pos in range(m):
+        order[pos] = k
+        visited[k] = True
+        if pos + 1 < m:
+            sims = np.where(visited, -np.inf, S[k])
+            k = int(np.argmax(sims))
+    return order
 
 
 # ----------------------------------------------------------------------------------------
@@ -819,7 +881,7 @@ class _PointPool:
 
 
 class _RowStore:
-    """Growing arrays of MAS rows: raw rows (n), unit rows in reduced coordinates (nr), provenance."""
+    """Growing arrays of MAS rows: raw (n), unit rows in reduced coordinates (nr), provenance."""
 
     def __init__(self, n: int, nr: int, capacity: int = 256):
         self.n = n
@@ -891,10 +953,12 @@ def maximal_admissible_set(
     f : (p,) array_like
         Right-hand sides, all > 0 (the origin must be interior, as Gilbert & Tan assume).
     eps : float
-        Relative tightening of the steady-state rows, 0 <= eps < 1. Default 1e-3: the steady
-        state is kept 0.1 % inside each limit (0.1 mN m on a 0.1 N m torque limit), a negligible
-        loss, while the determinedness index grows only like log(1 / eps). Unused if ``Psi`` is
-        Schur stable.
+        Relative tightening of the steady-state rows, 0 <= eps < 1 (``eps = 0`` is the plain
+        algorithm, which may not terminate). Default 1e-3: the steady state is kept 0.1 % inside
+        each limit (0.1 mN m on a 0.1 N m torque limit), a negligible loss, while the guaranteed
+        determinedness index grows only like log(1 / eps) / log(1 / rho), rho the spectral
+        radius of ``Psi - Pi``. Relative rather than absolute so that it means the same for
+        rows in different units. Unused if ``Psi`` is Schur stable.
     tol : float
         Implication tolerance in normalised units (see the module docstring).
     max_steps : int
@@ -918,8 +982,16 @@ def maximal_admissible_set(
     -----
     Cheap exact certificates replace most LPs: a candidate row violated by a point known to be
     in the current set (pool of earlier LP maximisers, pulled back into the set) is not implied
-    and is added at once; only the others get a warm-started LP on one persistent HiGHS model.
-    In the final pass, rays from the origin certify most rows as non-redundant.
+    and is added at once; a candidate whose row of ``G`` was implied one step earlier is implied
+    if that LP's dual certificate, shifted one step by ``Psi``, bounds it; only the others get a
+    warm-started LP (from the last basis of the same row of ``G``) on one persistent HiGHS
+    model. In the final pass, rays from the origin certify most rows as non-redundant; the rest
+    get one LP each.
+
+    For the paper's controller (n_c = 10: nz = 85, 16 rows in G, observable subspace of
+    dimension 50) the set has 436 rows (determinedness 54; the same with eps = 0) and takes
+    about 200 LPs, 0.6 s of CPU (1-2 s wall-clock on a busy 2-core machine). Before the
+    certificates it took about 1,300 LPs. The rows of ``F`` are returned unnormalised.
     """
     t_start = time.perf_counter()
     Psi = _as_matrix(Psi, "Psi")
@@ -1015,7 +1087,8 @@ class _MASBuilder:
         self.Psi, self.G, self.f, self.tol = Psi, G, f, tol
         self.g_norm = np.linalg.norm(G, axis=1)
         self.active_rows = [
-            int(i) for i in np.nonzero(self.g_norm > _ZERO_ROW_RTOL * max(self.g_norm.max(), 1e-300))[0]
+            int(i)
+            for i in np.nonzero(self.g_norm > _ZERO_ROW_RTOL * max(self.g_norm.max(), 1e-300))[0]
         ]
         # Every row G Psi^j (and G Pi) lies in the observable row space: work in an orthonormal
         # basis Q of it (w = Q' Z). This removes the unobservable directions (e.g. a common
@@ -1049,7 +1122,8 @@ class _MASBuilder:
         self.lp.add_rows(a_unit[None, :], np.array([rhs_unit]))
         self.pool.cut(a_unit, rhs_unit)
         self.ub[(step, i)] = rhs
-        self.certs.pop(i, None) if step >= 0 else None
+        if step >= 0:
+            self.certs.pop(i, None)  # a kept row: the next step has no shifted certificate
 
     def _certificate_from_dual(self, a_unit, na):
         """Polished LP dual of the last solve as (steps, rows, weights on raw rows), or None."""
@@ -1114,13 +1188,60 @@ class _MASBuilder:
             added += self._decide(j, i, G_j_red[i], norms[i])
         return added
 
+    def _ascend(self, p, a_unit, target, n_bounces: int = 10):
+        """Walk from a point of the set along ``a_unit`` (projected on blocking rows) inside it.
+
+        A few steps of a feasible-direction ascent: each step goes as far as the kept rows allow
+        (ratio test), then continues along ``a_unit`` projected off the blocking rows met so far.
+        The result stays in the set; the walk stops once ``a_unit'p > target`` (a witness that
+        the row is not implied) or when it cannot move.
+        """
+        A = self.store.unit[: self.store.m]
+        slack = np.maximum(self.store.unit_rhs[: self.store.m] - A @ p, 0.0)
+        d = a_unit.copy()
+        basis = []  # orthonormal normals of the blocking rows
+        for _ in range(n_bounces):
+            Ad = A @ d
+            up = np.nonzero(Ad > 1e-12)[0]
+            if up.size == 0:
+                break  # unbounded along d: leave it to the LP
+            ratios = slack[up] / Ad[up]
+            k = int(np.argmin(ratios))
+            step = ratios[k]
+            p = p + step * d
+            slack = np.maximum(slack - step * Ad, 0.0)
+            slack[up[k]] = 0.0
+            if a_unit @ p > target:
+                break
+            q = A[up[k]].copy()
+            for v in basis:
+                q -= (q @ v) * v
+            nq = float(np.linalg.norm(q))
+            if nq <= 1e-9:
+                break
+            basis.append(q / nq)
+            d = a_unit.copy()
+            for v in basis:
+                d -= (d @ v) * v
+            if np.linalg.norm(d) <= 1e-9:
+                break
+        return p
+
     def _decide(self, j, i, a_red, na) -> int:
         """Pool certificate or LP for row (j, i); add it if not implied. Returns 1 if added."""
         a = self.G_j[i]
         a_unit, rhs_unit = a_red / na, self.f[i] / na
         best, witness = self.pool.best(a_unit)
-        if best > rhs_unit + self.tol:
-            self.witnesses.append(witness.copy())
+        ascended = False
+        if best <= rhs_unit + self.tol and witness is not None:
+            witness = self._ascend(witness, a_unit, rhs_unit + self.tol)
+            best = float(a_unit @ witness)
+            ascended = True
+        if best > rhs_unit + self.tol:  # a point of the set violates the row: not implied
+            witness = witness.copy()
+            self.witnesses.append(witness)
+            if ascended:
+                self.pool.add(witness)  # pulled back onto the new row by _add_row
             self._add_row(a, self.f[i], a_red, na, j, i)
             return 1
         basis = self.bases.get(i)
@@ -1190,3 +1311,339 @@ def _add_recession_point(pool: _PointPool, store: _RowStore, ray: np.ndarray) ->
             far = 1e6 * max(1.0, float(np.max(store.unit_rhs[: store.m])))
             pool.add(store.into_set(far * d))
             return
+
+
+# ----------------------------------------------------------------------------------------
+# 2-D sections of projected polyhedra (Section III-H, Figs 5-6)
+# ----------------------------------------------------------------------------------------
+
+
+def _section_data(A, b):
+    """Validate (A, b) of a section and reduce the free columns to their row space."""
+    A = _as_matrix(A, "A")
+    if A.shape[1] < 2:
+        raise ValueError(
+            f"A must have at least 2 columns (the section coordinates), got shape {A.shape}")
+    b = _as_vector(b, "b", A.shape[0])
+    A_free = A[:, 2:]
+    Q = _row_space_basis(A_free) if A_free.shape[1] else np.zeros((0, 0))
+    A_red = np.hstack([A[:, :2], A_free @ Q]) if Q.size else A[:, :2].copy()
+    return A_red, b
+
+
+def _check_box(box):
+    try:
+        (lo1, hi1), (lo2, hi2) = box
+        arr = np.array([[lo1, hi1], [lo2, hi2]], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"box must be ((lo1, hi1), (lo2, hi2)), got {box!r}") from exc
+    if not np.all(np.isfinite(arr)) or np.any(arr[:, 0] >= arr[:, 1]):
+        raise ValueError(f"box must hold finite bounds with lo < hi, got {box!r}")
+    return arr
+
+
+def _convex_hull(points: np.ndarray, tol: float) -> np.ndarray:
+    """Counter-clockwise convex hull (Andrew's monotone chain); drops near-collinear points."""
+    pts = np.unique(np.round(points, 15), axis=0)
+    if pts.shape[0] <= 2:
+        if pts.shape[0] == 2 and np.linalg.norm(pts[1] - pts[0]) <= tol * 1e-3:
+            return pts[:1]
+        return pts
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2:
+                e = out[-1] - out[-2]
+                cross = e[0] * (p[1] - out[-2][1]) - e[1] * (p[0] - out[-2][0])
+                scale = max(1.0, np.linalg.norm(e)) * max(1.0, np.linalg.norm(p - out[-2]))
+                if cross <= 1e-12 * scale:
+                    out.pop()
+                else:
+                    break
+            out.append(p)
+        return out
+
+    lower = half(pts)
+    upper = half(pts[::-1])
+    hull = np.array(lower[:-1] + upper[:-1])
+    if hull.shape[0] < 2:  # all collinear: keep the two extreme points
+        return np.array([pts[0], pts[-1]])
+    return hull
+
+
+def polygon_area(vertices) -> float:
+    """Area of a simple polygon (shoelace formula).
+
+    Parameters
+    ----------
+    vertices : (k, 2) array_like
+        Vertices in order (either orientation); k < 3 gives 0.
+
+    Returns
+    -------
+    float
+        The (non-negative) area.
+    """
+    V = np.asarray(vertices, dtype=float)
+    if V.ndim != 2 or V.shape[1] != 2:
+        raise ValueError(f"vertices must have shape (k, 2), got {V.shape}")
+    if V.shape[0] < 3:
+        return 0.0
+    x, y = V[:, 0], V[:, 1]
+    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def polygon_contains(vertices, points, tol: float = 1e-9):
+    """Whether points lie in a convex polygon (within ``tol``).
+
+    Parameters
+    ----------
+    vertices : (k, 2) array_like
+        Convex polygon, counter-clockwise (as :class:`Section` returns). k = 1 or 2 is a point or
+        a segment; k = 0 is empty.
+    points : (2,) or (N, 2) array_like
+    tol : float
+        Points within distance ``tol`` outside an edge line still count as inside.
+
+    Returns
+    -------
+    bool or (N,) ndarray of bool
+    """
+    V = np.asarray(vertices, dtype=float)
+    if V.ndim != 2 or V.shape[1] != 2:
+        raise ValueError(f"vertices must have shape (k, 2), got {V.shape}")
+    P = np.asarray(points, dtype=float)
+    single = P.ndim == 1
+    P = np.atleast_2d(P)
+    if P.shape[1] != 2:
+        raise ValueError(f"points must have shape (2,) or (N, 2), got {np.shape(points)}")
+    tol = _check_tol(tol)
+    k = V.shape[0]
+    if k == 0:
+        inside = np.zeros(P.shape[0], dtype=bool)
+    elif k == 1:
+        inside = np.linalg.norm(P - V[0], axis=1) <= tol
+    elif k == 2:
+        e = V[1] - V[0]
+        s = np.clip(((P - V[0]) @ e) / max(float(e @ e), 1e-300), 0.0, 1.0)
+        inside = np.linalg.norm(P - (V[0] + s[:, None] * e), axis=1) <= tol
+    else:
+        E = np.roll(V, -1, axis=0) - V
+        L = np.linalg.norm(E, axis=1)
+        keep = L > 0
+        E, L, V0 = E[keep], L[keep], V[keep]
+        rel = P[:, None, :] - V0[None, :, :]
+        cross = (E[None, :, 0] * rel[:, :, 1] - E[None, :, 1] * rel[:, :, 0]) / L[None, :]
+        inside = np.all(cross >= -tol, axis=1)
+    return bool(inside[0]) if single else inside
+
+
+def polygon_covers_box(vertices, box, tol: float = 1e-9) -> bool:
+    """Whether a convex polygon contains the box ``((lo1, hi1), (lo2, hi2))``.
+
+    For a convex polygon this holds iff it contains the four corners (used to check that the
+    MCAS section covers the expected violation set |v_y| <= 3, |theta_p| <= 0.4 of Fig. 5).
+
+    Parameters
+    ----------
+    vertices : (k, 2) array_like
+        Convex polygon, counter-clockwise.
+    box : ((lo1, hi1), (lo2, hi2))
+    tol : float
+        Containment tolerance (see :func:`polygon_contains`).
+
+    Returns
+    -------
+    bool
+    """
+    arr = _check_box(box)
+    corners = np.array([[arr[0, i], arr[1, j]] for i in (0, 1) for j in (0, 1)])
+    return bool(np.all(polygon_contains(vertices, corners, tol)))
+
+
+def section_polygon(A, b, *, tol: float = 1e-6, box=None, max_lps: int = 2000) -> Section:
+    """Exact 2-D section ``{p : exists z, A [p; z] <= b}`` of a projected polyhedron.
+
+    Replaces the paper's grid method for the MCAS cross-sections of Figs 5-6 (two LPs per grid
+    point, about 2,000 LPs per curve): support-function LPs ``max d'p`` in adaptively refined
+    directions. Starting from the four axis directions, each polygon edge between consecutive
+    support points is tested with its outward normal; the edge is accepted when the new support
+    value exceeds the edge line by less than ``tol``, otherwise the new support point splits it.
+    A polygon with k vertices takes about 2 k + 4 LPs.
+
+    Parameters
+    ----------
+    A : (m, 2 + n_free) array_like
+        Constraint matrix; columns 0 and 1 are the section coordinates p, the rest are free
+        variables (for an MCAS section: the QP decision variables; fixed states folded into b).
+    b : (m,) array_like
+    tol : float
+        Acceptance tolerance (> 0), a distance in the section coordinates.
+    box : ((lo1, hi1), (lo2, hi2)), optional
+        Clipping box, used only if the section is unbounded (then ``bounded`` is False and the
+        result is the section intersected with the box).
+    max_lps : int
+        LP budget; ``converged`` is False if it runs out first.
+
+    Returns
+    -------
+    Section
+
+    Raises
+    ------
+    ValueError
+        For bad shapes or settings, or if the section is unbounded and no box is given.
+    """
+    A_red, b = _section_data(A, b)
+    tol = float(tol)
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a finite number > 0, got {tol}")
+    if int(max_lps) != max_lps or max_lps < 5:
+        raise ValueError(f"max_lps must be an integer >= 5, got {max_lps}")
+    box_arr = None if box is None else _check_box(box)
+    n_var = A_red.shape[1]
+
+    def empty_section(n_lps, bounded):
+        return Section(vertices=np.zeros((0, 2)), n_lps=n_lps, tol=tol, converged=True,
+                       empty=True, area=0.0, bounded=bounded, max_gap=0.0)
+
+    def feasible(Am, bm):
+        status, _, _, solves = _PrimalLP(Am, bm, np.full(n_var, -np.inf),
+                                         np.full(n_var, np.inf)).maximise(np.zeros(n_var))
+        if status not in ("optimal", "infeasible"):
+            raise RuntimeError(f"HiGHS feasibility LP of the section failed: {status}")
+        return status == "optimal", solves
+
+    ok, n_lps = feasible(A_red, b)
+    if not ok:
+        return empty_section(n_lps, True)
+    An, bn, _, nonzero = _normalise_rows(A_red, b)
+    lp = _SupportLP(n_var)
+    lp.add_rows(An[nonzero], bn[nonzero])
+
+    def support(d):
+        c = np.zeros(n_var)
+        c[:2] = d
+        kind, value, z, _ = lp.maximise(c)
+        return kind, value, (None if z is None else z[:2].copy())
+
+    axes = [np.array(d, dtype=float) for d in ((1, 0), (0, 1), (-1, 0), (0, -1))]
+    first = [support(d) for d in axes]
+    n_lps += 4
+    bounded = all(kind == "optimal" for kind, _, _ in first)
+    if not bounded:
+        bad = next(d for d, (kind, _, _) in zip(axes, first) if kind != "optimal")
+        if box_arr is None:
+            raise ValueError(
+                f"the section is unbounded in direction ({bad[0]:g}, {bad[1]:g}): pass "
+                "box=((lo1, hi1), (lo2, hi2)) to clip it"
+            )
+        B = np.zeros((4, n_var))
+        B[0, 0], B[1, 0], B[2, 1], B[3, 1] = 1.0, -1.0, 1.0, -1.0
+        b_box = np.array([box_arr[0, 1], -box_arr[0, 0], box_arr[1, 1], -box_arr[1, 0]])
+        ok, solves = feasible(np.vstack([A_red, B]), np.concatenate([b, b_box]))
+        n_lps += solves
+        if not ok:
+            return empty_section(n_lps, False)
+        lp.add_rows(B, b_box)
+        first = [support(d) for d in axes]
+        n_lps += 4
+        if not all(kind == "optimal" for kind, _, _ in first):
+            raise RuntimeError("clipped section still reports an unbounded support LP")
+
+    nodes = [(k * math.pi / 2, v) for k, (_, _, v) in enumerate(first)]
+    stack = [(nodes[k][0], nodes[k][1], nodes[(k + 1) % 4][0] + (2 * math.pi if k == 3 else 0.0),
+              nodes[(k + 1) % 4][1]) for k in range(4)]
+    max_gap = 0.0
+    converged = True
+    while stack:
+        th_a, v_a, th_b, v_b = stack.pop()
+        e = v_b - v_a
+        length = float(np.linalg.norm(e))
+        if length <= tol:  # the true boundary lies within length/2 of this short edge
+            max_gap = max(max_gap, 0.5 * length)
+            continue
+        normal = np.array([e[1], -e[0]]) / length
+        th_n = th_a + (math.atan2(normal[1], normal[0]) - th_a) % (2 * math.pi)
+        if not (th_a < th_n < th_b):  # numerically degenerate edge: normal outside the cone
+            continue
+        if n_lps >= max_lps:
+            converged = False
+            max_gap = math.inf
+            continue
+        kind, value, v = support(normal)
+        n_lps += 1
+        if kind != "optimal":
+            raise RuntimeError("bounded section reports an unbounded support LP")
+        gap = value - float(normal @ v_a)
+        if gap <= tol:
+            max_gap = max(max_gap, gap)
+            continue
+        nodes.append((th_n, v))
+        stack.append((th_a, v_a, th_n, v))
+        stack.append((th_n, v, th_b, v_b))
+    points = np.array([v for _, v in sorted(nodes, key=lambda item: item[0])])
+    vertices = _convex_hull(points, tol)
+    return Section(
+        vertices=vertices,
+        n_lps=int(n_lps),
+        tol=tol,
+        converged=converged,
+        empty=False,
+        area=polygon_area(vertices),
+        bounded=bounded,
+        max_gap=float(max_gap),
+    )
+
+
+def grid_section(A, b, p1_values) -> GridSection:
+    """The paper's grid method for a 2-D section: min and max of p2 at each fixed p1.
+
+    For each grid value of p1, two LPs over ``(p2, z)`` subject to ``A [p1; p2; z] <= b`` give
+    the range of p2 (Section III-H; the paper sweeps v_y on a 0.01 grid). One persistent HiGHS
+    model is reused, only its right-hand side changes. Used to check :func:`section_polygon`.
+
+    Parameters
+    ----------
+    A : (m, 2 + n_free) array_like
+        As in :func:`section_polygon`.
+    b : (m,) array_like
+    p1_values : (N,) array_like
+        Grid of the first section coordinate.
+
+    Returns
+    -------
+    GridSection
+        ``lo``/``hi`` are NaN exactly where the slice is infeasible (``feasible`` False) and
+        infinite where it is unbounded.
+    """
+    A_red, b = _section_data(A, b)
+    p1 = np.asarray(p1_values, dtype=float)
+    if p1.ndim != 1 or not np.all(np.isfinite(p1)):
+        raise ValueError(f"p1_values must be a finite 1-D array, got shape {p1.shape}")
+    n_var = A_red.shape[1] - 1
+    model = _PrimalLP(A_red[:, 1:], b, np.full(n_var, -np.inf), np.full(n_var, np.inf))
+    e = np.zeros(n_var)
+    e[0] = 1.0
+    lo = np.full(p1.size, np.nan)
+    hi = np.full(p1.size, np.nan)
+    feasible = np.zeros(p1.size, dtype=bool)
+    n_lps = 0
+    for k, value in enumerate(p1):
+        model.set_rhs(b - A_red[:, 0] * value)
+        status, top, _, solves = model.maximise(e)
+        n_lps += solves
+        if status == "infeasible":
+            continue
+        if status not in ("optimal", "unbounded"):
+            raise RuntimeError(f"HiGHS grid LP failed at p1 = {value}: {status}")
+        status, bottom, _, solves = model.maximise(-e)
+        n_lps += solves
+        if status not in ("optimal", "unbounded"):
+            raise RuntimeError(f"HiGHS grid LP failed at p1 = {value}: {status}")
+        feasible[k] = True
+        hi[k] = top
+        lo[k] = -bottom
+    return GridSection(p1=p1, lo=lo, hi=hi, feasible=feasible, n_lps=int(n_lps))
