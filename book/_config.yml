@@ -71,5 +71,7 @@ sphinx:
     html_show_sourcelink: false
     myst_heading_anchors: 3
     nb_merge_streams: true
+    # Markdown printed by code cells (IPython.display.Markdown tables) renders as GFM tables
+    nb_render_markdown_format: gfm
     # no intersphinx inventories: the build never touches the network
     intersphinx_mapping: {}

@@ -526,6 +526,9 @@ class Plant:
         ``Q(zeta, zeta_dot, tau) -> (4,)``, an extra generalised force added to the
         right-hand side of (11) (friction, disturbances); ``None`` for the paper's
         frictionless model.
+    coriolis : {"projected", "paper"}
+        ``"projected"`` (default): the reduced dynamics. ``"paper"``: ``C`` taken as the
+        Christoffel matrix of the reduced ``M`` (the wording of (11)), for comparison.
 
     Notes
     -----
@@ -535,10 +538,21 @@ class Plant:
     ``v_y' = -sin(phi) x'' + cos(phi) y'' - phi' v_x``.
     """
 
-    def __init__(self, params: RobotParams | None = None, *, generalised_force=None):
+    def __init__(self, params: RobotParams | None = None, *, generalised_force=None, coriolis: str = "projected"):
+        if coriolis not in ("projected", "paper"):
+            raise ValueError(f"coriolis must be 'projected' or 'paper', got {coriolis!r}")
         self.params = params if params is not None else RobotParams()
         self._p = self.params.as_vector()
-        self._terms = numeric_functions().reduced_terms
+        self.coriolis = coriolis
+        nf = numeric_functions()
+        if coriolis == "projected":
+            self._terms = nf.reduced_terms
+        else:
+            def terms(zeta, zd, u, p):
+                M, w = nf.reduced_terms(zeta, zd, u, p)
+                return M, w + (nf.coriolis_matrix(zeta, zd, p) - nf.paper_christoffel_C(zeta, zd, p)) @ np.asarray(zd)
+
+            self._terms = terms
         self.generalised_force = generalised_force
 
     def __call__(self, x, u):
@@ -585,18 +599,20 @@ class Plant:
         return self(x, u)
 
 
-def plant(params: RobotParams | None = None) -> Plant:
+def plant(params: RobotParams | None = None, *, coriolis: str = "projected") -> Plant:
     """The nonlinear plant of Section II as a callable ``f(x, u)``.
 
     Parameters
     ----------
     params : RobotParams, optional
+    coriolis : {"projected", "paper"}
+        See :class:`Plant`.
 
     Returns
     -------
     Plant
     """
-    return Plant(params)
+    return Plant(params, coriolis=coriolis)
 
 
 def linearise(params: RobotParams | None = None):

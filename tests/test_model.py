@@ -252,3 +252,14 @@ def test_generated_functions_are_cached_on_disk():
     path = model._cache_dir() / f"cmd_model_{model._derivation_hash()}.py"
     assert path.exists()
     assert mod.__file__ == str(path)
+
+
+def test_plant_paper_coriolis_option_matches_open_loop_variant():
+    zeta0, zd0, tau = _yawing_case()
+    x0 = model.zeta_to_state(zeta0, zd0)
+    fp = model.plant(coriolis="paper")
+    sol = _integrate(lambda t, x: fp(x, tau), x0, 1.0)
+    _, xs = model.simulate_open_loop(x0, tau, 1.0, coriolis="paper", t_eval=[0.0, 1.0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sol.y[:, -1], xs[-1], atol=1e-8)
+    with pytest.raises(ValueError, match="coriolis"):
+        model.plant(coriolis="christoffel")
