@@ -1142,6 +1142,9 @@ class DualModeMPC:
         "clarabel", "cvxpy-clarabel").
     solver_options : dict, optional
         Backend settings passed to :func:`cmdlib.qp.make_qp_solver`.
+    skip_qp_in_mas : bool
+        Return ``w = 0`` without a solve when it is feasible (it is then the exact
+        optimum). False always calls the solver (for benchmarks of the solver itself).
 
     Notes
     -----
@@ -1152,11 +1155,14 @@ class DualModeMPC:
     """
 
     def __init__(self, design: ControllerDesign, *, backend: str = "daqp",
-                 solver_options: dict[str, Any] | None = None) -> None:
+                 solver_options: dict[str, Any] | None = None, skip_qp_in_mas: bool = True) -> None:
         from cmdlib.qp import make_qp_solver
 
         self.design = design
         self.backend = backend
+        self.skip_qp_in_mas = bool(skip_qp_in_mas)
+        self._zero_w = np.zeros(design.H.shape[0])
+        self._zero_w.flags.writeable = False
         self.solver = make_qp_solver(design.H, design.F_w, backend=backend, **(solver_options or {}))
         d = design
         m = d.t.shape[0]
@@ -1225,6 +1231,9 @@ class DualModeMPC:
     def step(self, x: Any, r_preview: Any) -> StepResult:
         """Compute the control input for state ``x`` and reference preview ``r_preview``.
 
+        When ``w = 0`` is feasible (the state is in the MAS for this preview) the QP's
+        optimum is ``w = 0`` exactly and, with ``skip_qp_in_mas`` (default), no QP is solved.
+
         Parameters
         ----------
         x : (8,) array_like
@@ -1244,6 +1253,20 @@ class DualModeMPC:
         np.matmul(self._F_z, z, out=self._tmp)          # F_x x + F_r r
         np.subtract(d.t, self._tmp, out=b)
         in_mas = bool(b.min() >= -IN_MAS_TOL)
+
+        if in_mas and self.skip_qp_in_mas:
+            # w = 0 is feasible and H > 0 with no linear term: it is the exact optimum, so the
+            # QP is not solved ("computing nearly instantly once x in S_MAS", Section IV-A).
+            u = self._U_z @ z                             # -K x + P r   (32)
+            np.clip(u, -self._tau, self._tau, out=u)      # moves u by at most IN_MAS_TOL
+            self._prev_w = self._zero_w
+            self._prev_r = r.copy()
+            step_time = time.perf_counter() - t0
+            zw = self._zero_w
+            return StepResult(
+                u=u, c_hat=zw[d.w_c_hat], c0=self._Lr0 @ r, c_inf=np.zeros(N_U), slack=zw[d.w_s], cost=0.0,
+                status="optimal", success=True, iterations=0, solve_time_s=0.0, step_time_s=step_time,
+                in_mas=True, used_safe_action=False, clipped=False)
 
         try:
             sol = self.solver.solve(b)

@@ -584,3 +584,24 @@ def test_public_api_has_docstrings():
         obj = getattr(ctl, name)
         if callable(obj):
             assert obj.__doc__ and obj.__doc__.strip(), name
+
+
+def test_in_mas_shortcut_equals_solving_the_qp(design):
+    # Along a closed loop (states in and out of the MAS), skipping the QP when w = 0 is
+    # feasible gives the same inputs as always solving it.
+    from cmdlib.scenarios import run_scenario
+
+    fast = DualModeMPC(design)
+    full = DualModeMPC(design, skip_qp_in_mas=False)
+    res = run_scenario("step-y", design=design)
+    n_in = 0
+    for k in range(0, res.t.size, 3):
+        prev = np.asarray(res.ref)[min(k + 1, res.t.size - 1)]
+        a = fast.step(res.x[k], prev)
+        b = full.step(res.x[k], prev)
+        n_in += a.in_mas
+        np.testing.assert_allclose(a.u, b.u, atol=1e-7)
+        assert a.in_mas == b.in_mas
+        if a.in_mas:
+            assert a.iterations == 0 and b.cost == pytest.approx(0.0, abs=1e-12)
+    assert 0 < n_in < len(range(0, res.t.size, 3))
