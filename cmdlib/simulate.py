@@ -28,6 +28,11 @@ targets ``r_{k+1}``, so the preview passed at step ``k`` is the ``(n_r + 1, 3)``
 ``duration`` seconds has ``N = floor(duration / T_s) + 1`` instants ``t_0 .. t_{N-1} <=
 duration``; the state after the last input is kept as :attr:`SimulationResult.x_end`.
 
+A loop that runs faster than the reference is sampled (``simulate(..., Ts=0.01,
+reference_Ts=0.035)``, Section V's 10 ms updates of the 35 ms controller) holds the
+reference between its samples: row ``k`` then carries ``r_{j_k}`` with
+``j_k = floor(t_k / reference_Ts)`` and the preview advances in reference samples.
+
 Without preview (``preview=False``) the controller is given the constant window
 ``[r_{k+1}; ...; r_{k+1}]``: it knows the reference that applies at the next sample but
 assumes it stays there (so the feedforward of (30)-(32) is inactive and the reference
@@ -719,6 +724,7 @@ def simulate(
     plant="nonlinear",
     params=None,
     Ts: float | None = None,
+    reference_Ts: float | None = None,
     preview: bool = True,
     progress: bool = False,
     rtol: float = 1e-8,
@@ -759,6 +765,15 @@ def simulate(
         Table I). A value different from the design's is a model-mismatch experiment.
     Ts : float, optional
         Loop sample time (default: the controller's ``T_s``).
+    reference_Ts : float, optional
+        Sample period of the reference and of the preview window (default: the loop's
+        ``Ts``, one reference sample per loop instant). Set it to the design's ``T_s`` to
+        run a controller more often than it was designed for (Section V: a 35 ms design
+        updated every 10 ms): at loop instant ``t_k`` the reference is held at its sample
+        ``j_k = floor(t_k / reference_Ts)`` (the one whose interval contains ``t_k``),
+        ``ref[k] = r_{j_k}``, and the preview is ``[r_{j_k+1}; ...; r_{j_k+n_r+1}]``, i.e.
+        the held reference read at ``t_k + i reference_Ts``, so it still advances in
+        ``reference_Ts`` steps. With ``reference_Ts = Ts``, ``j_k = k`` exactly.
     preview : bool
         ``False`` gives the controller the constant window ``r_{k+1}`` (module docstring).
     progress : bool
@@ -799,7 +814,13 @@ def simulate(
     x = np.array(x0, dtype=float).reshape(-1)
     if x.shape != (8,) or not np.all(np.isfinite(x)):
         raise ValueError(f"x0 must be a finite (8,) vector, got shape {np.shape(x0)}")
-    ref = as_reference(reference, Ts)
+    if reference_Ts is None:
+        ref = as_reference(reference, Ts)
+    else:
+        reference_Ts = float(reference_Ts)
+        if not (math.isfinite(reference_Ts) and reference_Ts > 0):
+            raise ValueError(f"reference_Ts must be > 0, got {reference_Ts!r}")
+        ref = as_reference(reference, reference_Ts)
     n_r = getattr(design, "n_r", None)
     n_r = int(settings.n_r if n_r is None else n_r)
     N = int(math.floor(duration / Ts + 1e-9)) + 1
@@ -839,7 +860,12 @@ def simulate(
     t = np.round(np.arange(N) * Ts, 12)
     X = np.zeros((N, 8))
     U = np.zeros((N, 4))
-    R = ref.sampled(N)
+    if reference_Ts is None:
+        ref_index = np.arange(N)
+        R = ref.sampled(N)
+    else:
+        ref_index = np.floor(t / reference_Ts + 1e-9).astype(int)
+        R = ref.values[np.minimum(ref_index, len(ref) - 1)].copy()
     C0 = np.zeros((N, 4))
     CINF = np.zeros((N, 4))
     J = np.zeros(N)
@@ -863,7 +889,8 @@ def simulate(
         iterator = tqdm(iterator, desc=name or "simulate", unit="step")
     for k in iterator:
         X[k] = x
-        window = ref.preview(k, n_r) if preview else ref.constant_preview(k, n_r)
+        j = int(ref_index[k])
+        window = ref.preview(j, n_r) if preview else ref.constant_preview(j, n_r)
         tic = time.perf_counter()
         res = controller.step(x.copy(), window)
         t_ctrl += time.perf_counter() - tic
@@ -900,6 +927,7 @@ def simulate(
         "scenario": name,
         "Ts": Ts,
         "Ts_design": Ts_design,
+        "reference_Ts": Ts if reference_Ts is None else reference_Ts,
         "n_c": getattr(settings, "n_c", None),
         "n_r": n_r,
         "backend": getattr(controller, "backend", None),

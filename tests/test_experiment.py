@@ -1,0 +1,319 @@
+"""Tests of cmdlib.experiment: every effect of the experiment-like plant does what it says.
+
+Independent routes: the all-off plant against the nominal loop of cmdlib.simulate (bitwise);
+the closed-form friction against the general contact-Jacobian route and against the
+inverse kinematics (2); the x offset against the friction band (Coulomb force / controller
+stiffness), which vanishes with the friction; the delay against a hand-computed law on the
+recorded states; the noise against its sample statistics; the process pool against the
+serial run.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import math
+import pickle
+
+import numpy as np
+import pytest
+
+from cmdlib import experiment as ex
+from cmdlib import model
+from cmdlib.controller import DualModeMPC, StepResult
+from cmdlib.params import RobotParams
+from cmdlib.scenarios import get_scenario, scenario_settings
+from cmdlib.simulate import simulate, step_reference
+from cmdlib.sweep import run_sweep
+
+TS = 0.035
+
+
+@pytest.fixture(scope="module")
+def design():
+    return ex._design(scenario_settings("step-y"))
+
+
+class _LawController:
+    """Stand-in with the DualModeMPC interface: u = clip(-K x + P r), no QP."""
+
+    def __init__(self, design):
+        self.design = design
+        self.windows = []
+
+    def reset(self):
+        self.windows = []
+
+    def law(self, x, r):
+        u = -self.design.K @ np.asarray(x) + self.design.P @ np.asarray(r).reshape(-1)
+        return np.clip(u, -0.1, 0.1)
+
+    def step(self, x, r):
+        self.windows.append(np.array(r))
+        z = np.zeros(4)
+        return StepResult(u=self.law(x, r), c_hat=np.zeros(4 * self.design.n_c), c0=z, c_inf=z, slack=np.zeros(0),
+                          cost=0.0, status="law", success=True, iterations=0, solve_time_s=0.0, step_time_s=0.0,
+                          in_mas=True, used_safe_action=False)
+
+
+# ---------------------------------------------------------------------------
+# everything off = the nominal simulation
+# ---------------------------------------------------------------------------
+def test_all_effects_off_reproduce_the_nominal_loop_bitwise(design):
+    sc = get_scenario("step-y")
+    nominal = simulate(DualModeMPC(design), sc.initial_state(), sc.make_reference(TS), 2.6, plant="nonlinear")
+    off = ex.ExperimentSettings(
+        mismatch=ex.ParameterMismatch(factors={"m_p": 1.0, "I_p": (1.0, 1.0, 1.0)}, percent=0.0, seed=3),
+        noise=ex.MeasurementNoise((0.0,) * 8, seed=7),
+        friction=ex.Friction.none(),
+        delay_samples=0,
+        update_period=TS,
+    )
+    for settings in (ex.ExperimentSettings(), off):
+        res = ex.run_experiment("step-y", settings, design=design, duration=2.6)
+        assert np.array_equal(res.x, nominal.x) and np.array_equal(res.u, nominal.u)
+        assert np.array_equal(res.x_end, nominal.x_end) and np.array_equal(res.ref, nominal.ref)
+        assert res.settings["experiment"]["delay_samples"] == 0
+    # the step actually happened inside the window (the comparison is not of a resting robot)
+    assert np.max(np.abs(nominal.u)) > 0.05
+
+
+def test_experiment_plant_without_friction_is_the_model_plant():
+    rng = np.random.default_rng(0)
+    pr = ex.ParameterMismatch(percent=10, seed=1).apply()
+    for params in (None, pr):
+        a = ex.ExperimentPlant(params, None)
+        b = model.Plant(params)
+        for _ in range(5):
+            x, u = rng.normal(size=8) * 0.3, rng.normal(size=4) * 0.05
+            assert np.array_equal(a.rhs(0.0, x, u), b.rhs(0.0, x, u))
+    assert ex.ExperimentPlant(friction=ex.Friction.none()).friction_force is None
+
+
+# ---------------------------------------------------------------------------
+# friction
+# ---------------------------------------------------------------------------
+def test_friction_force_closed_form_matches_contact_jacobian_route_and_dissipates():
+    rng = np.random.default_rng(1)
+    for params in (RobotParams(), ex.ParameterMismatch(percent=20, seed=4).apply()):
+        ff = ex.FrictionForce(ex.Friction(), params)
+        a = np.asarray(params.alpha)
+        for _ in range(20):
+            x = rng.normal(size=8) * np.array([1, 1, 2, 0.2, 0.5, 0.5, 2, 2])
+            zeta, zd = model.state_to_zeta(x)
+            Q = ff(zeta, zd)
+            assert np.allclose(Q, ff.general_force(zeta, zd), rtol=0, atol=1e-12)
+            assert zd @ Q < 0.0  # friction only dissipates
+            # rollers turn only with v_x: v_roll_i = -v_x / sin(alpha_i)
+            assert np.allclose(ff.rolling_jacobian(zeta) @ zd, -x[4] / np.sin(a), atol=1e-12)
+            # the axle rate H^T zeta' is theta_i' - theta_p' of the inverse kinematics (2)
+            H = model.input_map(zeta, params)
+            assert np.allclose(H.T @ zd, model.inverse_kinematics(x, params) - x[7], atol=1e-10)
+    ff = ex.FrictionForce(ex.Friction(), None)
+    # pure y motion: no roller force, only axle friction (along y and on theta_p)
+    zeta, zd = np.zeros(4), np.array([0.0, 0.3, 0.0, 0.0])
+    Qr = ex.FrictionForce(dataclasses.replace(ex.Friction(), axle_coulomb_torque=0.0, axle_viscous=0.0))(zeta, zd)
+    assert np.allclose(Qr, 0.0, atol=1e-15)
+    assert ex.Friction().scaled(0.0).is_zero and not ex.Friction().is_zero
+    assert np.allclose(ex.FrictionForce(ex.Friction().scaled(2.0))(zeta, zd), 2 * ff(zeta, zd), atol=1e-15)
+
+
+def test_friction_band_is_where_the_controller_force_meets_the_coulomb_force():
+    d = ex._design(scenario_settings("step-x"))
+    fr = dataclasses.replace(ex.Friction(), roller_viscous=0.0, axle_viscous=0.0)
+    band = ex.friction_band(fr, d)
+    # Coulomb friction at a velocity far above the smoothing, from the force itself
+    F = abs(ex.FrictionForce(fr)(np.zeros(4), np.array([1.0, 0.0, 0.0, 0.0]))[0])
+    # the controller's static x force per m of error, through the plant's input map
+    e = np.zeros(8)
+    e[0] = 1.0
+    k = abs((model.input_map(np.zeros(4)) @ (-d.K @ e))[0])
+    assert math.isclose(band, F / k, rel_tol=1e-9) and 1e-2 < band < 3e-2
+    assert math.isclose(ex.friction_band(fr.scaled(0.5), d), band / 2, rel_tol=1e-12)
+
+
+def test_friction_leaves_an_x_offset_inside_a_band_that_vanishes_with_friction():
+    d = ex._design(scenario_settings("step-x"))
+    offsets = {}
+    for k in (1.0, 0.1, 0.0):
+        fr = ex.Friction().scaled(k)
+        res = ex.run_experiment("step-x", ex.ExperimentSettings(friction=fr), design=d, duration=5.0)
+        offsets[k] = ex.steady_state_offset(res, "x", window=0.5)
+        assert abs(offsets[k]) <= 1.05 * ex.friction_band(fr, d) + 1e-4
+        assert abs(ex.steady_state_offset(res, "y")) < 1e-6  # roller friction leaves y alone
+    assert abs(offsets[1.0]) > 1e-3          # the default friction leaves a visible offset
+    assert abs(offsets[0.1]) < abs(offsets[1.0])
+    assert abs(offsets[0.0]) < 1e-4          # frictionless: the nominal convergence
+
+
+# ---------------------------------------------------------------------------
+# noise
+# ---------------------------------------------------------------------------
+def test_noise_is_seeded_reproducible_and_changes_the_run(design):
+    def run(noise):
+        st = ex.ExperimentSettings(noise=noise)
+        return ex.run_experiment("disturbance-vy", st, design=design, duration=0.7)
+
+    std = ex.PROTOTYPE_NOISE_STD
+    a, b = run(ex.MeasurementNoise(std, seed=1)), run(ex.MeasurementNoise(std, seed=1))
+    c, clean = run(ex.MeasurementNoise(std, seed=2)), run(ex.MeasurementNoise())
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    assert not np.array_equal(a.u, c.u) and not np.array_equal(a.u, clean.u)
+    assert np.array_equal(a.x[0], clean.x[0])  # the record is the true state
+
+
+def test_noise_has_the_stated_standard_deviations(design):
+    std = np.array([1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 6e-3, 7e-3, 8e-3])
+    w = ex.ExperimentController(_LawController(design), noise=ex.MeasurementNoise(tuple(std), seed=5))
+    x = np.linspace(-0.1, 0.1, 8)
+    for _ in range(4000):
+        w.step(x, np.zeros((design.n_r + 1, 3)))
+    e = w.measured - x
+    assert np.allclose(e.std(axis=0) / std, 1.0, atol=0.05)
+    assert np.all(np.abs(e.mean(axis=0)) < 4 * std / math.sqrt(4000))
+    assert abs(np.corrcoef(e[:, 0], e[:, 1])[0, 1]) < 0.1
+    first = w.measured[:3].copy()
+    w.reset()
+    for _ in range(3):
+        w.step(x, np.zeros((design.n_r + 1, 3)))
+    assert np.array_equal(w.measured, first)  # reset restarts the stream
+
+
+# ---------------------------------------------------------------------------
+# delay and update period
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_delay_shifts_the_applied_input_by_whole_samples(design, delay):
+    law = _LawController(design)
+    ctrl = ex.ExperimentController(law, delay_samples=delay)
+    ref = step_reference("y", 0.1, 0.3, Ts=TS)
+    res = simulate(ctrl, np.zeros(8), ref, 0.8, plant="nonlinear")
+    computed = np.array([law.law(x, r) for x, r in zip(res.x, law.windows)])
+    assert np.array_equal(res.u[delay:], computed[: res.n_samples - delay])
+    assert np.all(res.u[:delay] == 0.0)
+    assert np.max(np.abs(computed)) > 0.01
+
+
+def test_update_period_keeps_the_preview_in_design_samples(design):
+    law = _LawController(design)
+    ref = step_reference("y", 0.3, 1.0, Ts=TS)
+    res = simulate(law, np.zeros(8), ref, 0.5, plant="linear", Ts=0.01, reference_Ts=TS)
+    n_r = design.n_r
+    for k, t in enumerate(res.t):
+        j = int(math.floor(t / TS + 1e-9))
+        assert np.array_equal(law.windows[k], ref.preview(j, n_r))
+        assert np.array_equal(res.ref[k], ref.at(j))
+    assert res.settings["reference_Ts"] == TS and res.Ts == 0.01
+    with pytest.raises(ValueError, match="sampled at Ts"):
+        simulate(law, np.zeros(8), ref, 0.1, plant="linear", Ts=0.01)
+
+
+def test_ten_ms_loop_of_the_35_ms_controller_tracks_the_y_step(design):
+    st = ex.ExperimentSettings(update_period=0.01)
+    res = ex.run_experiment("step-y", st, design=design, duration=6.0)
+    assert res.n_samples == 601 and math.isclose(res.settings["Ts"], 0.01)
+    assert abs(res.x[-1, 1] - 1.0) < 5e-3
+    assert np.max(np.abs(res.u)) <= 0.1 + 1e-9 and np.all(res.success)
+    assert ex.saturation_time(res)["longest_samples"] > 3
+
+
+# ---------------------------------------------------------------------------
+# mismatch
+# ---------------------------------------------------------------------------
+def test_mismatch_scales_the_plant_parameters_as_specified(design):
+    nominal = RobotParams()
+    m = ex.ParameterMismatch(factors={"m_p": 1.1, "I_p": (1.0, 1.2, 1.0), "l": 0.9})
+    p = m.apply()
+    assert p.m_p == nominal.m_p * 1.1 and p.I_p == (nominal.I_p[0], nominal.I_p[1] * 1.2, nominal.I_p[2])
+    assert p.l == tuple(0.9 * v for v in nominal.l) and p.h_p == nominal.h_p and p.alpha == nominal.alpha
+    assert ex.ParameterMismatch().apply() is nominal or ex.ParameterMismatch().apply() == nominal
+
+    def factors(mm):
+        f = mm.total_factors()
+        return np.concatenate([np.atleast_1d(f[n]) for n in ex.TABLE_I_FIELDS])
+
+    f10 = factors(ex.ParameterMismatch(percent=10, seed=3))
+    f20 = factors(ex.ParameterMismatch(percent=20, seed=3))
+    assert np.all(np.abs(f10 - 1) <= 0.1) and np.max(np.abs(f10 - 1)) > 0.05 and f10.size == 17
+    assert np.allclose(f20 - 1, 2 * (f10 - 1), atol=1e-15)           # common random numbers
+    assert np.array_equal(f10, factors(ex.ParameterMismatch(percent=10, seed=3)))
+    assert not np.array_equal(f10, factors(ex.ParameterMismatch(percent=10, seed=4)))
+    only = ex.ParameterMismatch(percent=10, seed=3, fields=("m_p",)).total_factors()
+    assert only["m_p"] == ex.ParameterMismatch(percent=10, seed=3).total_factors()["m_p"] and only["h_p"] == 1.0
+    # the plant of a run uses them
+    st = ex.ExperimentSettings(mismatch=m)
+    res = ex.run_experiment("disturbance-vy", st, design=design, duration=0.2)
+    assert math.isclose(res.settings["params"]["m_p"], nominal.m_p * 1.1)
+    nom = ex.run_experiment("disturbance-vy", None, design=design, duration=0.2)
+    assert not np.array_equal(res.x, nom.x)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"factors": {"g": 1.1}}, "unknown Table I field"),
+    ({"factors": {"m_p": -1.0}}, "must be finite and > 0"),
+    ({"factors": {"I_p": (1.0, 1.0)}}, "3 numbers"),
+    ({"percent": 100.0}, "percent must be < 100"),
+    ({"seed": -1}, "seed must be"),
+    ({"fields": ("mass",)}, "unknown Table I field"),
+])
+def test_mismatch_validation(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ex.ParameterMismatch(**kwargs)
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match="delay_samples"):
+        ex.ExperimentSettings(delay_samples=-1)
+    with pytest.raises(ValueError, match="update_period"):
+        ex.ExperimentSettings(update_period=0.0)
+    with pytest.raises(ValueError, match="std must have 8"):
+        ex.MeasurementNoise((0.1,) * 7)
+    with pytest.raises(ValueError, match="roller_radius"):
+        ex.Friction(roller_radius=0.0)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        ex.MonteCarloCase(scenario="nope")
+
+
+# ---------------------------------------------------------------------------
+# Monte Carlo
+# ---------------------------------------------------------------------------
+def test_monte_carlo_runs_identically_on_a_process_pool_and_serially():
+    cases = ex.monte_carlo_cases([0.0, 20.0], 1, duration=0.25, scenario="disturbance-vy")
+    assert all(pickle.loads(pickle.dumps(c)) == c for c in cases)
+    serial = run_sweep(ex.run_monte_carlo_case, cases, max_workers=1, progress=False)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2) as pool:
+        pooled = run_sweep(ex.run_monte_carlo_case, cases, executor=pool, progress=False)
+    assert serial.executor == "serial" and pooled.executor == "ProcessPoolExecutor"
+    assert list(serial.values) == list(pooled.values)
+    assert serial.values[0] != serial.values[1]  # the mismatch changed the run
+    assert all(r.status == "ok" for r in serial.values)
+
+
+def test_monte_carlo_fall_detection_table_and_cache(tmp_path):
+    study = ex.monte_carlo([0.0], 2, scenario="disturbance-vy", duration=0.3, fall_angle=0.01, max_workers=1,
+                           progress=False, cache_root=tmp_path)
+    assert study.n_computed == 2
+    assert all(r.status == "fell" and not r.upright and not r.success for r in study.results)
+    assert all(r.max_abs_theta_p > 0.01 and math.isnan(r.rms_position_error) for r in study.results)
+    row = study.table()[0]
+    assert row["runs"] == 2 and row["fraction_ok"] == 0.0 and row["fraction_upright"] == 0.0
+    again = ex.monte_carlo([0.0], 2, scenario="disturbance-vy", duration=0.3, fall_angle=0.01, max_workers=1,
+                           progress=False, cache_root=tmp_path)
+    assert again.n_computed == 0 and repr(again.results) == repr(study.results)  # NaN != NaN
+    md = study.to_markdown()
+    assert md.count("\n") == 2 and "| 0 | 1 | 2 | 0.00 |" in md
+    json.dumps(study.to_json(), allow_nan=False)
+
+
+def test_montecarlo_command(tmp_path, capsys):
+    from cmdlib.cli import main
+
+    out = tmp_path / "mc.json"
+    rc = main(["montecarlo", "--runs", "1", "--levels", "0", "5", "--duration", "0.2", "--scenario", "disturbance-vy",
+               "--no-cache", "--no-progress", "--workers", "1", "--json", str(out)])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert [r["mismatch_percent"] for r in data["table"]] == [0.0, 5.0] and len(data["runs"]) == 2
+    assert "| mismatch (%)" in capsys.readouterr().out
+    assert main(["montecarlo", "--levels", "150", "--no-cache"]) == 2
