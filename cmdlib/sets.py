@@ -1343,34 +1343,24 @@ def _check_box(box):
 
 
 def _convex_hull(points: np.ndarray, tol: float) -> np.ndarray:
-    """Counter-clockwise convex hull (Andrew's monotone chain); drops near-collinear points."""
+    """Counter-clockwise convex hull of 2-D points (Qhull via scipy); collinear points dropped.
+
+    Degenerate inputs (fewer than three distinct points, or all collinear) return the
+    distinct extreme points.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
     pts = np.unique(np.round(points, 15), axis=0)
     if pts.shape[0] <= 2:
         if pts.shape[0] == 2 and np.linalg.norm(pts[1] - pts[0]) <= tol * 1e-3:
             return pts[:1]
         return pts
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-
-    def half(seq):
-        out = []
-        for p in seq:
-            while len(out) >= 2:
-                e = out[-1] - out[-2]
-                cross = e[0] * (p[1] - out[-2][1]) - e[1] * (p[0] - out[-2][0])
-                scale = max(1.0, np.linalg.norm(e)) * max(1.0, np.linalg.norm(p - out[-2]))
-                if cross <= 1e-12 * scale:
-                    out.pop()
-                else:
-                    break
-            out.append(p)
-        return out
-
-    lower = half(pts)
-    upper = half(pts[::-1])
-    hull = np.array(lower[:-1] + upper[:-1])
-    if hull.shape[0] < 2:  # all collinear: keep the two extreme points
-        return np.array([pts[0], pts[-1]])
-    return hull
+    try:
+        hull = ConvexHull(pts)
+    except QhullError:  # all collinear: keep the two extreme points
+        order = np.lexsort((pts[:, 1], pts[:, 0]))
+        return pts[[order[0], order[-1]]]
+    return pts[hull.vertices]  # counter-clockwise for 2-D input
 
 
 def polygon_area(vertices) -> float:

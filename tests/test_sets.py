@@ -538,3 +538,16 @@ def test_polygon_helpers():
         sets.polygon_area(np.ones((3, 3)))
     with pytest.raises(ValueError, match="shape"):
         sets.polygon_contains(square, np.ones((2, 3)))
+
+
+def test_section_of_axis_parallel_box_keeps_every_corner():
+    # Regression: a hand-written hull dropped true corners on axis-parallel faces.
+    # Projection of {|p1| <= 1, |p2| <= 0.3, |z| <= 1, p1 + z <= 1.5} onto (p1, p2): an exact
+    # box (the coupling row never binds: z >= -1 leaves p1 <= 2.5).
+    A = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1], [1, 0, 1]], float)
+    b = np.array([1, 1, 0.3, 0.3, 1, 1, 1.5])
+    sec = sets.section_polygon(A, b, tol=1e-9)
+    assert sec.converged and sec.bounded and not sec.empty
+    assert sec.area == pytest.approx(2 * 0.6, abs=1e-9)
+    corners = np.array([[1, 0.3], [-1, 0.3], [-1, -0.3], [1, -0.3]])
+    assert all(np.min(np.linalg.norm(sec.vertices - c, axis=1)) < 1e-8 for c in corners)
