@@ -12,6 +12,11 @@ Commands
     figures of :meth:`cmdlib.simulate.SimulationResult.summary` plus ``paper``, the values the
     paper reports). Outside checks read these names: keep them. Exit status 0; 1 if the
     hard torque limit was exceeded by more than 1e-9 N m (the files are still written).
+``section --settings fig5|fig6 --nc N [--through STATE=VALUE ...] [--slack free|zero] --json FILE``
+    The exact MCAS cross-section over (v_y, theta_p) of Fig 5/6 (:mod:`cmdlib.feasibility`):
+    writes ``{"vertices": [[v_y, theta_p], ...], ...report}`` (keep these names).
+``cache rebuild [--missing-only] [--workers N]``
+    Recompute the cached sweeps (every function in :data:`CACHE_REBUILDERS`); ``make cache``.
 
 Errors
 ------
@@ -213,8 +218,81 @@ def _run_section(args) -> int:
     return feasibility.run_section_cli(args)
 
 
+# ---------------------------------------------------------------------------
+# montecarlo (options and runner live in cmdlib.experiment)
+# ---------------------------------------------------------------------------
+def _add_montecarlo(subparsers) -> None:
+    p = subparsers.add_parser(
+        "montecarlo",
+        help="seeded Monte Carlo over parameter mismatch and noise on the experiment-like plant (cached)",
+        description="Robustness study of Section V (issue 6); see cmdlib.experiment. Prints the table "
+                    "per mismatch level; --json writes it with every run.",
+    )
+    from cmdlib import experiment
+
+    experiment.add_montecarlo_arguments(p)
+    p.set_defaults(func=_run_montecarlo)
+
+
+def _run_montecarlo(args) -> int:
+    from cmdlib import experiment
+
+    return experiment.run_montecarlo_cli(args)
+
+
 #: Subcommand registrars, in the order ``--help`` lists them (see the module docstring).
-SUBCOMMANDS = (_add_simulate, _add_bench, _add_section)
+def _add_scoreboard(subparsers):
+    p = subparsers.add_parser(
+        "scoreboard", help="recompute every numeric claim of the paper beside cmdlib's value",
+        description="Recompute the paper's numeric claims (cmdlib.scoreboard) and print them as a "
+                    "table; --json also writes them with the paper's value, tolerance and verdict.")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the claims as JSON")
+    p.add_argument("--repeats", type=positive_int, default=3,
+                   help="repeated closed loops for the execution-time claims (default 3)")
+    p.set_defaults(func=_run_scoreboard)
+
+
+def _run_scoreboard(args) -> int:
+    from cmdlib import scoreboard
+
+    claims = scoreboard.compute_scoreboard(repeats=args.repeats, progress=sys.stderr.isatty())
+    print(scoreboard.scoreboard_markdown(claims))
+    if args.json is not None:
+        scoreboard.write_json(claims, args.json)
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# cache (rebuild the on-disk caches; ``make cache``)
+# ---------------------------------------------------------------------------
+#: ``"module:function"`` of every cache rebuild function; each takes keyword arguments
+#: ``max_workers``, ``progress`` and ``refresh`` and returns a JSON-able summary.
+CACHE_REBUILDERS = ("cmdlib.feasibility:rebuild_cache",)
+
+
+def _add_cache(subparsers) -> None:
+    p = subparsers.add_parser(
+        "cache", help="rebuild the on-disk result caches under data/cache (make cache)",
+        description="Recompute the cached sweeps of the notebooks: " + ", ".join(CACHE_REBUILDERS) + ".")
+    p.add_argument("action", choices=("rebuild",), help="rebuild: recompute and overwrite every cached result")
+    p.add_argument("--missing-only", action="store_true", help="only compute results that are not cached yet")
+    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                   help="worker processes (default: all cores)")
+    p.set_defaults(func=_run_cache)
+
+
+def _run_cache(args) -> int:
+    import importlib
+
+    for spec in CACHE_REBUILDERS:
+        module, _, name = spec.partition(":")
+        rebuild = getattr(importlib.import_module(module), name)
+        summary = rebuild(max_workers=args.workers, progress=sys.stderr.isatty(), refresh=not args.missing_only)
+        print(f"{spec}: {json.dumps(summary, default=str)}")
+    return 0
+
+
+SUBCOMMANDS = (_add_simulate, _add_bench, _add_section, _add_montecarlo, _add_scoreboard, _add_cache)
 
 
 def build_parser() -> ArgumentParser:
