@@ -4,4 +4,11 @@
 format: jb-book
 root: book/intro
 chapters:
+  - file: notebooks/00_scoreboard
   - file: notebooks/02_model
+  - file: notebooks/03_controller
+  - file: notebooks/03h_feasibility
+  - file: notebooks/04_simulation
+  - file: notebooks/04_timing
+  - file: notebooks/05_experiment
+  - file: notebooks/06_beyond

@@ -17,6 +17,11 @@ Commands
     writes ``{"vertices": [[v_y, theta_p], ...], ...report}`` (keep these names).
 ``cache rebuild [--missing-only] [--workers N]``
     Recompute the cached sweeps (every function in :data:`CACHE_REBUILDERS`); ``make cache``.
+``bench [--quick] [--json FILE] [--nc N ...] [--backends B ...] [--scenarios S ...]``
+    Time the whole control step per QP backend on the paper's scenarios (:mod:`cmdlib.bench`),
+    print the table with the ratios to ``cvxpy-clarabel``, write the report to
+    ``data/benchmarks/bench-<quick|full>.json`` and, with ``--json``, the list of records
+    ``{"scenario", "nc", "backend", "median_ms", "p99_ms", "max_ms", ...}`` (keep these names).
 
 Errors
 ------

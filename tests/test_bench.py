@@ -1,0 +1,227 @@
+"""Tests of the real-time benchmark (cmdlib.bench) in tiny configurations.
+
+Timing is a benchmark, not a test: nothing here asserts a wall-clock value. The tests check
+that the benchmark runs, that its records carry the names outside checks read, that the
+replay reproduces the closed loop it replays (bit for bit for the warm DAQP backend, to the
+solver tolerance for the baseline), that the ratios are computed from the per-step times,
+and that the command line writes the JSON list and pins BLAS to one thread.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from cmdlib import bench
+
+# The v_y disturbance at n_c = 5 on the linear plant leaves the MAS for steps 0..69 and is in
+# it from step 70 on: the first 80 steps hold both kinds of step.
+TINY = bench.BenchConfig(
+    name="tiny",
+    scenarios=("disturbance-vy",),
+    n_c=(5,),
+    backends=("daqp", "cvxpy-clarabel"),
+    repeats=2,
+    subset_repeats=1,
+    stride=10,
+    n_peak_steps=2,
+    max_steps=80,
+    plant="linear",
+    one_off=False,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_report():
+    return bench.run_benchmark(TINY)
+
+
+def test_tiny_run_records_have_the_published_names(tiny_report):
+    recs = tiny_report.records
+    assert [r["backend"] for r in recs] == ["daqp", "cvxpy-clarabel"]
+    for r in recs:
+        assert set(bench.RECORD_KEYS) <= set(r)
+        assert r["scenario"] == "disturbance-vy" and r["nc"] == 5
+        assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"] <= r["max_raw_ms"]
+        assert r["n_failed"] == 0
+    assert bench.DEFAULT_BACKEND == "daqp" and bench.BASELINE_BACKEND == "cvxpy-clarabel"
+    assert not tiny_report.errors
+
+
+def test_replay_reproduces_the_closed_loop(tiny_report):
+    case = tiny_report.case("disturbance-vy", 5)
+    daqp = case.timings["daqp"]
+    base = case.timings["cvxpy-clarabel"]
+    np.testing.assert_array_equal(daqp.steps, np.arange(TINY.max_steps))
+    # the warm replay from a reset controller is the closed loop itself
+    np.testing.assert_array_equal(daqp.u, case.closed_loop.u[daqp.steps])
+    # the interior-point baseline solves the same QPs
+    np.testing.assert_allclose(base.u, case.closed_loop.u[base.steps], atol=1e-6)
+    assert set(base.steps) <= set(daqp.steps)
+    # the subset strides over the steps that solve a QP
+    qp_steps = daqp.steps[daqp.qp_solved]
+    assert set(qp_steps[::TINY.stride]) <= set(base.steps)
+    # the same states are in the MAS for every backend
+    np.testing.assert_array_equal(base.qp_solved, np.isin(base.steps, qp_steps))
+    assert daqp.step_time.shape == (TINY.repeats, TINY.max_steps)
+    assert base.step_time.shape == (TINY.subset_repeats, base.steps.size)
+
+
+def test_qp_is_skipped_exactly_inside_the_mas(tiny_report):
+    case = tiny_report.case("disturbance-vy", 5)
+    daqp = case.timings["daqp"]
+    in_mas = np.asarray(case.closed_loop.in_mas)[daqp.steps]
+    assert in_mas.any() and (~in_mas).any()
+    np.testing.assert_array_equal(daqp.qp_solved, ~in_mas)
+    assert (daqp.iterations[~daqp.qp_solved] == 0).all() and (daqp.iterations[daqp.qp_solved] >= 1).all()
+    rec = next(r for r in tiny_report.records if r["backend"] == "daqp")
+    assert rec["n_qp_steps"] == int((~in_mas).sum())
+    assert rec["qp_median_ms"] == pytest.approx(1e3 * np.median(daqp.per_step[daqp.qp_solved]))
+
+
+def test_ratios_are_computed_on_the_common_qp_steps(tiny_report):
+    case = tiny_report.case("disturbance-vy", 5)
+    t = case.timings["daqp"].per_step
+    base = case.timings["cvxpy-clarabel"]
+    tb_all = base.per_step
+    common = base.steps[base.qp_solved]
+    tb = tb_all[base.qp_solved]
+    rec = {r["backend"]: r for r in tiny_report.records}
+    d, b = rec["daqp"], rec["cvxpy-clarabel"]
+    assert b["ratio_to_baseline"] == pytest.approx(1.0) and b["speedup"] == pytest.approx(1.0)
+    assert d["common_steps"] == common.size
+    assert d["ratio_to_baseline"] == pytest.approx(np.median(t[common]) / np.median(tb))
+    assert d["speedup"] == pytest.approx(1.0 / d["ratio_to_baseline"])
+    assert d["ratio_to_baseline_max"] == pytest.approx(t[common].max() / tb.max())
+    assert d["speedup_worst"] == pytest.approx(tb_all.max() / t.max())
+    assert d["speedup_worst_vs_median"] == pytest.approx(np.median(tb) / t.max())
+    assert d["max_ms"] == pytest.approx(1e3 * t.max())
+    assert d["median_ms"] == pytest.approx(1e3 * np.median(t))
+    table = bench.format_table(tiny_report.records)
+    assert "daqp" in table and "cvxpy-clarabel" in table
+
+
+def test_report_json_round_trip(tiny_report, tmp_path):
+    path = tiny_report.write(tmp_path / "report.json")
+    doc = bench.load_report(path)
+    assert len(doc["records"]) == len(tiny_report.records)
+    for got, want in zip(doc["records"], tiny_report.records):
+        assert got.keys() == want.keys()
+        for key in bench.RECORD_KEYS[3:]:
+            assert got[key] == pytest.approx(want[key], rel=1e-4)    # written to 5 significant digits
+    assert {"cpu_model", "logical_cpus", "python", "libraries", "blas_threads", "load_average"} <= set(doc["machine"])
+    assert doc["config"]["backends"] == ["daqp", "cvxpy-clarabel"]
+    lst = json.loads(tiny_report.write_records(tmp_path / "records.json").read_text())
+    assert isinstance(lst, list) and [r["backend"] for r in lst] == ["daqp", "cvxpy-clarabel"]
+    (tmp_path / "other.json").write_text("[]")
+    with pytest.raises(ValueError, match="not a cmdlib benchmark report"):
+        bench.load_report(tmp_path / "other.json")
+
+
+def test_subset_rule_holds_stride_peaks_and_reference_events():
+    N = 30
+    ref = np.zeros((N, 3))
+    ref[17:, 1] = 1.0                       # reference step at k = 17: target r_{k+1} changes at k = 16
+    previews = [np.vstack([ref[min(k + j, N - 1)] for j in range(1, 4)]) for k in range(N)]
+    times = np.ones(N)
+    times[[5, 23]] = [3.0, 2.0]
+    steps = bench.subset_steps(SimpleNamespace(ref=ref), previews, times, stride=10, n_peak=2, n_steps=N)
+    # stride 0, 10, 20; peaks 5, 23; preview change at k = 14 (r_{k+3} = r_17); step instant 16
+    assert steps.tolist() == [0, 5, 10, 14, 16, 20, 23]
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="backends"):
+        dataclasses.replace(TINY, backends=("daqp", "qpoases"))
+    with pytest.raises(ValueError, match="scenarios"):
+        dataclasses.replace(TINY, scenarios=("fig-99",))
+    with pytest.raises(ValueError, match="n_c"):
+        dataclasses.replace(TINY, n_c=(0,))
+    with pytest.raises(ValueError, match="repeats"):
+        dataclasses.replace(TINY, repeats=0)
+    assert bench.quick_config().scenarios == ("step-y", "figure8")
+    assert bench.quick_config().n_c == (10, 28)
+    assert bench.full_config().n_c == bench.PAPER_N_C
+
+
+def test_targets_are_judged_from_the_records():
+    rec = lambda nc, mx, sp: {"scenario": bench.PAPER_T_EXEC_SCENARIO[nc], "nc": nc, "backend": "daqp",  # noqa: E731
+                              "max_ms": mx, "p99_ms": mx,
+                              "max_raw_ms": mx, "peak_step": 3, "speedup_worst": sp, "speedup": sp,
+                              "speedup_worst_vs_median": sp / 2}
+    out = bench.check_targets([rec(10, 0.2, 80.0), rec(28, 1.5, 40.0)],
+                              {"design": {"10": {"cold_s": 1.0, "mas_build_time_s": 0.9}}})
+    met = {t["target"]: t["met"] for t in out}
+    assert met["worst-case step, daqp, n_c=10 (ms)"] is True
+    assert met["worst-case step, daqp, n_c=28 (ms)"] is False
+    assert [t["met"] for t in out if t["target"].startswith("speedup")] == [True, False]
+    assert [t["value"] for t in out if t["target"].startswith("factor")] == pytest.approx([15.0, 6.4 / 1.5])
+    assert met["design incl. MAS from scratch, n_c=10 (s)"] is True
+
+
+def test_cli_writes_the_record_list_with_blas_pinned(tmp_path):
+    out, report = tmp_path / "quick.json", tmp_path / "report.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cmdlib", "bench", "--scenarios", "disturbance-vy", "--nc", "5", "--backends", "daqp",
+         "clarabel", "--max-steps", "6", "--stride", "3", "--repeats", "1", "--plant", "linear",
+         "--no-one-off", "--json", str(out), "--report", str(report)],
+        capture_output=True, text=True, timeout=300,
+        env={k: v for k, v in os.environ.items() if k not in bench.BLAS_THREAD_VARS},
+    )
+    assert proc.returncode == 0, proc.stderr
+    records = json.loads(out.read_text())
+    assert isinstance(records, list) and len(records) == 2
+    assert {r["backend"] for r in records} == {"daqp", "clarabel"}
+    assert all(r["ratio_to_baseline"] is None for r in records)    # no baseline timed: no ratio
+    for r in records:
+        assert set(bench.RECORD_KEYS) <= set(r) and r["scenario"] == "disturbance-vy" and r["nc"] == 5
+    machine = bench.load_report(report)["machine"]
+    assert machine["blas_pinned_by_environment"] is True
+    assert machine["blas_threads"] and set(machine["blas_threads"].values()) == {1}
+    assert "clarabel" in proc.stdout and "ratio" in proc.stdout
+
+
+def test_single_blas_thread_sets_and_restores_openblas_threads():
+    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS too)
+
+    before = bench.blas_threads()
+    assert before, "no OpenBLAS library found to query"
+    with bench.single_blas_thread():
+        assert set(bench.blas_threads().values()) == {1}
+    assert bench.blas_threads() == before
+
+
+def test_one_off_and_target_formatting_handle_missing_parts():
+    one_off = {
+        "model": {"cold": None, "cached": {"total_s": 0.5}},
+        "design": {"10": {"cold_s": 0.7, "mas_build_time_s": 0.6, "mas_rows": 436, "mas_n_lps": 446,
+                          "cached_s": 0.01},
+                   "40": {"error": "RuntimeError: LP failed"}},
+        "feasibility": {"available": False, "note": "cmdlib.feasibility does not exist in this tree"},
+    }
+    text = bench.format_one_off(one_off)
+    assert "436 rows" in text and "RuntimeError: LP failed" in text and "does not exist" in text
+    targets = bench.check_targets([], one_off)
+    assert [t["met"] for t in targets] == [True]
+    assert "| met |" in bench.format_targets(targets, markdown=True)
+
+
+def test_iteration_cost_recovers_a_linear_cost_model():
+    it = np.array([1, 1, 2, 5, 40, 83, 3])
+    t = 100e-6 + 6e-6 * it
+    tm = bench.BackendTiming(backend="daqp", steps=np.arange(it.size), step_time=np.vstack([t, t + 1e-3]),
+                             solve_time=np.vstack([t - 60e-6, t]), iterations=it,
+                             success=np.ones(it.size, bool), u=np.zeros((it.size, 4)), every_step=True)
+    case = bench.BenchCase(scenario="step-y", n_c=10, closed_loop=None, timings={"daqp": tm}, n_w=56, m=444,
+                           subset=np.arange(0))
+    (fit,) = bench.iteration_cost([case])
+    assert fit["nc"] == 10 and fit["n_steps"] == it.size
+    assert fit["fixed_ms"] == pytest.approx(0.1) and fit["per_iteration_us"] == pytest.approx(6.0)
+    assert fit["median_outside_solve_ms"] == pytest.approx(0.06)
