@@ -272,7 +272,7 @@ def _run_scoreboard(args) -> int:
 # ---------------------------------------------------------------------------
 #: ``"module:function"`` of every cache rebuild function; each takes keyword arguments
 #: ``max_workers``, ``progress`` and ``refresh`` and returns a JSON-able summary.
-CACHE_REBUILDERS = ("cmdlib.feasibility:rebuild_cache",)
+CACHE_REBUILDERS = ("cmdlib.feasibility:rebuild_cache", "cmdlib.experiment:rebuild_cache")
 
 
 def _add_cache(subparsers) -> None:

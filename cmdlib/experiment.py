@@ -1760,3 +1760,33 @@ def run_montecarlo_cli(args) -> int:
         print(f"cmdlib montecarlo: error: torque limit exceeded by {worst - limit:.3g} N m", file=sys.stderr)
         return 1
     return 0
+
+
+#: The Monte Carlo configuration shown in the Section V chapter (kept small for the book build).
+BOOK_MONTE_CARLO = {"levels": (0.0, 20.0, 40.0), "runs": 4, "noise_scales": (1.0, 3.0), "duration": 6.0}
+
+
+def rebuild_cache(*, max_workers: int | None = None, progress: bool = True, refresh: bool = True) -> dict:
+    """Recompute the cached Monte Carlo of the Section V chapter (``python -m cmdlib cache rebuild``).
+
+    Parameters
+    ----------
+    max_workers : int, optional
+        Worker processes (default: all cores).
+    progress : bool
+        Show a progress bar.
+    refresh : bool
+        Overwrite existing results (True) or only fill in missing ones (False).
+
+    Returns
+    -------
+    dict
+        Number of runs and the wall-clock time.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    study = monte_carlo(**BOOK_MONTE_CARLO, max_workers=max_workers, progress=progress, refresh=refresh)
+    return {"monte_carlo_runs": len(study.results), "computed": study.n_computed,
+            "time_s": time.perf_counter() - t0}
+
