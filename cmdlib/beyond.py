@@ -340,24 +340,13 @@ class BlockedMPC(DualModeMPC):
         self.blocked = blocked
         super().__init__(blocked.reduced, backend=backend, solver_options=solver_options)
 
-    def _safe_w(self, r: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Block means of the shifted previous perturbations, slacks minimal (module docstring)."""
-        d, E = self.design, self.blocked.E
-        w = np.zeros(d.n_w)
-        if self._prev_w is not None:
-            c_prev = E @ self._prev_w[d.w_c_hat] + d.L_r @ self._prev_r
-            c_inf = self._prev_w[d.w_c_inf]
-            c_new = self._D_c @ c_prev
-            if d.layout.use_c_inf:
-                c_new[-N_U:] = c_inf
-            w[d.w_c_hat] = self.blocked.block_means(c_new - d.L_r @ r)
-            w[d.w_c_inf] = c_inf
-        if d.n_s:
-            viol = self._F_cw @ w[:d.w_s.start] - b
-            s = w[d.w_s]
-            for j, rows in enumerate(self._slack_rows):
-                s[j] = max(0.0, float(viol[rows].max()))
-        return w
+    def _expand_c_hat(self, v: np.ndarray) -> np.ndarray:
+        """Full correction E v (4 n_c,) from the block values v."""
+        return self.blocked.E @ v
+
+    def _reduce_c_hat(self, c_hat: np.ndarray) -> np.ndarray:
+        """Block means: the safe action's shifted plan is generally not block-constant."""
+        return self.blocked.block_means(c_hat)
 
     def step(self, x: Any, r_preview: Any) -> StepResult:
         """One step of the blocked controller; ``c_hat`` of the result is E v (4 n_c,).

@@ -1209,17 +1209,26 @@ class DualModeMPC:
         if not math.isfinite(self._z.sum()) and not np.all(np.isfinite(self._z)):
             raise ValueError("x and r_preview must be finite")
 
+    def _expand_c_hat(self, v: np.ndarray) -> np.ndarray:
+        """Full perturbation correction (4 n_c,) from the QP's c_hat columns (identity here;
+        a move-blocked controller expands its blocks)."""
+        return v
+
+    def _reduce_c_hat(self, c_hat: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`_expand_c_hat` (a least-squares fit for a blocked controller)."""
+        return c_hat
+
     def _safe_w(self, r: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Shifted previous solution (or w = 0), slacks set minimal; see the module docstring."""
         d = self.design
         w = np.zeros(d.n_w)
         if self._prev_w is not None:
-            c_prev = self._prev_w[d.w_c_hat] + d.L_r @ self._prev_r
+            c_prev = self._expand_c_hat(self._prev_w[d.w_c_hat]) + d.L_r @ self._prev_r
             c_inf = self._prev_w[d.w_c_inf]
             c_new = self._D_c @ c_prev
             if d.layout.use_c_inf:
                 c_new[-N_U:] = c_inf
-            w[d.w_c_hat] = c_new - d.L_r @ r
+            w[d.w_c_hat] = self._reduce_c_hat(c_new - d.L_r @ r)
             w[d.w_c_inf] = c_inf
         if d.n_s:
             viol = self._F_cw @ w[:d.w_s.start] - b
