@@ -245,8 +245,10 @@ def _run_montecarlo(args) -> int:
     return experiment.run_montecarlo_cli(args)
 
 
-#: Subcommand registrars, in the order ``--help`` lists them (see the module docstring).
-def _add_scoreboard(subparsers):
+# ---------------------------------------------------------------------------
+# scoreboard
+# ---------------------------------------------------------------------------
+def _add_scoreboard(subparsers) -> None:
     p = subparsers.add_parser(
         "scoreboard", help="recompute every numeric claim of the paper beside cmdlib's value",
         description="Recompute the paper's numeric claims (cmdlib.scoreboard) and print them as a "
@@ -297,6 +299,7 @@ def _run_cache(args) -> int:
     return 0
 
 
+#: Subcommand registrars, in the order ``--help`` lists them (see the module docstring).
 SUBCOMMANDS = (_add_simulate, _add_bench, _add_section, _add_montecarlo, _add_scoreboard, _add_cache)
 
 
