@@ -19,6 +19,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cmdlib import model
+from cmdlib.controller import StepResult
 from cmdlib.scenarios import SCENARIOS, get_scenario, run_scenario, scenario_names, scenario_settings
 from cmdlib.simulate import (
     Reference,
@@ -73,23 +74,6 @@ class _Design:
     params: object = None
 
 
-@dataclass(frozen=True, eq=False)
-class _Step:
-    u: np.ndarray
-    c_hat: np.ndarray
-    c0: np.ndarray
-    c_inf: np.ndarray
-    slack: np.ndarray
-    cost: float
-    status: str
-    success: bool
-    iterations: int
-    solve_time_s: float
-    step_time_s: float
-    in_mas: bool
-    used_safe_action: bool
-
-
 class LQRStandIn:
     """Unconstrained LQR tracking law with the interface of cmdlib.controller.DualModeMPC."""
 
@@ -114,7 +98,7 @@ class LQRStandIn:
         u = -d.K @ (x - d.M_x @ r) + d.M_u @ r
         if self.clip is not None:
             u = np.clip(u, -self.clip, self.clip)
-        return _Step(
+        return StepResult(
             u=u, c_hat=np.zeros(4 * d.settings.n_c), c0=np.zeros(4), c_inf=np.zeros(4), slack=np.zeros(2),
             cost=float(u @ u), status="optimal", success=True, iterations=0, solve_time_s=0.0,
             step_time_s=0.0, in_mas=True, used_safe_action=False,
