@@ -48,8 +48,15 @@ import tempfile
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from .params import PARAM_NAMES, RobotParams
+
+
+def _gesv(M, w):
+    """Solve ``M x = w`` (4 x 4) with LAPACK's dgesv; returns ``(x, info)``."""
+    _, _, x, info = _dgesv(M, w)
+    return x, info
 
 __all__ = [
     "STATE_NAMES",
@@ -293,6 +300,42 @@ def _generate_source(sm: SymbolicModel) -> str:
         lines.append(f"    return ({', '.join(outs)},)" if len(outs) > 1 else f"    return {outs[0]}")
         return "\n".join(lines)
 
+    def split_func(name, state_args, outputs, doc):
+        """Two functions: ``<name>_pre(p)`` computes every parameter-only subexpression once,
+        ``<name>_fast(*state_args, pre)`` the rest (the plant calls it at every evaluation)."""
+        flat = []
+        for _, exprs in outputs:
+            flat.extend(exprs)
+        repl, reduced = sp.cse(flat, symbols=sp.numbered_symbols("_t"), optimizations="basic")
+        known = set(p)
+        pre_syms, rest = [], []
+        for sym, e in repl:
+            if e.free_symbols <= known:
+                pre_syms.append((sym, e))
+                known.add(sym)
+            else:
+                rest.append((sym, e))
+        pre_names = [printer.doprint(v) for v in p] + [printer.doprint(v) for v, _ in pre_syms]
+        lines = [f"def {name}_pre(p):", f'    """Parameter-only subexpressions of {name}_fast."""',
+                 f"    {', '.join(printer.doprint(v) for v in p)}, = p"]
+        for sym, e in pre_syms:
+            lines.append(f"    {printer.doprint(sym)} = {printer.doprint(e)}")
+        lines.append(f"    return ({', '.join(pre_names)},)")
+        lines += ["", "", f"def {name}_fast({', '.join(a for a, _ in state_args)}, pre):", f'    """{doc}"""']
+        for aname, syms in state_args:
+            lines.append(f"    {', '.join(printer.doprint(v) for v in syms)}, = {aname}")
+        lines.append(f"    {', '.join(pre_names)}, = pre")
+        for sym, e in rest:
+            lines.append(f"    {printer.doprint(sym)} = {printer.doprint(e)}")
+        outs = []
+        k = 0
+        for shape, exprs in outputs:
+            vals = [printer.doprint(e) for e in reduced[k:k + len(exprs)]]
+            k += len(exprs)
+            outs.append(f"_np.array([{', '.join(vals)}], dtype=float).reshape({shape})")
+        lines.append(f"    return ({', '.join(outs)},)")
+        return "\n".join(lines)
+
     M_red, C_red, G_red, H_red = sm.M, sm.C, sm.G, sm.H
     w_vec = H_red * sm.tau - C_red * sm.zeta_dot - G_red
     C_paper = _christoffel_matrix(M_red, zeta, zd)
@@ -312,6 +355,9 @@ def _generate_source(sm: SymbolicModel) -> str:
         func("reduced_terms", [("zeta", zeta), ("zeta_dot", zd), ("tau", tau), ("p", p)],
              [((4, 4), list(M_red)), ((4,), list(w_vec))],
              "M(zeta) (4,4) and w = H tau - C zeta_dot - G (4,) of (11)."),
+        split_func("reduced_terms", [("zeta", zeta), ("zeta_dot", zd), ("tau", tau)],
+                   [((4, 4), list(M_red)), ((4,), list(w_vec))],
+                   "M(zeta) and w of (11) with the parameter-only work done by reduced_terms_pre."),
         func("mass_matrix", [("zeta", zeta), ("p", p)], [((4, 4), list(M_red))], "M(zeta) of (11)."),
         func("coriolis_matrix", [("zeta", zeta), ("zeta_dot", zd), ("p", p)], [((4, 4), list(C_red))],
              "Projected C(zeta, zeta_dot) of (11)."),
@@ -546,7 +592,9 @@ class Plant:
         self.coriolis = coriolis
         nf = numeric_functions()
         if coriolis == "projected":
-            self._terms = nf.reduced_terms
+            pre = nf.reduced_terms_pre(self._p)  # parameter-only subexpressions, once per plant
+            fast = nf.reduced_terms_fast
+            self._terms = lambda zeta, zd, u, p: fast(zeta, zd, u, pre)
         else:
             def terms(zeta, zd, u, p):
                 M, w = nf.reduced_terms(zeta, zd, u, p)
@@ -574,7 +622,9 @@ class Plant:
         M, w = self._terms((x0, y0, phi, th), zd, u, self._p)
         if self.generalised_force is not None:
             w = w + self.generalised_force(np.array([x0, y0, phi, th]), np.array(zd), u)
-        zdd = np.linalg.solve(M, w)
+        zdd, info = _gesv(M, w)  # LAPACK directly: np.linalg.solve costs 5x more at 4 x 4
+        if info != 0:
+            raise np.linalg.LinAlgError(f"singular mass matrix M(zeta) at theta_p = {th!r} (dgesv info {info})")
         return np.array([
             zd[0], zd[1], phid, thd,
             c * zdd[0] + s * zdd[1] + phid * vy,

@@ -263,3 +263,18 @@ def test_plant_paper_coriolis_option_matches_open_loop_variant():
     np.testing.assert_allclose(sol.y[:, -1], xs[-1], atol=1e-8)
     with pytest.raises(ValueError, match="coriolis"):
         model.plant(coriolis="christoffel")
+
+
+def test_split_generated_terms_match_the_plain_ones():
+    # the plant's hoisted code path (parameter-only work done once) equals the plain function
+    nf = model.numeric_functions()
+    rng = np.random.default_rng(RNG_SEED + 7)
+    for params in (P, P.scaled({"m_p": 1.3, "l": 0.9})):
+        p = params.as_vector()
+        pre = nf.reduced_terms_pre(p)
+        for _ in range(20):
+            z, zd, tau = _random_zeta(rng), rng.normal(size=4), rng.normal(scale=0.1, size=4)
+            M1, w1 = nf.reduced_terms(z, zd, tau, p)
+            M2, w2 = nf.reduced_terms_fast(z, zd, tau, pre)
+            np.testing.assert_allclose(M2, M1, rtol=1e-13, atol=1e-15)
+            np.testing.assert_allclose(w2, w1, rtol=1e-13, atol=1e-15)
