@@ -94,6 +94,9 @@ from typing import Any
 
 import numpy as np
 
+from cmdlib.cache import _atomic_write
+from cmdlib.simulate import _jsonable
+
 __all__ = [
     "BASELINE_BACKEND",
     "DEFAULT_BACKEND",
@@ -1116,25 +1119,6 @@ def check_targets(records: Sequence[dict], one_off: dict | None = None) -> list[
 # ---------------------------------------------------------------------------
 # Report
 # ---------------------------------------------------------------------------
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    return str(obj)
-
-
 @dataclass(frozen=True, eq=False)
 class BenchmarkReport:
     """Result of :func:`run_benchmark`.
@@ -1257,10 +1241,7 @@ def _write_json(path, obj) -> Path:
     text = _dumps(_round_floats(obj))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    _atomic_write(path, lambda fh: fh.write(text.encode()))
     return path
 
 

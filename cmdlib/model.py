@@ -44,7 +44,6 @@ import hashlib
 import importlib.util
 import os
 import pathlib
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -279,6 +278,15 @@ def _generate_source(sm: SymbolicModel) -> str:
     p = list(sm.p)
     q, qd = list(sm.q), list(sm.qd)
 
+    def emit_outputs(outputs, reduced):
+        """One ``numpy`` array expression per (shape, exprs) output, from the CSE-reduced list."""
+        outs, k = [], 0
+        for shape, exprs in outputs:
+            vals = [printer.doprint(e) for e in reduced[k:k + len(exprs)]]
+            k += len(exprs)
+            outs.append(f"_np.array([{', '.join(vals)}], dtype=float).reshape({shape})")
+        return outs
+
     def func(name, args, outputs, doc):
         """outputs: list of (shape, flat sympy exprs)."""
         flat = []
@@ -291,12 +299,7 @@ def _generate_source(sm: SymbolicModel) -> str:
                 lines.append(f"    {', '.join(printer.doprint(s) for s in syms)}, = {aname}")
         for s, e in repl:
             lines.append(f"    {printer.doprint(s)} = {printer.doprint(e)}")
-        outs = []
-        k = 0
-        for shape, exprs in outputs:
-            vals = [printer.doprint(e) for e in reduced[k:k + len(exprs)]]
-            k += len(exprs)
-            outs.append(f"_np.array([{', '.join(vals)}], dtype=float).reshape({shape})")
+        outs = emit_outputs(outputs, reduced)
         lines.append(f"    return ({', '.join(outs)},)" if len(outs) > 1 else f"    return {outs[0]}")
         return "\n".join(lines)
 
@@ -327,12 +330,7 @@ def _generate_source(sm: SymbolicModel) -> str:
         lines.append(f"    {', '.join(pre_names)}, = pre")
         for sym, e in rest:
             lines.append(f"    {printer.doprint(sym)} = {printer.doprint(e)}")
-        outs = []
-        k = 0
-        for shape, exprs in outputs:
-            vals = [printer.doprint(e) for e in reduced[k:k + len(exprs)]]
-            k += len(exprs)
-            outs.append(f"_np.array([{', '.join(vals)}], dtype=float).reshape({shape})")
+        outs = emit_outputs(outputs, reduced)
         lines.append(f"    return ({', '.join(outs)},)")
         return "\n".join(lines)
 
@@ -400,13 +398,10 @@ def numeric_functions():
     path = d / f"cmd_model_{_derivation_hash()}.py"
     if not path.exists():
         src = _generate_source(derive_symbolic())
+        from .cache import _atomic_write
+
         d.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(src)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        _atomic_write(path, lambda fh: fh.write(src.encode()))
     spec = importlib.util.spec_from_file_location(f"cmdlib_generated_{path.stem}", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
