@@ -243,7 +243,7 @@ def _step_targets(recs: Sequence[dict], nc: int, limit_s: float) -> list[dict]:
         s0 = max(r["step0_ms"] for r in recs if r.get("step0_ms") is not None)
         out.append({"target": f"worst-case step after step 0, {DEFAULT_BACKEND}, n_c={nc} (ms)",
                     "value": w["max_after_step0_ms"], "limit": limit, "met": bool(w["max_after_step0_ms"] <= limit),
-                    "detail": f"step 0 (first solve of a run, from an empty working set) {s0:.3f} ms; "
+                    "detail": f"step 0 (the first solve of a run) {s0:.3f} ms; "
                               f"worst later step at {w['scenario']}"})
     return out
 

@@ -77,6 +77,7 @@ import numpy as np
 
 from cmdlib.analysis.hit_and_run import ChainSamples, hit_and_run, lag_autocorrelation
 from cmdlib.analysis.benchmark import TARGET_STEP_S
+from cmdlib.analysis.start_tables import campaign_start_table
 from cmdlib.analysis.machine import machine_info
 from cmdlib.controller import ControllerDesign, DualModeMPC, design_controller, paper_settings
 from cmdlib.model import N_X, N_Y, REFERENCE_NAMES, STATE_NAMES
@@ -253,11 +254,14 @@ class StepProbe:
     fs : FeasibleSet
     backend : str
         QP backend of :class:`DualModeMPC` (the controller's default ``"daqp"``).
+    start_table : StartTable, optional
+        Passed to :class:`DualModeMPC`: the cold step starts from the stored working set nearest
+        its point (:mod:`cmdlib.controller.start_table`).
     """
 
-    def __init__(self, fs: FeasibleSet, backend: str = "daqp") -> None:
+    def __init__(self, fs: FeasibleSet, backend: str = "daqp", start_table=None) -> None:
         self.fs = fs
-        self.mpc = DualModeMPC(fs.design, backend=backend)
+        self.mpc = DualModeMPC(fs.design, backend=backend, start_table=start_table)
         self._A, self._B = fs.design.A, fs.design.B
 
     def cold(self, z: np.ndarray):
@@ -467,7 +471,7 @@ def _search_scale(fs: FeasibleSet, Z: np.ndarray) -> np.ndarray:
 def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BETA, box_scale: float = 1.0,
             chains: int = 64, thin: int = 100, burn_in: int | None = None, adversarial_starts: int = 10,
             adversarial_steps: int = 100, calibration_points: int = 200, repeats: int = 5,
-            design: ControllerDesign | None = None,
+            design: ControllerDesign | None = None, start_table: bool = False,
             progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """Certificate of the worst-case iterations and step time at horizon ``n_c`` (module docstring).
 
@@ -490,6 +494,9 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
         Random QP-solving samples timed (besides the 40 worst) and runs per timing.
     design : ControllerDesign, optional
         Default ``design_controller(certificate_settings(n_c))``.
+    start_table : bool
+        The cold step starts from the campaign's stored working sets
+        (:func:`cmdlib.analysis.start_tables.campaign_start_table`) instead of the empty set.
     progress : callable, optional
         ``progress(stage, done, total)`` with stage in ``"sample"``, ``"solve"``, ``"search"``,
         ``"time"``.
@@ -508,7 +515,8 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     samples = hit_and_run(fs.poly, n_samples, seed=seed, chains=chains, thin=thin, burn_in=burn_in,
                           progress=lambda k: report("sample", k, n_samples))
     Z = samples.points[:, :fs.n_z]
-    probe = StepProbe(fs)
+    table = campaign_start_table(n_c) if start_table else None
+    probe = StepProbe(fs, start_table=table)
     done = [0]
 
     def solved(k):
@@ -526,8 +534,11 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     rng = np.random.default_rng(seed + 3)
     timing = per_iteration_cost(probe, _calibration_points(Z, counts, calibration_points, rng), repeats)
     report("time", 1, 1)
-    return _assemble(fs, samples, Z, counts, adversarial, timing, beta=beta, seed=seed, box_scale=box_scale,
-                     wall=time.perf_counter() - t_start)
+    result = _assemble(fs, samples, Z, counts, adversarial, timing, beta=beta, seed=seed, box_scale=box_scale,
+                       wall=time.perf_counter() - t_start)
+    result["settings"]["start_table"] = None if table is None else {
+        "source": table.source, "points": table.n_points, "radius": table.radius}
+    return result
 
 
 def _assemble(fs, samples: ChainSamples, Z, counts: StepCounts, adversarial, timing, *, beta, seed, box_scale,

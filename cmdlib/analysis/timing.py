@@ -81,8 +81,10 @@ from cmdlib.controller import DualModeMPC, design_controller
 from cmdlib.qp import BACKENDS
 from cmdlib.report import to_jsonable
 
+from .start_tables import campaign_start_table
+
 __all__ = [
-    "BASELINE_BACKEND", "DEFAULT_BACKEND", "PAPER_SCENARIOS", "FULL_N_C", "RECORD_KEYS",
+    "BASELINE_BACKEND", "DEFAULT_BACKEND", "PAPER_SCENARIOS", "FULL_N_C", "RECORD_KEYS", "START_TABLE_BACKENDS",
     "BenchConfig", "quick_config", "full_config", "BackendTiming", "BenchCase",
     "subset_steps", "replay", "time_case", "time_cases", "timed_results", "case_records", "pooled_records",
     "iteration_cost",
@@ -94,6 +96,8 @@ DEFAULT_BACKEND = "daqp"
 BASELINE_BACKEND = "cvxpy-clarabel"
 #: The paper's closed-loop scenarios (Figs 7, 8, 9, 10-11) by their :mod:`cmdlib.closedloop` names.
 PAPER_SCENARIOS = ("step-y", "step-x", "disturbance-vy", "figure8")
+#: Backends that take a working-set hint (:attr:`BenchConfig.start_table`).
+START_TABLE_BACKENDS = ("daqp", "daqp-cold")
 #: Horizons of the full benchmark.
 FULL_N_C = (5, 10, 15, 20, 28, 40)
 #: Keys every record of :attr:`cmdlib.analysis.benchmark.BenchmarkReport.records` has (outside checks read them).
@@ -176,6 +180,9 @@ class BenchConfig:
     skip_qp_in_mas : bool
         The controller's option of the same name (default True, its default): no QP is solved
         while the state is in the MAS.  False times the QP at every step.
+    start_table : bool
+        The DAQP backends start the first step of each replay from the stored working sets of
+        :func:`cmdlib.analysis.start_tables.campaign_start_table` (default False: from the empty set).
     """
 
     name: str = "full"
@@ -195,6 +202,7 @@ class BenchConfig:
     feasibility: bool = True
     feasibility_n_c: tuple | None = None
     skip_qp_in_mas: bool = True
+    start_table: bool = False
 
     def __post_init__(self):
         setv = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -212,7 +220,7 @@ class BenchConfig:
             setv("max_steps", _int_tuple("max_steps", (self.max_steps,), 1)[0])
         if self.plant not in ("nonlinear", "linear"):
             raise ValueError(f"plant must be 'nonlinear' or 'linear', got {self.plant!r}")
-        for key in ("one_off", "model_cold", "feasibility", "skip_qp_in_mas"):
+        for key in ("one_off", "model_cold", "feasibility", "skip_qp_in_mas", "start_table"):
             if not isinstance(getattr(self, key), (bool, np.bool_)):
                 raise ValueError(f"{key} must be a bool, got {getattr(self, key)!r}")
             setv(key, bool(getattr(self, key)))
@@ -385,7 +393,7 @@ def subset_steps(closed_loop, previews: Sequence[np.ndarray], daqp_times: np.nda
 
 
 def replay(design, backend: str, X: np.ndarray, previews: Sequence[np.ndarray], steps: np.ndarray,
-           repeats: int, *, every_step: bool, skip_qp_in_mas: bool = True) -> BackendTiming:
+           repeats: int, *, every_step: bool, skip_qp_in_mas: bool = True, start_table=None) -> BackendTiming:
     """Step a fresh controller of ``backend`` through recorded states and previews.
 
     Parameters
@@ -406,6 +414,9 @@ def replay(design, backend: str, X: np.ndarray, previews: Sequence[np.ndarray], 
     skip_qp_in_mas : bool
         Passed to :class:`cmdlib.controller.DualModeMPC` (its default: skip the QP when the
         state is in the MAS, where ``w = 0`` is the exact optimum).
+    start_table : StartTable, optional
+        Passed to :class:`cmdlib.controller.DualModeMPC`: the first step of each replay starts
+        from the stored working set nearest its point.
 
     Returns
     -------
@@ -413,7 +424,7 @@ def replay(design, backend: str, X: np.ndarray, previews: Sequence[np.ndarray], 
     """
     steps = np.asarray(steps, dtype=int)
     n = steps.size
-    controller = DualModeMPC(design, backend=backend, skip_qp_in_mas=skip_qp_in_mas)
+    controller = DualModeMPC(design, backend=backend, skip_qp_in_mas=skip_qp_in_mas, start_table=start_table)
     step_t = np.empty((repeats, n))
     solve_t = np.empty((repeats, n))
     iters = np.zeros(n, dtype=int)
@@ -477,6 +488,7 @@ def time_case(scenario: str, design, config: BenchConfig, log: Callable[[str], N
     previews = _previews(scenario, design, N)
     timings: dict[str, BackendTiming] = {}
     subset = None
+    table = campaign_start_table(n_c) if config.start_table else None
     for backend in _backend_order(config):
         every = backend in config.every_step_backends
         if not every and subset is None:
@@ -489,7 +501,8 @@ def time_case(scenario: str, design, config: BenchConfig, log: Callable[[str], N
         repeats = config.repeats if every else config.subset_repeats
         tic = time.perf_counter()
         timings[backend] = replay(design, backend, X, previews, steps, repeats, every_step=every,
-                                  skip_qp_in_mas=config.skip_qp_in_mas)
+                                  skip_qp_in_mas=config.skip_qp_in_mas,
+                                  start_table=table if backend in START_TABLE_BACKENDS else None)
         log(f"  {scenario} n_c={n_c} {backend}: {steps.size} steps x {repeats} in {time.perf_counter() - tic:.1f} s")
     if DEFAULT_BACKEND not in config.backends:
         timings.pop(DEFAULT_BACKEND)

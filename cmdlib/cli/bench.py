@@ -52,6 +52,7 @@ OPTIONS = (
     ("no_one_off", "--no-one-off", "flag"),
     ("no_pin", "--no-pin", "flag"),
     ("no_skip_in_mas", "--no-skip-in-mas", "flag"),
+    ("start_table", "--start-table", "flag"),
 )
 #: ``bench`` option -> :class:`~cmdlib.analysis.timing.BenchConfig` field it overrides.
 _CONFIG_FIELDS = (("nc", "n_c"), ("backends", "backends"), ("scenarios", "scenarios"), ("repeats", "repeats"),
@@ -104,6 +105,9 @@ def add_arguments(parser) -> None:
                         help="skip the one-off costs (model derivation, design/MAS, feasibility)")
     parser.add_argument("--no-skip-in-mas", action="store_true",
                         help="solve the QP at every step, also where the state is in the MAS")
+    parser.add_argument("--start-table", action="store_true",
+                        help="DAQP starts the first step of each run from the stored working sets of the "
+                             "campaign's first steps (cmdlib.analysis.start_tables)")
     parser.add_argument("--no-pin", action="store_true",
                         help="run in this process without re-executing with BLAS pinned to one thread")
 
@@ -136,6 +140,8 @@ def config_from_args(args) -> BenchConfig:
         over["one_off"] = False
     if getattr(args, "no_skip_in_mas", False):
         over["skip_qp_in_mas"] = False
+    if getattr(args, "start_table", False):
+        over["start_table"] = True
     return dataclasses.replace(base, **over) if over else base
 
 

@@ -58,6 +58,8 @@ def add_parser(subparsers) -> None:
                    help="worst samples the adversarial search starts from (default 10)")
     p.add_argument("--search-steps", type=positive_int, default=100, metavar="K",
                    help="perturbations tried per start (default 100)")
+    p.add_argument("--start-table", action="store_true",
+                   help="start the cold step from the campaign's stored working sets (cmdlib.analysis.start_tables)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the report to FILE")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE", help="save the worst-case figure to FILE")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -109,7 +111,7 @@ def run(args) -> int:
     try:
         report = certify(args.nc, args.samples, seed=args.seed, beta=args.beta, box_scale=args.box_scale,
                          chains=args.chains, thin=args.thin, adversarial_starts=args.search_starts,
-                         adversarial_steps=args.search_steps, progress=progress)
+                         adversarial_steps=args.search_steps, start_table=args.start_table, progress=progress)
     finally:
         progress.close()
     report = round_floats(to_jsonable(report), 8)

@@ -131,6 +131,11 @@ class DualModeMPC:
     skip_qp_in_mas : bool
         Return ``w = 0`` without a solve when it is feasible (it is then the exact
         optimum). False always calls the solver (for benchmarks of the solver itself).
+    start_table : StartTable, optional
+        Stored working sets (:mod:`cmdlib.controller.start_table`): a QP with no previous QP
+        to warm-start from (the first step after :meth:`reset`, or the first step after steps in
+        the MAS, where no QP was solved) starts from the working set stored nearest its point
+        (within the table's radius).  It changes the iterations, not the solution.
 
     Notes
     -----
@@ -145,10 +150,14 @@ class DualModeMPC:
     """
 
     def __init__(self, design: ControllerDesign, *, backend: str = "daqp",
-                 solver_options: dict[str, Any] | None = None, skip_qp_in_mas: bool = True) -> None:
+                 solver_options: dict[str, Any] | None = None, skip_qp_in_mas: bool = True,
+                 start_table: Any = None) -> None:
         self.design = design
         self.backend = backend
         self.skip_qp_in_mas = bool(skip_qp_in_mas)
+        if start_table is not None and start_table.m != design.t.shape[0]:
+            raise ValueError(f"start_table has {start_table.m} rows, the design's QP has {design.t.shape[0]}")
+        self.start_table = start_table
         self._zero_w = np.zeros(design.H.shape[0])
         self._zero_w.flags.writeable = False
         self.solver = make_qp_solver(design.H, design.F_w, backend=backend, **(solver_options or {}))
@@ -207,6 +216,15 @@ class DualModeMPC:
         self._z_r2[:] = r              # a (n_y,) vector broadcasts: constant preview
         if not math.isfinite(self._z.sum()) and not np.all(np.isfinite(self._z)):
             raise ValueError("x and r_preview must be finite")
+
+    def parameter(self, x: Any, r_preview: Any) -> np.ndarray:
+        """The stacked point ``z = [x; r_{k+1}; ...; r_{k+n_r+1}]`` the QP's b depends on (a copy).
+
+        ``b = t - [F_x F_r] z``; ``x`` holds the design's states (a subsystem design's own).
+        Same arguments and checks as :meth:`step`.
+        """
+        self._load(x, r_preview)
+        return self._z.copy()
 
     def _expand_c_hat(self, v: np.ndarray) -> np.ndarray:
         """Full perturbation correction (4 n_c,) from the QP's c_hat columns (identity here;
@@ -278,8 +296,11 @@ class DualModeMPC:
                 status="optimal", success=True, iterations=0, solve_time_s=0.0, step_time_s=step_time,
                 in_mas=True, used_safe_action=False, clipped=False)
 
+        start = None
+        if self.start_table is not None and (self._prev_w is None or self._prev_w is self._zero_w):
+            start = self.start_table.working_set(z)      # no working set of a previous QP: the stored one
         try:
-            sol = self.solver.solve(b)
+            sol = self.solver.solve(b) if start is None else self.solver.solve(b, start=start)
         except Exception as exc:  # a backend crash is a failed solve: safe action, keep running
             logger.exception("QP backend %s raised", self.backend)
             sol = _FailedSolve(f"error:{type(exc).__name__}")

@@ -145,12 +145,13 @@ class QPSolver(abc.ABC):
         self._f_given = False                   # this call passed f
         self._f_nonzero = False                 # the buffer holds a passed f
         self._f_dirty = False                   # f changed since the last solve
+        self._start = None                      # working-set hint of this call (solver rows)
         self._nan_w = np.full(self.n, np.nan)
         self._nan_w.setflags(write=False)
 
     # -- public API ---------------------------------------------------------
 
-    def solve(self, b, *, f=None) -> QPSolution:
+    def solve(self, b, *, f=None, start=None) -> QPSolution:
         """Solve the QP for the right-hand side ``b`` (and linear term ``f``).
 
         Parameters
@@ -159,6 +160,10 @@ class QPSolver(abc.ABC):
             Constraint right-hand side of (38); must be finite.
         f : (n,) array_like, optional
             Linear cost term (zero when omitted).
+        start : (m,) bool ndarray, optional
+            Rows to start from as the working set, in place of the previous solve's (a hint for
+            an active-set backend: it changes the iterations, never the solution; the backends
+            without a warm start ignore it).
 
         Returns
         -------
@@ -173,6 +178,7 @@ class QPSolver(abc.ABC):
         """
         t0 = time.perf_counter()
         bad_row = self._load(b, f)
+        self._start = None if start is None else self._load_start(start)
         if bad_row >= 0:
             w, obj, status, raw, iterations, fallback = (
                 self._nan_w, math.nan, "infeasible",
@@ -185,6 +191,13 @@ class QPSolver(abc.ABC):
 
     def reset(self) -> None:
         """Forget any warm-start information (a no-op for cold backends)."""
+
+    def active_set(self) -> np.ndarray | None:
+        """Rows with a positive multiplier at the last successful solve, (m,) bool; None if unknown.
+
+        Only the DAQP backends report it (the working set DAQP ended with); the others return None.
+        """
+        return None
 
     # -- helpers shared by the backends ---------------------------------------
 
@@ -228,6 +241,13 @@ class QPSolver(abc.ABC):
                 self._f_nonzero = False
                 self._f_dirty = True
         return bad
+
+    def _load_start(self, start) -> np.ndarray:
+        """Check a working-set hint ((m,) bool) and return it on the solver's rows."""
+        start = np.asarray(start)
+        if start.shape != (self.m,) or start.dtype != np.bool_:
+            raise ValueError(f"start must be a bool array of shape ({self.m},), got {start.dtype} {start.shape}")
+        return start if self._keep_rows is None else start[self._keep_rows]
 
     def _failed(self, status, raw_status, iterations, fallback="") -> Outcome:
         return (self._nan_w, math.nan, status, raw_status, int(iterations), fallback)

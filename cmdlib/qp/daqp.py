@@ -150,6 +150,24 @@ class _DAQPBase(QPSolver):
         self._r = self._y[: self._m_solver]        # views into _y
         self._Hx = self._y[self._m_solver:]
         self._daqp_settings = s.daqp_dict()
+        self._lam = None                          # multipliers of the last accepted solve
+        self._start_sense = np.zeros(self._m_solver, dtype=np.intc)
+
+    def active_set(self) -> np.ndarray | None:
+        """Rows with a nonzero multiplier at the last accepted solve (DAQP's final working set)."""
+        if self._lam is None:
+            return None
+        active = np.asarray(self._lam) != 0.0
+        if self._keep_rows is None:
+            return active
+        full = np.zeros(self.m, dtype=bool)
+        full[self._keep_rows] = active
+        return full
+
+    def _start_flags(self) -> np.ndarray:
+        """DAQP's sense flags (ACTIVE = 1) for the loaded working-set hint."""
+        np.copyto(self._start_sense, self._start, casting="unsafe")
+        return self._start_sense
 
     def _check(self, x, lam, fval) -> str:
         """Empty if (x, lam) satisfies the KKT conditions for the loaded b, f; else why not.
@@ -185,6 +203,7 @@ class _DAQPBase(QPSolver):
         term (measured on daqp 0.11.0).
         """
         raw, status = _daqp_text(exitflag)
+        self._lam = None
         if status != "optimal":
             return self._failed(status, raw, iterations, fallback)
         np.dot(self._AH, x, out=self._y)
@@ -196,6 +215,7 @@ class _DAQPBase(QPSolver):
             if why:
                 return self._failed("verification_failed", f"{raw}; {why}", iterations,
                                     fallback)
+        self._lam = lam
         return (x, fval, "optimal", raw, iterations, fallback)
 
 
@@ -205,8 +225,10 @@ class DAQPWarmSolver(_DAQPBase):
     The workspace (factorisations of ``2H`` and ``A R^{-1}``) is set up once, at
     construction, so that its cost is a design-time cost and not the first
     control step's.  Each solve calls ``update(bupper=b)`` (and ``f`` when it
-    changes) and re-solves from the previous working set.  Any failure of the warm attempt (negative return of
-    ``update``, a non-positive exit flag, a failed verification) triggers a
+    changes) and re-solves from the previous working set, or from the rows of ``start`` when
+    the caller passes them (``update(sense=...)``, DAQP's ACTIVE flag).  Any failure of the
+    warm attempt (negative return of ``update``, a non-positive exit flag, a failed
+    verification) triggers a
     fresh ``setup`` and a cold solve, reported in :attr:`QPSolution.fallback`.
     """
 
@@ -248,11 +270,12 @@ class DAQPWarmSolver(_DAQPBase):
         fallback = ""
         iterations = 0
         if model is not None:
+            extra = {} if self._start is None else {"sense": self._start_flags()}
             if self._f_dirty:
-                flag = model.update(bupper=self._b, f=self._f)
+                flag = model.update(bupper=self._b, f=self._f, **extra)
                 self._f_dirty = False
             else:
-                flag = model.update(bupper=self._b)
+                flag = model.update(bupper=self._b, **extra)
             if flag < 0:
                 fallback = f"daqp.Model.update returned {flag}"
             else:
@@ -285,8 +308,9 @@ class DAQPColdSolver(_DAQPBase):
         self._sense = np.zeros(self._m_solver, dtype=np.intc)
 
     def _solve_loaded(self) -> Outcome:
+        sense = self._sense if self._start is None else self._start_flags()
         x, fval, exitflag, info = daqp.solve(
-            self._H2, self._f, self._A, self._b, self._blower, self._sense,
+            self._H2, self._f, self._A, self._b, self._blower, sense,
             **self._daqp_settings,
         )
         return self._outcome(x, exitflag, info["lam"], info["iterations"])

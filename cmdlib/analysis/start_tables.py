@@ -1,0 +1,133 @@
+"""Stored working sets of the campaign's first steps: the :class:`~cmdlib.controller.StartTable` a controller can use.
+
+An active-set solver meets a QP without a useful previous working set at the first step of a
+run and where the state leaves the MAS (:mod:`cmdlib.controller.start_table`).
+:func:`campaign_start_table` stores the optimal working sets of two families of such QPs:
+
+* the first steps of :data:`START_TABLE_POINTS` draws of the reliability campaign's distribution
+  (:class:`cmdlib.analysis.campaign.CampaignSettings`: initial lean, velocities and yaw rate at
+  random, reference steps at random times; :func:`first_steps`);
+* as many set-point changes from rest (:func:`set_point_changes`): the robot at rest at the
+  origin, a step of random axes and amplitudes (the campaign's amplitude range) entering the
+  preview.
+
+The seeds (:data:`START_TABLE_SEED` and the next) are used by no committed campaign, certificate or
+benchmark: the states the benchmark times are not in the table, though its step scenarios
+(a set-point change from rest) belong to the second family.  The table is cached
+(:func:`cmdlib.cache.cached`), keyed by the campaign settings, the number of points and the seed,
+with the source of the controller and this module as the version.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+
+from cmdlib.cache import cached
+from cmdlib.controller import StartTable, start_table
+from cmdlib.model import N_X
+from cmdlib.validate import check_count, check_seed
+
+from . import campaign as campaign_module
+from .campaign import CampaignSettings, campaign_reference, draw_run
+from .experiment import design_for
+from .feasibility import code_version
+
+__all__ = ["START_TABLE_POINTS", "START_TABLE_SEED", "NAMESPACE", "first_steps", "set_point_changes",
+           "campaign_start_table"]
+
+#: Campaign draws whose first QP is stored (and as many set-point changes from rest).
+START_TABLE_POINTS = 1000
+#: Seed of those draws (no committed campaign, certificate or benchmark uses it).
+START_TABLE_SEED = 7_000_001
+#: Cache namespace of the tables.
+NAMESPACE = "start-table"
+
+
+def first_steps(settings: CampaignSettings, n: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Initial states and first previews of campaign draws ``0 .. n-1`` of ``(settings, seed)``.
+
+    Returns
+    -------
+    states : (n, 8) ndarray
+    previews : list of (n_r + 1, 3) ndarray
+    """
+    check_count("n", n, 1)
+    check_seed("seed", seed)
+    design = design_for(settings.controller_settings())
+    draws = [draw_run(settings, seed, i) for i in range(n)]
+    states = np.array([d.x0 for d in draws])
+    previews = [campaign_reference(d, design.settings.Ts).preview(0, design.n_r) for d in draws]
+    return states, previews
+
+
+def set_point_changes(settings: CampaignSettings, n: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A robot at rest at the origin given a new set-point: ``n`` random steps entering the preview.
+
+    Draw ``i`` uses ``default_rng(SeedSequence(seed, spawn_key=(i,)))``: each reference axis
+    steps with probability 1/2 (drawn again if none does), by an amplitude uniform in the
+    campaign's ``step_amplitude``; the step is in the last block of the preview only (the moment
+    it enters the preview).
+
+    Returns
+    -------
+    states : (n, 8) ndarray
+        Zeros.
+    previews : list of (n_r + 1, 3) ndarray
+    """
+    check_count("n", n, 1)
+    check_seed("seed", seed)
+    design = design_for(settings.controller_settings())
+    lo, hi = settings.step_amplitude
+    previews = []
+    for i in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i,)))
+        axes = np.zeros(3, dtype=bool)
+        while not axes.any():
+            axes = rng.random(3) < 0.5
+        preview = np.zeros((design.n_r + 1, 3))
+        preview[-1] = np.where(axes, lo + (hi - lo) * rng.random(3), 0.0)
+        previews.append(preview)
+    return np.zeros((n, N_X)), previews
+
+
+def campaign_start_table(n_c: int = 10, *, points: int = START_TABLE_POINTS, seed: int = START_TABLE_SEED,
+                         settings: CampaignSettings | None = None, refresh: bool = False) -> StartTable:
+    """The start table of the campaign's first steps at horizon ``n_c`` (cached; module docstring).
+
+    Parameters
+    ----------
+    n_c : int
+        Horizon (the campaign's controller: ``n_r = n_c``, the paper's other settings, the same
+        as the benchmark's and the certificate's at that horizon).
+    points, seed : int
+        Draws stored and their seed.
+    settings : CampaignSettings, optional
+        The distribution (default the campaign's, with ``n_c``).
+    refresh : bool
+        Recompute even if cached.
+
+    Returns
+    -------
+    StartTable
+    """
+    settings = CampaignSettings(n_c=n_c) if settings is None else settings
+    check_count("points", points, 1)
+    check_seed("seed", seed)
+
+    def compute():
+        states, previews = first_steps(settings, points, seed)
+        rest, changes = set_point_changes(settings, points, seed + 1)
+        states, previews = np.vstack([states, rest]), previews + changes
+        design = design_for(settings.controller_settings())
+        table = start_table(design, states, previews,
+                            source=f"first steps of {points} campaign draws (seed {seed}) and {points} set-point "
+                                   f"changes from rest (seed {seed + 1}), n_c = {settings.n_c}")
+        return {f.name: getattr(table, f.name) for f in dataclasses.fields(table)}
+
+    key = {"campaign": settings, "points": int(points), "seed": int(seed)}
+    fields = cached(NAMESPACE, key, compute, version=code_version(sys.modules[__name__], campaign_module),
+                    refresh=refresh)
+    return StartTable(**fields)

@@ -1,0 +1,252 @@
+r"""Stored working sets for a QP without a previous one: a table built at design time, looked up by nearest point.
+
+The QP (36) of a step depends on the measured state and the preview only through its
+right-hand side :math:`b = t - F_x x - F_r \underline r`.  From one step to the next the
+active-set backend starts from the previous step's working set, which is close to the new
+optimum.  Two kinds of step have no useful previous working set: the first step of a run, and
+the first QP after steps inside the MAS (no QP was solved there, e.g. a robot at rest when a
+set-point change enters its preview).  DAQP then starts from the empty set and adds rows one
+at a time (209 iterations, 4 ms, on the first step of the v_y = 2 m/s disturbance at n_c = 28;
+83 iterations when the x step enters the preview at n_c = 10).  A :class:`StartTable` stores
+the optimal working sets of the QPs at sampled points :math:`z = (x, \underline r)` and hands
+such a step the working set of the stored point nearest its own :math:`z`
+(:class:`cmdlib.controller.DualModeMPC`, ``start_table=``).  The hint changes only where the active-set
+method starts: the solution is the same to round-off, and a poor hint costs iterations, never
+correctness (an overdetermined or wrong hint is repaired by DAQP's own iterations).
+
+Distance
+--------
+:math:`b` depends on the pose states and the preview only through the tracking errors
+(the design is in deviation coordinates, :mod:`cmdlib.controller.cost`): translating the pose
+and the whole preview by the same amount leaves every row unchanged.  The table therefore works
+on the *relative* point, with the current pose subtracted from the pose states (which become 0)
+and from every preview block, and measures distance coordinate by coordinate in units of the
+table's own spread (standard deviation, floored at :data:`SCALE_FLOOR`).  The nearest point is one
+matrix-vector product over the table.
+
+Coverage radius
+---------------
+A stored working set helps only near its point: far from every stored point the nearest one's
+working set can be worse than the empty set (67 iterations against 15 on the first step of the
+figure-of-8 at n_c = 28 with the campaign's table, whose points have step references only).
+:func:`start_table` therefore measures the hint on the table itself: for every stored point it
+solves the QP from the working set of its nearest *other* stored point and from the empty set,
+groups the points by that nearest-neighbour distance into :data:`RADIUS_BINS` bins of equal count,
+and sets :attr:`StartTable.radius` to the upper edge of the last bin, counting up from the nearest,
+in which the hint needed fewer iterations on average.  A point farther than the radius from
+every stored point starts from the empty set as before.
+
+Which points to store is the caller's choice (the module builds a table from any points,
+:func:`start_table`); :func:`cmdlib.analysis.start_tables.campaign_start_table` stores the first
+steps of the reliability campaign's distribution and set-point changes from rest.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cmdlib.controller.design import ControllerDesign
+from cmdlib.controller.online import DualModeMPC
+
+__all__ = ["SCALE_FLOOR", "RADIUS_BINS", "coverage_radius", "StartTable", "relative_point", "pose_positions",
+           "start_table"]
+
+#: Floor of the per-coordinate scale of a table (units of z): coordinates the table never varies.
+SCALE_FLOOR = 1e-3
+#: Bins of equal count of the nearest-neighbour distances behind :attr:`StartTable.radius`.
+RADIUS_BINS = 10
+
+
+def relative_point(z: np.ndarray, pose: np.ndarray, n_state: int) -> np.ndarray:
+    """``z = [x; r_1; ...; r_{n_r+1}]`` with the current pose subtracted (see the module docstring).
+
+    Parameters
+    ----------
+    z : (n_z,) array_like
+        The stacked point of :meth:`cmdlib.controller.DualModeMPC.parameter`.
+    pose : (n_y,) int ndarray
+        Positions in the state part of ``z`` of the tracked pose states, in the order of the
+        preview columns (:func:`pose_positions`).
+    n_state : int
+        Length of the state part of ``z``.
+
+    Returns
+    -------
+    (n_z,) ndarray
+        A new array: the pose states are 0 and each preview block is the error to be tracked.
+    """
+    q = np.array(z, dtype=float)
+    current = q[pose].copy()
+    q[pose] = 0.0
+    q[n_state:].reshape(-1, pose.size)[:] -= current
+    return q
+
+
+def pose_positions(design: ControllerDesign) -> np.ndarray:
+    """Positions in the design's state vector of the tracked pose states (preview column order)."""
+    lay = design.layout.model
+    states = list(lay.state_indices)
+    return np.array([states.index(i) for i in lay.reference_state_indices], dtype=int)
+
+
+@dataclass(frozen=True, eq=False)
+class StartTable:
+    """Optimal working sets at stored points, for a QP without a previous one (module docstring).
+
+    Attributes
+    ----------
+    points : (T, n_z) ndarray
+        Stored relative points (:func:`relative_point`) divided by ``scale``.
+    scale : (n_z,) ndarray
+        Per-coordinate scale of the distance.
+    active : (T, m) bool ndarray
+        The optimal working set (rows with a positive multiplier) of the QP at each point.
+    pose_states : (n_y,) int ndarray
+        Positions in the state part of z of the tracked pose states (:func:`pose_positions`).
+    n_state : int
+        Length of the state part of z.
+    radius : float
+        Coverage radius (module docstring): farther than this from every stored point, no hint.
+    source : str
+        Where the points came from.
+    """
+
+    points: np.ndarray
+    scale: np.ndarray
+    active: np.ndarray
+    pose_states: np.ndarray
+    n_state: int
+    radius: float = float("inf")
+    source: str = ""
+
+    def __post_init__(self):
+        T = self.points.shape[0]
+        if self.points.ndim != 2 or T == 0:
+            raise ValueError(f"points must be a non-empty (T, n_z) array, got shape {self.points.shape}")
+        if self.scale.shape != (self.points.shape[1],) or not np.all(self.scale > 0):
+            raise ValueError(f"scale must be a positive ({self.points.shape[1]},) array")
+        if self.active.ndim != 2 or self.active.shape[0] != T or self.active.dtype != np.bool_:
+            raise ValueError(f"active must be a bool ({T}, m) array, got {self.active.dtype} {self.active.shape}")
+        object.__setattr__(self, "_sq", np.einsum("ij,ij->i", self.points, self.points))
+
+    @property
+    def n_points(self) -> int:
+        """Number of stored points T."""
+        return int(self.points.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Rows of the QP."""
+        return int(self.active.shape[1])
+
+    def nearest(self, z: np.ndarray) -> tuple[int, float]:
+        """Index of the stored point nearest ``z`` (the controller's absolute point) and its distance."""
+        if np.shape(z) != (self.points.shape[1],):
+            raise ValueError(f"z must have shape ({self.points.shape[1]},), got {np.shape(z)}")
+        q = relative_point(z, self.pose_states, self.n_state)
+        q /= self.scale
+        d2 = self._sq - 2.0 * (self.points @ q)
+        i = int(np.argmin(d2))
+        diff = self.points[i] - q
+        return i, math.sqrt(float(diff @ diff))
+
+    def working_set(self, z: np.ndarray) -> np.ndarray | None:
+        """The stored working set nearest ``z``, (m,) bool; None beyond :attr:`radius`."""
+        i, dist = self.nearest(z)
+        return self.active[i] if dist <= self.radius else None
+
+
+def start_table(design: ControllerDesign, states: np.ndarray, previews: Sequence[np.ndarray], *,
+                source: str = "") -> StartTable:
+    """Solve the QP at every (state, preview) and store the optimal working sets.
+
+    Points where the state is in the MAS for its preview (``w = 0`` is optimal, no QP is solved)
+    are left out, since the first step needs no hint there, and so are points whose QP is
+    infeasible (no working set to store; the controller applies its safe action there).
+
+    Parameters
+    ----------
+    design : ControllerDesign
+    states : (T, n) array_like
+        States in the model's full state (as :meth:`DualModeMPC.step` takes them).
+    previews : sequence of (n_r + 1, 3) array_like
+        One preview per state.
+    source : str
+        Recorded in the table.
+
+    Returns
+    -------
+    StartTable
+
+    Raises
+    ------
+    ValueError
+        If the numbers of states and previews differ, or no point has a feasible QP to store.
+    """
+    states = np.asarray(states, dtype=float)
+    if states.ndim != 2 or states.shape[0] != len(previews):
+        raise ValueError(f"states must be a (T, n) array with one preview per row, got {states.shape} "
+                         f"and {len(previews)} previews")
+    mpc = DualModeMPC(design, backend="daqp")
+    F_z = np.hstack([design.F_x, design.F_r])          # b = t - F_z z
+    points, active, rhs, cold = [], [], [], []
+    for x, r in zip(states, previews):
+        mpc.reset()
+        res = mpc.step(x, r)
+        if res.in_mas or not res.success:
+            continue
+        points.append(mpc.parameter(x, r))
+        active.append(mpc.solver.active_set())
+        rhs.append(design.t - F_z @ points[-1])
+        cold.append(res.iterations)
+    if not points:
+        raise ValueError("no point has a feasible QP to store (each is in the MAS or infeasible)")
+    pose = pose_positions(design)
+    n_state = design.layout.model.n_x
+    Z = np.array([relative_point(z, pose, n_state) for z in points])
+    scale = np.maximum(Z.std(axis=0), SCALE_FLOOR)
+    Z /= scale
+    active = np.array(active, dtype=bool)
+    sq = np.einsum("ij,ij->i", Z, Z)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * (Z @ Z.T)
+    np.fill_diagonal(d2, np.inf)
+    neighbour = np.argmin(d2, axis=1)
+    dist = np.sqrt(np.maximum(d2[np.arange(len(Z)), neighbour], 0.0))
+    hinted = np.empty(len(Z), dtype=int)
+    for i, j in enumerate(neighbour):
+        mpc.solver.reset()
+        hinted[i] = mpc.solver.solve(rhs[i], start=active[j]).iterations
+    return StartTable(points=Z, scale=scale, active=active, pose_states=pose, n_state=n_state,
+                      radius=coverage_radius(dist, np.asarray(cold), hinted), source=source)
+
+
+def coverage_radius(distance: np.ndarray, cold: np.ndarray, hinted: np.ndarray, bins: int = RADIUS_BINS) -> float:
+    """Radius within which the nearest neighbour's working set saves iterations (module docstring).
+
+    Parameters
+    ----------
+    distance : (T,) ndarray
+        Distance of each stored point to its nearest other stored point.
+    cold, hinted : (T,) ndarray
+        Iterations of its QP from the empty set and from that neighbour's working set.
+    bins : int
+        Bins of equal count, by distance.
+
+    Returns
+    -------
+    float
+        Upper edge of the last helping bin counted from the nearest (0 if the first does not help).
+    """
+    order = np.argsort(distance, kind="stable")
+    radius = 0.0
+    for chunk in np.array_split(order, bins):
+        if chunk.size == 0:
+            continue
+        if not hinted[chunk].mean() < cold[chunk].mean():
+            break
+        radius = float(distance[chunk].max())
+    return radius
