@@ -278,11 +278,12 @@ def test_tracking_rows_measure_the_distance_from_the_reference(tiny_report):
     assert row["worst step (ms)"] == pytest.approx(1e3 * case.timings["daqp"].per_step.max())
 
 
-@pytest.mark.parametrize("name", ["full", "quick"])
+@pytest.mark.parametrize("name", ["full", "quick", "full-start-table"])
 def test_committed_reports_load_and_keep_their_format(name):
     path = benchmark.latest_report(name=name)
     assert path is not None and path.parent == REPO / "data" / "benchmarks"
     doc = benchmark.load_report(path)
+    assert doc["config"].get("start_table", False) is name.endswith("start-table")   # older reports: none
     assert all(set(timing.RECORD_KEYS) <= set(r) for r in doc["records"])
     # written one record a line, floats to 5 significant digits: rewriting reproduces the file
     assert json_text(doc, records_per_line=True, digits=5) == path.read_text()

@@ -150,6 +150,9 @@ def test_coverage_radius_stops_at_the_first_bin_where_the_hint_does_not_help():
     assert coverage_radius(dist, cold, hinted, bins=10) == 59.0
     assert coverage_radius(dist, cold, np.full(100, 60), bins=10) == 0.0
     assert coverage_radius(dist, cold, np.full(100, 1), bins=10) == 99.0
+    worst = np.full(100, 10)
+    worst[75] = 51                                           # better on average, worse in the worst case
+    assert coverage_radius(dist, cold, worst, bins=10) == 69.0
 
 
 # ------------------------------------------------------------------ the controller

@@ -22,7 +22,9 @@ and the whole preview by the same amount leaves every row unchanged.  The table 
 on the *relative* point, with the current pose subtracted from the pose states (which become 0)
 and from every preview block, and measures distance coordinate by coordinate in units of the
 table's own spread (standard deviation, floored at :data:`SCALE_FLOOR`).  The nearest point is one
-matrix-vector product over the table.
+matrix-vector product over the table (in float32; 0.04 ms for 2,000 points at n_c = 28 with the
+table in cache, about 0.12 ms from a cold cache, which is what a first QP meets: a lookup that
+finds no point within the radius is a net loss of that much).
 
 Coverage radius
 ---------------
@@ -33,7 +35,10 @@ figure-of-8 at n_c = 28 with the campaign's table, whose points have step refere
 solves the QP from the working set of its nearest *other* stored point and from the empty set,
 groups the points by that nearest-neighbour distance into :data:`RADIUS_BINS` bins of equal count,
 and sets :attr:`StartTable.radius` to the upper edge of the last bin, counting up from the nearest,
-in which the hint needed fewer iterations on average.  A point farther than the radius from
+in which the hint lowered both the mean and the largest number of iterations (a real-time
+controller cares about the worst case: at n_c = 10 the farthest tenth of the campaign's table
+still saves iterations on average, 96 against 100, but its worst grows from 201 to 226, so the
+radius stops before it).  A point farther than the radius from
 every stored point starts from the empty set as before.
 
 Which points to store is the caller's choice (the module builds a table from any points,
@@ -131,7 +136,10 @@ class StartTable:
             raise ValueError(f"scale must be a positive ({self.points.shape[1]},) array")
         if self.active.ndim != 2 or self.active.shape[0] != T or self.active.dtype != np.bool_:
             raise ValueError(f"active must be a bool ({T}, m) array, got {self.active.dtype} {self.active.shape}")
-        object.__setattr__(self, "_sq", np.einsum("ij,ij->i", self.points, self.points))
+        # the scan runs in float32: it reads half the memory (0.18 -> 0.12 ms at n_c = 28 from a cold
+        # cache); a near tie may pick the other point, whose exact distance is then reported
+        object.__setattr__(self, "_p32", np.ascontiguousarray(self.points, dtype=np.float32))
+        object.__setattr__(self, "_sq32", np.einsum("ij,ij->i", self.points, self.points).astype(np.float32))
 
     @property
     def n_points(self) -> int:
@@ -149,8 +157,7 @@ class StartTable:
             raise ValueError(f"z must have shape ({self.points.shape[1]},), got {np.shape(z)}")
         q = relative_point(z, self.pose_states, self.n_state)
         q /= self.scale
-        d2 = self._sq - 2.0 * (self.points @ q)
-        i = int(np.argmin(d2))
+        i = int(np.argmin(self._sq32 - 2.0 * (self._p32 @ q.astype(np.float32))))
         diff = self.points[i] - q
         return i, math.sqrt(float(diff @ diff))
 
@@ -239,14 +246,15 @@ def coverage_radius(distance: np.ndarray, cold: np.ndarray, hinted: np.ndarray, 
     Returns
     -------
     float
-        Upper edge of the last helping bin counted from the nearest (0 if the first does not help).
+        Upper edge of the last helping bin counted from the nearest (0 if the first does not help):
+        a bin helps when both the mean and the maximum of ``hinted`` are below those of ``cold``.
     """
     order = np.argsort(distance, kind="stable")
     radius = 0.0
     for chunk in np.array_split(order, bins):
         if chunk.size == 0:
             continue
-        if not hinted[chunk].mean() < cold[chunk].mean():
+        if not (hinted[chunk].mean() < cold[chunk].mean() and hinted[chunk].max() < cold[chunk].max()):
             break
         radius = float(distance[chunk].max())
     return radius
