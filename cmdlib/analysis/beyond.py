@@ -33,7 +33,7 @@ from cmdlib.controller import (BlockedDesign, ControllerDesign, DualModeMPC, Off
 from cmdlib.model import discretise, linearise
 
 from cmdlib.validate import check_count
-from .experiment import ExperimentController, ExperimentPlant, prototype_settings
+from .experiment import prototype_settings, run_experiment
 
 __all__ = [
     "BlockingRow",
@@ -451,7 +451,6 @@ def run_offset_free_experiment(scenario: str, settings: Any = None, *, time_cons
         The controller run (its ``estimates`` for the observer).
     """
     es = prototype_settings() if settings is None else settings
-    sc = get_scenario(scenario)
     cs = scenario_settings(scenario)
     design = offset_free_design(cs, margin=margin)
     loop_Ts = cs.Ts if es.update_period is None else es.update_period
@@ -462,13 +461,7 @@ def run_offset_free_experiment(scenario: str, settings: Any = None, *, time_cons
                              margin=margin, delay_samples=es.delay_samples)
     else:
         ctrl = inner
-    params = es.plant_params()
-    wrapped = ExperimentController(ctrl, noise=es.noise, delay_samples=es.delay_samples)
-    result = simulate(wrapped, sc.initial_state(), sc.make_reference(cs.Ts),
-                      sc.duration if duration is None else float(duration),
-                      plant=ExperimentPlant(params, es.friction), params=params, Ts=loop_Ts,
-                      reference_Ts=cs.Ts, name=scenario)
-    return result, ctrl
+    return run_experiment(scenario, es, duration=duration, controller=ctrl), ctrl
 
 
 def offset_free_study(time_constants: Sequence[float], *, scenario: str = "step-x", settings: Any = None,

@@ -381,7 +381,8 @@ def design_for(settings):
 
 def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *, n_c: int | None = None,
                    backend: str = "daqp", design=None, duration: float | None = None,
-                   fall_angle: float | None = None, progress: bool = False, controller_out: list | None = None):
+                   fall_angle: float | None = None, progress: bool = False, controller_out: list | None = None,
+                   controller=None):
     """Run a Section IV scenario on the experiment-like plant (Figs 12-15).
 
     The controller is designed for Table I at ``T_s`` exactly as in
@@ -410,6 +411,10 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
     controller_out : list, optional
         If given, the :class:`ExperimentController` used is appended to it (to read its
         :meth:`~ExperimentController.history` after a :class:`RobotFell`).
+    controller : optional
+        A controller to run instead of ``DualModeMPC(design, backend=backend)`` (anything with
+        ``reset`` and ``step(x, r_preview)``, e.g. an :class:`~cmdlib.controller.OffsetFreeMPC`);
+        ``design`` and ``backend`` are then not used.
 
     Returns
     -------
@@ -429,14 +434,16 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
         raise ValueError(f"settings must be an ExperimentSettings, got {type(settings).__name__}")
     sc = get_scenario(scenario)
     cs = scenario_settings(scenario, n_c=n_c)
-    if design is None:
-        design = design_for(cs)
-    elif design.settings != cs:
-        raise ValueError(f"design was made for other settings than scenario {scenario!r} needs")
+    if controller is None:
+        if design is None:
+            design = design_for(cs)
+        elif design.settings != cs:
+            raise ValueError(f"design was made for other settings than scenario {scenario!r} needs")
+        controller = DualModeMPC(design, backend=backend)
     params = settings.plant_params()
     plant = ExperimentPlant(params, settings.friction)
-    controller = ExperimentController(DualModeMPC(design, backend=backend), noise=settings.noise,
-                                      delay_samples=settings.delay_samples, fall_angle=fall_angle)
+    controller = ExperimentController(controller, noise=settings.noise, delay_samples=settings.delay_samples,
+                                      fall_angle=fall_angle)
     if controller_out is not None:
         controller_out.append(controller)
     result = simulate(

@@ -58,7 +58,7 @@ from scipy.optimize import nnls
 
 from cmdlib import closedloop
 from cmdlib.cache import cached
-from cmdlib.closedloop import get_scenario, scenario_settings, simulate
+from cmdlib.closedloop import scenario_settings
 from cmdlib.controller import DualModeMPC, OffsetFreeMPC, design_controller, observer_gain, offset_free_design
 from cmdlib.model import TABLE_I_MODEL, FrictionForce, Model, Plant, ViscousFriction
 from cmdlib.paper import SCENARIO
@@ -68,7 +68,7 @@ from . import experiment as experiment_module
 from . import friction as friction_module
 from . import uncertainty as uncertainty_module
 from cmdlib.validate import check_count, check_pos
-from .experiment import ExperimentController, ExperimentPlant, ExperimentSettings, prototype_settings, run_experiment
+from .experiment import ExperimentSettings, prototype_settings, run_experiment
 from .feasibility import code_version
 from .friction import Friction
 from .uncertainty import PROTOTYPE_NOISE_STD
@@ -458,14 +458,9 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
                                                                        ("time_constant", time_constant)))
 
     def compute() -> dict:
-        sc = get_scenario("step-x")
         cs = scenario_settings("step-x")
         ctrl, design_torque = _fig14_controller(variant, model, es, cs, margin, time_constant)
-        wrapped = ExperimentController(ctrl, noise=es.noise, delay_samples=es.delay_samples)
-        params = es.plant_params()
-        res = simulate(wrapped, sc.initial_state(), sc.make_reference(cs.Ts), duration,
-                       plant=ExperimentPlant(params, es.friction), params=params, Ts=es.update_period,
-                       reference_Ts=cs.Ts, name="step-x")
+        res = run_experiment("step-x", es, duration=duration, controller=ctrl)
         return {"variant": variant, "t": np.asarray(res.t), "error": res.x[:, 0] - res.ref[:, 0],
                 "max_abs_u": np.abs(res.u).max(axis=1), "design_torque": float(design_torque),
                 "torque_limit": float(cs.limits.torque), "step_time": float(SCENARIO["step_time"])}
