@@ -70,9 +70,11 @@ $(STAMP): pyproject.toml
 	touch "$(STAMP)"
 
 # The unit tests (and every notebook executed as a test), then the book as a reader sees it.
+# With PYTEST_ARGS (a selection of tests) the book is not built: `make book-check` does that.
 test: install
 	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
-	$(MAKE) --no-print-directory book-check
+	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check; \
+	else echo "make test: PYTEST_ARGS given, book check skipped (run make book-check)"; fi
 
 # Built from the repository root so notebooks/ stays a top-level folder;
 # output goes to book/_build (--path-output book).

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
 import tomllib
 from pathlib import Path
 
@@ -178,7 +179,12 @@ def test_book_serves_mathjax_and_loads_nothing_from_outside():
 def test_make_test_ends_with_the_book_check():
     text = (REPO_ROOT / "Makefile").read_text()
     recipe = re.search(r"^test:.*\n((?:\t.*\n)+)", text, re.MULTILINE).group(1).splitlines()
-    assert "pytest" in recipe[0] and "book-check" in recipe[-1], recipe
+    assert "pytest" in recipe[0] and "$(MAKE) --no-print-directory book-check" in "\n".join(recipe[1:]), recipe
+    # dry runs: the whole `make test` ends with the browser check, a selection of tests skips the book
+    dry = lambda *extra: subprocess.run(["make", "-n", "test", *extra], cwd=REPO_ROOT, capture_output=True,  # noqa: E731
+                                        text=True, timeout=60).stdout
+    assert "book/check.py" in dry()
+    assert "book/check.py" not in dry("PYTEST_ARGS=-k packaging")
     check = re.search(r"^book-check:\s*book\b.*\n((?:\t.*\n)+)", text, re.MULTILINE)
     assert check, "book-check must build the book first"
     assert re.search(r"book/check\.py .*--screenshots .*--report", check.group(1))
