@@ -8,7 +8,7 @@ import pytest
 
 from cmdlib.analysis import attribution as at
 from cmdlib.analysis import attribution_factors as af
-from cmdlib.controller import design_controller, paper_settings
+from cmdlib.controller import design_controller, paper_settings, polygon_design, polygon_rows
 from cmdlib.paper import AUTHOR_VELOCITY_OCTAGON, CLAIMS, SIMULATION
 
 SQUARE = ((1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0))
@@ -49,21 +49,21 @@ def test_slack_order_variants_are_distinct_readings():
 
 
 def test_octagon_rows():
-    normals, h = af.polygon_rows(AUTHOR_VELOCITY_OCTAGON, 1.0, 1.0)
+    normals, h = polygon_rows(AUTHOR_VELOCITY_OCTAGON, 1.0, 1.0)
     assert normals.shape == (8, 2) and np.allclose(np.linalg.norm(normals, axis=1), 1.0)
     assert np.allclose(h, math.cos(math.pi / 8))
     with pytest.raises(ValueError, match="origin"):
-        af.polygon_rows(SQUARE[::-1], 1.0, 1.0)           # clockwise: normals point inwards
+        polygon_rows(SQUARE[::-1], 1.0, 1.0)           # clockwise: normals point inwards
 
 
 def test_a_square_polygon_is_the_box():
     """The polygon design with the box's own square gives the box design's MAS and QP sizes."""
     s = paper_settings()
     box = design_controller(s)
-    sq = af.polygon_design(s, vertices=SQUARE)
+    sq = polygon_design(s, vertices=SQUARE)
     assert sq.n_output_rows == box.n_output_rows
     assert sq.mas.F.shape == box.mas.F.shape and sq.n_s == box.n_s and sq.slack_labels == box.slack_labels
-    oct_ = af.polygon_design(s)
+    oct_ = polygon_design(s)
     assert oct_.n_output_rows > box.n_output_rows        # 8 edges instead of 4 box sides
 
 

@@ -22,6 +22,8 @@ Modules
   safe action of a failed solve.
 * :mod:`~cmdlib.controller.start_table`: working sets stored at design time for the first QP of
   a run (:class:`StartTable`).
+* :mod:`~cmdlib.controller.polygon`: the authors' velocity octagon in place of the box of (37)
+  (:func:`polygon_design`).
 * :mod:`~cmdlib.controller.blocking`: move blocking (Sections III-H and VI).
 * :mod:`~cmdlib.controller.offset_free`: the input-disturbance observer and
   :class:`OffsetFreeMPC` (Section V).
@@ -131,6 +133,7 @@ from cmdlib.controller.heading import HeadingAwareMPC, body_frame_problem, headi
 from cmdlib.controller.offset_free import (DisturbanceObserver, OffsetFreeMPC, input_disturbance_basis,
                                            observer_gain, offset_free_design)
 from cmdlib.controller.online import IN_MAS_TOL, INPUT_LIMIT_TOL, DualModeMPC, StepResult
+from cmdlib.controller.polygon import polygon_design, polygon_rows
 from cmdlib.controller.start_table import (RADIUS_BINS, SCALE_FLOOR, StartTable, coverage_radius, pose_positions,
                                            relative_point, start_table)
 from cmdlib.controller.settings import (MAX_N_C, R_MIN_RELATIVE_EIGENVALUE, SLACK_SCHEMES, TWIP_COUNTERPART,
@@ -153,6 +156,7 @@ __all__ = [
     "mas_cache_key",
     # online
     "INPUT_LIMIT_TOL", "IN_MAS_TOL", "StepResult", "DualModeMPC",
+    "polygon_rows", "polygon_design",
     "SCALE_FLOOR", "RADIUS_BINS", "StartTable", "start_table", "coverage_radius", "relative_point", "pose_positions",
     # checks
     "closed_loop_cost", "UnconstrainedLawCheck", "check_unconstrained_law",
