@@ -11,7 +11,7 @@ from cmdlib.analysis import start_tables
 from cmdlib.analysis.first_step import first_step_comparison
 from cmdlib.closedloop import get_scenario, scenario_settings
 from cmdlib.controller import (DualModeMPC, StartTable, coverage_radius, design_controller, pose_positions,
-                               relative_point, start_table)
+                               qp_fingerprint, relative_point, start_table)
 from cmdlib.qp import make_qp_solver
 
 
@@ -180,10 +180,14 @@ def test_controller_first_step_uses_the_table_and_applies_the_same_inputs(design
     assert hinted.step(x0, ref.preview(0, design.n_r)).iterations == its[0][1]   # reset: the table again
 
 
-def test_controller_rejects_a_table_of_another_design(small_table):
+def test_controller_rejects_a_table_of_another_design(design, small_table):
     other = design_controller(scenario_settings("step-y", n_c=5))
     with pytest.raises(ValueError, match="start_table has"):
         DualModeMPC(other, start_table=small_table)
+    moved = dataclasses.replace(design, t=np.asarray(design.t) + 1e-3)       # same rows, other data
+    with pytest.raises(ValueError, match="built for another design"):
+        DualModeMPC(moved, start_table=small_table)
+    np.testing.assert_array_equal(small_table.fingerprint, qp_fingerprint(design))
 
 
 # ------------------------------------------------------------------ the campaign's table (cached)

@@ -134,8 +134,8 @@ from cmdlib.controller.offset_free import (DisturbanceObserver, OffsetFreeMPC, i
                                            observer_gain, offset_free_design)
 from cmdlib.controller.online import IN_MAS_TOL, INPUT_LIMIT_TOL, DualModeMPC, StepResult
 from cmdlib.controller.polygon import polygon_design, polygon_rows
-from cmdlib.controller.start_table import (RADIUS_BINS, SCALE_FLOOR, StartTable, coverage_radius, pose_positions,
-                                           relative_point, start_table)
+from cmdlib.controller.start_table import (FINGERPRINT_RTOL, RADIUS_BINS, SCALE_FLOOR, StartTable, coverage_radius,
+                                           pose_positions, qp_fingerprint, relative_point, start_table)
 from cmdlib.controller.settings import (MAX_N_C, R_MIN_RELATIVE_EIGENVALUE, SLACK_SCHEMES, TWIP_COUNTERPART,
                                         ControllerSettings, Limits, TwipLimits, TwipSettings, fig5_settings,
                                         fig6_settings, paper_settings, settings_rows, twip_settings)
@@ -157,7 +157,8 @@ __all__ = [
     # online
     "INPUT_LIMIT_TOL", "IN_MAS_TOL", "StepResult", "DualModeMPC",
     "polygon_rows", "polygon_design",
-    "SCALE_FLOOR", "RADIUS_BINS", "StartTable", "start_table", "coverage_radius", "relative_point", "pose_positions",
+    "SCALE_FLOOR", "RADIUS_BINS", "FINGERPRINT_RTOL", "StartTable", "start_table", "coverage_radius", "relative_point",
+    "pose_positions", "qp_fingerprint",
     # checks
     "closed_loop_cost", "UnconstrainedLawCheck", "check_unconstrained_law",
     # move blocking

@@ -155,8 +155,8 @@ class DualModeMPC:
         self.design = design
         self.backend = backend
         self.skip_qp_in_mas = bool(skip_qp_in_mas)
-        if start_table is not None and start_table.m != design.t.shape[0]:
-            raise ValueError(f"start_table has {start_table.m} rows, the design's QP has {design.t.shape[0]}")
+        if start_table is not None:
+            start_table.check(design)                   # built for this design's QP, else ValueError
         self.start_table = start_table
         self._zero_w = np.zeros(design.H.shape[0])
         self._zero_w.flags.writeable = False

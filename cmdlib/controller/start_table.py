@@ -58,12 +58,14 @@ from cmdlib.controller.design import ControllerDesign
 from cmdlib.controller.online import DualModeMPC
 
 __all__ = ["SCALE_FLOOR", "RADIUS_BINS", "coverage_radius", "StartTable", "relative_point", "pose_positions",
-           "start_table"]
+           "qp_fingerprint", "FINGERPRINT_RTOL", "start_table"]
 
 #: Floor of the per-coordinate scale of a table (units of z): coordinates the table never varies.
 SCALE_FLOOR = 1e-3
 #: Bins of equal count of the nearest-neighbour distances behind :attr:`StartTable.radius`.
 RADIUS_BINS = 10
+#: Relative (and absolute) tolerance of the design check :meth:`StartTable.check`.
+FINGERPRINT_RTOL = 1e-9
 
 
 def relative_point(z: np.ndarray, pose: np.ndarray, n_state: int) -> np.ndarray:
@@ -118,6 +120,8 @@ class StartTable:
         Coverage radius (module docstring): farther than this from every stored point, no hint.
     source : str
         Where the points came from.
+    fingerprint : ndarray
+        :func:`qp_fingerprint` of the design the working sets belong to (checked by :meth:`check`).
     """
 
     points: np.ndarray
@@ -127,6 +131,7 @@ class StartTable:
     n_state: int
     radius: float = float("inf")
     source: str = ""
+    fingerprint: np.ndarray | None = None
 
     def __post_init__(self):
         T = self.points.shape[0]
@@ -161,10 +166,33 @@ class StartTable:
         diff = self.points[i] - q
         return i, math.sqrt(float(diff @ diff))
 
+    def check(self, design: ControllerDesign) -> None:
+        """Raise ValueError unless the table was built for ``design``'s QP (same rows, same data)."""
+        if self.m != design.t.shape[0]:
+            raise ValueError(f"start_table has {self.m} rows, the design's QP has {design.t.shape[0]}")
+        if self.fingerprint is not None:
+            mine = qp_fingerprint(design)
+            if mine.shape != self.fingerprint.shape or not np.allclose(mine, self.fingerprint, rtol=FINGERPRINT_RTOL,
+                                                                       atol=FINGERPRINT_RTOL):
+                raise ValueError("start_table was built for another design (its QP data differ)")
+
     def working_set(self, z: np.ndarray) -> np.ndarray | None:
         """The stored working set nearest ``z``, (m,) bool; None beyond :attr:`radius`."""
         i, dist = self.nearest(z)
         return self.active[i] if dist <= self.radius else None
+
+
+def qp_fingerprint(design: ControllerDesign) -> np.ndarray:
+    """What a stored working set depends on, compactly: ``[t, F_w v, [F_x F_r] v_z, H v]`` for fixed v.
+
+    The vectors ``v`` are drawn once from ``default_rng(0)``.  Compared with a relative tolerance
+    (:data:`FINGERPRINT_RTOL`) rather than bit for bit: a MAS computed afresh and one loaded from
+    the cache may differ in the last bits (BLAS summation order).
+    """
+    F_z = np.hstack([design.F_x, design.F_r])
+    rng = np.random.default_rng(0)
+    v, v_z = rng.standard_normal(design.F_w.shape[1]), rng.standard_normal(F_z.shape[1])
+    return np.concatenate([np.asarray(design.t, dtype=float), design.F_w @ v, F_z @ v_z, design.H @ v])
 
 
 def start_table(design: ControllerDesign, states: np.ndarray, previews: Sequence[np.ndarray], *,
@@ -228,7 +256,8 @@ def start_table(design: ControllerDesign, states: np.ndarray, previews: Sequence
         mpc.solver.reset()
         hinted[i] = mpc.solver.solve(rhs[i], start=active[j]).iterations
     return StartTable(points=Z, scale=scale, active=active, pose_states=pose, n_state=n_state,
-                      radius=coverage_radius(dist, np.asarray(cold), hinted), source=source)
+                      radius=coverage_radius(dist, np.asarray(cold), hinted), source=source,
+                      fingerprint=qp_fingerprint(design))
 
 
 def coverage_radius(distance: np.ndarray, cold: np.ndarray, hinted: np.ndarray, bins: int = RADIUS_BINS) -> float:
