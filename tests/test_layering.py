@@ -22,7 +22,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "cmdlib"
 
 #: Layer of each top-level part of the package (lower may be imported by higher).
 LAYERS = {
-    "paper": 0, "report": 0, "validate": 0,
+    "paper": 0, "report": 0, "validate": 0, "blas": 0,
     "params": 1, "cache": 1,
     "model": 2,
     "qp": 3, "sets": 3, "controller": 3,

@@ -38,6 +38,7 @@ import numpy as np
 
 from cmdlib import model, sets
 from cmdlib import params as robot_params
+from cmdlib.blas import single_blas_thread
 from cmdlib.cache import source_version
 from cmdlib.controller import constraints, cost, layout
 from cmdlib.controller import settings as settings_module
@@ -626,10 +627,23 @@ def design_controller(settings: ControllerSettings | None = None, params: Any = 
         steady state, a non positive definite QP Hessian, or settings sized for another model.
     cmdlib.sets.MASNotConverged
         The MAS did not converge and ``accept_outer_mas`` is false.
+
+    Notes
+    -----
+    Runs with every loaded OpenBLAS pinned to one thread (:class:`cmdlib.blas.single_blas_thread`):
+    with two threads the QP rows differed by up to 5e-16, so a design would depend on the
+    thread settings of the process that computed it.
     """
     settings = paper_settings() if settings is None else settings
     if not isinstance(settings, ControllerSettings):
         raise ValueError(f"settings must be a ControllerSettings, got {type(settings).__name__}")
+    with single_blas_thread():          # the same bits whatever the process's BLAS threads (cmdlib.blas)
+        return _design(settings, params, A, B, use_cache, accept_outer_mas)
+
+
+def _design(settings: ControllerSettings, params: Any, A: Any, B: Any, use_cache: bool,
+            accept_outer_mas: bool) -> ControllerDesign:
+    """The body of :func:`design_controller` (under one BLAS thread)."""
     Ad, Bd = _discrete_model(settings, params, A, B)
     key = mas_cache_key(settings, params, A=A, B=B) if use_cache else None
     t_start = time.perf_counter()

@@ -22,6 +22,7 @@ import inspect
 
 import numpy as np
 
+from cmdlib.blas import single_blas_thread
 from cmdlib.controller.constraints import MASKey, qp_data, terminal_set
 from cmdlib.controller.design import design_controller, mas_cache_key
 from cmdlib.controller.settings import ControllerSettings
@@ -92,6 +93,12 @@ def polygon_design(settings: ControllerSettings, model: Model = TABLE_I_MODEL, v
         With the polygon's ``G``, ``f``, MAS and QP; everything else from the box design.
     """
     box = design_controller(settings, model)
+    with single_blas_thread():          # as design_controller: the same bits whatever the BLAS threads
+        return _polygon_design(box, settings, model, vertices)
+
+
+def _polygon_design(box, settings: ControllerSettings, model: Model, vertices):
+    """The body of :func:`polygon_design` (under one BLAS thread)."""
     G, f = _polygon_constraints(box, vertices)
     base = mas_cache_key(settings, model)
     vert = tuple(tuple(float(c) for c in v) for v in vertices)
