@@ -186,8 +186,9 @@ def qp_fingerprint(design: ControllerDesign) -> np.ndarray:
     """What a stored working set depends on, compactly: ``[t, F_w v, [F_x F_r] v_z, H v]`` for fixed v.
 
     The vectors ``v`` are drawn once from ``default_rng(0)``.  Compared with a relative tolerance
-    (:data:`FINGERPRINT_RTOL`) rather than bit for bit: a MAS computed afresh and one loaded from
-    the cache may differ in the last bits (BLAS summation order).
+    (:data:`FINGERPRINT_RTOL`) rather than bit for bit: the same design computed on another
+    machine or BLAS build may differ in its last bits (on one machine designs are the same bits,
+    :mod:`cmdlib.blas`).
     """
     F_z = np.hstack([design.F_x, design.F_r])
     rng = np.random.default_rng(0)
