@@ -21,7 +21,7 @@ from cmdlib.closedloop import run_scenario, scenario_settings
 from cmdlib.controller import design_controller
 
 from .start_tables import campaign_start_table
-from .timing import DEFAULT_BACKEND, PAPER_SCENARIOS, _previews, replay
+from .timing import DEFAULT_BACKEND, PAPER_SCENARIOS, replay, scenario_previews
 
 __all__ = ["INPUT_AGREEMENT", "first_step_comparison"]
 
@@ -61,7 +61,7 @@ def first_step_comparison(n_c: Sequence[int] = (10, 28), scenarios: Sequence[str
             design = design_controller(scenario_settings(name, n_c=nc))
             closed = run_scenario(name, n_c=nc, design=design, backend=DEFAULT_BACKEND)
             steps = np.arange(closed.n_samples)
-            X, previews = np.asarray(closed.x), _previews(name, design, closed.n_samples)
+            X, previews = np.asarray(closed.x), scenario_previews(name, design, closed.n_samples)
             runs = {label: replay(design, DEFAULT_BACKEND, X, previews, steps, repeats, every_step=True,
                                   start_table=tab)
                     for label, tab in (("empty", None), ("table", table))}

@@ -86,8 +86,8 @@ from .start_tables import campaign_start_table
 __all__ = [
     "BASELINE_BACKEND", "DEFAULT_BACKEND", "PAPER_SCENARIOS", "FULL_N_C", "RECORD_KEYS", "START_TABLE_BACKENDS",
     "BenchConfig", "quick_config", "full_config", "BackendTiming", "BenchCase",
-    "subset_steps", "replay", "time_case", "time_cases", "timed_results", "case_records", "pooled_records",
-    "iteration_cost",
+    "scenario_previews", "subset_steps", "replay", "time_case", "time_cases", "timed_results", "case_records",
+    "pooled_records", "iteration_cost",
 ]
 
 #: The controller's default QP backend (``DualModeMPC``'s default).
@@ -343,7 +343,7 @@ class BenchCase:
     subset: np.ndarray
 
 
-def _previews(name: str, design, N: int) -> list[np.ndarray]:
+def scenario_previews(name: str, design, N: int) -> list[np.ndarray]:
     """The preview windows the closed loop of ``name`` gave the controller at steps 0..N-1."""
     ref = get_scenario(name).make_reference(design.settings.Ts)
     return [ref.preview(k, design.n_r) for k in range(N)]
@@ -485,7 +485,7 @@ def time_case(scenario: str, design, config: BenchConfig, log: Callable[[str], N
     closed = run_scenario(scenario, n_c=n_c, design=design, backend=DEFAULT_BACKEND, plant=config.plant)
     N = closed.n_samples if config.max_steps is None else min(closed.n_samples, config.max_steps)
     X = np.asarray(closed.x)
-    previews = _previews(scenario, design, N)
+    previews = scenario_previews(scenario, design, N)
     timings: dict[str, BackendTiming] = {}
     subset = None
     table = campaign_start_table(n_c) if config.start_table else None
