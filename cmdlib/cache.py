@@ -30,24 +30,12 @@ SHA-256 and length of the payload (empty when the value holds no array).  Read i
 ``sed -n 3p FILE | python -m json.tool``.  Entry and payload live in one file so that the
 pair is replaced by one rename: there is no moment at which an entry describes another payload.
 
-*Codec* (:func:`encode_value`, :func:`decode_value`).  Supported values, nested freely:
-``None``, ``bool``, ``int``, ``float`` (``inf``/``nan`` included), ``complex``, ``str``,
-``list``, ``tuple``, ``dict`` with ``str`` keys (order kept), numpy arrays and numpy scalars
-of any non-object dtype (dtype, shape, memory order and the ``writeable`` flag kept; one
-array object referenced twice loads as one object), enum members and dataclass instances
-whose class is defined in a ``cmdlib.`` module.  Types are matched exactly (a ``tuple``
-subclass or a ``dict`` subclass is refused, not silently turned into its base).  Anything
-else raises :class:`TypeError` naming the value's position and type when the result is
-stored, so a result that cannot be cached safely is reported, never pickled.
-
-*Dataclasses* are rebuilt without running their code: the class is resolved from its stored
-``"module:qualname"`` with :func:`importlib.import_module` only for modules named
-``cmdlib.*`` and must be a dataclass (an enum for enum members); the instance is created by
-``object.__new__`` and every field (``init=False`` fields included) is set with
-``object.__setattr__`` to its stored value.  ``__init__`` and ``__post_init__`` do not run:
-the fields were validated when the result was computed, the hashes prove they are what was
-written, and the load is exact even where ``__post_init__`` would normalise or copy values.
-An instance with attributes outside its fields is refused at store time (they would be lost).
+*Codec* (:func:`encode_value`, :func:`decode_value`): ``None``, ``bool``, ``int``, ``float``,
+``complex``, ``str``, ``list``, ``tuple``, ``dict`` with ``str`` keys, numpy arrays and scalars of
+non-object dtype, and enum members and dataclass instances of ``cmdlib.*`` classes, nested freely
+and matched by exact type; anything else raises :class:`TypeError` at store time (never pickled).
+Dataclasses are rebuilt field by field with ``object.__setattr__``: ``__post_init__`` does not
+run (the fields were validated when the result was computed and the hashes prove them).
 
 Guarantees
 ----------
@@ -67,8 +55,6 @@ Guarantees
 - A cache that cannot be written (read-only directory, disk full, a file in the way) logs one
   warning per directory; the computed value is returned and the run goes on.  A cache root that is not a
   directory raises :class:`CacheDirError` (a :class:`ValueError`) with a one-line message.
-- Files of the previous format (``<key>.npz``, ``<key>.pkl``, ``<key>.json``) are never
-  read: they are misses; :func:`clear_cache` removes them.
 
 The root is ``$CMDLIB_CACHE_DIR`` when that variable is set and non-empty, otherwise
 ``<repository>/data/cache`` (``cmdlib/../data/cache``).
@@ -98,6 +84,9 @@ from cmdlib.report import atomic_write
 
 __all__ = [
     "CACHE_DIR_ENV",
+    "CORE_SOURCES",
+    "code_version",
+    "package_version",
     "FORMAT_VERSION",
     "CacheDirError",
     "cache_key",
@@ -287,48 +276,69 @@ def cache_key(namespace: str, settings: Any, *, version: str = "1") -> str:
     return _identity(namespace, settings, version)[0]
 
 
-def source_version(*modules: ModuleType) -> str:
-    """Return a version string that changes whenever a module's source does.
+#: The parts of ``cmdlib`` every cached study result depends on (:func:`code_version`), named by
+#: path inside the package: their files are hashed, never imported from this layer.
+CORE_SOURCES = ("params.py", "model", "qp", "sets", "controller")
+_PACKAGE_DIR = Path(__file__).resolve().parent
 
-    Pass it as ``version=`` to :func:`cached` so that editing the code that
-    computes a result invalidates the cached result automatically.  A package
-    counts with every ``.py`` file below it, so an edit in any submodule of
-    ``cmdlib.sets`` changes ``source_version(cmdlib.sets)``.
 
-    Parameters
-    ----------
-    *modules : module
-        Imported Python modules or packages backed by source files.
+def _source_files(module: ModuleType) -> dict[str, Path]:
+    """The ``.py`` files of a module (a package: every file below it), by module-relative name."""
+    path = getattr(module, "__file__", None)
+    if not path or not str(path).endswith(".py"):
+        raise ValueError(f"module {getattr(module, '__name__', module)!r} has no .py source file, got {path!r}")
+    path = Path(path)
+    if path.name != "__init__.py":
+        return {module.__name__: path}
+    return {f"{module.__name__}/{sub.relative_to(path.parent).as_posix()}": sub
+            for sub in sorted(path.parent.rglob("*.py"))}
 
-    Returns
-    -------
-    str
-        ``"src-"`` followed by 16 hex digits of the SHA-256 of the files'
-        module-relative names and source bytes.
 
-    Raises
-    ------
-    ValueError
-        If no module is given or a module has no source file.
-    """
-    if not modules:
-        raise ValueError("source_version needs at least one module, got none")
-    files: dict[str, Path] = {}
-    for module in modules:
-        path = getattr(module, "__file__", None)
-        if not path or not str(path).endswith(".py"):
-            raise ValueError(f"module {getattr(module, '__name__', module)!r} has no .py source file, got {path!r}")
-        path = Path(path)
-        if path.name == "__init__.py":  # a package: all of its source
-            for sub in sorted(path.parent.rglob("*.py")):
-                files[f"{module.__name__}/{sub.relative_to(path.parent).as_posix()}"] = sub
-        else:
-            files[module.__name__] = path
+def _digest(files: Mapping[str, Path]) -> str:
     digest = hashlib.sha256()
     for name in sorted(files):
         digest.update(name.encode("utf-8") + b"\0")
         digest.update(files[name].read_bytes() + b"\0")
     return "src-" + digest.hexdigest()[:16]
+
+
+def source_version(*modules: ModuleType) -> str:
+    """Return ``"src-"`` and 16 hex digits of the SHA-256 of the modules' source files.
+
+    Pass it as ``version=`` to :func:`cached` so that editing the code that computes a result
+    invalidates it.  A package counts with every ``.py`` file below it.  Raises ValueError if no
+    module is given or a module has no ``.py`` source file.
+    """
+    if not modules:
+        raise ValueError("source_version needs at least one module, got none")
+    files: dict[str, Path] = {}
+    for module in modules:
+        files.update(_source_files(module))
+    return _digest(files)
+
+
+def code_version(*modules: ModuleType) -> str:
+    """Cache version of a study result: the source of ``modules`` and of :data:`CORE_SOURCES`.
+
+    Editing the model, the QP backends, the sets, the controller, the parameters or any of
+    ``modules`` (a caller passes its own module and what else its result depends on)
+    invalidates the results cached under this version.
+    """
+    files: dict[str, Path] = {}
+    for module in modules:
+        files.update(_source_files(module))
+    for part in CORE_SOURCES:
+        root = _PACKAGE_DIR / part
+        for sub in ([root] if root.suffix == ".py" else sorted(root.rglob("*.py"))):
+            files[f"cmdlib/{sub.relative_to(_PACKAGE_DIR).as_posix()}"] = sub
+    return _digest(files)
+
+
+def package_version() -> str:
+    """:func:`source_version` of the whole ``cmdlib`` package (every ``.py`` file): what a worker
+    of a cluster must share with the client (:class:`cmdlib.analysis.executors.DaskExecutor`)."""
+    return _digest({f"cmdlib/{p.relative_to(_PACKAGE_DIR).as_posix()}": p
+                    for p in sorted(_PACKAGE_DIR.rglob("*.py"))})
 
 
 # ---------------------------------------------------------------------------

@@ -318,12 +318,19 @@ def test_v_y_grid_spans_the_authors_range():
             mcas.v_y_grid(bad)
 
 
-def test_code_version_covers_every_module_of_the_packages():
-    modules = fz._with_submodules([sets])
-    assert modules[0] is sets and len(modules) > 1
-    assert all(m.__name__.startswith("cmdlib.sets.") for m in modules[1:])
-    assert fz.code_version() == fz.code_version()
-    assert fz.code_version(mcas) != fz.code_version()
+def test_code_version_covers_every_file_of_the_core_packages(tmp_path, monkeypatch):
+    from cmdlib import cache
+    assert cache.code_version(fz) == cache.code_version(fz)
+    assert cache.code_version(fz, mcas) != cache.code_version(fz)
+    before = cache.code_version(fz)
+    # a copy of the package in which one file deep inside cmdlib/sets/ changes
+    import shutil
+    root = tmp_path / "cmdlib"
+    shutil.copytree(cache._PACKAGE_DIR, root, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(cache, "_PACKAGE_DIR", root)
+    assert cache.code_version(fz) == before
+    (root / "sets" / "mas.py").write_text((root / "sets" / "mas.py").read_text() + "\n# edited\n")
+    assert cache.code_version(fz) != before
 
 
 def test_figure_sections_equal_direct_sections(sections):

@@ -17,9 +17,9 @@ import pytest
 from cmdlib import cli
 from cmdlib.analysis import executors
 from cmdlib.analysis.executors import (DaskExecutor, Engine, ProcessPool, SchedulerError, SerialExecutor,
-                                       code_version, make_executor, resolve_engine)
+                                       make_executor, resolve_engine)
 from cmdlib.analysis.sweep import SweepItemError, function_name, run_sweep
-from cmdlib.cache import cache_key, source_version
+from cmdlib.cache import cache_key, package_version, source_version
 from cmdlib.cli.common import CLIError, add_executor_arguments, executor_from_args
 from cmdlib.controller import ControllerSettings, Limits
 
@@ -332,12 +332,12 @@ class _FakeClient:
         return concurrent.futures.ThreadPoolExecutor(1)
 
     def run(self, fn):
-        assert fn is code_version
+        assert fn is package_version
         return dict(self.versions)
 
 
 def test_workers_running_other_code_are_refused(caplog):
-    mine = code_version()
+    mine = package_version()
     assert mine == source_version(sys.modules["cmdlib"])
     ok = DaskExecutor(_FakeClient({"tcp://a:1": mine, "tcp://b:1": mine}))
     assert ok.check_workers() == 2 and ok.label == "dask(tcp://10.0.0.5:8786)"

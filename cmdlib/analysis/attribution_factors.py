@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from cmdlib import closedloop
-from cmdlib.cache import cached
+from cmdlib.cache import cached, code_version
 from cmdlib.closedloop import (cross_coupling_peak, get_scenario, mas_entry_time, scenario_settings, simulate,
                                stopping_distance_and_time)
 from cmdlib.controller import (MAS_SETTING_FIELDS, ControllerSettings, DualModeMPC, design_controller, fig5_settings,
@@ -33,7 +33,7 @@ from cmdlib.controller import (MAS_SETTING_FIELDS, ControllerSettings, DualModeM
 from cmdlib.model import N_U, OUTPUT_NAMES, TABLE_I_MODEL, Model
 from cmdlib.paper import CLAIMS, EXPECTED_VIOLATION, FIGURE_N_C, PaperClaim
 
-from .feasibility import code_version, expected_set_covered, max_step_translation
+from .feasibility import expected_set_covered, max_step_translation
 
 __all__ = [
     "VELOCITY_LIMITS", "COUNTING", "Variant", "BASELINE", "variant_design",

@@ -72,7 +72,7 @@ from .campaign_summary import (agreement_rows, campaign_summary, fall_rates, fal
                                yaw_coupling)
 from .executors import ProcessPool, executor_label
 from .experiment import ExperimentController, ExperimentPlant, design_for, prototype_settings
-from .feasibility import code_version
+from cmdlib.cache import code_version
 from .sweep import run_sweep
 
 __all__ = [

@@ -21,7 +21,7 @@ cluster; ``workers=...`` alone always means this machine.
 
 Dask (the ``distributed`` package, the ``cmdlib[dask]`` extra) is imported only when a Dask
 engine is asked for.  Before a Dask executor is handed out, every worker connected at that
-moment is asked for the :func:`code_version` of its ``cmdlib``: a worker running other code
+moment is asked for the :func:`cmdlib.cache.package_version` of its ``cmdlib``: a worker running other code
 would put its results in the cache under this code's key, so a mismatch is refused
 (:class:`SchedulerError`).  A Dask task whose worker dies (killed, out of memory, a lost
 machine) is run again on another worker by the scheduler, and its result reaches the caller
@@ -37,15 +37,14 @@ import numbers
 import os
 import re
 import socket
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from cmdlib.cache import source_version
+from cmdlib.cache import package_version
 
 __all__ = ["ENV_SCHEDULER", "LOCAL", "Engine", "SchedulerError", "SerialExecutor", "ProcessPool",
-           "DaskExecutor", "resolve_engine", "open_engine", "make_executor", "executor_label", "code_version"]
+           "DaskExecutor", "resolve_engine", "open_engine", "make_executor", "executor_label"]
 
 log = logging.getLogger(__name__)
 
@@ -208,8 +207,8 @@ class DaskExecutor(concurrent.futures.Executor):
         int
             The number of workers checked (0 logs a warning: tasks wait until one joins).
         """
-        versions = self.client.run(code_version)
-        mine = code_version()
+        versions = self.client.run(package_version)
+        mine = package_version()
         other = sorted(worker for worker, version in versions.items() if version != mine)
         if other:
             raise SchedulerError(f"the Dask workers {', '.join(other)} run another version of cmdlib "
@@ -225,11 +224,6 @@ def executor_label(executor: Any) -> str:
     if isinstance(executor, (SerialExecutor, ProcessPool, DaskExecutor)):
         return executor.label
     return type(executor).__name__
-
-
-def code_version() -> str:
-    """:func:`cmdlib.cache.source_version` of the whole ``cmdlib`` package (every ``.py`` file)."""
-    return source_version(sys.modules[__name__.partition(".")[0]])
 
 
 def _distributed():

@@ -55,19 +55,16 @@ so coverage is unaffected.
 
 from __future__ import annotations
 
-import importlib
 import math
-import pkgutil
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from cmdlib import controller, model, params, qp, sets
-from cmdlib.cache import cached, source_version
+from cmdlib import qp, sets
+from cmdlib.cache import cached, code_version
 from cmdlib.controller import ControllerSettings, design_controller, fig5_settings, fig6_settings
 from cmdlib.model import STATE_NAMES
 from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C
@@ -79,7 +76,7 @@ __all__ = [
     "StepTranslationLimit", "max_step_translation", "max_step_translation_qp", "max_step_in_mas",
     "expected_set_covered", "expected_set_covered_cached", "figure_settings", "smallest_covering_n_c",
     "COVER_PROBE_NAMESPACE",
-    "through_pairs", "state_index", "check_slack", "code_version",
+    "through_pairs", "state_index", "check_slack",
 ]
 
 #: Slack handling of every analysis here (module docstring).
@@ -91,8 +88,6 @@ _FIGURE_SETTINGS: Mapping[str, Callable[[int], ControllerSettings]] = {"fig5": f
 FIGURES = tuple(_FIGURE_SETTINGS)
 #: Reference components a step translation can move along, and their index in r.
 STEP_AXES = {"x": 0, "y": 1, "phi": 2}
-#: Packages whose source every cached analysis result depends on (:func:`code_version`).
-_DEPENDS_ON = (params, model, qp, sets, controller)
 #: Cache namespace of one coverage probe (:func:`expected_set_covered_cached`).
 COVER_PROBE_NAMESPACE = "feasibility-cover-probe"
 #: Absolute tolerance (units of t) of a constraint row that no longer depends on any variable.
@@ -640,35 +635,6 @@ def figure_settings(figure: str, n_c: int) -> ControllerSettings:
     return _FIGURE_SETTINGS[figure](n_c)
 
 
-def _with_submodules(modules: Sequence[ModuleType]) -> list[ModuleType]:
-    """``modules``, each package followed by every module inside it (in name order)."""
-    out = []
-    for module in modules:
-        out.append(module)
-        if hasattr(module, "__path__"):
-            out += [importlib.import_module(info.name)
-                    for info in pkgutil.walk_packages(module.__path__, module.__name__ + ".")]
-    return out
-
-
-def code_version(*modules: ModuleType) -> str:
-    """Cache version of the analysis results: the source of every module they depend on.
-
-    Parameters
-    ----------
-    *modules : module
-        Further modules or packages the result depends on (a caller passes its own module).
-
-    Returns
-    -------
-    str
-        :func:`cmdlib.cache.source_version` of this module, ``modules`` and every module of
-        :mod:`cmdlib.params`, :mod:`cmdlib.model`, :mod:`cmdlib.qp`, :mod:`cmdlib.sets` and
-        :mod:`cmdlib.controller`: editing any of them invalidates the cached results.
-    """
-    return source_version(*_with_submodules([sys.modules[__name__], *modules, *_DEPENDS_ON]))
-
-
 def expected_set_covered_cached(settings: ControllerSettings, through: Any = None, slack: str = "free",
                                 design=None) -> bool:
     """:func:`expected_set_covered` of the design of ``settings``, cached on disk.
@@ -694,7 +660,7 @@ def expected_set_covered_cached(settings: ControllerSettings, through: Any = Non
         return bool(expected_set_covered(d, through=thr, slack=slack))
 
     return bool(cached(COVER_PROBE_NAMESPACE, {"settings": settings, "through": thr, "slack": slack}, compute,
-                       version=code_version()))
+                       version=code_version(sys.modules[__name__])))
 
 
 def smallest_covering_n_c(figure: str = "fig5", *, through: Any = None, slack: str = "free",

@@ -57,7 +57,7 @@ import numpy as np
 from scipy.optimize import nnls
 
 from cmdlib import closedloop
-from cmdlib.cache import cached
+from cmdlib.cache import cached, code_version
 from cmdlib.closedloop import scenario_settings
 from cmdlib.controller import DualModeMPC, OffsetFreeMPC, design_controller, observer_gain, offset_free_design
 from cmdlib.model import TABLE_I_MODEL, FrictionForce, Model, Plant, ViscousFriction
@@ -69,7 +69,6 @@ from . import friction as friction_module
 from . import uncertainty as uncertainty_module
 from cmdlib.validate import check_count, check_pos
 from .experiment import ExperimentSettings, prototype_settings, run_experiment
-from .feasibility import code_version
 from .friction import Friction
 from .uncertainty import PROTOTYPE_NOISE_STD
 

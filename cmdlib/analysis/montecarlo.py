@@ -12,10 +12,8 @@ output violation and the tracking error per mismatch level. One command reruns i
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import logging
 import math
-import pkgutil
 import sys
 import time
 from collections.abc import Sequence
@@ -23,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cmdlib import closedloop, controller, model, params, qp, sets, validate
-from cmdlib.cache import source_version
+from cmdlib import closedloop, validate
+from cmdlib.cache import code_version
 from cmdlib.closedloop import get_scenario, scenario_settings
 from cmdlib.model import OUTPUT_NAMES, OUTPUT_STATE_INDICES
 from cmdlib.paper import SCENARIO
@@ -398,19 +396,9 @@ SUMMARY_FORMATS = {
 FAILED_HEADERS = {"mismatch_percent": "mismatch (%)", "seed": "seed", "status": "status",
                   "failed_solves": "failed solves", "max_abs_theta_p": "max abs(theta_p) (rad)",
                   "plant_factors": "plant factors"}
-#: The modules and packages whose source a cached run depends on.
-_DEPENDS_ON = (params, model, qp, sets, controller, closedloop, validate, uncertainty, friction, experiment)
-
-
 def _cache_version() -> str:
-    """:func:`cmdlib.cache.source_version` of this module and of every module a run depends on."""
-    modules = [sys.modules[__name__]]
-    for module in _DEPENDS_ON:
-        modules.append(module)
-        if hasattr(module, "__path__"):  # a package: every module inside it, in name order
-            modules += [importlib.import_module(info.name)
-                        for info in pkgutil.walk_packages(module.__path__, module.__name__ + ".")]
-    return source_version(*modules)
+    """:func:`cmdlib.cache.code_version` of this module and of every module a run depends on."""
+    return code_version(sys.modules[__name__], closedloop, validate, uncertainty, friction, experiment)
 
 
 def monte_carlo(levels: Sequence[float] = (0.0, 10.0, 20.0), runs: int = 8, *,

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from cmdlib import closedloop
-from cmdlib.analysis.feasibility import code_version, state_index
+from cmdlib.analysis.feasibility import state_index
+from cmdlib.cache import code_version
 from cmdlib.analysis.sweep import run_sweep
 from cmdlib.closedloop import constant_reference, simulate
 from cmdlib.controller import ControllerSettings, DualModeMPC, design_controller, paper_settings

@@ -28,14 +28,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from cmdlib.analysis import mcas
-from cmdlib.analysis.feasibility import (COVER_PROBE_NAMESPACE, FIGURES, SLACK_MODES, check_slack, code_version,
+from cmdlib.analysis.feasibility import (COVER_PROBE_NAMESPACE, FIGURES, SLACK_MODES, check_slack,
                                          expected_set_covered_cached, figure_settings, implied_limit, max_step_in_mas,
                                          max_step_translation, max_step_translation_qp, smallest_covering_n_c,
                                          state_index, through_pairs)
 from cmdlib.analysis.mcas import MCASSection, box_coverage, mcas_section
 from cmdlib.analysis.ni_study import ni_comparison
 from cmdlib.analysis.sweep import SweepResult, run_sweep
-from cmdlib.cache import clear_cache
+from cmdlib.cache import clear_cache, code_version
 from cmdlib.controller import ControllerSettings, design_controller, fig5_settings
 from cmdlib.model import STATE_NAMES
 from cmdlib.paper import CLAIMS, EXPECTED_VIOLATION, FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT

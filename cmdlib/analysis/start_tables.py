@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from cmdlib.cache import cached
+from cmdlib.cache import cached, code_version
 from cmdlib.controller import StartTable, start_table
 from cmdlib.model import N_X
 from cmdlib.validate import check_count, check_seed
@@ -33,7 +33,6 @@ from cmdlib.validate import check_count, check_seed
 from . import campaign as campaign_module
 from .campaign import CampaignSettings, campaign_reference, draw_run
 from .experiment import design_for
-from .feasibility import code_version
 
 __all__ = ["START_TABLE_POINTS", "START_TABLE_SEED", "NAMESPACE", "first_steps", "set_point_changes",
            "campaign_start_table"]
