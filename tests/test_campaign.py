@@ -1,27 +1,23 @@
-"""The reliability campaign: torque limit in every run, per-run reproducibility, resume, settings, CLI."""
+"""The randomised-run engine and its two distributions: the reliability campaign (torque limit before
+the clip, per-run reproducibility against the committed campaign, resume, settings, CLI) and the
+Monte Carlo of Section V (pool against serial, falls, cache, tables, CLI)."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
+import pickle
 
 import numpy as np
 import pytest
 
 from cmdlib.analysis import campaign as camp
-from cmdlib.analysis.campaign import (
-    CampaignCase,
-    CampaignSettings,
-    campaign_reference,
-    campaign_summary,
-    draw_run,
-    load_campaign,
-    replay,
-    run_campaign,
-    run_case,
-    summary_rows,
-)
+from cmdlib.analysis.campaign import (CampaignCase, CampaignSettings, campaign_reference, campaign_summary, draw_run,
+                                      load_campaign, record_columns, replay, run_campaign, run_case, run_cases,
+                                      summary_rows)
+from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo, monte_carlo_cases, run_figures
 from cmdlib.cli import main
 from cmdlib.closedloop import NPZ_NAME, SUMMARY_NAME
 from cmdlib.controller import INPUT_LIMIT_TOL
@@ -42,11 +38,11 @@ def small():
 def test_small_campaign_holds_the_torque_limit_in_every_run(small):
     c = small.columns
     assert len(small) == 8 and c["index"].tolist() == list(range(8))
-    assert np.all(c["tau_excess"] <= INPUT_LIMIT_TOL)
+    assert np.all(c["input_violation"] <= INPUT_LIMIT_TOL) and np.all(c["n_clipped"] == 0)
     assert np.all(c["max_abs_tau"] <= small.torque_limit + INPUT_LIMIT_TOL)
     assert np.max(c["max_abs_tau"]) > 0.5 * small.torque_limit  # the runs do push against the limit
     summary = campaign_summary(small)
-    assert summary["torque"]["held"] and summary["torque"]["n_exceeded"] == 0
+    assert summary["torque"]["held"] and summary["torque"]["n_clipped_runs"] == 0
     assert summary["runs"] == 8 and summary["falls"]["count"] == int(np.sum(c["fell"]))
     assert 0 < summary["falls"]["upper_95"] <= 1
     rows = summary_rows(summary)
@@ -55,8 +51,9 @@ def test_small_campaign_holds_the_torque_limit_in_every_run(small):
 
 def test_the_record_is_the_time_series_measured(small):
     result, record = replay(SHORT, SEED, 3)
-    assert record == small.run(3)
+    assert record == small.run(3) and small.same_run(3, record)
     assert record.max_abs_tau == float(np.max(np.abs(result.u)))
+    assert record.input_violation == float(np.max(result.excess)) and record.n_clipped == int(np.sum(result.clipped))
     assert record.max_abs_tau <= float(result.settings["torque_limit"]) + INPUT_LIMIT_TOL
     assert record.n_steps == result.health.n_control_steps
     np.testing.assert_array_equal(result.x[0], record.x0)
@@ -67,10 +64,10 @@ def test_the_record_is_the_time_series_measured(small):
 def test_run_alone_equals_run_in_the_campaign_bit_for_bit(small):
     for i in (7, 0, 4):  # another order than the campaign's
         alone = run_case(CampaignCase(SHORT, SEED, i))
-        assert alone == small.run(i)
-        for name in camp.RECORD_FIELDS:
+        assert alone == small.run(i) and small.same_run(i, alone)
+        for name, column in record_columns([alone]).items():
             if name != "wall_s":
-                np.testing.assert_array_equal(getattr(alone, name), small.columns[name][i], err_msg=name)
+                np.testing.assert_array_equal(column[0], small.columns[name][i], err_msg=name)
     other_seed = run_case(CampaignCase(SHORT, SEED + 1, 0))
     assert other_seed != small.run(0)
 
@@ -157,7 +154,7 @@ def test_bad_campaign_arguments_name_the_field(kwargs, field):
 def test_experiment_like_plant_runs():
     s = CampaignSettings(duration=1.0, step_window=(0.0, 0.5), plant="experiment")
     result, record = replay(s, 0, 0)
-    assert result.Ts == pytest.approx(0.01) and record.tau_excess <= INPUT_LIMIT_TOL
+    assert result.Ts == pytest.approx(0.01) and record.input_violation <= INPUT_LIMIT_TOL
     assert run_case(CampaignCase(s, 0, 0)) == record
 
 
@@ -258,3 +255,95 @@ def test_cli_replay_never_writes_into_a_campaign_directory(tmp_path, capsys):
     assert main(["campaign", "--from", str(out), "--only", "0", "--out", str(out)]) == 2
     assert "holds a campaign" in capsys.readouterr().err
     assert (out / camp.SUMMARY_FILE).read_bytes() == before and not (out / NPZ_NAME).exists()
+
+
+# ---------------------------------------------------------------------------
+# the committed campaigns: runs replay seed for seed, and the clip is reported
+# ---------------------------------------------------------------------------
+def test_committed_runs_replay_seed_for_seed_and_the_clip_is_reported(tmp_path, capsys):
+    committed, corner = load_campaign(), load_campaign(camp.CORNER_DIR)
+    for stored, i in ((committed, 0), (committed, 4262), (corner, 1517)):
+        assert stored.same_run(i, replay(stored.settings, stored.seed, i)[1]), i
+    # run 7758 fell after failed QP solves: the safe action exceeded the limit and was clipped
+    result, record = replay(committed.settings, committed.seed, 7758)
+    assert committed.same_run(7758, record) and record.fell and record.n_clipped > 0
+    assert record.input_violation > INPUT_LIMIT_TOL >= record.tau_excess   # applied: clipped; before: beyond
+    torque = campaign_summary(camp.Campaign(committed.settings, 0, record_columns([record])))["torque"]
+    assert not torque["held"] and torque["n_clipped_runs"] == 1 and torque["indices"] == [0]
+    assert torque["input_violation"] == record.input_violation and torque["max_excess"] <= 0
+    whole = campaign_summary(committed)["torque"]
+    assert not whole["held"] and whole["n_clipped_runs"] == 2 and 7758 in whole["indices"]
+    assert main(["campaign", "--from", str(camp.CAMPAIGN_DIR), "--only", "7758", "--no-progress",
+                 "--out", str(tmp_path / "r")]) == 1
+    assert json.loads((tmp_path / "r" / SUMMARY_NAME).read_text())["campaign"]["matches_stored_record"] is True
+    assert "exceeded the torque limit" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------
+# the Monte Carlo distribution
+# ---------------------------------------------------------------------------
+def test_monte_carlo_runs_identically_on_a_process_pool_and_serially():
+    cases = monte_carlo_cases([0.0, 20.0], 1, duration=0.25, scenario="disturbance-vy")
+    assert all(pickle.loads(pickle.dumps(c)) == c for c in cases)
+    serial = run_cases(cases, max_workers=1, progress=False)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2) as pool:
+        pooled = run_cases(cases, executor=pool, progress=False)
+    assert serial.executor == "serial" and pooled.executor == "ProcessPoolExecutor"
+    assert list(serial.values) == list(pooled.values)
+    assert serial.values[0] != serial.values[1]  # the mismatch changed the run
+    assert all(run_figures(r)["status"] == "ok" for r in serial.values)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        MonteCarloCase(scenario="nope")
+
+
+def test_monte_carlo_falls_tables_and_cache(tmp_path):
+    kw = dict(scenario="disturbance-vy", duration=0.3, fall_angle=0.01, max_workers=1, progress=False,
+              cache_root=tmp_path)
+    study = monte_carlo([0.0, 10.0], 1, **kw)
+    assert study.n_computed == 2
+    figures = [run_figures(r) for r in study.results]
+    assert all(f["status"] == "fell" and not f["upright"] for f in figures)
+    assert all(f["max_abs_theta_p"] > 0.01 and math.isnan(f["rms_position_error"]) for f in figures)
+    row = study.table()[0]
+    assert row["runs"] == 1 and row["fraction_ok"] == 0.0 and row["fraction_upright"] == 0.0
+    again = monte_carlo([0.0, 10.0], 1, **kw)
+    assert again.n_computed == 0 and again.results == study.results
+    md = study.to_markdown()
+    assert md.count("\n") == 3 and "| 0 | 1 | 1 | 0.00 |" in md
+    json.dumps(study.to_json(), allow_nan=False)
+    summary = study.summary_rows()
+    assert [r["mismatch_percent"] for r in summary] == [0.0, 10.0]
+    assert [repr(r["v_y_violation"]) for r in summary] == [repr(t["worst_violation"]["v_y"]) for t in study.table()]
+    assert all(math.isnan(r["theta_p_violation"]) for r in summary)          # no run stayed upright
+    failed = study.failed_rows()
+    assert len(failed) == 2 and {r["status"] for r in failed} == {"fell"}
+    assert failed[0]["plant_factors"].startswith("alpha [1.0, 1.0, 1.0, 1.0]")   # 0 %: Table I
+    assert "m_p [1.0]" not in failed[1]["plant_factors"]                          # 10 %: drawn
+
+
+def test_montecarlo_command_and_the_clip_before_it(tmp_path, capsys):
+    out = tmp_path / "mc.json"
+    rc = main(["montecarlo", "--runs", "1", "--levels", "0", "5", "--duration", "0.2", "--scenario", "disturbance-vy",
+               "--no-cache", "--no-progress", "--workers", "1", "--json", str(out)])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert [r["mismatch_percent"] for r in data["table"]] == [0.0, 5.0] and len(data["runs"]) == 2
+    assert "| mismatch (%)" in capsys.readouterr().out
+    # at 45 % mismatch seed 1 fails its last QP solves: the safe action needs the clip (exit 1)
+    rc = main(["montecarlo", "--runs", "2", "--levels", "45", "--duration", "2", "--no-cache", "--no-progress",
+               "--workers", "1", "--json", str(out)])
+    assert rc == 1 and "before the safety clip (1 runs)" in capsys.readouterr().err
+    data = json.loads(out.read_text())
+    runs, row = data["runs"], data["table"][0]
+    assert runs[0]["n_clipped"] == 0 and runs[1]["n_clipped"] > 0 and runs[1]["status"] == "infeasible"
+    assert runs[1]["input_violation"] > INPUT_LIMIT_TOL and row["runs_clipped"] == 1
+    assert row["worst_input_violation"] == runs[1]["input_violation"] and row["worst_input"] <= 0.1
+
+
+def test_montecarlo_command_rejects_bad_arguments_before_running(tmp_path, capsys):
+    assert main(["montecarlo", "--levels", "150", "--no-cache"]) == 2
+    assert main(["montecarlo", "--refresh", "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 2 and "--refresh" in err and "--no-cache" in err
+    assert main(["montecarlo", "--json", str(tmp_path), "--no-cache"]) == 2   # a directory, not a file
+    assert "is a directory" in capsys.readouterr().err

@@ -1,21 +1,17 @@
-"""Tests of cmdlib.analysis.experiment, friction, uncertainty and montecarlo: every effect of the
-experiment-like plant does what it says.
+"""Tests of cmdlib.analysis.experiment, friction and uncertainty: every effect of the
+experiment-like plant does what it says (the Monte Carlo: tests/test_campaign.py).
 
 Independent routes: the all-off plant against the nominal loop of cmdlib.closedloop (bitwise);
 the closed-form friction against the general contact-Jacobian route and against the
 inverse kinematics (2); the x offset against the friction band (Coulomb force / controller
 stiffness), which vanishes with the friction; the delay against a hand-computed law on the
-recorded states; the noise against its sample statistics; the process pool against the
-serial run.
+recorded states; the noise against its sample statistics.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
-import json
 import math
-import pickle
 
 import numpy as np
 import pytest
@@ -25,10 +21,8 @@ from cmdlib.analysis.experiment import (ExperimentController, ExperimentSettings
                                         design_for, friction_scan, prototype_settings, run_experiment,
                                         saturation_time, settings_rows, steady_state_offset)
 from cmdlib.analysis.friction import Friction, FrictionForce, friction_band
-from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo, monte_carlo_cases, run_monte_carlo_case
-from cmdlib.analysis.sweep import run_sweep
+from cmdlib.analysis.montecarlo import monte_carlo
 from cmdlib.analysis.uncertainty import PROTOTYPE_NOISE_STD, TABLE_I_FIELDS, MeasurementNoise, ParameterMismatch
-from cmdlib.cli import main
 from cmdlib.closedloop import get_scenario, scenario_settings, simulate, step_reference
 from cmdlib.controller import DualModeMPC, StepResult
 from cmdlib.params import RobotParams
@@ -73,7 +67,7 @@ def test_all_effects_off_reproduce_the_nominal_loop_bitwise(design):
     sc = get_scenario("step-y")
     nominal = simulate(DualModeMPC(design), sc.initial_state(), sc.make_reference(TS), 2.6, plant="nonlinear")
     off = ExperimentSettings(
-        mismatch=ParameterMismatch(factors={"m_p": 1.0, "I_p": (1.0, 1.0, 1.0)}, percent=0.0, seed=3),
+        mismatch=ParameterMismatch(percent=0.0, seed=3),
         noise=MeasurementNoise((0.0,) * 8, seed=7),
         friction=Friction.none(),
         delay_samples=0,
@@ -233,10 +227,6 @@ def test_ten_ms_loop_of_the_35_ms_controller_tracks_the_y_step(design):
 # ---------------------------------------------------------------------------
 def test_mismatch_scales_the_plant_parameters_as_specified(design):
     nominal = RobotParams()
-    m = ParameterMismatch(factors={"m_p": 1.1, "I_p": (1.0, 1.2, 1.0), "l": 0.9})
-    p = m.apply()
-    assert p.m_p == nominal.m_p * 1.1 and p.I_p == (nominal.I_p[0], nominal.I_p[1] * 1.2, nominal.I_p[2])
-    assert p.l == tuple(0.9 * v for v in nominal.l) and p.h_p == nominal.h_p and p.alpha == nominal.alpha
     assert ParameterMismatch().apply() is nominal or ParameterMismatch().apply() == nominal
 
     def factors(mm):
@@ -249,23 +239,21 @@ def test_mismatch_scales_the_plant_parameters_as_specified(design):
     assert np.allclose(f20 - 1, 2 * (f10 - 1), atol=1e-15)           # common random numbers
     assert np.array_equal(f10, factors(ParameterMismatch(percent=10, seed=3)))
     assert not np.array_equal(f10, factors(ParameterMismatch(percent=10, seed=4)))
-    only = ParameterMismatch(percent=10, seed=3, fields=("m_p",)).total_factors()
-    assert only["m_p"] == ParameterMismatch(percent=10, seed=3).total_factors()["m_p"] and only["h_p"] == 1.0
+    m = ParameterMismatch(percent=10, seed=3)
+    p, f = m.apply(), m.total_factors()
+    assert p.m_p == nominal.m_p * f["m_p"] and p.I_p == tuple(a * b for a, b in zip(nominal.I_p, f["I_p"]))
     # the plant of a run uses them
     st = ExperimentSettings(mismatch=m)
     res = run_experiment("disturbance-vy", st, design=design, duration=0.2)
-    assert math.isclose(res.settings["params"]["m_p"], nominal.m_p * 1.1)
+    assert math.isclose(res.settings["params"]["m_p"], nominal.m_p * f["m_p"])
     nom = run_experiment("disturbance-vy", None, design=design, duration=0.2)
     assert not np.array_equal(res.x, nom.x)
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"factors": {"g": 1.1}}, "unknown Table I field"),
-    ({"factors": {"m_p": -1.0}}, "must be finite and > 0"),
-    ({"factors": {"I_p": (1.0, 1.0)}}, "3 numbers"),
     ({"percent": 100.0}, "percent must be < 100"),
+    ({"percent": -1.0}, "percent must be"),
     ({"seed": -1}, "seed must be"),
-    ({"fields": ("mass",)}, "unknown Table I field"),
 ])
 def test_mismatch_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -281,50 +269,6 @@ def test_settings_validation():
         MeasurementNoise((0.1,) * 7)
     with pytest.raises(ValueError, match="roller_radius"):
         Friction(roller_radius=0.0)
-    with pytest.raises(ValueError, match="unknown scenario"):
-        MonteCarloCase(scenario="nope")
-
-
-# ---------------------------------------------------------------------------
-# Monte Carlo
-# ---------------------------------------------------------------------------
-def test_monte_carlo_runs_identically_on_a_process_pool_and_serially():
-    cases = monte_carlo_cases([0.0, 20.0], 1, duration=0.25, scenario="disturbance-vy")
-    assert all(pickle.loads(pickle.dumps(c)) == c for c in cases)
-    serial = run_sweep(run_monte_carlo_case, cases, max_workers=1, progress=False)
-    with concurrent.futures.ProcessPoolExecutor(max_workers=2) as pool:
-        pooled = run_sweep(run_monte_carlo_case, cases, executor=pool, progress=False)
-    assert serial.executor == "serial" and pooled.executor == "ProcessPoolExecutor"
-    assert list(serial.values) == list(pooled.values)
-    assert serial.values[0] != serial.values[1]  # the mismatch changed the run
-    assert all(r.status == "ok" for r in serial.values)
-
-
-def test_monte_carlo_fall_detection_table_and_cache(tmp_path):
-    study = monte_carlo([0.0], 2, scenario="disturbance-vy", duration=0.3, fall_angle=0.01, max_workers=1,
-                           progress=False, cache_root=tmp_path)
-    assert study.n_computed == 2
-    assert all(r.status == "fell" and not r.upright and not r.success for r in study.results)
-    assert all(r.max_abs_theta_p > 0.01 and math.isnan(r.rms_position_error) for r in study.results)
-    row = study.table()[0]
-    assert row["runs"] == 2 and row["fraction_ok"] == 0.0 and row["fraction_upright"] == 0.0
-    again = monte_carlo([0.0], 2, scenario="disturbance-vy", duration=0.3, fall_angle=0.01, max_workers=1,
-                           progress=False, cache_root=tmp_path)
-    assert again.n_computed == 0 and repr(again.results) == repr(study.results)  # NaN != NaN
-    md = study.to_markdown()
-    assert md.count("\n") == 2 and "| 0 | 1 | 2 | 0.00 |" in md
-    json.dumps(study.to_json(), allow_nan=False)
-
-
-def test_montecarlo_command(tmp_path, capsys):
-    out = tmp_path / "mc.json"
-    rc = main(["montecarlo", "--runs", "1", "--levels", "0", "5", "--duration", "0.2", "--scenario", "disturbance-vy",
-               "--no-cache", "--no-progress", "--workers", "1", "--json", str(out)])
-    assert rc == 0
-    data = json.loads(out.read_text())
-    assert [r["mismatch_percent"] for r in data["table"]] == [0.0, 5.0] and len(data["runs"]) == 2
-    assert "| mismatch (%)" in capsys.readouterr().out
-    assert main(["montecarlo", "--levels", "150", "--no-cache"]) == 2
 
 
 # ---------------------------------------------------------------------------
@@ -361,30 +305,6 @@ def test_comparison_rows_of_a_run_against_itself_and_against_a_shifted_one(desig
     assert math.isclose(by["theta_p violation (rad)"], np.max(np.abs(res.x[:, 3])) - 0.3, abs_tol=1e-12)
     assert [r["quantity"] for r in rows[-2:]] == ["y lag behind the reference (s)", "x lag behind the reference (s)"]
     assert len(comparison_rows(res, res)) == len(rows) - 2
-
-
-# ---------------------------------------------------------------------------
-# Monte Carlo tables and command-line checks
-# ---------------------------------------------------------------------------
-def test_monte_carlo_summary_and_failed_rows(tmp_path):
-    study = monte_carlo([0.0, 10.0], 1, scenario="disturbance-vy", duration=0.3, fall_angle=0.01, max_workers=1,
-                        progress=False, cache_root=tmp_path)
-    summary = study.summary_rows()
-    assert [r["mismatch_percent"] for r in summary] == [0.0, 10.0]
-    assert [repr(r["v_y_violation"]) for r in summary] == [repr(t["worst_violation"]["v_y"]) for t in study.table()]
-    assert all(math.isnan(r["theta_p_violation"]) for r in summary)          # no run stayed upright
-    failed = study.failed_rows()
-    assert len(failed) == 2 and {r["status"] for r in failed} == {"fell"}
-    assert failed[0]["plant_factors"].startswith("alpha [1.0, 1.0, 1.0, 1.0]")   # 0 %: Table I
-    assert "m_p [1.0]" not in failed[1]["plant_factors"]                          # 10 %: drawn
-
-
-def test_montecarlo_command_rejects_bad_combinations_before_running(tmp_path, capsys):
-    assert main(["montecarlo", "--refresh", "--no-cache"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--refresh" in err and "--no-cache" in err
-    assert main(["montecarlo", "--json", str(tmp_path), "--no-cache"]) == 2   # a directory, not a file
-    assert "is a directory" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------

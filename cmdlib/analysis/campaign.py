@@ -1,50 +1,20 @@
-r"""The reliability campaign: many randomised closed loops, seeded, resumable, each run reproducible alone.
+r"""Randomised closed loops: the one engine of the reliability campaign and of the Monte Carlo.
 
-A campaign runs the dual-mode MPC of Section III on the nonlinear plant (11) (or on the
-experiment-like plant of :mod:`cmdlib.analysis.experiment`) from random initial states with
-random reference steps, and records for every run what decides whether the controller can be
-trusted: the largest torque against the hard limit (37), falls, failed QP solves and the
-safe action that replaced them, time in the MAS, final tracking errors and soft-limit
-excursions.  ``python -m cmdlib campaign`` runs it from the command line.
-
-The distribution (:class:`CampaignSettings`, the defaults)
------------------------------------------------------------
-Every run starts at the origin pose with ``theta_p`` uniform in [-0.3, 0.3] rad (the soft lean
-limit of (37)), ``v_x`` uniform in [-1, 1] m/s, ``v_y`` uniform in [-2, 2] m/s (twice its soft
-limit), ``phi_dot`` uniform in [-3, 3] rad/s and the other states at 0 (``initial`` may give
-any state a range).  Independently for each reference axis ``r_x, r_y, r_phi``, with
-probability ``step_probability`` (default 1), one step from 0 to an amplitude uniform in
-``step_amplitude`` = [-1, 1] (m, m, rad) at a time uniform in ``step_window`` = [0, 3] s (the
-first sample at or after it, as :func:`cmdlib.closedloop.step_reference`).  A run lasts
-``duration`` = 8 s (at least 5 s after the last step) at the paper's ``T_s = 35`` ms and
-``n_c = n_r = 10``.
-
-Seeds
------
-Run ``i`` of the campaign with seed ``S`` draws from ``numpy.random.default_rng(
-SeedSequence(S, spawn_key=(i,)))`` (the ``i``-th child of ``SeedSequence(S)``), always in
-the same order: eight uniforms for the initial state (in the order of
-:data:`cmdlib.model.STATE_NAMES`, a state without a range consumes its draw too), then per
-axis (x, y, phi) the step's occurrence, time and amplitude, then the noise seed of the
-experiment-like plant.  A run therefore depends on ``(settings, S, i)`` only:
-:func:`run_case` of one :class:`CampaignCase` gives the same :class:`CampaignRun`, bit for
-bit, whether it runs alone or inside a campaign, in any process, in any order, and
-:func:`simulate_run` gives its whole time series.
-
-Files (``out`` of :func:`run_campaign`)
-----------------------------------------
-``campaign.json`` (settings, seed, code version), ``runs.npz`` (one row per run, the columns
-of :data:`RECORD_FIELDS`, plus ``settings_json`` and ``seed``) and ``summary.json``
-(:func:`campaign_summary`).  Runs are computed in chunks; after each chunk ``runs.npz`` and
-``summary.json`` are rewritten atomically (:func:`cmdlib.report.atomic_write`), so an
-interrupted campaign keeps every finished chunk, and running it again with the same settings
-and seed continues where it stopped.  The summary and the tables of a campaign (falls, fall
-rates, agreement of two campaigns) are in :mod:`cmdlib.analysis.campaign_summary`, re-exported
-here; the figures in :mod:`cmdlib.plots.campaign`.
+A case is one seeded draw of a distribution: :class:`CampaignCase` (random initial states and
+reference steps, this module) or :class:`cmdlib.analysis.montecarlo.MonteCarloCase` (a scenario
+with drawn plant parameters and noise).  :func:`run_case` runs it (:func:`closed_loop`, the
+dual-mode MPC of Section III) and measures it once, through :mod:`cmdlib.closedloop.metrics`,
+into a :class:`RunRecord`: the applied torque and, before the safety clip, the steps that
+needed it and the largest excess over the hard limit (37); falls, failed QPs, MAS, errors and
+soft limits.  :func:`run_cases` maps cases through :func:`cmdlib.analysis.sweep.run_sweep`.
+:func:`run_campaign` writes ``campaign.json``, ``runs.npz`` and ``summary.json`` after every
+chunk (an interrupted campaign resumes); figures in :mod:`cmdlib.plots.campaign`, the chapter
+``notebooks/08_campaign.md``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -52,50 +22,47 @@ import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from cmdlib import closedloop
-from cmdlib.closedloop import FALL_THETA_P, Reference, SimulationResult, simulate
-from cmdlib.controller import DualModeMPC, paper_settings
-from cmdlib.model import N_X, OUTPUT_NAMES, OUTPUT_STATE_INDICES, STATE_NAMES
+from cmdlib.cache import code_version
+from cmdlib.closedloop import FALL_THETA_P, Reference, SimulationResult, metrics, simulate
+from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, paper_settings
+from cmdlib.model import N_X, OUTPUT_NAMES, STATE_NAMES
 from cmdlib.qp import BACKENDS
 from cmdlib.report import atomic_write, to_jsonable, write_json
-
-from . import experiment, friction, uncertainty
 from cmdlib.validate import check_count, check_pos, check_seed
-from .campaign_summary import (agreement_rows, campaign_summary, fall_rates, fall_rows, lean_into_motion, summary_rows,
-                               yaw_coupling)
-from .executors import ProcessPool, executor_label
+
+from . import experiment as experiment_module
+from . import friction, uncertainty
+from .executors import executor_label, make_executor
 from .experiment import ExperimentController, ExperimentPlant, design_for, prototype_settings
-from cmdlib.cache import code_version
-from .sweep import run_sweep
+from .sweep import SweepResult, run_sweep
 
 __all__ = [
-    "CAMPAIGN_DIR", "CAMPAIGN_FILE", "RUNS_FILE", "SUMMARY_FILE", "PLANTS", "DEFAULT_INITIAL", "RECORD_FIELDS",
-    "CampaignSettings", "CampaignCase", "RunDraw", "CampaignRun", "Campaign", "draw_run", "campaign_reference",
-    "simulate_run", "measure_run", "run_case", "run_campaign", "load_campaign", "campaign_summary",
-    "summary_rows", "fall_rows", "fall_rates", "lean_into_motion", "yaw_coupling", "agreement_rows", "replay",
-    "BOOK_CAMPAIGN", "CORNER_DIR",
+    "CAMPAIGN_DIR", "CORNER_DIR", "CAMPAIGN_FILE", "RUNS_FILE", "SUMMARY_FILE", "PLANTS", "DEFAULT_INITIAL",
+    "RECORD_FIELDS", "BOOK_CAMPAIGN", "CampaignSettings", "CampaignCase", "RunDraw", "RunRecord", "Campaign",
+    "draw_run", "campaign_reference", "closed_loop", "measure_run", "run_case", "run_cases", "record_columns",
+    "run_campaign",
+    "load_campaign", "replay", "campaign_summary", "summary_rows", "fall_rows", "fall_rates", "lean_into_motion",
+    "yaw_coupling", "agreement_rows",
 ]
 
-logger = logging.getLogger(__name__)
-
-#: The committed campaign of the book (``data/campaign`` of the repository).
+#: The committed campaign of the book (``data/campaign`` of the repository) and its corner campaign.
 CAMPAIGN_DIR = Path(__file__).resolve().parents[2] / "data" / "campaign"
-#: The committed corner campaign (the corner of the default box where the falls start).
 CORNER_DIR = CAMPAIGN_DIR / "corner"
 #: File names of a campaign directory.
 CAMPAIGN_FILE, RUNS_FILE, SUMMARY_FILE = "campaign.json", "runs.npz", "summary.json"
-#: Version of the file layout.
-FORMAT = 1
-#: Plants a campaign can run on: the nonlinear model (11) (about 0.2 s per 8 s run), or the
-#: experiment-like plant of Section V (:func:`cmdlib.analysis.experiment.prototype_settings`:
-#: friction, noise seeded per run, one sample of delay, 10 ms updates; about 2 s per run).
+#: Version of the file layout (2: the pre-clip columns ``input_violation`` and the position errors).
+FORMAT = 2
+#: Plants of a campaign: the nonlinear model (11), or the experiment-like plant of Section V
+#: (:func:`cmdlib.analysis.experiment.prototype_settings`, its noise seeded per run).
 PLANTS = ("nonlinear", "experiment")
 #: Default initial-state ranges (state, (lo, hi)); unlisted states start at 0.
 DEFAULT_INITIAL = (("theta_p", (-0.3, 0.3)), ("v_x", (-1.0, 1.0)), ("v_y", (-2.0, 2.0)), ("phi_dot", (-3.0, 3.0)))
@@ -106,6 +73,10 @@ BOOK_CAMPAIGN = {"runs": 20, "seed": 0}
 #: Reference axes in the order of ``r = [r_x, r_y, r_phi]``.
 AXES = ("x", "y", "phi")
 
+
+# ---------------------------------------------------------------------------
+# The campaign's distribution
+# ---------------------------------------------------------------------------
 def _range(name: str, value: Any) -> tuple[float, float]:
     """``value`` as a finite ``(lo, hi)`` with ``lo <= hi``, else a ValueError naming ``name``."""
     try:
@@ -121,9 +92,8 @@ def _range(name: str, value: Any) -> tuple[float, float]:
 
 def _initial(value: Any) -> tuple:
     """The ``initial`` setting as ((state, (lo, hi)), ...) in the order of STATE_NAMES."""
-    items = value.items() if isinstance(value, Mapping) else value
     try:
-        pairs = [(name, rng) for name, rng in items]
+        pairs = [(name, rng) for name, rng in (value.items() if isinstance(value, Mapping) else value)]
     except (TypeError, ValueError):
         raise ValueError(f"initial must map state names to (lo, hi) ranges, got {value!r}") from None
     names = [n for n, _ in pairs]
@@ -138,37 +108,20 @@ def _initial(value: Any) -> tuple:
 
 @dataclass(frozen=True)
 class CampaignSettings:
-    """The distribution of a campaign and the loop it runs (frozen, picklable, JSON-able).
+    """The campaign's distribution and the loop it runs (frozen, JSON-able).
 
-    Parameters
-    ----------
-    initial : mapping or sequence of (state, (lo, hi))
-        Uniform ranges of the initial state; unlisted states start at 0 (default
-        :data:`DEFAULT_INITIAL`). Stored as a tuple in the order of ``STATE_NAMES``.
-    step_amplitude : (lo, hi)
-        Range of the step amplitude of each reference axis (m for x, y; rad for phi).
-    step_probability : float
-        Probability that an axis steps at all, in [0, 1].
-    step_window : (lo, hi)
-        Range of the step times, s, within ``[0, duration]``.
-    duration : float
-        Length of a run, s.
-    n_c : int
-        Control horizon (``n_r = n_c``; ``n_i`` capped at ``n_c``), other settings those of
-        :func:`cmdlib.controller.paper_settings`.
-    plant : {"nonlinear", "experiment"}
-        See :data:`PLANTS`.
-    backend : str
-        QP backend (:data:`cmdlib.qp.BACKENDS`).
-    fall_angle : float
-        ``|theta_p|`` at which a run counts as a fall and stops, rad (default
-        :data:`cmdlib.closedloop.FALL_THETA_P`, the body on the ground).
+    Every run starts at the origin pose with the states of ``initial`` uniform in their ranges
+    (unlisted ones 0) and, independently per axis of ``r = (r_x, r_y, r_phi)`` with probability
+    ``step_probability``, one step to an amplitude uniform in ``step_amplitude`` (m, m, rad) at
+    a time uniform in ``step_window`` (s).  A run lasts ``duration`` s with the paper's
+    controller at horizon ``n_c = n_r`` on ``plant`` (:data:`PLANTS`) and the QP ``backend``, and
+    stops as a fall when ``|theta_p|`` reaches ``fall_angle`` (rad).
 
     Raises
     ------
     ValueError
-        One message naming the field: a range with ``lo > hi`` or a non-finite bound, an
-        unknown state, a probability outside [0, 1], a step window outside the run, ...
+        Naming the field: a bad range or state, a probability outside [0, 1], a step window
+        outside the run, an unknown plant or backend.
     """
 
     initial: Any = DEFAULT_INITIAL
@@ -203,12 +156,7 @@ class CampaignSettings:
         self.controller_settings()  # validates n_c against the controller's own limits
 
     def controller_settings(self):
-        """The controller's settings: :func:`cmdlib.controller.paper_settings` at ``n_c``.
-
-        Returns
-        -------
-        ControllerSettings
-        """
+        """The controller's :class:`~cmdlib.controller.ControllerSettings` (paper settings at ``n_c``)."""
         base = paper_settings()
         return dataclasses.replace(base, n_c=self.n_c, n_i=tuple(min(v, self.n_c) for v in base.n_i))
 
@@ -227,43 +175,26 @@ class CampaignSettings:
         rows.append({"quantity": "other initial states",
                      "distribution": ", ".join(n for n in STATE_NAMES if n not in listed) + " = 0"})
         a, w = self.step_amplitude, self.step_window
-        rows += [
+        return rows + [
             {"quantity": "steps of r_x, r_y, r_phi", "distribution":
                 f"each with probability {self.step_probability:g}: amplitude uniform [{a[0]:g}, {a[1]:g}] "
                 f"(m, m, rad) at a time uniform [{w[0]:g}, {w[1]:g}] s"},
             {"quantity": "run", "distribution": f"{self.duration:g} s, n_c = n_r = {self.n_c}, plant {self.plant}, "
                                                 f"QP {self.backend}, fall at |theta_p| >= {self.fall_angle:.3g} rad"},
         ]
-        return rows
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> CampaignSettings:
         """Settings from their JSON form (``to_jsonable(settings)``)."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(set(data) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise ValueError(f"campaign settings: unknown fields {unknown}")
         return cls(**dict(data))
 
 
-@dataclass(frozen=True)
-class CampaignCase:
-    """Run ``index`` of the campaign ``(settings, seed)``: the argument of :func:`run_case`."""
-
-    settings: CampaignSettings
-    seed: int
-    index: int
-
-    def __post_init__(self):
-        if not isinstance(self.settings, CampaignSettings):
-            raise ValueError(f"settings must be a CampaignSettings, got {type(self.settings).__name__}")
-        object.__setattr__(self, "seed", check_seed("seed", self.seed))
-        object.__setattr__(self, "index", check_count("index", self.index))
-
-
 @dataclass(frozen=True, eq=False)
 class RunDraw:
-    """What run ``i`` drew: initial state, steps, noise seed (see the module docstring)."""
+    """What run ``i`` drew: initial state, steps, noise seed (see :func:`draw_run`)."""
 
     x0: np.ndarray
     step_time: np.ndarray       # (3,) s, NaN where the axis does not step
@@ -272,14 +203,15 @@ class RunDraw:
 
 
 def draw_run(settings: CampaignSettings, seed: int, index: int) -> RunDraw:
-    """The random draw of run ``index`` of the campaign ``(settings, seed)``.
+    """The random draw of run ``index`` of the campaign ``(settings, seed)``: a :class:`RunDraw`.
 
-    Returns
-    -------
-    RunDraw
+    From ``default_rng(SeedSequence(seed, spawn_key=(index,)))``, always in this order: eight
+    uniforms for the initial state (in the order of ``STATE_NAMES``; a state without a range
+    consumes its draw too), per axis (x, y, phi) the step's occurrence, time and amplitude, the
+    noise seed of the experiment-like plant.  A run depends on ``(settings, seed, index)`` only.
     """
-    case = CampaignCase(settings, seed, index)
-    rng = np.random.default_rng(np.random.SeedSequence(case.seed, spawn_key=(case.index,)))
+    seed, index = check_seed("seed", seed), check_count("index", index)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
     box = settings.initial_box()
     x0 = box[:, 0] + (box[:, 1] - box[:, 0]) * rng.random(N_X)
     u = rng.random((len(AXES), 3))  # per axis: steps?, time, amplitude
@@ -291,14 +223,7 @@ def draw_run(settings: CampaignSettings, seed: int, index: int) -> RunDraw:
 
 
 def campaign_reference(draw: RunDraw, Ts: float) -> Reference:
-    """The reference of a run: the steps of ``draw`` sampled at ``Ts``.
-
-    Axis ``a`` steps at sample ``ceil(t_a / Ts)`` (as :func:`cmdlib.closedloop.step_reference`).
-
-    Returns
-    -------
-    Reference
-    """
+    """The :class:`Reference` of a run: axis ``a`` steps at sample ``ceil(t_a / Ts)`` (as ``step_reference``)."""
     k = [int(math.ceil(t / Ts - 1e-9)) if math.isfinite(t) else None for t in draw.step_time]
     values = np.zeros((max([kk for kk in k if kk is not None], default=0) + 1, len(AXES)))
     for j, kk in enumerate(k):
@@ -307,198 +232,203 @@ def campaign_reference(draw: RunDraw, Ts: float) -> Reference:
     return Reference(values, Ts=Ts, name="campaign steps")
 
 
+@dataclass(frozen=True)
+class CampaignCase:
+    """Run ``index`` of the campaign ``(settings, seed)``: an argument of :func:`run_case`."""
+
+    settings: CampaignSettings
+    seed: int
+    index: int
+
+    def __post_init__(self):
+        if not isinstance(self.settings, CampaignSettings):
+            raise ValueError(f"settings must be a CampaignSettings, got {type(self.settings).__name__}")
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
+        object.__setattr__(self, "index", check_count("index", self.index))
+
+    def simulate(self, *, progress: bool = False) -> SimulationResult:
+        """The closed loop of this run (named ``"campaign run <index> (seed <seed>)"``)."""
+        s, draw = self.settings, draw_run(self.settings, self.seed, self.index)
+        cs = s.controller_settings()
+        exp = prototype_settings(seed=draw.noise_seed) if s.plant == "experiment" else None
+        return closed_loop(cs, s.backend, draw.x0, campaign_reference(draw, cs.Ts), s.duration, experiment=exp,
+                           fall_angle=s.fall_angle, name=f"campaign run {self.index} (seed {self.seed})",
+                           progress=progress)
+
+
+# ---------------------------------------------------------------------------
+# The engine: one closed loop, one record, one parallel map
+# ---------------------------------------------------------------------------
 @lru_cache(maxsize=4)
 def _controller(controller_settings, backend: str) -> DualModeMPC:
     """One controller per process and settings (``simulate`` resets it before every run)."""
     return DualModeMPC(design_for(controller_settings), backend=backend)
 
 
-def simulate_run(settings: CampaignSettings, seed: int, index: int, *, progress: bool = False) -> SimulationResult:
-    """The closed loop of run ``index``: its whole time series (what :func:`run_case` measures).
+def closed_loop(controller_settings, backend: str, x0, reference, duration: float, *, fall_angle: float,
+                experiment=None, name: str | None = None, progress: bool = False) -> SimulationResult:
+    """The closed loop of every randomised run: :func:`cmdlib.closedloop.simulate` of the dual-mode MPC.
 
     Parameters
     ----------
-    settings : CampaignSettings
-    seed, index : int
-    progress : bool
-        tqdm progress bar over the steps.
+    controller_settings : ControllerSettings
+        The design (memoised per process), run with the QP ``backend``.
+    x0 : (8,) array_like
+    reference : Reference
+        Sampled at the design's ``T_s``.
+    duration, fall_angle : float
+        Run length (s); ``|theta_p|`` at which the run counts as a fall and stops (rad).
+    experiment : ExperimentSettings, optional
+        The experiment-like plant (mismatch, friction, noise, delay, update period); default
+        the nonlinear plant (11) at ``T_s``.
 
     Returns
     -------
     SimulationResult
-        Named ``"campaign run <index> (seed <seed>)"``; a fall is reported in ``.health``.
     """
-    draw = draw_run(settings, seed, index)
-    cs = settings.controller_settings()
-    reference = campaign_reference(draw, cs.Ts)
-    name = f"campaign run {index} (seed {seed})"
-    mpc = _controller(cs, settings.backend)
-    if settings.plant == "nonlinear":
-        return simulate(mpc, draw.x0, reference, settings.duration, name=name, fall_angle=settings.fall_angle,
-                        progress=progress)
-    exp = prototype_settings(seed=draw.noise_seed)
-    params = exp.plant_params()
-    controller = ExperimentController(mpc, noise=exp.noise, delay_samples=exp.delay_samples)
-    return simulate(controller, draw.x0, reference, settings.duration, plant=ExperimentPlant(params, exp.friction),
-                    params=params, Ts=exp.update_period, reference_Ts=cs.Ts, name=name,
-                    fall_angle=settings.fall_angle, progress=progress)
-
-
-#: Columns of a campaign's records: name -> (dtype, width; 0 for a scalar).
-RECORD_FIELDS = {
-    "index": (np.int64, 0),
-    "x0": (np.float64, N_X),                 # initial state, paper order
-    "step_time": (np.float64, 3),            # s, NaN where the axis does not step
-    "step_amplitude": (np.float64, 3),       # m, m, rad
-    "n_steps": (np.int64, 0),                # controller steps computed
-    "max_abs_tau": (np.float64, 0),          # N m
-    "tau_excess": (np.float64, 0),           # max |tau| - limit, N m (<= INPUT_LIMIT_TOL required)
-    "n_clipped": (np.int64, 0),              # inputs clipped to the limit by the controller
-    "fell": (np.bool_, 0),
-    "fall_time": (np.float64, 0),            # s, NaN without a fall
-    "started_feasible": (np.bool_, 0),       # the first QP was feasible: x0 and its preview in the MCAS
-    "n_qp_failures": (np.int64, 0),
-    "n_safe_actions": (np.int64, 0),
-    "longest_safe_action_run": (np.int64, 0),
-    "ended_in_safe_action": (np.bool_, 0),
-    "time_in_mas": (np.float64, 0),          # s
-    "mas_entry_time": (np.float64, 0),       # s, NaN if the run ends outside the MAS
-    "ended_in_mas": (np.bool_, 0),
-    "final_error": (np.float64, 3),          # C x - r at the last instant (m, m, rad); NaN after a fall
-    "soft_excess": (np.float64, 4),          # max |x_i| - limit per soft output (theta_p, v_x, v_y, phi_dot)
-    "soft_time": (np.float64, 4),            # s beyond each soft limit
-    "max_abs_theta_p": (np.float64, 0),      # rad
-    "wall_s": (np.float64, 0),               # wall-clock time of the run (not compared)
-}
+    mpc = _controller(controller_settings, backend)
+    kw = {"name": name, "fall_angle": fall_angle, "progress": progress}
+    if experiment is None:
+        return simulate(mpc, x0, reference, duration, **kw)
+    params, Ts = experiment.plant_params(), controller_settings.Ts
+    controller = ExperimentController(mpc, noise=experiment.noise, delay_samples=experiment.delay_samples)
+    return simulate(controller, x0, reference, duration, plant=ExperimentPlant(params, experiment.friction),
+                    params=params, Ts=Ts if experiment.update_period is None else experiment.update_period,
+                    reference_Ts=Ts, **kw)
 
 
 @dataclass(frozen=True, eq=False)
-class CampaignRun:
-    """The record of one run (fields: :data:`RECORD_FIELDS`; vectors as tuples of float).
+class RunRecord:
+    """What one run measured, the same for every distribution (vectors as tuples of float).
 
-    Two records are equal when every field but ``wall_s`` is equal, NaN equal to NaN.
+    Two records are equal when their cases and every figure but ``wall_s`` are equal, NaN
+    equal to NaN.
     """
 
-    index: int
-    x0: tuple
-    step_time: tuple
-    step_amplitude: tuple
-    n_steps: int
-    max_abs_tau: float
-    tau_excess: float
-    n_clipped: int
+    case: Any                      # the CampaignCase or MonteCarloCase that was run
+    n_steps: int                   # controller steps computed
+    max_abs_tau: float             # largest applied (clipped) torque, N m
+    tau_excess: float              # max_abs_tau - limit, N m: <= 0 by the clip
+    n_clipped: int                 # steps whose input needed the safety clip
+    input_violation: float         # largest excess over the limit before the clip, N m
     fell: bool
-    fall_time: float
-    started_feasible: bool
+    fall_time: float               # s, NaN without a fall
+    started_feasible: bool         # the first QP was feasible: x0 and its preview in the MCAS
     n_qp_failures: int
     n_safe_actions: int
     longest_safe_action_run: int
     ended_in_safe_action: bool
-    time_in_mas: float
-    mas_entry_time: float
+    time_in_mas: float             # s
+    mas_entry_time: float          # s, NaN if the run ends outside the MAS
     ended_in_mas: bool
-    final_error: tuple
-    soft_excess: tuple
-    soft_time: tuple
-    max_abs_theta_p: float
-    wall_s: float = field(default=math.nan)
+    final_error: tuple             # (3,) C x - r at the last instant (m, m, rad); NaN after a fall
+    soft_excess: tuple             # (4,) max |x_i| - limit per soft output (theta_p, v_x, v_y, phi_dot)
+    soft_time: tuple               # (4,) s beyond each soft limit
+    max_abs_theta_p: float         # rad
+    rms_position_error: float      # RMS over the run of |(x - r_x, y - r_y)|, m; NaN after a fall
+    final_position_error: float    # mean of |(x - r_x, y - r_y)| over the last 0.5 s, m; NaN after a fall
+    wall_s: float = math.nan       # wall-clock time of the run (not compared)
 
     def __eq__(self, other):
-        if not isinstance(other, CampaignRun):
+        if not isinstance(other, RunRecord):
             return NotImplemented
-        return all(np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True)
-                   for f in RECORD_FIELDS if f != "wall_s")
+        return self.case == other.case and all(np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True)
+                                               for f in MEASURES if f != "wall_s")
 
     __hash__ = None
 
-    @classmethod
-    def from_columns(cls, columns: Mapping[str, np.ndarray], i: int) -> CampaignRun:
-        """Row ``i`` of a campaign's columns."""
-        values = {}
-        for name, (dtype, width) in RECORD_FIELDS.items():
-            v = columns[name][i]
-            values[name] = tuple(float(e) for e in v) if width else np.asarray(v).item()
-        return cls(**values)
+
+_DTYPES = {"int": np.int64, "float": np.float64, "bool": np.bool_, "tuple": np.float64}
+_WIDTHS = {"final_error": 3, "soft_excess": 4, "soft_time": 4}
+#: The measured columns of a run: name -> (dtype, width; 0 for a scalar).
+MEASURES = {f.name: (_DTYPES[f.type], _WIDTHS.get(f.name, 0)) for f in dataclasses.fields(RunRecord)
+            if f.name != "case"}
+#: Columns of a campaign's ``runs.npz``: the draw (run index, initial state, steps), then :data:`MEASURES`.
+RECORD_FIELDS = {"index": (np.int64, 0), "x0": (np.float64, N_X), "step_time": (np.float64, 3),
+                 "step_amplitude": (np.float64, 3), **MEASURES}
 
 
-def measure_run(index: int, draw: RunDraw, result: SimulationResult, wall_s: float = math.nan) -> CampaignRun:
-    """The record of a run from its time series.
-
-    Returns
-    -------
-    CampaignRun
-    """
-    h = result.health
+def measure_run(case: Any, result: SimulationResult) -> RunRecord:
+    """The :class:`RunRecord` of ``case`` from its time series (limits through :mod:`cmdlib.closedloop.metrics`)."""
+    h, Ts, x = result.health, result.Ts, result.x
     limits = result.settings["output_limits"]
-    limit = float(result.settings["torque_limit"])
-    controlled = result.status != closedloop.FELL_STATUS
-    u = result.u[controlled]
-    max_tau = float(np.max(np.abs(u))) if u.size else 0.0
-    absx = np.abs(result.x)
-    over = np.stack([absx[:, i] > limits[n] for n, i in zip(OUTPUT_NAMES, OUTPUT_STATE_INDICES)])
-    entry = closedloop.mas_entry_time(result) if not h.fell else None
-    final = closedloop.final_tracking_error(result) if not h.fell else np.full(3, np.nan)
-    return CampaignRun(
-        index=int(index), x0=tuple(float(v) for v in draw.x0), step_time=tuple(float(v) for v in draw.step_time),
-        step_amplitude=tuple(float(v) for v in draw.step_amplitude), n_steps=h.n_control_steps,
-        max_abs_tau=max_tau, tau_excess=max_tau - limit, n_clipped=int(np.sum(result.clipped)),
-        fell=h.fell, fall_time=math.nan if h.fall_time is None else float(h.fall_time),
+    max_tau = metrics.max_abs_input(result)
+    entry = None if h.fell else metrics.mas_entry_time(result)
+    if h.fell:
+        final, rms, tail = np.full(3, np.nan), math.nan, math.nan
+    else:
+        final, e = metrics.final_tracking_error(result), np.hypot(*metrics.tracking_error(result)[:, :2].T)
+        rms, tail = float(np.sqrt(np.mean(e**2))), float(np.mean(e[result.t >= result.t[-1] - 0.5 - 1e-12]))
+    return RunRecord(
+        case=case, n_steps=h.n_control_steps, max_abs_tau=max_tau,
+        tau_excess=max_tau - float(result.settings["torque_limit"]), n_clipped=int(np.sum(result.clipped)),
+        input_violation=metrics.input_violation(result), fell=h.fell,
+        fall_time=math.nan if h.fall_time is None else float(h.fall_time),
         started_feasible=bool(result.success[0]) if h.n_control_steps else False,
         n_qp_failures=h.n_qp_failures, n_safe_actions=int(np.sum(result.safe_action)),
         longest_safe_action_run=h.longest_safe_action_run, ended_in_safe_action=h.ended_in_safe_action,
-        time_in_mas=float(np.sum(result.in_mas[controlled])) * result.Ts,
-        mas_entry_time=math.nan if entry is None else float(entry), ended_in_mas=h.ended_in_mas,
-        final_error=tuple(float(v) for v in final),
-        soft_excess=tuple(float(np.max(absx[:, i]) - limits[n]) for n, i in zip(OUTPUT_NAMES, OUTPUT_STATE_INDICES)),
-        soft_time=tuple(float(v) * result.Ts for v in over.sum(axis=1)),
-        max_abs_theta_p=float(np.max(absx[:, STATE_NAMES.index("theta_p")])), wall_s=float(wall_s),
+        time_in_mas=float(np.sum(result.in_mas)) * Ts, mas_entry_time=math.nan if entry is None else float(entry),
+        ended_in_mas=h.ended_in_mas, final_error=tuple(float(v) for v in final),
+        soft_excess=tuple(metrics.output_violation(result).values()),
+        soft_time=tuple(float(np.sum(np.abs(x[:, i]) > limits[n])) * Ts
+                        for n, i in metrics.CONSTRAINED_STATES.items()),
+        max_abs_theta_p=float(np.max(np.abs(x[:, STATE_NAMES.index("theta_p")]))), rms_position_error=rms,
+        final_position_error=tail, wall_s=float(result.timing.get("total_s", math.nan)),
     )
 
 
-def run_case(case: CampaignCase) -> CampaignRun:
-    """Run one case and measure it (pure: the record depends on ``case`` only, ``wall_s`` aside).
+def run_case(case: Any) -> RunRecord:
+    """The :class:`RunRecord` of a case (anything with ``simulate()``); pure, ``wall_s`` aside.
 
-    The loop's one warning per failing run is held back (falls and failures are the
-    campaign's results, counted in the record).
-
-    Returns
-    -------
-    CampaignRun
+    The loop's one warning per failing run is held back: falls, failures and clipped inputs are
+    results, counted in the record.
     """
     log = logging.getLogger(simulate.__module__)
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        return replay(case.settings, case.seed, case.index)[1]
+        return measure_run(case, case.simulate())
     finally:
         log.setLevel(level)
 
 
-def _columns(runs: Sequence[CampaignRun]) -> dict[str, np.ndarray]:
-    """Records as columns (:data:`RECORD_FIELDS`), row ``i`` = ``runs[i]``."""
-    out = {}
-    for name, (dtype, width) in RECORD_FIELDS.items():
-        shape = (len(runs), width) if width else (len(runs),)
-        out[name] = np.array([getattr(r, name) for r in runs], dtype=dtype).reshape(shape)
-    return out
+def _code_version(*cases) -> str:
+    """:func:`cmdlib.cache.code_version` of this engine, of the cases' modules and of what a run uses."""
+    own = {sys.modules[type(c).__module__] for c in cases}
+    return code_version(sys.modules[__name__], closedloop, experiment_module, friction, uncertainty, *own)
+
+
+def run_cases(cases: Sequence[Any], *, cache_namespace: str | None = None, **sweep) -> SweepResult:
+    """:func:`run_case` of every case through :func:`cmdlib.analysis.sweep.run_sweep`: a :class:`SweepResult`.
+
+    With ``cache_namespace`` every record is cached there, keyed by its case and
+    :func:`cmdlib.cache.code_version` of the modules a run depends on; ``sweep`` are the other
+    arguments of ``run_sweep`` (executor, max_workers, progress, refresh, cache_root, desc).
+    """
+    cases = list(cases)
+    version = _code_version(*cases[:1]) if cache_namespace else None
+    return run_sweep(run_case, cases, cache_namespace=cache_namespace, version=version, **sweep)
+
+
+# ---------------------------------------------------------------------------
+# A campaign: its records as columns, its directory
+# ---------------------------------------------------------------------------
+def record_columns(records: Sequence[RunRecord]) -> dict[str, np.ndarray]:
+    """Records of campaign runs as the columns of :data:`RECORD_FIELDS`, draw included (row ``i`` = ``records[i]``)."""
+    draws = [draw_run(r.case.settings, r.case.seed, r.case.index) for r in records]
+    rows = {"index": [r.case.index for r in records], "x0": [d.x0 for d in draws],
+            "step_time": [d.step_time for d in draws], "step_amplitude": [d.step_amplitude for d in draws]}
+    rows.update({name: [getattr(r, name) for r in records] for name in MEASURES})
+    return {name: np.array(rows[name], dtype=dtype).reshape((len(records), width) if width else (len(records),))
+            for name, (dtype, width) in RECORD_FIELDS.items()}
 
 
 @dataclass(frozen=True, eq=False)
 class Campaign:
-    """The records of a campaign, as columns (row ``i`` = run ``i``).
+    """The records of a campaign as columns (:data:`RECORD_FIELDS`, row ``i`` = run ``i``).
 
-    Attributes
-    ----------
-    settings : CampaignSettings
-    seed : int
-    columns : dict of str -> ndarray
-        :data:`RECORD_FIELDS`.
-    wall_time_s : float
-        Wall-clock time of the call that produced it (NaN when loaded).
-    executor : str
-        What computed the runs of that call.
-    n_computed : int
-        Runs computed by that call (the rest were read from the directory).
+    ``wall_time_s``, ``executor`` and ``n_computed`` describe the call that produced it (the
+    runs it computed; the rest were read from its directory).
     """
 
     settings: CampaignSettings
@@ -511,16 +441,18 @@ class Campaign:
     def __len__(self) -> int:
         return int(self.columns["index"].shape[0])
 
-    def run(self, i: int) -> CampaignRun:
+    def run(self, i: int) -> RunRecord:
         """The record of run ``i``."""
         if not 0 <= i < len(self):
             raise ValueError(f"index must be in [0, {len(self) - 1}], got {i!r}")
-        return CampaignRun.from_columns(self.columns, i)
+        values = {name: self.columns[name][i] for name in MEASURES}
+        values = {n: tuple(float(e) for e in v) if MEASURES[n][1] else np.asarray(v).item() for n, v in values.items()}
+        return RunRecord(case=CampaignCase(self.settings, self.seed, i), **values)
 
-    @property
-    def runs(self) -> tuple:
-        """Every record, in run order."""
-        return tuple(CampaignRun.from_columns(self.columns, i) for i in range(len(self)))
+    def same_run(self, i: int, record: RunRecord) -> bool:
+        """Whether ``record`` (e.g. of :func:`replay`) is stored run ``i``, draw included (``wall_s`` aside)."""
+        row = record_columns([record])
+        return all(np.array_equal(row[k][0], self.columns[k][i], equal_nan=True) for k in RECORD_FIELDS if k != "wall_s")
 
     @property
     def torque_limit(self) -> float:
@@ -532,11 +464,9 @@ class Campaign:
         return self.columns["x0"][:, STATE_NAMES.index(name)]
 
     def to_npz(self, path) -> Path:
-        """Write the columns, ``settings_json`` and ``seed`` to a compressed ``.npz``, atomically."""
-        arrays = dict(self.columns)
-        arrays["settings_json"] = np.array(json.dumps(to_jsonable(self.settings)))
-        arrays["seed"] = np.array(self.seed)
-        arrays["format"] = np.array(FORMAT)
+        """Write the columns, ``settings_json``, ``seed`` and ``format`` to a compressed ``.npz``, atomically."""
+        arrays = {**self.columns, "settings_json": np.array(json.dumps(to_jsonable(self.settings))),
+                  "seed": np.array(self.seed), "format": np.array(FORMAT)}
         return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
     @classmethod
@@ -544,73 +474,40 @@ class Campaign:
         """Read a campaign written by :meth:`to_npz`."""
         with np.load(Path(path), allow_pickle=False) as data:
             if int(data["format"]) != FORMAT:
-                raise ValueError(f"{path}: campaign file format {int(data['format'])}, expected {FORMAT}")
+                raise ValueError(f"{path}: campaign file format {int(data['format'])}, expected {FORMAT}: "
+                                 f"recompute it with this version of cmdlib")
             missing = sorted(set(RECORD_FIELDS) - set(data.files))
             if missing:
                 raise ValueError(f"{path}: campaign file without columns {missing}")
             columns = {name: data[name] for name in RECORD_FIELDS}
-            settings = CampaignSettings.from_dict(json.loads(str(data["settings_json"])))
-            seed = int(data["seed"])
+            settings, seed = CampaignSettings.from_dict(json.loads(str(data["settings_json"]))), int(data["seed"])
         if not np.array_equal(columns["index"], np.arange(columns["index"].shape[0])):
             raise ValueError(f"{path}: the runs are not 0, 1, ..., n-1 in order")
         return cls(settings, seed, columns)
 
 
-class _SharedBar:
-    """A tqdm-like factory for :func:`run_sweep` that counts every chunk on one bar."""
-
-    def __init__(self, bar):
-        self.bar = bar
-
-    def __call__(self, total: int, desc: str):
-        return self
-
-    def update(self, n: int = 1) -> None:
-        self.bar.update(n)
-
-    def close(self) -> None:
-        """The shared bar outlives a chunk: closed by the campaign."""
-
-
-def _progress(progress: bool, total: int, initial: int):
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, desc="campaign", unit="run", file=sys.stderr)
-
-
-def _code_version() -> str:
-    """Source version of this module and of everything a run depends on."""
-    return code_version(sys.modules[__name__], closedloop, experiment, friction, uncertainty)
-
-
-def _resume(out: Path | None, settings: CampaignSettings, seed: int) -> list:
-    """The records already in ``out`` (none if it holds no campaign); the header is (re)written."""
+def _resume(out: Path | None, settings: CampaignSettings, seed: int) -> dict:
+    """The columns already in ``out`` (none if it holds no campaign); the header is (re)written."""
+    done = record_columns([])
     if out is None:
-        return []
+        return done
     out.mkdir(parents=True, exist_ok=True)
     header = {"format": FORMAT, "settings": settings, "seed": seed, "code_version": _code_version(),
               "files": [CAMPAIGN_FILE, RUNS_FILE, SUMMARY_FILE]}
-    done = []
     if (out / RUNS_FILE).exists():
         stored = Campaign.from_npz(out / RUNS_FILE)
         if stored.settings != settings or stored.seed != seed:
             raise ValueError(f"out {out} holds a campaign with other settings or another seed "
                              f"(seed {stored.seed}); choose another directory")
-        done = list(stored.runs)
-        old = json.loads((out / CAMPAIGN_FILE).read_text()) if (out / CAMPAIGN_FILE).exists() else {}
-        if old.get("code_version") not in (None, header["code_version"]):
-            logger.warning("%s: continuing a campaign started with other code (%s, now %s)", out,
-                           old.get("code_version"), header["code_version"])
-            header["code_version_started"] = old.get("code_version")
+        done = stored.columns
+        old = json.loads((out / CAMPAIGN_FILE).read_text()).get("code_version") \
+            if (out / CAMPAIGN_FILE).exists() else None
+        if old not in (None, header["code_version"]):
+            logging.getLogger(__name__).warning("%s: continuing a campaign started with other code (%s, now %s)",
+                                                out, old, header["code_version"])
+            header["code_version_started"] = old
     write_json(out / CAMPAIGN_FILE, header)
     return done
-
-
-def _save(out: Path, campaign: Campaign) -> None:
-    campaign.to_npz(out / RUNS_FILE)
-    write_json(out / SUMMARY_FILE, campaign_summary(campaign))
 
 
 def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, seed: int = 0,
@@ -621,20 +518,14 @@ def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, s
     Parameters
     ----------
     settings : CampaignSettings, optional
-        The distribution (default ``CampaignSettings()``, the module docstring).
     runs, seed : int
         Number of runs (``>= 1``) and campaign seed (``>= 0``).
     out : path, optional
-        Directory of the results (module docstring). Runs of this campaign (same settings
-        and seed) already in it are kept and only the missing ones computed; another
-        campaign there is a ValueError.
+        Directory of the results, rewritten atomically every ``chunk`` runs.  Runs of this
+        campaign already in it are kept; another campaign there is a ValueError.
     executor : object, optional
-        Anything with ``submit(fn, arg)`` (a ``concurrent.futures`` executor, a
-        ``dask.distributed.Client``) for :func:`cmdlib.analysis.sweep.run_sweep`; not shut down.
-    max_workers : int
-        Without ``executor``: 1 runs serially here, more starts (and stops) a process pool.
-    chunk : int
-        Runs between two writes of ``out``.
+        For :func:`~cmdlib.analysis.sweep.run_sweep` (not shut down); without it ``max_workers``
+        processes (1: serially here).
     progress : bool
         tqdm progress bar on stderr.
 
@@ -651,36 +542,32 @@ def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, s
     out = None if out is None else Path(out)
     t0 = time.perf_counter()
     done = _resume(out, settings, seed)
-    start = len(done)
-    own = ProcessPool(max_workers) if executor is None and max_workers > 1 and runs > start else None
-    run_on = executor if executor is not None else own
-    label = "serial" if run_on is None else executor_label(run_on)
-    bar = _progress(progress, runs, min(start, runs))
+    start = len(done["index"])
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=runs, initial=min(start, runs), desc="campaign", unit="run", file=sys.stderr)
+    own = make_executor(workers=max_workers) if executor is None else contextlib.nullcontext(executor)
     try:
-        for first in range(start, runs, chunk):
-            cases = [CampaignCase(settings, seed, i) for i in range(first, min(first + chunk, runs))]
-            res = run_sweep(run_case, cases, executor=run_on, max_workers=1, cache_namespace=None,
-                            progress=False if bar is None else _SharedBar(bar))
-            done.extend(res.values)
-            if out is not None:
-                _save(out, Campaign(settings, seed, _columns(done)))
+        with own as run_on:
+            for first in range(start, runs, chunk):
+                cases = [CampaignCase(settings, seed, i) for i in range(first, min(first + chunk, runs))]
+                new = record_columns(run_cases(cases, executor=run_on, progress=bar if bar is not None else False))
+                done = {k: np.concatenate([done[k], new[k]]) for k in done}
+                if out is not None:
+                    stored = Campaign(settings, seed, done)
+                    stored.to_npz(out / RUNS_FILE)
+                    write_json(out / SUMMARY_FILE, campaign_summary(stored))
     finally:
         if bar is not None:
             bar.close()
-        if own is not None:
-            own.shutdown(wait=True, cancel_futures=True)
-    return Campaign(settings, seed, _columns(done[:runs]), wall_time_s=time.perf_counter() - t0, executor=label,
-                    n_computed=max(runs - start, 0))
+    return Campaign(settings, seed, {k: v[:runs] for k, v in done.items()}, wall_time_s=time.perf_counter() - t0,
+                    executor=executor_label(run_on), n_computed=max(runs - start, 0))
 
 
 def load_campaign(directory: str | Path = CAMPAIGN_DIR) -> Campaign:
-    """The campaign stored in ``directory`` (default :data:`CAMPAIGN_DIR`, the committed one).
-
-    Raises
-    ------
-    ValueError
-        If the directory holds no campaign results.
-    """
+    """The :class:`Campaign` stored in ``directory`` (default the committed one); ValueError if none."""
     path = Path(directory) / RUNS_FILE
     if not path.is_file():
         raise ValueError(f"directory {directory} holds no campaign ({RUNS_FILE} missing)")
@@ -688,13 +575,181 @@ def load_campaign(directory: str | Path = CAMPAIGN_DIR) -> Campaign:
 
 
 def replay(settings: CampaignSettings, seed: int, index: int, *, progress: bool = False) -> tuple:
-    """Run ``index`` of the campaign ``(settings, seed)`` alone: its time series and its record.
+    """Run ``index`` of the campaign ``(settings, seed)`` alone: ``(SimulationResult, RunRecord)``,
+    the record equal to the campaign's (``wall_s`` aside)."""
+    case = CampaignCase(settings, seed, index)
+    result = case.simulate(progress=progress)
+    return result, measure_run(case, result)
+
+
+# ---------------------------------------------------------------------------
+# Summaries and tables
+# ---------------------------------------------------------------------------
+def _percentiles(values: np.ndarray) -> dict | None:
+    """Median, 90th and 99th percentile and maximum of the finite values (None if none)."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return None
+    p50, p90, p99 = np.percentile(v, [50, 90, 99])
+    return {"median": float(p50), "p90": float(p90), "p99": float(p99), "max": float(np.max(v))}
+
+
+def _upper_95(k: int, n: int) -> float:
+    """One-sided 95 % Clopper-Pearson upper bound of a probability seen ``k`` times in ``n``."""
+    return 1.0 if k >= n else float(stats.beta.ppf(0.95, k + 1, n - k))
+
+
+def campaign_summary(campaign: Campaign, *, max_listed: int = 200) -> dict:
+    """The headline figures of a campaign, JSON-able (ValueError for one without runs).
+
+    ``torque``: the applied input (``max_abs_tau``, ``max_excess`` over the ``limit``, <= 0 by the
+    clip) and, before the clip, the largest excess ``input_violation``, the runs and steps that
+    needed the clip (beyond :data:`~cmdlib.controller.INPUT_LIMIT_TOL`) and ``held`` (none did);
+    ``falls`` with ``upper_95``, the one-sided 95 % Clopper-Pearson bound of the fall
+    probability; ``started_infeasible`` (first QP infeasible); ``qp``; ``mas``; ``final_error``
+    (of the runs that stayed up); ``soft_limits``; ``wall_s_per_run``.  Percentiles are
+    ``{median, p90, p99, max}``; index lists hold the first ``max_listed``.
+    """
+    c, n = campaign.columns, len(campaign)
+    if n == 0:
+        raise ValueError("campaign has no runs")
+    fell, infeasible, failed, clipped = c["fell"], ~c["started_feasible"], c["n_qp_failures"] > 0, c["n_clipped"] > 0
+    fe = c["final_error"][~fell]
+    violation = float(np.max(c["input_violation"]))
+    listed = lambda mask: np.flatnonzero(mask)[:max_listed].tolist()  # noqa: E731
+    return to_jsonable({
+        "runs": n, "seed": campaign.seed, "settings": campaign.settings,
+        "torque": {"limit": campaign.torque_limit, "max_abs_tau": float(np.max(c["max_abs_tau"])),
+                   "max_excess": float(np.max(c["tau_excess"])), "input_violation": violation,
+                   "n_clipped_runs": int(np.sum(clipped)), "n_clipped_steps": int(np.sum(c["n_clipped"])),
+                   "held": violation <= INPUT_LIMIT_TOL, "indices": listed(clipped)},
+        "falls": {"count": int(np.sum(fell)), "fraction": float(np.mean(fell)),
+                  "upper_95": _upper_95(int(np.sum(fell)), n), "started_infeasible": int(np.sum(fell & infeasible)),
+                  "indices": listed(fell)},
+        "started_infeasible": {"count": int(np.sum(infeasible)), "indices": listed(infeasible)},
+        "qp": {"runs_with_failures": int(np.sum(failed)), "failures": int(np.sum(c["n_qp_failures"])),
+               "runs_ended_in_safe_action": int(np.sum(c["ended_in_safe_action"])),
+               "longest_safe_action_run": int(np.max(c["longest_safe_action_run"])), "indices": listed(failed)},
+        "mas": {"runs_ended_in_mas": int(np.sum(c["ended_in_mas"])), "time_in_mas_s": _percentiles(c["time_in_mas"]),
+                "entry_time_s": _percentiles(c["mas_entry_time"])},
+        "final_error": {"runs": int(fe.shape[0]), "position_m": _percentiles(np.hypot(fe[:, 0], fe[:, 1])),
+                        "heading_rad": _percentiles(np.abs(fe[:, 2]))},
+        "soft_limits": {name: {"runs_beyond": int(np.sum(c["soft_excess"][:, j] > 0)),
+                               "max_excess": float(np.max(c["soft_excess"][:, j])),
+                               "max_time_s": float(np.max(c["soft_time"][:, j]))}
+                        for j, name in enumerate(OUTPUT_NAMES)},
+        "wall_s_per_run": _percentiles(c["wall_s"]),
+    })
+
+
+def _pct(p: Mapping | None, unit: str, scale: float) -> str:
+    return "-" if p is None else f"median {scale * p['median']:.3g}, 99 % {scale * p['p99']:.3g}, " \
+                                 f"max {scale * p['max']:.3g} {unit}"
+
+
+def summary_rows(summary: Mapping[str, Any]) -> list[dict]:
+    """The headline figures of :func:`campaign_summary` as rows ``{"figure", "value"}``."""
+    t, f, q, e, n = summary["torque"], summary["falls"], summary["qp"], summary["final_error"], summary["runs"]
+    rows = [
+        ("runs", f"{n} (seed {summary['seed']})"),
+        ("max |tau| - limit over all runs", f"{t['max_excess']:.3g} N m applied (limit {t['limit']:g} N m)"),
+        ("torque limit before the safety clip", f"{'held' if t['held'] else 'EXCEEDED'}: largest excess "
+                                                f"{t['input_violation']:.3g} N m, {t['n_clipped_runs']} runs "
+                                                f"({t['n_clipped_steps']} steps) needed the clip"),
+        ("falls", f"{f['count']} ({f['started_infeasible']} from outside the MCAS); fall probability "
+                  f"< {100 * f['upper_95']:.3g} % (95 % confidence)"),
+        ("initial state outside the MCAS (first QP infeasible)", str(summary["started_infeasible"]["count"])),
+        ("runs with failed QP solves", f"{q['runs_with_failures']} ({q['failures']} solves, longest safe-action "
+                                       f"run {q['longest_safe_action_run']} steps, {q['runs_ended_in_safe_action']} "
+                                       f"ended in it)"),
+        ("runs ended in the MAS", f"{summary['mas']['runs_ended_in_mas']} of {n}"),
+        ("final position error", _pct(e["position_m"], "mm", 1e3)),
+        ("final heading error", _pct(e["heading_rad"], "mrad", 1e3)),
+    ] + [(f"soft limit {name}: runs beyond", f"{s['runs_beyond']} (largest excess {s['max_excess']:.3g}, "
+                                              f"longest {s['max_time_s']:.3g} s)")
+         for name, s in summary["soft_limits"].items()]
+    return [{"figure": k, "value": v} for k, v in rows]
+
+
+def lean_into_motion(campaign: Campaign) -> np.ndarray:
+    """(n,) bool: the run starts leaning into its lateral motion, ``v_y theta_p < 0`` (the paper's
+    "large v_y and theta_p of the same sign": a robot moving with ``v_y > 0`` leans back with ``theta_p > 0``)."""
+    return campaign.state("v_y") * campaign.state("theta_p") < 0
+
+
+def yaw_coupling(campaign: Campaign) -> np.ndarray:
+    """(n,) ndarray: ``v_x v_y phi_dot`` of every initial state (m^2/s^2 rad/s), the yaw coupling of (11)
+    that the linear model (12) does not have; its sign is invariant under the rotation by pi."""
+    return campaign.state("v_x") * campaign.state("v_y") * campaign.state("phi_dot")
+
+
+def fall_rows(campaign: Campaign, *, limit: int = 50) -> list[dict]:
+    """One row per fall (the first ``limit``): ``run``, the initial ``theta_p, v_x, v_y, phi_dot``,
+    ``into motion`` (:func:`lean_into_motion`), ``v_x v_y phi_dot``, ``first QP feasible``,
+    ``QP failures``, ``fall time`` (s)."""
+    c = campaign.columns
+    into, coupling = lean_into_motion(campaign), yaw_coupling(campaign)
+    return [{"run": int(i), **{n: float(c["x0"][i, STATE_NAMES.index(n)]) for n in ("theta_p", "v_x", "v_y", "phi_dot")},
+             "into motion": bool(into[i]), "v_x v_y phi_dot": float(coupling[i]),
+             "first QP feasible": bool(c["started_feasible"][i]), "QP failures": int(c["n_qp_failures"][i]),
+             "fall time": float(c["fall_time"][i])} for i in np.flatnonzero(c["fell"])[:limit]]
+
+
+def fall_rates(campaign: Campaign, state: str, edges: Sequence[float], *, mask: Any = None,
+               absolute: bool = True) -> list[dict]:
+    """Fall rate of the runs binned by the initial value (by default its absolute value) of one state.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    state : str
+        A state of :data:`cmdlib.model.STATE_NAMES`.
+    edges : sequence of float
+        Increasing bin edges (the last bin is closed).
+    mask : (n,) bool array_like, optional
+        Only these runs (e.g. :func:`lean_into_motion`).
 
     Returns
     -------
-    (SimulationResult, CampaignRun)
-        The record equals the campaign's record of that run (``wall_s`` aside).
+    list of dict
+        ``|state|`` (or ``state``: the bin), ``runs``, ``falls``, ``rate``, ``upper_95``
+        (one-sided Clopper-Pearson; None for an empty bin).
     """
-    result = simulate_run(settings, seed, index, progress=progress)
-    return result, measure_run(index, draw_run(settings, seed, index), result,
-                               float(result.timing.get("total_s", math.nan)))
+    if state not in STATE_NAMES:
+        raise ValueError(f"state must be one of {STATE_NAMES}, got {state!r}")
+    e = np.asarray(edges, dtype=float)
+    if e.ndim != 1 or e.size < 2 or np.any(np.diff(e) <= 0):
+        raise ValueError(f"edges must be at least two increasing numbers, got {edges!r}")
+    keep = np.ones(len(campaign), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    v = np.abs(campaign.state(state)) if absolute else campaign.state(state)
+    v, fell, label = v[keep], campaign.columns["fell"][keep], f"|{state}|" if absolute else state
+    rows = []
+    for j, (lo, hi) in enumerate(zip(e[:-1], e[1:])):
+        last = j == e.size - 2
+        inside = (v >= lo) & ((v <= hi) if last else (v < hi))
+        n, k = int(np.sum(inside)), int(np.sum(fell & inside))
+        rows.append({label: f"[{lo:g}, {hi:g}{']' if last else ')'}", "runs": n, "falls": k,
+                     "rate": k / n if n else None, "upper_95": _upper_95(k, n) if n else None})
+    return rows
+
+
+def agreement_rows(campaign: Campaign, reference: Campaign) -> list[dict]:
+    """How far the records of ``campaign`` are from those of ``reference`` (same settings and seed,
+    else ValueError) over their common runs: rows ``field``, ``runs``, ``max |difference|`` (for
+    flags the number of runs that differ), every column but ``index`` and ``wall_s``."""
+    if campaign.settings != reference.settings or campaign.seed != reference.seed:
+        raise ValueError("campaign and reference must have the same settings and seed")
+    n = min(len(campaign), len(reference))
+    rows = []
+    for name, a in campaign.columns.items():
+        if name in ("index", "wall_s"):
+            continue
+        a, b = a[:n], reference.columns[name][:n]
+        if a.dtype == bool:
+            diff = int(np.sum(a != b))
+        else:
+            both_nan = np.isnan(a) & np.isnan(b) if a.dtype.kind == "f" else np.zeros(a.shape, dtype=bool)
+            d = np.where(both_nan, 0.0, np.abs(a.astype(float) - b.astype(float)))
+            diff = float(np.max(d)) if d.size else 0.0
+        rows.append({"field": name, "runs": n, "max |difference|": diff})
+    return rows

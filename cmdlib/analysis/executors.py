@@ -1,31 +1,17 @@
 """Where a sweep runs: in this process, on a local process pool, or on a Dask cluster.
 
-:func:`make_executor` turns two settings into a context manager that yields an executor for
-:func:`cmdlib.analysis.sweep.run_sweep` (or any code using ``submit`` / ``map``) and shuts it
-down cleanly on exit:
+:func:`make_executor` turns two settings into a context manager yielding an executor for
+:func:`cmdlib.analysis.sweep.run_sweep` (or any code using ``submit``), shut down on exit:
+``make_executor()`` is ``$CMDLIB_SCHEDULER`` if set, else a process pool with one worker per
+core; ``workers=1`` this process (:class:`SerialExecutor`); ``workers=N`` a :class:`ProcessPool`;
+``"local"`` a ``distributed.LocalCluster`` of N single-threaded worker processes; an address
+(``"tcp://HOST:PORT"``) the running Dask scheduler there (its cluster decides the workers and
+is left running).  ``workers=...`` alone always means this machine.
 
-=====================================  =====================================================
-``make_executor()``                    ``$CMDLIB_SCHEDULER`` if set, else a local process
-                                       pool with one worker per core
-``make_executor(workers=1)``           :class:`SerialExecutor`: in this process
-``make_executor(workers=N)``           :class:`ProcessPool` of N local worker processes
-``make_executor("local", workers=N)``  a ``distributed.LocalCluster`` of N single-threaded
-                                       worker processes, closed on exit
-``make_executor("tcp://HOST:PORT")``   the running Dask scheduler at that address (the
-                                       cluster decides its workers; it is left running)
-=====================================  =====================================================
-
-``CMDLIB_SCHEDULER`` (``"local"`` or an address) is the scheduler used when neither setting is
-given, so ``CMDLIB_SCHEDULER=tcp://10.0.0.5:8786 make cache`` puts every default sweep on that
-cluster; ``workers=...`` alone always means this machine.
-
-Dask (the ``distributed`` package, the ``cmdlib[dask]`` extra) is imported only when a Dask
-engine is asked for.  Before a Dask executor is handed out, every worker connected at that
-moment is asked for the :func:`cmdlib.cache.package_version` of its ``cmdlib``: a worker running other code
-would put its results in the cache under this code's key, so a mismatch is refused
-(:class:`SchedulerError`).  A Dask task whose worker dies (killed, out of memory, a lost
-machine) is run again on another worker by the scheduler, and its result reaches the caller
-as usual; a local process pool cannot do that (a dead worker breaks the pool).
+Dask (the ``cmdlib[dask]`` extra) is imported only when a Dask engine is asked for.  Every
+worker connected when the executor is handed out must run this ``cmdlib``
+(:func:`cmdlib.cache.package_version`): a worker running other code would put its results in
+the cache under this code's key, so it is refused (:class:`SchedulerError`).
 """
 
 from __future__ import annotations
@@ -66,20 +52,11 @@ class SchedulerError(ValueError):
 
 @dataclass(frozen=True)
 class Engine:
-    """Resolved execution settings (nothing started yet).
+    """Resolved execution settings (nothing started yet)."""
 
-    Attributes
-    ----------
-    kind : {"serial", "process-pool", "dask-local", "dask"}
-    workers : int or None
-        Worker processes of a local engine (None for a scheduler at an address).
-    address : str or None
-        Scheduler address of ``kind="dask"``, with its scheme (``tcp://`` by default).
-    """
-
-    kind: str
-    workers: int | None = None
-    address: str | None = None
+    kind: str                    # "serial", "process-pool", "dask-local" or "dask"
+    workers: int | None = None   # worker processes of a local engine
+    address: str | None = None   # the scheduler of kind "dask", with its scheme
 
     @property
     def uses_dask(self) -> bool:
@@ -111,14 +88,13 @@ def resolve_engine(scheduler: str | None = None, workers: int | None = None, *,
     Parameters
     ----------
     scheduler : str, optional
-        ``"local"`` (a local Dask cluster) or a scheduler address (``tcp://host:8786``,
-        ``host:8786``, ``tls://...``). Default: ``$CMDLIB_SCHEDULER`` when ``workers`` is None
-        too, else none (a local pool).
+        ``"local"`` or a scheduler address (``tcp://host:8786``, ``host:8786``, ``tls://...``).
+        Default: ``$CMDLIB_SCHEDULER`` when ``workers`` is None too, else a local pool.
     workers : int, optional
-        Worker processes of a local engine (default: ``os.cpu_count()``; 1 = serial, without
-        a scheduler). Not allowed with an address: that cluster has its own workers.
+        Worker processes of a local engine (default ``os.cpu_count()``; 1: serial). Not with
+        an address: that cluster has its own workers.
     environ : mapping
-        Where ``CMDLIB_SCHEDULER`` is read (default ``os.environ``).
+        Where ``CMDLIB_SCHEDULER`` is read.
 
     Returns
     -------
@@ -173,17 +149,11 @@ class ProcessPool(concurrent.futures.ProcessPoolExecutor):
 
 
 class DaskExecutor(concurrent.futures.Executor):
-    """A ``distributed.Client`` seen as a ``concurrent.futures`` executor.
+    """A ``distributed.Client`` (used, not closed) seen as a ``concurrent.futures`` executor.
 
-    ``submit`` returns a :class:`concurrent.futures.Future` (so ``as_completed`` and ``wait``
-    work) of a Dask task submitted with ``pure=False``; cancelling it cancels the task.
-
-    Parameters
-    ----------
-    client : distributed.Client
-        Used, not closed.
-    label : str
-        How :func:`executor_label` names it (default ``"dask(<scheduler address>)"``).
+    ``submit`` returns a :class:`concurrent.futures.Future` of a Dask task submitted with
+    ``pure=False``; cancelling it cancels the task.  A task whose worker dies is run again on
+    another worker by the scheduler.
     """
 
     def __init__(self, client: Any, label: str | None = None) -> None:
@@ -200,13 +170,8 @@ class DaskExecutor(concurrent.futures.Executor):
         self._executor.shutdown(wait=wait and not cancel_futures)
 
     def check_workers(self) -> int:
-        """Raise :class:`SchedulerError` unless every connected worker runs this ``cmdlib``.
-
-        Returns
-        -------
-        int
-            The number of workers checked (0 logs a warning: tasks wait until one joins).
-        """
+        """The number of workers checked; :class:`SchedulerError` unless every connected worker runs
+        this ``cmdlib`` (none: a warning, tasks wait until one joins)."""
         versions = self.client.run(package_version)
         mine = package_version()
         other = sorted(worker for worker, version in versions.items() if version != mine)
@@ -220,10 +185,10 @@ class DaskExecutor(concurrent.futures.Executor):
 
 
 def executor_label(executor: Any) -> str:
-    """How a sweep names its executor: the ``label`` of this module's executors, else the type name."""
-    if isinstance(executor, (SerialExecutor, ProcessPool, DaskExecutor)):
-        return executor.label
-    return type(executor).__name__
+    """How a sweep names its executor: the ``label`` of this module's executors (``"serial"``,
+    ``"process-pool(N)"``, ``"dask-local(N)"``, ``"dask(<address>)"``), else the type name."""
+    label = getattr(executor, "label", None)
+    return label if isinstance(label, str) else type(executor).__name__
 
 
 def _distributed():
@@ -236,21 +201,16 @@ def _distributed():
     return distributed
 
 
-def _probe(address: str, timeout: float) -> None:
-    """Fail fast with one line when nothing listens at a ``tcp://`` address."""
-    scheme, _, rest = address.partition("://")
-    if scheme != "tcp":
-        return
-    host, _, port = rest.rpartition(":")
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
-    except OSError as exc:
-        raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
-                             f"{exc.strerror or type(exc).__name__}") from None
-
-
 def _connect(distributed, address: str, timeout: float):
-    _probe(address, timeout)
+    """A client of the scheduler at ``address``; fails fast with one line when nothing listens at ``tcp://``."""
+    scheme, _, rest = address.partition("://")
+    if scheme == "tcp":
+        host, _, port = rest.rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+        except OSError as exc:
+            raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
+                                 f"{exc.strerror or type(exc).__name__}") from None
     try:
         return distributed.Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError) as exc:
@@ -280,19 +240,8 @@ def _dask(engine: Engine, timeout: float) -> Iterator[DaskExecutor]:
 
 @contextlib.contextmanager
 def open_engine(engine: Engine, *, connect_timeout: float = CONNECT_TIMEOUT) -> Iterator[concurrent.futures.Executor]:
-    """Start ``engine`` and yield its executor; shut it down (pool, cluster, connection) on exit.
-
-    Parameters
-    ----------
-    engine : Engine
-        From :func:`resolve_engine`.
-    connect_timeout : float
-        Seconds to wait for a scheduler at an address.
-
-    Yields
-    ------
-    SerialExecutor, ProcessPool or DaskExecutor
-    """
+    """Start ``engine`` (of :func:`resolve_engine`) and yield its :class:`SerialExecutor`, :class:`ProcessPool`
+    or :class:`DaskExecutor`; shut it down (pool, cluster, connection) on exit."""
     if engine.kind == "serial":
         yield SerialExecutor()
     elif engine.kind == "process-pool":
@@ -331,8 +280,8 @@ def make_executor(scheduler: str | None = None, workers: int | None = None, *,
     Raises
     ------
     ValueError
-        Bad settings (now); :class:`SchedulerError` on entering, when the scheduler cannot be
-        reached or its workers run other code.
+        Bad settings (now); its subclass :class:`SchedulerError` on entering, when the
+        scheduler cannot be reached or its workers run other code.
     ModuleNotFoundError
         A Dask engine without the ``distributed`` package installed (now).
     """

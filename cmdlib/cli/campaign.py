@@ -1,15 +1,11 @@
 """``campaign --runs N [--seed S] [distribution options] [--scheduler ADDRESS | --workers N] --out DIR``.
 
-The reliability campaign of :mod:`cmdlib.analysis.campaign`: randomised closed loops from a
-documented distribution of initial states and reference steps.  Writes ``DIR/campaign.json``
-(settings, seed, code version), ``DIR/runs.npz`` (one record per run) and ``DIR/summary.json``
-(:func:`cmdlib.analysis.campaign.campaign_summary`), rewritten atomically after every chunk of
-runs; running the same command again continues an interrupted campaign, and ``--runs N --out
-DIR`` alone continues the campaign in ``DIR`` with its own settings and seed.
-
-``--only I`` re-runs run ``I`` alone (settings and seed from ``--from CAMPAIGN_DIR`` or from
-the options) and writes its run directory to ``--out`` like ``simulate`` (``timeseries.npz``,
-``summary.json`` with the run's record under ``"campaign"``, optionally ``timeseries.csv``).
+The reliability campaign of :mod:`cmdlib.analysis.campaign`: writes ``DIR/campaign.json``,
+``DIR/runs.npz`` and ``DIR/summary.json`` after every chunk of runs; the same command continues
+an interrupted campaign, and ``--runs N --out DIR`` alone continues the campaign in ``DIR``
+with its own settings and seed.  ``--only I`` re-runs run ``I`` alone (settings and seed from
+``--from CAMPAIGN_DIR`` or from the options) and writes its run directory like ``simulate``,
+with the run's record under ``"campaign"`` of its ``summary.json``.
 """
 
 from __future__ import annotations
@@ -18,27 +14,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from cmdlib.analysis.campaign import (
-    PLANTS,
-    RUNS_FILE,
-    CampaignSettings,
-    campaign_summary,
-    load_campaign,
-    replay,
-    run_campaign,
-    summary_rows,
-)
-from cmdlib.cli.common import (
-    EXIT_FAILED_CHECK,
-    EXIT_OK,
-    CLIError,
-    add_executor_arguments,
-    bounded_int,
-    check_output_dir,
-    executor_from_args,
-    finite_float,
-    positive_int,
-)
+from cmdlib.analysis.campaign import (PLANTS, RUNS_FILE, CampaignSettings, campaign_summary, load_campaign,
+                                     record_columns, replay, run_campaign, summary_rows)
+from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, bounded_int,
+                               check_output_dir, executor_from_args, finite_float, positive_int)
 from cmdlib.controller import INPUT_LIMIT_TOL
 from cmdlib.model import STATE_NAMES
 from cmdlib.qp import BACKENDS
@@ -57,8 +36,9 @@ and listed with their run indices; reproduce one with
 
 exit status:
   {EXIT_OK}  the campaign finished (whatever fell) and the hard torque limit held in every run
-  {EXIT_FAILED_CHECK}  a run exceeded the torque limit by more than {INPUT_LIMIT_TOL:g} N m (a bug; files written),
-     or a replayed run (--only with --from) differs from its stored record
+     before the safety clip
+  {EXIT_FAILED_CHECK}  the controller's input exceeded the torque limit by more than {INPUT_LIMIT_TOL:g} N m before the
+     clip in some run (files written), or a replayed run (--only with --from) differs from its record
   2  bad arguments (one line on stderr, nothing computed)
   130  interrupted: every finished chunk is kept, the same command continues
 """
@@ -143,24 +123,25 @@ def _replay(args, settings) -> int:
     else:
         settings, seed = settings or CampaignSettings(), 0 if args.seed is None else args.seed
     result, record = replay(settings, seed, args.only, progress=not args.no_progress)
-    matches = None
-    if source is not None and args.only < len(source):
-        matches = record == source.run(args.only)
+    matches = source.same_run(args.only, record) if source is not None and args.only < len(source) else None
     summary = dict(result.summary())
-    summary["campaign"] = to_jsonable({"seed": seed, "index": args.only, "settings": settings, "record": record,
+    row = {k: v[0] for k, v in record_columns([record]).items()}
+    summary["campaign"] = to_jsonable({"seed": seed, "index": args.only, "settings": settings, "record": row,
                                        "matches_stored_record": matches})
     written = result.save(args.out, csv=args.csv, summary=summary)
     h = result.health
     check = {None: "", True: "; matches its stored record", False: "; DIFFERS from its stored record"}[matches]
     print(f"run {args.only} (seed {seed}): {'fell at t = %g s' % h.fall_time if h.fell else 'stayed up'}, "
-          f"max |tau| - limit = {record.tau_excess:.3g} N m, {h.n_qp_failures} failed QP solves, "
+          f"largest torque excess before the clip {record.input_violation:.3g} N m ({record.n_clipped} steps "
+          f"clipped), {h.n_qp_failures} failed QP solves, "
           f"final error {list(record.final_error)}{check}; wrote {' and '.join(str(p) for p in written.values())}")
     status = EXIT_OK
     if matches is False:
         print(f"cmdlib campaign: error: run {args.only} differs from its record in {args.source}", file=sys.stderr)
         status = EXIT_FAILED_CHECK
-    if record.tau_excess > INPUT_LIMIT_TOL:
-        print(f"cmdlib campaign: error: torque limit exceeded by {record.tau_excess:.3g} N m", file=sys.stderr)
+    if record.input_violation > INPUT_LIMIT_TOL:
+        print(f"cmdlib campaign: error: the controller's input exceeded the torque limit by "
+              f"{record.input_violation:.3g} N m before the safety clip", file=sys.stderr)
         status = EXIT_FAILED_CHECK
     return status
 
@@ -191,7 +172,8 @@ def run(args) -> int:
           f"{campaign.executor}; wrote {out}")
     torque = summary["torque"]
     if not torque["held"]:
-        print(f"cmdlib campaign: error: torque limit exceeded by {torque['max_excess']:.3g} N m in "
-              f"{torque['n_exceeded']} runs", file=sys.stderr)
+        print(f"cmdlib campaign: error: the controller's input exceeded the torque limit by "
+              f"{torque['input_violation']:.3g} N m before the safety clip ({torque['n_clipped_runs']} runs)",
+              file=sys.stderr)
         return EXIT_FAILED_CHECK
     return EXIT_OK

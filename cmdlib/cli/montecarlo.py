@@ -4,26 +4,23 @@
 The seeded Monte Carlo of Section V (:func:`cmdlib.analysis.montecarlo.monte_carlo`): prints the
 table per mismatch level and noise scale and, with ``--json``, writes ``{"table": [...],
 "runs": [...], "n_computed", "wall_time_s", "executor"}`` atomically (keep these names).
-Arguments and the output path are checked before any run.  Exit status 1 if a run exceeded
-the torque limit by more than :data:`INPUT_LIMIT_TOL`.
+Arguments and the output path are checked before any run.  Exit status 1 if the controller's
+input exceeded the torque limit by more than :data:`~cmdlib.controller.INPUT_LIMIT_TOL` before
+the safety clip in some run.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
 from cmdlib.analysis.montecarlo import monte_carlo
 from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, check_output_file,
                                executor_from_args, finite_float, positive_int)
-from cmdlib.closedloop import SCENARIOS, scenario_settings
+from cmdlib.closedloop import SCENARIOS
 from cmdlib.report import write_json
 
-__all__ = ["add_parser", "run", "INPUT_LIMIT_TOL"]
-
-#: Torque-limit excess (N m) above which the command exits with status 1.
-INPUT_LIMIT_TOL = 1e-9
+__all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers) -> None:
@@ -71,7 +68,7 @@ def run(args) -> int:
     Returns
     -------
     int
-        0, or 1 if a run exceeded the torque limit by more than :data:`INPUT_LIMIT_TOL`.
+        0, or 1 if a run's input needed the safety clip (module docstring).
     """
     _check(args)
     with executor_from_args(args) as executor:
@@ -84,9 +81,9 @@ def run(args) -> int:
     if args.json is not None:
         write_json(args.json, study.to_json())
         print(f"wrote {args.json}")
-    limit = scenario_settings(args.scenario).limits.torque
-    worst = max((r.max_abs_input for r in study.results if math.isfinite(r.max_abs_input)), default=0.0)
-    if worst > limit + INPUT_LIMIT_TOL:
-        print(f"cmdlib montecarlo: error: torque limit exceeded by {worst - limit:.3g} N m", file=sys.stderr)
+    worst, n_runs = study.input_violation()
+    if n_runs:
+        print(f"cmdlib montecarlo: error: the controller's input exceeded the torque limit by {worst:.3g} N m "
+              f"before the safety clip ({n_runs} runs)", file=sys.stderr)
         return EXIT_FAILED_CHECK
     return EXIT_OK

@@ -1,10 +1,5 @@
-"""Figures of the reliability campaign (:mod:`cmdlib.analysis.campaign`).
-
-- :func:`plot_final_errors`    histograms of the final position and heading errors;
-- :func:`plot_initial_states`  every run's initial state in (v_y, theta_p) and (v_x, phi_dot),
-  the falls and the runs that started outside the MCAS marked, against MCAS sections;
-- :func:`plot_torque`          max |tau| of every run against the hard limit.
-"""
+"""Figures of the reliability campaign (:mod:`cmdlib.analysis.campaign`): final errors, initial
+states against MCAS sections, the controller's torque before the safety clip."""
 
 from __future__ import annotations
 
@@ -48,8 +43,8 @@ def _log_bins(values: np.ndarray, floor: float, n: int = 40) -> np.ndarray:
 def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) -> Drawn:
     """Histograms of the final position error ``|(e_x, e_y)|`` (mm) and heading error (mrad).
 
-    Runs that fell have no final error and are left out (the title counts them). Errors below
-    ``floor_mm`` (mm or mrad) are counted in the first bin; both axes are logarithmic.
+    Runs that fell have no final error and are left out. Errors below ``floor_mm`` (mm or mrad)
+    are counted in the first bin; both axes are logarithmic.
 
     Parameters
     ----------
@@ -74,7 +69,6 @@ def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) 
         _, _, patches = ax.hist(v, bins=_log_bins(v, floor_mm), color=SERIES[0]["color"], alpha=0.85)
         ax.set(xscale="log", yscale="log", xlabel=labels[name], ylabel="runs")
         art[name] = list(patches)
-    ax_pos.set_title(f"{int(np.sum(~fell))} runs that stayed up ({int(np.sum(fell))} fell)", loc="left")
     return Drawn(ax_pos.figure, {"position": ax_pos, "heading": ax_head}, art)
 
 
@@ -143,7 +137,10 @@ def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] 
 
 
 def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
-    """``max_k |tau_k|`` of every run against the hard torque limit (dot-dashed).
+    """The controller's largest ``|tau|`` of every run before the safety clip, against the hard limit.
+
+    A run drawn above the limit (dot-dashed) needed the clip: its applied input was moved to
+    the limit (``input_violation`` of its record, the excess).
 
     Parameters
     ----------
@@ -156,13 +153,11 @@ def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
         Panel "torque"; artists "runs" and "limit".
     """
     (ax,) = _axes(None if ax is None else [ax], 1, (7.0, 2.4))
-    c = campaign.columns
-    limit = campaign.torque_limit
-    runs = ax.scatter(c["index"], c["max_abs_tau"], marker=".", s=3, linewidths=0, color=SERIES[0]["color"],
-                      rasterized=True, label=r"max $|\tau|$ of a run")
+    c, limit = campaign.columns, campaign.torque_limit
+    before = limit + c["input_violation"]
+    runs = ax.scatter(c["index"], before, marker=".", s=3, linewidths=0, color=SERIES[0]["color"],
+                      rasterized=True, label=r"max $|\tau|$ of a run before the clip")
     line = ax.axhline(limit, **CONSTRAINT, label=rf"limit $\bar\tau$ = {limit:g} N m")
-    excess = float(np.max(c["tau_excess"]))
-    ax.set(xlabel="run", ylabel=r"max $|\tau|$ (N m)", ylim=(0.0, 1.25 * limit))
-    ax.set_title(rf"largest max $|\tau| - \bar\tau$ over {len(campaign)} runs: {excess:.3g} N m", loc="left")
+    ax.set(xlabel="run", ylabel=r"max $|\tau|$ (N m)", ylim=(0.0, max(1.25 * limit, 1.05 * float(np.max(before)))))
     ax.legend(loc="lower right")
     return Drawn(ax.figure, {"torque": ax}, {"runs": [runs], "limit": [line]})
