@@ -69,11 +69,13 @@ $(STAMP): pyproject.toml
 	  '  }' '}' > "$(LAB_OVERRIDES)"
 	touch "$(STAMP)"
 
-# The unit tests (and every notebook executed as a test), then the book as a reader sees it.
+# The unit tests and every notebook executed once (tests/test_notebooks.py stores each executed
+# notebook in the book's execution cache), then the book rendered from those executions, which
+# must execute nothing itself (BOOK_EXECUTED_NOTHING), and checked as a reader sees it.
 # With PYTEST_ARGS (a selection of tests) the book is not built: `make book-check` does that.
 test: install
-	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
-	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check; \
+	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist load --maxschedchunk 1 $(PYTEST_ARGS)
+	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check BOOK_EXECUTED_NOTHING=1; \
 	else echo "make test: PYTEST_ARGS given, book check skipped (run make book-check)"; fi
 
 # Built from the repository root so notebooks/ stays a top-level folder;
@@ -81,10 +83,13 @@ test: install
 # The notebook kernels draw with the inline backend whatever MPLBACKEND says outside (with
 # MPLBACKEND=Agg, as the tests use, a notebook's figures would silently be left out of the book).
 book: install
+	mkdir -p book/_build
 	MPLBACKEND=module://matplotlib_inline.backend_inline \
 	  "$(VENV)/bin/jupyter-book" build . --config book/_config.yml --toc book/_toc.yml \
-	  --path-output book $(BOOK_FLAGS)
+	  --path-output book $(BOOK_FLAGS) 2>&1 | tee book/_build/build.log
 	@test -f book/_build/html/index.html
+	@if [ -n "$(BOOK_EXECUTED_NOTHING)" ] && grep -E "Executing notebook|Executed notebook" book/_build/build.log; then \
+	  echo "make test: the book build executed the notebooks above again (the tests' executions did not match)" >&2; exit 1; fi
 	@echo "book: $(CURDIR)/book/_build/html/index.html"
 
 # Every page opened in Debian's Chromium with every other host blocked: fails on a request
