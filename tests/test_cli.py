@@ -59,8 +59,10 @@ def test_simulate_writes_timeseries_and_summary(tmp_path, capsys):
         t, x, u, ref = data["t"], data["x"], data["u"], data["ref"]
         N = t.shape[0]
         assert t.shape == (N,) and x.shape == (N, 8) and u.shape == (N, 4) and ref.shape == (N, 3)
-        for name in ("c0", "c_inf", "slack", "J", "solve_time", "step_time", "iterations", "status", "in_mas"):
+        for name in ("c0", "c_inf", "slack", "J", "solve_time", "step_time", "iterations", "status", "in_mas",
+                     "clipped", "excess"):
             assert data[name].shape[0] == N, name
+        excess = data["excess"]
     assert N == int(np.floor(6.0 / 0.035 + 1e-9)) + 1
     np.testing.assert_allclose(np.diff(t), 0.035)
     assert np.all(ref[t < 2.0 - 1e-12, 1] == 0.0) and np.all(ref[t >= 2.0, 1] == 1.0)
@@ -72,7 +74,8 @@ def test_simulate_writes_timeseries_and_summary(tmp_path, capsys):
         assert key in summary, key
     assert summary["scenario"] == "step-y"
     assert summary["max_abs_input"] == pytest.approx(np.abs(u).max())
-    assert summary["input_violation"] <= 1e-9
+    assert summary["input_violation"] == float(np.max(excess)) <= 1e-9      # before the safety clip
+    assert summary["n_clipped"] == 0
     assert set(summary["output_violation"]) == {"theta_p", "v_x", "v_y", "phi_dot"}
     assert (out / "timeseries.csv").read_text().count("\n") == N + 1
     assert "wrote" in capsys.readouterr().out

@@ -28,14 +28,16 @@ from cmdlib.closedloop import (
     SUMMARY_NAME,
     SimulationResult,
     get_scenario,
+    input_violation,
     longest_run,
+    max_abs_input,
     scenario_summary,
     simulate,
     step_reference,
     summary_rows,
     waypoint_reference,
 )
-from cmdlib.controller import DualModeMPC, Limits, StepResult, design_controller, paper_settings
+from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, Limits, StepResult, design_controller, paper_settings
 
 TS = 0.035
 #: The start of the integrity issue: sideways and yawing fast with a slight lean, reference at the origin.
@@ -95,7 +97,7 @@ class ScriptedController:
         return StepResult(u=np.zeros(4), c_hat=np.zeros(8), c0=np.zeros(4), c_inf=np.zeros(4), slack=np.zeros(1),
                           cost=0.0, status="safe-action:infeasible" if fail else "optimal", success=not fail,
                           iterations=0, solve_time_s=0.0, step_time_s=0.0, in_mas=self.in_mas and not fail,
-                          used_safe_action=fail)
+                          used_safe_action=fail, excess=-self.design.settings.limits.torque)
 
 
 # ---------------------------------------------------------------------------
@@ -240,6 +242,75 @@ def test_waypoint_reference_holds_each_waypoint_for_its_dwell():
 
 
 # ---------------------------------------------------------------------------
+# The torque limit, measured before the safety clip
+# ---------------------------------------------------------------------------
+class _Recording:
+    """A DualModeMPC whose QP backend returns a bad solution (or fails); records every StepResult."""
+
+    def __init__(self, design, how):
+        self.mpc = DualModeMPC(design)
+        self.design, self.backend, self.steps = design, f"broken-{how}", []
+        solve = self.mpc.solver.solve
+
+        def broken(b, **kwargs):
+            sol = solve(b, **kwargs)
+            if how == "fails":
+                return dataclasses.replace(sol, w=np.full_like(sol.w, np.nan), success=False, status="infeasible")
+            return dataclasses.replace(sol, w=4.0 * sol.w)        # "optimal", but four times the optimum
+
+        self.mpc.solver.solve = broken
+
+    def reset(self):
+        self.mpc.reset()
+        self.steps = []
+
+    def step(self, x, r_preview):
+        res = self.mpc.step(x, r_preview)
+        self.steps.append(res)
+        return res
+
+
+@pytest.mark.parametrize("how", ["bad-solution", "fails"])
+def test_an_input_over_the_limit_before_the_clip_is_reported(paper_design, how):
+    """Every figure of the torque limit sees an input the controller had to clip; the applied one cannot."""
+    ctrl = _Recording(paper_design, how)
+    x0 = np.zeros(8)
+    x0[3], x0[5] = 0.2, 1.5                      # leaning and moving: the QP (and the plain law) saturate
+    res = simulate(ctrl, x0, np.zeros(3), 1.0, plant="linear")
+    tau = paper_design.settings.limits.torque
+    excess = np.array([s.excess for s in ctrl.steps])
+    assert np.all([s.excess == np.abs(s.u).max() - tau for s in ctrl.steps if not s.clipped])
+    assert excess.max() > 0.01 and [s.clipped for s in ctrl.steps] == list(excess > INPUT_LIMIT_TOL)
+    assert all(np.abs(s.u).max() <= tau for s in ctrl.steps)                 # the applied input: clipped
+    np.testing.assert_array_equal(res.excess[:len(excess)], excess)
+    n_clipped = int(np.sum(excess > INPUT_LIMIT_TOL))
+    assert n_clipped >= 1 and res.health.n_clipped == n_clipped == int(np.sum(res.clipped))
+    s = res.summary()
+    assert input_violation(res) == res.health.input_violation == s["input_violation"] == excess.max()
+    assert s["n_clipped"] == n_clipped and s["health"]["n_clipped"] == n_clipped
+    assert max_abs_input(res) == s["max_abs_input"] <= tau          # the clipped figure says "held"
+    assert max_abs_input(res) - tau <= INPUT_LIMIT_TOL < input_violation(res)
+
+
+def test_the_excess_survives_the_run_directory_and_old_files_are_refused(paper_design, tmp_path):
+    ctrl = _Recording(paper_design, "fails")
+    x0 = np.zeros(8)
+    x0[3] = 0.2
+    res = simulate(ctrl, x0, np.zeros(3), 0.5, plant="linear")
+    res.save(tmp_path, csv=True)
+    back = SimulationResult.from_npz(tmp_path / NPZ_NAME)
+    np.testing.assert_array_equal(back.excess, res.excess)
+    assert input_violation(back) == input_violation(res) > 0
+    header = (tmp_path / CSV_NAME).read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["clipped", "excess"]
+    with np.load(tmp_path / NPZ_NAME) as data:                      # a file written before the excess existed
+        old = {k: data[k] for k in data.files if k != "excess"}
+    np.savez(tmp_path / "old.npz", **old)
+    with pytest.raises(ValueError, match="no excess series"):
+        SimulationResult.from_npz(tmp_path / "old.npz")
+
+
+# ---------------------------------------------------------------------------
 # Results: timings, tables, run directories
 # ---------------------------------------------------------------------------
 def _short_run():
@@ -336,9 +407,11 @@ def test_simulate_exits_3_when_the_robot_falls(fallen, tmp_path, monkeypatch, ca
     out = tmp_path / "fell"
     assert main(["simulate", "step-y", "--out", str(out), "--csv"]) == EXIT_FELL
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "fell" in err[0]
+    # the safe actions on the way down asked for more than the limit: reported too, the fall decides the status
+    assert len(err) == 2 and "torque limit exceeded" in err[0] and "fell" in err[1]
     s = json.loads((out / SUMMARY_NAME).read_text())
     assert s["health"]["fell"] is True and (out / NPZ_NAME).exists() and (out / CSV_NAME).exists()
+    assert s["input_violation"] > 1.0 and s["max_abs_input"] <= s["torque_limit"] and s["n_clipped"] > 0
 
 
 def test_simulate_exits_3_when_the_qp_never_recovers(tmp_path, monkeypatch, capsys):
@@ -350,18 +423,25 @@ def test_simulate_exits_3_when_the_qp_never_recovers(tmp_path, monkeypatch, caps
 
 
 def test_simulate_exits_1_on_the_torque_limit(tmp_path, monkeypatch, capsys):
+    """Exit 1 reads the excess before the safety clip: the applied input stays within the limit."""
     res = _short_run()
-    u = res.u.copy()
-    u[1, 0] = 0.2
-    monkeypatch.setattr(cli_simulate, "run_scenario", lambda *a, **k: dataclasses.replace(res, u=u))
-    assert main(["simulate", "step-y", "--out", str(tmp_path / "o")]) == EXIT_FAILED_CHECK
-    assert "torque limit" in capsys.readouterr().err
+    for excess, status in ((INPUT_LIMIT_TOL / 2, EXIT_OK), (0.05, EXIT_FAILED_CHECK)):
+        e = res.excess.copy()
+        e[1] = excess
+        run = dataclasses.replace(res, excess=e, clipped=e > INPUT_LIMIT_TOL)
+        assert np.abs(run.u).max() <= run.settings["torque_limit"]
+        monkeypatch.setattr(cli_simulate, "run_scenario", lambda *a, run=run, **k: run)
+        assert main(["simulate", "step-y", "--out", str(tmp_path / "o")]) == status
+    err = capsys.readouterr().err
+    assert "torque limit exceeded by 0.05 N m before the safety clip (1 steps clipped)" in err
+    summary = json.loads((tmp_path / "o" / SUMMARY_NAME).read_text())
+    assert summary["input_violation"] == 0.05 and summary["n_clipped"] == 1 and summary["health"]["n_clipped"] == 1
 
 
 def test_simulate_help_documents_the_exit_codes(capsys):
     assert main(["simulate", "--help"]) == 0
     text = capsys.readouterr().out
-    assert "exit status" in text and f"{EXIT_FELL}  the robot fell" in text and f"{EXIT_FAILED_CHECK}  the hard" in text
+    assert "exit status" in text and f"{EXIT_FELL}  the robot fell" in text and f"{EXIT_FAILED_CHECK}  the controller's input exceeded" in text
 
 
 def test_the_cli_reports_the_falling_start_with_exit_3(tmp_path, capsys):

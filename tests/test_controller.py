@@ -18,6 +18,7 @@ import scipy.linalg
 
 from cmdlib.closedloop import run_scenario
 from cmdlib.controller import (
+    INPUT_LIMIT_TOL,
     ControllerSettings,
     DualModeMPC,
     Limits,
@@ -487,8 +488,7 @@ def test_safe_action_without_previous_solution(design, mpc, monkeypatch, caplog)
     u_law = -d.K @ x + d.P @ preview.ravel()
     assert np.abs(u_law).max() > d.settings.limits.torque  # so the clip is exercised
     np.testing.assert_allclose(res.u, np.clip(u_law, -0.1, 0.1))
-    assert res.clipped
-    assert np.abs(res.u).max() <= d.settings.limits.torque + 1e-9
+    assert res.clipped and res.excess == np.abs(u_law).max() - d.settings.limits.torque   # before the clip
 
 
 def test_safe_action_is_shifted_plan_and_feasible(design, mpc, monkeypatch):
@@ -513,7 +513,7 @@ def test_safe_action_is_shifted_plan_and_feasible(design, mpc, monkeypatch):
     b = d.t - d.F_x @ x1 - d.F_r @ refs[1:].ravel()
     assert np.all(d.F_w @ w <= b + 1e-7)           # recursive feasibility of the shifted plan
     assert np.all(res1.slack >= 0)
-    assert np.abs(res1.u).max() <= s.limits.torque + 1e-9
+    assert res1.excess <= INPUT_LIMIT_TOL          # the shifted plan needs no clip
 
 
 def test_safe_action_when_backend_raises(design, mpc, monkeypatch, caplog):
@@ -534,21 +534,20 @@ def test_safe_action_when_backend_raises(design, mpc, monkeypatch, caplog):
     assert "backend crashed" in caplog.text
     c_plan = (first.c_hat + d.L_r @ np.tile(preview, d.n_r + 1)).reshape(d.n_c, N_U)
     np.testing.assert_allclose(res.c0, c_plan[1], atol=1e-10)
-    assert np.abs(res.u).max() <= d.settings.limits.torque + 1e-9
+    assert res.excess <= INPUT_LIMIT_TOL and not res.clipped
 
 
 def test_closed_loop_linear_model_respects_input_limits(design, mpc):
-    """Fig. 9 scenario on the nominal linear plant: every solve succeeds, |u| never exceeds the limit."""
+    """Fig. 9 scenario on the nominal linear plant: every solve succeeds, |u| never exceeds the limit
+    (before the safety clip)."""
     d = design
-    s = d.settings
     x = np.zeros(N_X)
     x[5] = 2.0
     preview = np.zeros(N_Y)
     entered = None
     for k in range(150):
         res = mpc.step(x, preview)
-        assert res.success and not res.used_safe_action and not res.clipped
-        assert np.abs(res.u).max() <= s.limits.torque + 1e-9
+        assert res.success and not res.used_safe_action and res.excess <= INPUT_LIMIT_TOL   # before the clip
         np.testing.assert_allclose(res.u, -d.K @ x + (d.K @ d.M_x + d.M_u) @ np.zeros(N_Y) + res.c0, atol=1e-12)
         if res.in_mas and entered is None:
             entered = k
@@ -596,3 +595,71 @@ def test_in_mas_shortcut_equals_solving_the_qp(design):
         if a.in_mas:
             assert a.iterations == 0 and b.cost == pytest.approx(0.0, abs=1e-12)
     assert 0 < n_in < len(range(0, res.t.size, 3))
+
+
+# --------------------------------------------------------------------------- the in-MAS shortcut
+def _near_mas_boundary(d, n_dirs=60, seed=11):
+    """States and previews near the boundary of {z : F_x x + F_r r <= t}, with their largest row excess.
+
+    Along random directions z the boundary scale is alpha* = min_i t_i / (F z)_i; each direction
+    gives points inside (alpha* (1 - s)), on the boundary, and outside, placed so that the binding
+    row is violated by 1e-8 (above the shortcut's tolerance) and by 1e-4 .. 9e-4.
+    """
+    rng = np.random.default_rng(seed)
+    F = np.hstack([d.F_x, d.F_r])
+    n_blocks = d.n_r + 1
+    scale = np.array([0.5, 0.5, 0.5, 0.05, 0.5, 0.5, 1.0, 0.5])
+    points = []
+    for _ in range(n_dirs):
+        x = rng.standard_normal(N_X) * scale
+        r = rng.standard_normal(N_Y) * 0.3 + np.cumsum(rng.standard_normal((n_blocks, N_Y)) * 0.01, axis=0)
+        z = np.r_[x, r.ravel()]
+        a = F @ z
+        pos = a > 0
+        alpha = float(np.min(d.t[pos] / a[pos]))
+        slope = float(a[pos][np.argmin(d.t[pos] / a[pos])])
+        alphas = [alpha * (1 - 1e-3), alpha * (1 - 1e-6), alpha]
+        alphas += [alpha + delta / slope for delta in (1e-8, 1e-4, 3e-4, 6e-4, 9e-4)]
+        for al in alphas:
+            zz = al * z
+            excess = float(np.max(d.F_x @ zz[:N_X] + d.F_r @ zz[N_X:] - d.t))     # row by row
+            points.append((zz[:N_X], zz[N_X:].reshape(n_blocks, N_Y), excess))
+    return points
+
+
+def test_in_mas_shortcut_only_where_w0_is_feasible(design):
+    """The shortcut (no QP, w = 0) is taken only where every row of F_x x + F_r r <= t holds (to 1e-9)."""
+    mpc = DualModeMPC(design)
+    points = _near_mas_boundary(design)
+    taken = outside = 0
+    for x, r, excess in points:
+        mpc.reset()
+        res = mpc.step(x, r)
+        shortcut = res.in_mas and res.iterations == 0 and res.solve_time_s == 0.0
+        if shortcut:
+            taken += 1
+            assert excess <= 1e-9, excess                           # w = 0 is feasible for the QP
+        if excess >= 1e-8:
+            outside += 1
+            assert not res.in_mas and res.iterations > 0, excess   # violated rows: the QP is solved
+        if excess <= -1e-9:
+            assert shortcut                                         # strictly inside: the QP is skipped
+    assert taken >= len(points) // 4 and outside >= len(points) // 2
+
+
+def test_in_mas_shortcut_input_is_the_qp_optimum(design):
+    """Where the shortcut is taken its input equals the QP's optimum, solved anyway by another backend."""
+    fast = DualModeMPC(design)
+    solved = DualModeMPC(design, backend="daqp-cold", skip_qp_in_mas=False)
+    n_taken = 0
+    for x, r, excess in _near_mas_boundary(design, n_dirs=40, seed=12):
+        fast.reset()
+        solved.reset()
+        a, b = fast.step(x, r), solved.step(x, r)
+        assert b.success and b.iterations >= 0
+        if a.in_mas:
+            n_taken += 1
+            assert a.iterations == 0
+            np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9)
+            assert abs(a.excess - b.excess) <= 1e-9
+    assert n_taken >= 40

@@ -469,6 +469,27 @@ def test_check_unconstrained_law(design):
         check_unconstrained_law(DualModeMPC(design), 0)
 
 
+def test_check_unconstrained_law_solves_the_qp_and_decides_membership_itself(design, monkeypatch):
+    """The shortcut's own flag and w = 0 are not evidence: the check solves the QP where F z <= t holds."""
+    import cmdlib.controller.checks as checks
+
+    class _Skipping(DualModeMPC):               # a controller that claims the MAS everywhere
+        def step(self, x, r_preview):
+            return dataclasses.replace(super().step(x, r_preview), in_mas=True)
+
+    wide = check_unconstrained_law(_Skipping(design), 20, x_scale=0.5, seed=0)
+    assert wide.n_in_mas < 20                   # membership read from the rows, not from the flag
+
+    class _LinearTerm(DualModeMPC):             # a QP whose optimum is not w = 0 (as with a linear term)
+        def step(self, x, r_preview):
+            res = super().step(x, r_preview)
+            return dataclasses.replace(res, c_hat=res.c_hat + 1e-3)
+
+    monkeypatch.setattr(checks, "DualModeMPC", _LinearTerm)
+    bad = check_unconstrained_law(DualModeMPC(design), 20, seed=0)
+    assert bad.max_input_error < 1e-9 and bad.max_decision == pytest.approx(1e-3)
+
+
 def test_design_tables(design):
     d = design
     slack = d.slack_table()

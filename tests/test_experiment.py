@@ -63,7 +63,8 @@ class _LawController:
         z = np.zeros(4)
         return StepResult(u=self.law(x, r), c_hat=np.zeros(4 * self.design.n_c), c0=z, c_inf=z, slack=np.zeros(0),
                           cost=0.0, status="law", success=True, iterations=0, solve_time_s=0.0, step_time_s=0.0,
-                          in_mas=True, used_safe_action=False)
+                          in_mas=True, used_safe_action=False,
+                          excess=float(np.abs(-self.design.K @ np.asarray(x) + self.design.P @ np.ravel(r)).max()) - 0.1)
 
 
 # ---------------------------------------------------------------------------

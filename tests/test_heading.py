@@ -19,7 +19,7 @@ import pytest
 from cmdlib import cli
 from cmdlib.closedloop import get_scenario, input_violation, run_scenario, scenario_settings, simulate, tracking_error
 from cmdlib.closedloop.scenarios import HEADING_STEP
-from cmdlib.controller import DualModeMPC, design_controller
+from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, design_controller
 from cmdlib.controller.heading import HeadingAwareMPC, body_frame_problem, heading_aware_controller, rotation
 
 HEADINGS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.1)
@@ -130,8 +130,8 @@ def test_heading_step_reaches_both_steps_at_any_heading(heading_runs, phi):
     settled = res.t >= res.t[-1] - 1.0                         # and the error stays small over its last second
     assert pos[settled].max() <= 0.01, pos[-1]
     assert np.abs(e[settled, 2]).max() <= 0.01
-    assert input_violation(res) <= 0.0                        # the torque limit held exactly
-    assert np.abs(res.u).max() <= res.settings["torque_limit"]
+    assert input_violation(res) <= INPUT_LIMIT_TOL            # the torque limit held before the safety clip
+    assert res.health.n_clipped == 0
     assert not res.health.fell and res.health.n_qp_failures == 0
 
 

@@ -24,7 +24,7 @@ from cmdlib.analysis.maps import Footprint, MapError, load_map, parse_map
 from cmdlib.analysis.planner import AXIS_HEADING_OFFSET, NoPathError, plan_path, turn_is_free
 from cmdlib.cli import navigate as navigate_cli
 from cmdlib.closedloop import Reference, input_violation
-from cmdlib.controller import design_controller, paper_settings
+from cmdlib.controller import INPUT_LIMIT_TOL, design_controller, paper_settings
 from cmdlib.plots import navigation as nav_plots
 
 MAPS = Path(__file__).resolve().parent.parent / "data" / "maps"
@@ -202,7 +202,7 @@ def test_the_mpc_drives_the_doorway_plan_with_positive_clearance(doorway_run, do
     s = run.summary()
     assert res.settings["plant"] == "nonlinear"
     assert not res.health.fell and res.health.n_qp_failures == 0
-    assert input_violation(res) <= 0.0 and s["max_abs_input"] <= s["torque_limit"]
+    assert input_violation(res) <= INPUT_LIMIT_TOL and res.health.n_clipped == 0     # before the safety clip
     assert 0.0 < run.min_clearance == s["min_clearance"] and not s["collision"]
     assert all(a is not None for a in run.arrivals) and s["n_missed_waypoints"] == 0
     assert np.all(np.diff(run.arrivals) > 0)
@@ -249,7 +249,8 @@ def test_mode_comparison_reports_time_and_no_path(design, doorway, doorway_run):
     assert twip["min clearance (m)"] > 0
     rows, runs = nv.mode_comparison_rows(load_map(MAPS / "storeroom.json"), design)
     assert runs["cmd"].min_clearance > 0 and runs["cmd"].time_to_goal is not None
-    assert input_violation(runs["cmd"].result) <= 0.0 and not runs["cmd"].result.health.fell
+    cmd_run = runs["cmd"].result
+    assert input_violation(cmd_run) <= INPUT_LIMIT_TOL and cmd_run.health.n_clipped == 0 and not cmd_run.health.fell
     assert isinstance(runs["twip"], NoPathError) and "no path" in rows[1]["note"]
 
 

@@ -261,6 +261,7 @@ def test_prototype_model_goes_through_design_mas_and_closed_loop():
     assert np.array_equal(design.A, A) and not np.array_equal(design.A, table_i.A)
     result = simulate(DualModeMPC(design), np.zeros(8), step_reference("y", 1.0), 4.0)
     assert result.settings["params"] != "Table I"
-    assert not result.health.fell and input_violation(result) <= 1e-9
+    assert not result.health.fell and input_violation(result) <= 1e-9   # before the safety clip
+    assert input_violation(result) == float(np.max(result.excess)) and result.health.n_clipped == 0
     assert abs(result.x[-1, 1] - 1.0) < 0.2            # on its way to the 1 m reference
     assert as_model(None).discretise(settings.Ts)[0].tobytes() == table_i.A.tobytes()

@@ -95,12 +95,13 @@ class LQRStandIn:
         self.states.append(np.array(x, dtype=float))
         r = r_preview[0]
         u = -d.K @ (x - d.M_x @ r) + d.M_u @ r
+        excess = float(np.max(np.abs(u))) - d.settings.limits.torque
         if self.clip is not None:
             u = np.clip(u, -self.clip, self.clip)
         return StepResult(
             u=u, c_hat=np.zeros(4 * d.settings.n_c), c0=np.zeros(4), c_inf=np.zeros(4), slack=np.zeros(2),
             cost=float(u @ u), status="optimal", success=True, iterations=0, solve_time_s=0.0,
-            step_time_s=0.0, in_mas=True, used_safe_action=False,
+            step_time_s=0.0, in_mas=True, used_safe_action=False, excess=excess,
         )
 
 
@@ -281,15 +282,18 @@ def test_result_roundtrip_npz_csv(lqr_design, tmp_path):
 # ---------------------------------------------------------------------------
 # Measurements on trajectories with known answers
 # ---------------------------------------------------------------------------
-def _synthetic(t, x, u=None, ref=None, in_mas=None, settings=None):
+def _synthetic(t, x, u=None, ref=None, in_mas=None, settings=None, excess=None):
+    """A result of known series; ``excess`` defaults to that of ``u`` against 0.1 N m (nothing clipped)."""
     N = t.size
     z4 = np.zeros((N, 4))
+    if excess is None:
+        excess = np.max(np.abs(z4 if u is None else u), axis=1) - 0.1
     return SimulationResult(
         t=t, x=x, u=z4 if u is None else u, ref=np.zeros((N, 3)) if ref is None else ref, c0=z4, c_inf=z4,
         slack=np.zeros((N, 0)), J=np.zeros(N), solve_time=np.zeros(N), step_time=np.zeros(N),
         iterations=np.zeros(N, int), status=np.array(["optimal"] * N), success=np.ones(N, bool),
         in_mas=np.ones(N, bool) if in_mas is None else in_mas, safe_action=np.zeros(N, bool),
-        clipped=np.zeros(N, bool), x_end=x[-1],
+        clipped=excess > 1e-9, excess=excess, x_end=x[-1],
         settings=settings or {"Ts": TS, "torque_limit": 0.1, "output_limits": {"theta_p": 0.3, "v_x": 1.0, "v_y": 1.0, "phi_dot": 4.0}},
     )
 
@@ -333,6 +337,14 @@ def test_mas_entry_overshoot_and_violations():
     assert cross_coupling_peak(res) == pytest.approx(0.03)
     assert max_abs_input(res) == pytest.approx(0.1 + 2e-10)
     assert input_violation(res) == pytest.approx(2e-10, abs=1e-15)
+    # the applied input is clipped to the limit; the violation is read from the excess before the clip
+    excess = np.full(6, -0.1)
+    excess[4] = 0.03
+    clipped = _synthetic(t, x, u=np.clip(u, -0.1, 0.1), ref=ref, excess=excess)
+    assert max_abs_input(clipped) == pytest.approx(0.1) and input_violation(clipped) == pytest.approx(0.03)
+    assert input_violation(clipped, limit=0.2) == pytest.approx(-0.07)
+    assert clipped.health.n_clipped == 1 and clipped.health.input_violation == pytest.approx(0.03)
+    assert clipped.summary()["input_violation"] == pytest.approx(0.03) and clipped.summary()["n_clipped"] == 1
     ov = output_violation(res)
     assert ov["theta_p"] == pytest.approx(0.01) and ov["v_y"] == pytest.approx(-1.0)
     np.testing.assert_allclose(final_tracking_error(res), [0.0, 0.0, 0.0])

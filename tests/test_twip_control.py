@@ -3,7 +3,6 @@ sideways comparison with the CMD, and the CMD's design unchanged bit for bit by 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -160,8 +159,8 @@ def test_twip_scenarios_reach_their_reference(twip_runs, name, axis, target):
 
 def test_twip_torque_limit_holds_exactly(twip_runs):
     for res in twip_runs.values():
-        assert np.max(np.abs(res.u)) <= TwipLimits().torque + INPUT_LIMIT_TOL
-        assert scenario_summary(res)["input_violation"] <= INPUT_LIMIT_TOL
+        assert np.max(res.excess) <= INPUT_LIMIT_TOL and res.health.n_clipped == 0     # before the safety clip
+        assert scenario_summary(res)["input_violation"] == np.max(res.excess)
     assert np.max(np.abs(twip_runs["twip-step-forward"].u)) == pytest.approx(TwipLimits().torque)  # it is active
 
 

@@ -3,7 +3,7 @@
 Writes ``DIR/timeseries.npz`` (arrays ``t`` (N,), ``x`` (N, 8) in the paper's state order,
 ``u`` (N, 4), ``ref`` (N, 3) at the controller instants, plus ``c0``, ``c_inf``, ``slack``,
 ``J``, ``solve_time``, ``step_time``, ``iterations``, ``status``, ``success``, ``in_mas``,
-``safe_action``, ``clipped``, ``x_end``, ``settings_json``, ``timing_json`` and
+``safe_action``, ``clipped``, ``excess`` (max |u| - limit before the safety clip), ``x_end``, ``settings_json``, ``timing_json`` and
 ``health_json``), ``DIR/summary.json`` (:func:`cmdlib.closedloop.scenario_summary`: the
 measured figures, ``health``, ``figure``, ``description``, ``paper`` and ``files``) and, with
 ``--csv``, ``DIR/timeseries.csv``.  Outside checks read these names: keep them.
@@ -33,7 +33,8 @@ __all__ = ["add_parser", "run"]
 
 _EPILOG = f"""exit status:
   {EXIT_OK}  the run finished, the robot stayed up and the torque limit held
-  {EXIT_FAILED_CHECK}  the hard torque limit was exceeded by more than {INPUT_LIMIT_TOL:g} N m (files written)
+  {EXIT_FAILED_CHECK}  the controller's input exceeded the hard torque limit by more than {INPUT_LIMIT_TOL:g} N m
+     before its safety clip (summary.json "input_violation"; files written)
   2  bad arguments (one line on stderr, nothing computed)
   {EXIT_FELL}  the robot fell (|theta_p| reached the fall angle, or a non-finite state; the run stops
      there) or the QP never recovered (the last step still applied the safe action); files written,
@@ -95,7 +96,8 @@ def run(args) -> int:
     status = EXIT_OK
     viol = summary["input_violation"]
     if viol > INPUT_LIMIT_TOL:
-        print(f"cmdlib simulate: error: torque limit exceeded by {viol:.3g} N m", file=sys.stderr)
+        print(f"cmdlib simulate: error: torque limit exceeded by {viol:.3g} N m before the safety clip "
+              f"({health.n_clipped} steps clipped)", file=sys.stderr)
         status = EXIT_FAILED_CHECK
     if health.fell:
         print(f"cmdlib simulate: error: the robot fell at t = {health.fall_time:g} s ({health.fall_reason})",

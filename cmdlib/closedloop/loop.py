@@ -116,6 +116,7 @@ class ControllerStep(Protocol):
     step_time_s: float
     in_mas: bool
     used_safe_action: bool
+    excess: float       # max_i |u_i| - tau_max of the controller's input before its safety clip, N m
     clipped: bool
 
 
@@ -288,8 +289,9 @@ def _fall_angle(fall_angle) -> float:
 class _Series:
     """Preallocated time series of a run, filled one instant at a time."""
 
-    def __init__(self, N: int, n_x: int, n_u: int):
+    def __init__(self, N: int, n_x: int, n_u: int, torque_limit: float):
         self.n_u = n_u
+        self.torque_limit = torque_limit
         self.X = np.zeros((N, n_x))
         self.U = np.zeros((N, n_u))
         self.C0 = np.zeros((N, n_u))
@@ -303,6 +305,7 @@ class _Series:
         self.in_mas = np.zeros(N, dtype=bool)
         self.safe = np.zeros(N, dtype=bool)
         self.clipped = np.zeros(N, dtype=bool)
+        self.excess = np.zeros(N)
         self.slack_rows: list[np.ndarray] = []
 
     def record(self, k: int, x: np.ndarray, res: ControllerStep, t_k: float) -> np.ndarray:
@@ -324,11 +327,13 @@ class _Series:
         self.in_mas[k] = bool(res.in_mas)
         self.safe[k] = bool(res.used_safe_action)
         self.clipped[k] = bool(res.clipped)
+        self.excess[k] = float(res.excess)
         return u
 
     def record_fall(self, k: int, x: np.ndarray) -> None:
-        """Store the fallen instant ``k``: no input (u = 0), status :data:`FELL_STATUS`."""
+        """Store the fallen instant ``k``: no input (u = 0, so excess = -tau_max), status :data:`FELL_STATUS`."""
         self.X[k] = x
+        self.excess[k] = -self.torque_limit
         self.status[k] = FELL_STATUS
         self.slack_rows.append(np.zeros_like(self.slack_rows[-1]) if self.slack_rows else np.zeros(0))
 
@@ -341,7 +346,7 @@ class _Series:
         return dict(x=self.X[:n], u=self.U[:n], c0=self.C0[:n], c_inf=self.CINF[:n], slack=slack, J=self.J[:n],
                     solve_time=self.solve_time[:n], step_time=self.step_time[:n], iterations=self.iterations[:n],
                     status=self.status[:n].astype(str), success=self.success[:n], in_mas=self.in_mas[:n],
-                    safe_action=self.safe[:n], clipped=self.clipped[:n])
+                    safe_action=self.safe[:n], clipped=self.clipped[:n], excess=self.excess[:n])
 
 
 def _vector(name: str, v, n_u: int) -> np.ndarray:
@@ -398,8 +403,9 @@ def _report(result: SimulationResult, held: _HeldBack) -> None:
         end = ", not recovered at the end" if h.ended_in_safe_action else ""
         parts.append(f"{h.n_qp_failures} of {h.n_control_steps} QP solves failed (safe action applied; longest run "
                      f"{h.longest_safe_action_run} steps{end})")
-    if int(np.sum(result.clipped)):
-        parts.append(f"{int(np.sum(result.clipped))} inputs clipped to the torque limit")
+    if h.n_clipped:
+        parts.append(f"{h.n_clipped} inputs clipped to the torque limit (largest excess before the clip "
+                     f"{h.input_violation:.3g} N m)")
     if held.count:
         parts.append(f"{held.count} controller messages held back (first: {held.first})")
     if parts:
@@ -414,7 +420,7 @@ def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, T
          robot):
     """Run the loop; ``(series, n rows, x_end, fall (time, reason) or None, timing)``."""
     N = t.shape[0]
-    series = _Series(N, x.shape[0], len(robot.input_names))
+    series = _Series(N, x.shape[0], len(robot.input_names), float(controller.design.settings.limits.torque))
     i_theta = robot.state_names.index("theta_p")
     controller.reset()
     t_ctrl = t_int = 0.0

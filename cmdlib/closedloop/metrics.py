@@ -47,12 +47,15 @@ class Trajectory(Protocol):
     def in_mas(self) -> np.ndarray:
         """(N,) whether the state was in the MAS."""
     @property
+    def excess(self) -> np.ndarray:
+        """(N,) max |u| - torque limit of the controller's input before its safety clip, N m."""
+    @property
     def settings(self) -> Mapping[str, Any]:
         """The run's settings (limits, T_s, ...)."""
 
 
 def max_abs_input(result: Trajectory) -> float:
-    """Largest applied wheel torque ``max_k max_i |tau_i,k|``, N m.
+    """Largest applied wheel torque ``max_k max_i |tau_i,k|``, N m (after the controller's safety clip).
 
     Returns
     -------
@@ -62,23 +65,32 @@ def max_abs_input(result: Trajectory) -> float:
 
 
 def input_violation(result: Trajectory, limit: float | None = None) -> float:
-    """``max |tau| - tau_bar`` (N m): <= 0 when the hard input constraint (37) holds.
+    """Largest excess of the controller's own input over the torque limit, before its safety clip.
+
+    ``max_k (max_i |u_i,k| - tau_bar)`` (N m) of the input the controller computed (the law (32)
+    from the QP's solution or from the safe action), read from ``result.excess``: <= 0 when the
+    hard input constraint (37) held without the clip.  The applied input is clipped to the limit,
+    so :func:`max_abs_input` alone cannot show a violation.
 
     Parameters
     ----------
     result : Trajectory
+        With ``excess`` (N,) and ``settings["torque_limit"]``.
     limit : float, optional
-        Torque limit (default: the controller's, from ``result.settings``).
+        Measure against another torque limit, N m (default: the controller's own, against which
+        ``excess`` was recorded): ``max_k (excess_k + torque_limit) - limit``.
 
     Returns
     -------
     float
     """
+    worst = float(np.max(result.excess))
     if limit is None:
-        limit = result.settings.get("torque_limit")
-        if limit is None:
-            raise ValueError("result.settings has no torque_limit; pass limit=")
-    return max_abs_input(result) - float(limit)
+        return worst
+    own = result.settings.get("torque_limit")
+    if own is None:
+        raise ValueError("result.settings has no torque_limit, so excess cannot be moved to limit=")
+    return worst + float(own) - float(limit)
 
 
 def output_violation(result: Trajectory, limits: Mapping[str, float] | None = None) -> dict:

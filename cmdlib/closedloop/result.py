@@ -45,7 +45,7 @@ NPZ_NAME, CSV_NAME, SUMMARY_NAME = "timeseries.npz", "timeseries.csv", "summary.
 
 _SERIES = (
     "t", "x", "u", "ref", "c0", "c_inf", "slack", "J", "solve_time", "step_time",
-    "iterations", "status", "success", "in_mas", "safe_action", "clipped",
+    "iterations", "status", "success", "in_mas", "safe_action", "clipped", "excess",
 )
 #: Which model's names size the state and input series: ``"x"`` (and ``x_end``) the state, the others the inputs.
 _WIDTH_OF = {"x": "state_names", "u": "input_names", "c0": "input_names", "c_inf": "input_names"}
@@ -66,41 +66,22 @@ def _model_names(settings: Mapping[str, Any]) -> dict:
 class RunHealth:
     """Whether a closed-loop run can be trusted, in one value.
 
-    Attributes
-    ----------
-    fell : bool
-        The robot fell: ``|theta_p|`` reached the fall angle of
-        :data:`cmdlib.closedloop.FALL_THETA_P` (the body on the ground) or the state became
-        non-finite.  The run stopped there: its series end at the fall (``truncated``).
-    fall_time : float or None
-        Instant of the fall, s.
-    fall_reason : str or None
-        What was seen (the angle, or the non-finite state).
-    truncated : bool
-        The series end before the requested duration (only after a fall).
-    n_control_steps : int
-        Instants at which the controller computed an input (the fallen instant of a run
-        that fell has none).
-    n_qp_failures : int
-        Control steps whose QP solve failed (the safe action was applied).
-    longest_safe_action_run : int
-        Longest run of consecutive safe actions, steps.
-    ended_in_safe_action : bool
-        The last control step still applied the safe action: the QP never recovered.
-    ended_in_mas : bool
-        The last instant lies in the MAS (the unconstrained law is optimal there and the
-        constraints hold for ever after); false for a run that fell.
+    A run that fell (``|theta_p|`` reached the fall angle :data:`cmdlib.closedloop.FALL_THETA_P`,
+    or the state became non-finite) stopped there: its series end at the fall (``truncated``).
+    The fallen instant has no control step.
     """
 
     fell: bool
-    fall_time: float | None
-    fall_reason: str | None
-    truncated: bool
-    n_control_steps: int
-    n_qp_failures: int
-    longest_safe_action_run: int
-    ended_in_safe_action: bool
-    ended_in_mas: bool
+    fall_time: float | None          # s
+    fall_reason: str | None          # what was seen (the angle, or the non-finite state)
+    truncated: bool                  # the series end before the requested duration (only after a fall)
+    n_control_steps: int             # instants at which the controller computed an input
+    n_qp_failures: int               # control steps whose QP failed (the safe action was applied)
+    longest_safe_action_run: int     # consecutive safe actions, steps
+    ended_in_safe_action: bool       # the QP never recovered
+    ended_in_mas: bool               # the last instant lies in the MAS (false for a run that fell)
+    n_clipped: int            # control steps whose input needed the safety clip
+    input_violation: float    # largest excess max |u| - tau_max of the controller's input before the clip, N m
 
     @property
     def ok(self) -> bool:
@@ -112,66 +93,34 @@ class RunHealth:
 class SimulationResult:
     """Time series of one closed-loop run (row ``k`` = instant ``t_k = k T_s``).
 
-    Attributes
-    ----------
-    t : (N,) ndarray
-        Controller instants, s.
-    x : (N, 8) ndarray
-        Measured state in the paper's order :data:`cmdlib.model.STATE_NAMES`; for another
-        model the order of its ``state_names`` (``settings["model"]``), e.g. (N, 7) for the
-        TWIP, :data:`cmdlib.model.twip.TWIP_STATE_NAMES`.
-    u : (N, 4) ndarray
-        Applied torques, N m (held over ``[t_k, t_{k+1})``); (N, 2) for the TWIP.
-    ref : (N, 3) ndarray
-        Reference ``r_k`` at each instant.
-    c0, c_inf : (N, 4) ndarray
-        First perturbation block ``c_k`` and the tail perturbation ``c_inf`` (35) (one column per input).
-    slack : (N, n_s) ndarray
-        Slack values of the QP (36) (``n_s = 0`` without slack).
-    J : (N,) ndarray
-        Optimal cost of the QP.
-    solve_time, step_time : (N,) ndarray
-        Wall-clock QP solve time and whole controller step time, s.
-    iterations : (N,) ndarray of int
-        QP iterations.
-    status : (N,) ndarray of str
-        Solver status per step (:data:`FELL_STATUS` on the fallen instant of a run that fell).
-    success, in_mas, safe_action, clipped : (N,) ndarray of bool
-        Solve succeeded; the measured state (with its preview) lies in the MAS, i.e. the
-        unconstrained law is optimal; the documented safe action replaced a failed solve;
-        the controller had to clip its input to the torque limit.
-    x_end : (8,) ndarray
-        State at ``t_N = N T_s`` reached with the last input (for a run that fell: the
-        fallen state, which may be non-finite).
-    settings : dict
-        JSON-able summary of the run: controller settings, plant, backend, reference,
-        initial state. Treat as read-only.
-    timing : dict
-        Wall-clock totals of the run: ``controller_s`` (all controller steps),
-        ``integration_s`` (all plant propagation), ``total_s``.
-    fall_time : float or None
-        Instant the robot fell (the run stopped there), s; ``None`` if it did not.
-    fall_reason : str or None
-        Why the run counts as a fall.
+    The state columns follow the run model's ``state_names`` (``settings["model"]``: the paper's
+    :data:`cmdlib.model.STATE_NAMES`, or the TWIP's seven), the input columns its
+    ``input_names``.  ``u`` is the applied (clipped) input; ``excess`` measures the controller's
+    own input before that clip (:func:`cmdlib.closedloop.input_violation`).  ``x_end`` is the
+    state at ``t_N`` reached with the last input (for a run that fell: the fallen state, maybe
+    non-finite).  ``settings`` is the JSON-able record of the run (controller settings, plant,
+    backend, reference, initial state; read-only); ``timing`` the wall-clock totals
+    (``controller_s``, ``integration_s``, ``total_s``).
     """
 
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    ref: np.ndarray
-    c0: np.ndarray
-    c_inf: np.ndarray
-    slack: np.ndarray
-    J: np.ndarray
-    solve_time: np.ndarray
-    step_time: np.ndarray
-    iterations: np.ndarray
-    status: np.ndarray
-    success: np.ndarray
-    in_mas: np.ndarray
-    safe_action: np.ndarray
-    clipped: np.ndarray
-    x_end: np.ndarray
+    t: np.ndarray              # (N,) instants, s
+    x: np.ndarray              # (N, 8) measured states
+    u: np.ndarray              # (N, 4) applied torques, N m, held over [t_k, t_k+1)
+    ref: np.ndarray            # (N, 3) reference r_k
+    c0: np.ndarray             # (N, 4) first perturbation block c_k
+    c_inf: np.ndarray          # (N, 4) tail perturbation (35)
+    slack: np.ndarray          # (N, n_s) slacks of the QP (36)
+    J: np.ndarray              # (N,) optimal cost
+    solve_time: np.ndarray     # (N,) QP solve, s
+    step_time: np.ndarray      # (N,) whole controller step, s
+    iterations: np.ndarray     # (N,) int
+    status: np.ndarray         # (N,) str (FELL_STATUS on the fallen instant)
+    success: np.ndarray        # (N,) bool: the QP solve succeeded
+    in_mas: np.ndarray         # (N,) bool: the state (with its preview) lies in the MAS
+    safe_action: np.ndarray    # (N,) bool: the safe action replaced a failed solve
+    clipped: np.ndarray        # (N,) bool: the input needed the safety clip
+    excess: np.ndarray         # (N,) max_i |u_i| - tau_max before the clip, N m
+    x_end: np.ndarray          # (8,)
     settings: dict = field(default_factory=dict)
     timing: dict = field(default_factory=dict)
     fall_time: float | None = None
@@ -231,6 +180,8 @@ class SimulationResult:
             longest_safe_action_run=longest_run(safe),
             ended_in_safe_action=bool(last is not None and self.safe_action[last]),
             ended_in_mas=bool(not self.fell and self.in_mas[-1]),
+            n_clipped=int(np.sum(self.clipped)),
+            input_violation=input_violation(self),
         )
 
     @property
@@ -330,8 +281,11 @@ class SimulationResult:
         SimulationResult
         """
         with np.load(Path(path), allow_pickle=False) as data:
+            missing = [name for name in ("clipped", "excess") if name not in data.files]
+            if missing:
+                raise ValueError(f"{path}: no {' or '.join(missing)} series (written before the input was measured "
+                                 "before the clip); run the simulation again")
             kwargs = {name: data[name] for name in _SERIES + ("x_end",) if name in data.files}
-            kwargs.setdefault("clipped", np.zeros(data["t"].shape[0], dtype=bool))
             kwargs["settings"] = json.loads(str(data["settings_json"]))
             kwargs["timing"] = json.loads(str(data["timing_json"]))
             if "health_json" in data.files:
@@ -345,7 +299,7 @@ class SimulationResult:
         Columns: ``t``, the states by :data:`cmdlib.model.STATE_NAMES`, ``tau_1..tau_4``,
         ``r_x, r_y, r_phi``, ``c0_1..4``, ``c_inf_1..4``, ``slack_1..n_s``, ``J``,
         ``solve_time``, ``step_time``, ``iterations``, ``status``, ``success``, ``in_mas``,
-        ``safe_action``, ``clipped``.
+        ``safe_action``, ``clipped``, ``excess``.
 
         Returns
         -------
@@ -357,7 +311,8 @@ class SimulationResult:
             + [f"c0_{i + 1}" for i in range(n_u)]
             + [f"c_inf_{i + 1}" for i in range(n_u)]
             + [f"slack_{i + 1}" for i in range(n_s)]
-            + ["J", "solve_time", "step_time", "iterations", "status", "success", "in_mas", "safe_action", "clipped"]
+            + ["J", "solve_time", "step_time", "iterations", "status", "success", "in_mas", "safe_action", "clipped",
+               "excess"]
         )
         buf = io.StringIO(newline="")
         w = csv.writer(buf)
@@ -367,7 +322,7 @@ class SimulationResult:
                       self.J[k], self.solve_time[k], self.step_time[k])
             flags = (self.success[k], self.in_mas[k], self.safe_action[k], self.clipped[k])
             w.writerow([repr(float(v)) for v in floats] + [int(self.iterations[k]), str(self.status[k])]
-                       + [int(bool(f)) for f in flags])
+                       + [int(bool(f)) for f in flags] + [repr(float(self.excess[k]))])
         return buf.getvalue()
 
     def to_csv(self, path) -> Path:
@@ -429,8 +384,9 @@ class SimulationResult:
         ``scenario, n_samples, duration, Ts, n_c, n_r, backend, plant, preview``;
         ``health`` (the fields of :class:`RunHealth`: fell, fall time and reason, truncated,
         QP failures, the longest run of safe actions, ended in the MAS or in the safe action);
-        ``max_abs_input`` and ``input_violation`` (max |tau| - limit; must stay <= 1e-9);
-        ``torque_limit``; ``max_abs_output`` and ``output_violation`` (per constrained state,
+        ``max_abs_input`` (the applied input), ``input_violation`` (largest excess over the
+        torque limit before the safety clip, :func:`cmdlib.closedloop.input_violation`) and
+        ``n_clipped`` (steps that needed the clip); ``torque_limit``; ``max_abs_output`` and ``output_violation`` (per constrained state,
         max |x_i| - limit, positive = violated); ``final_tracking_error`` ([x, y, phi] of
         C x - r at the last instant), ``final_position_error`` (m), ``final_heading_error``
         (rad); ``rms_tracking_error`` and ``max_tracking_error`` ([x, y, phi]);
@@ -441,7 +397,7 @@ class SimulationResult:
         starts with a non-zero v_y, else ``None``); ``solve_time_median/max``,
         ``step_time_median/max`` (s), ``step_time_peak_at`` (s), ``step_time_max_after_first``
         (s, without the first step after ``reset()``, which carries the solver's cold start);
-        ``iterations_max``, ``n_failed_solves``, ``n_safe_actions``, ``n_clipped``,
+        ``iterations_max``, ``n_failed_solves``, ``n_safe_actions``,
         ``max_slack``, ``n_steps_in_mas``; ``timing`` (wall-clock totals).
 
         Returns

@@ -53,23 +53,12 @@ def closed_loop_cost(design: ControllerDesign, x: Any, u: Any, r_next: Any, x_en
 
 @dataclass(frozen=True)
 class UnconstrainedLawCheck:
-    """Result of :func:`check_unconstrained_law`.
-
-    Attributes
-    ----------
-    n_samples, n_in_mas : int
-        States tried and states found inside the MAS.
-    max_input_error : float
-        Max over the states in the MAS of :math:`|u - (-K x + P \\underline r)|_\\infty` (nan if none).
-    max_decision : float
-        Max over them of :math:`|\\hat{\\underline c}|_\\infty`, :math:`|c_\\infty|_\\infty` and the
-        QP cost J (nan if none).
-    """
+    """Result of :func:`check_unconstrained_law`."""
 
     n_samples: int
-    n_in_mas: int
-    max_input_error: float
-    max_decision: float
+    n_in_mas: int               # states with F_x x + F_r r <= t, row by row (w = 0 feasible)
+    max_input_error: float      # max |u - (-K x + P r)| of the controller there (nan if none)
+    max_decision: float         # max of |c_hat|, |c_inf| and J of the QP solved there anyway (nan if none)
 
 
 def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_scale: float = 0.005,
@@ -78,8 +67,10 @@ def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_s
 
     Each sample is a state :math:`x \\sim N(0, x_{scale}^2 I)` and a preview that is a random
     walk with steps :math:`N(0, \\text{preview\\_step\\_scale}^2 I)` (so the feedforward is
-    active).  Inside the MAS no constraint is active, so the dual-mode optimum is
-    :math:`w = 0` and the input is :math:`-K x + P \\underline r`.
+    active).  Membership of the MAS is decided here, row by row from the design's
+    ``F_x x + F_r r <= t``, not from the controller's flag; there the QP is solved anyway (a
+    :class:`DualModeMPC` of the same design and backend that never skips it), whose optimum
+    must be :math:`w = 0`, and the controller's input must be :math:`-K x + P \\underline r`.
 
     Parameters
     ----------
@@ -102,6 +93,7 @@ def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_s
         if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be > 0, got {v!r}")
     d = controller.design
+    qp = DualModeMPC(d, backend=getattr(controller, "backend", "daqp"), skip_qp_in_mas=False)
     rng = np.random.default_rng(seed)
     samples = [(rng.normal(scale=x_scale, size=N_X),
                 np.cumsum(rng.normal(scale=preview_step_scale, size=(d.n_r + 1, N_Y)), axis=0))
@@ -109,11 +101,12 @@ def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_s
     err_u, err_w, n_in = [], [], 0
     for x, preview in samples:
         res = controller.step(x, preview)
-        if not res.in_mas:
+        if np.max(d.F_x @ x + d.F_r @ preview.ravel() - d.t) > 0:
             continue
         n_in += 1
+        solved = qp.step(x, preview)
         err_u.append(float(np.abs(res.u - (-d.K @ x + d.P @ preview.ravel())).max()))
-        err_w.append(max(float(np.abs(res.c_hat).max()), float(np.abs(res.c_inf).max()), float(res.cost)))
+        err_w.append(max(float(np.abs(solved.c_hat).max()), float(np.abs(solved.c_inf).max()), float(solved.cost)))
     return UnconstrainedLawCheck(n_samples=int(n_samples), n_in_mas=n_in,
                                  max_input_error=max(err_u) if err_u else math.nan,
                                  max_decision=max(err_w) if err_w else math.nan)

@@ -230,7 +230,9 @@ class OffsetFreeMPC:
         Returns
         -------
         StepResult
-            The wrapped step with ``u`` replaced by the applied torque.
+            The wrapped step with ``u`` replaced by the applied torque; ``excess`` stays the
+            wrapped MPC's, against its limit tau - margin (<= 0 there and |V d_hat| <= margin give
+            |u| <= tau).
         """
         d = self.observer.update(x)
         corr = self.V @ d

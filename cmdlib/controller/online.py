@@ -49,59 +49,31 @@ IN_MAS_TOL = 1e-9
 class StepResult:
     """Result of one controller step (32)-(36).
 
-    Attributes
-    ----------
-    u : (4,) ndarray
-        Wheel torques applied, u = -K x + P r + c_hat_0 (32); within the torque limit.
-    c_hat : (4 n_c,) ndarray
-        Optimised perturbation sequence in feedforward coordinates.
-    c0 : (4,) ndarray
-        First perturbation actually applied, including the feedforward part:
-        c_0 = c_hat_0 + (L_r r)_0, so u = -K x + (K M_x + M_u) r_{k+1} + c0.
-    c_inf : (4,) ndarray
-        Constant perturbation (zeros without c_inf).
-    slack : (n_s,) ndarray
-        Slack values.
-    cost : float
-        QP objective J = w' H w (36).
-    status : str
-        Solver status (prefixed ``"safe-action:"`` when the safe action was used).
-    success : bool
-        The QP solve succeeded.
-    iterations : int
-        Solver iterations.
-    solve_time_s : float
-        Wall-clock time of the QP solve only.
-    step_time_s : float
-        Wall-clock time of the whole step (right-hand side, solve, control law).
-    in_mas : bool
-        The QP-free test F_x x + F_r r <= t: w = 0 (the unconstrained law) is feasible.
-    used_safe_action : bool
-        The solve failed and the safe action was applied.
-    clipped : bool
-        The input had to be clipped to the torque limit by more than 1e-9 N m (only
-        after a failed solve or an inaccurate solver output; logged).
-
-    Notes
-    -----
-    ``c_hat``, ``c_inf`` and ``slack`` are read-only views of the step's decision
-    vector w.
+    ``u`` is the applied input, within the torque limit; ``excess`` measures the controller's
+    own input (the law (32) from the QP's solution, or from the safe action) before that safety
+    clip, so a QP that returns a bad solution shows there, not in ``u``.  ``c_hat``, ``c_inf``
+    and ``slack`` are read-only views of the step's decision vector w.
     """
 
-    u: np.ndarray
-    c_hat: np.ndarray
-    c0: np.ndarray
-    c_inf: np.ndarray
-    slack: np.ndarray
-    cost: float
-    status: str
+    u: np.ndarray              # (4,) applied torques, N m: u = -K x + P r + c_hat_0 (32), clipped to the limit
+    c_hat: np.ndarray          # (4 n_c,) optimised perturbations, feedforward coordinates
+    c0: np.ndarray             # (4,) first perturbation applied, c_hat_0 + (L_r r)_0
+    c_inf: np.ndarray          # (4,) constant tail perturbation (zeros without c_inf)
+    slack: np.ndarray          # (n_s,)
+    cost: float                # QP objective J = w' H w (36)
+    status: str                # solver status, prefixed "safe-action:" when the safe action was used
     success: bool
     iterations: int
-    solve_time_s: float
-    step_time_s: float
-    in_mas: bool
+    solve_time_s: float        # the QP solve only
+    step_time_s: float         # the whole step: right-hand side, solve, control law
+    in_mas: bool               # F_x x + F_r r <= t: w = 0 (the unconstrained law) is feasible
     used_safe_action: bool
-    clipped: bool = False
+    excess: float              # max_i |u_i| - tau_max before the clip, N m (<= 0 within the limit)
+
+    @property
+    def clipped(self) -> bool:
+        """The input had to be clipped: ``excess > INPUT_LIMIT_TOL`` (logged)."""
+        return self.excess > INPUT_LIMIT_TOL
 
 
 @dataclass(frozen=True)
@@ -254,6 +226,16 @@ class DualModeMPC:
                 s[j] = max(0.0, float(viol[rows].max()))
         return w
 
+    def _clip(self, u: np.ndarray, status: str) -> float:
+        """Clip ``u`` to the torque limit in place; returns its excess ``max |u_i| - tau`` before the clip."""
+        tau = self._tau
+        excess = max(abs(v) for v in u.tolist()) - tau
+        if excess > 0:
+            if excess > INPUT_LIMIT_TOL:
+                logger.warning("input exceeds the torque limit by %.3g N m (%s): clipped", excess, status)
+            np.clip(u, -tau, tau, out=u)
+        return excess
+
     def step(self, x: Any, r_preview: Any) -> StepResult:
         """Compute the control input for state ``x`` and reference preview ``r_preview``.
 
@@ -286,7 +268,7 @@ class DualModeMPC:
             # w = 0 is feasible and H > 0 with no linear term: it is the exact optimum, so the
             # QP is not solved ("computing nearly instantly once x in S_MAS", Section IV-A).
             u = self._U_z @ z                             # -K x + P r   (32)
-            np.clip(u, -self._tau, self._tau, out=u)      # moves u by at most IN_MAS_TOL
+            excess = self._clip(u, "in the MAS")
             self._prev_w = self._zero_w
             self._prev_r = r.copy()
             step_time = time.perf_counter() - t0
@@ -294,7 +276,7 @@ class DualModeMPC:
             return StepResult(
                 u=u, c_hat=zw[d.w_c_hat], c0=self._Lr0 @ r, c_inf=np.zeros(self._n_u), slack=zw[d.w_s], cost=0.0,
                 status="optimal", success=True, iterations=0, solve_time_s=0.0, step_time_s=step_time,
-                in_mas=True, used_safe_action=False, clipped=False)
+                in_mas=True, used_safe_action=False, excess=excess)
 
         start = None
         if self.start_table is not None and (self._prev_w is None or self._prev_w is self._zero_w):
@@ -320,13 +302,7 @@ class DualModeMPC:
         c_hat = w[d.w_c_hat]
         u = self._U_z @ z                                 # -K x + P r   (32)
         u += c_hat[:self._n_u]
-        tau = self._tau
-        excess = max(abs(v) for v in u.tolist()) - tau
-        clipped = excess > INPUT_LIMIT_TOL
-        if excess > 0:
-            if clipped:
-                logger.warning("input exceeds the torque limit by %.3g N m (%s): clipped", excess, status)
-            np.clip(u, -tau, tau, out=u)
+        excess = self._clip(u, status)
         step_time = time.perf_counter() - t0
 
         w.flags.writeable = False                          # result views of w are read-only
@@ -337,4 +313,4 @@ class DualModeMPC:
             u=u, c_hat=c_hat, c0=c0, c_inf=w[d.w_c_inf] if d.layout.use_c_inf else np.zeros(self._n_u),
             slack=w[d.w_s], cost=cost, status=status, success=ok,
             iterations=int(sol.iterations), solve_time_s=float(sol.solve_time_s), step_time_s=step_time,
-            in_mas=in_mas, used_safe_action=not ok, clipped=clipped)
+            in_mas=in_mas, used_safe_action=not ok, excess=excess)

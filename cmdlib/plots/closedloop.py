@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from cmdlib.model import OUTPUT_NAMES, OUTPUT_STATE_INDICES, STATE_NAMES
-from cmdlib.plots.style import (CONSTRAINT, FIG10_REFERENCE, REFERENCE, SERIES, STATE_LABELS, Drawn, axes_grid,
+from cmdlib.plots.style import (FIG10_REFERENCE, REFERENCE, SERIES, STATE_LABELS, Drawn, axes_grid,
                                 draw_series, limit_lines)
 
 __all__ = ["plot_step_response", "plot_regulation", "plot_xy_trajectory", "plot_state_traces", "plot_exec_time",
