@@ -56,7 +56,7 @@ def test_the_record_is_the_time_series_measured(small):
     assert record.input_violation == float(np.max(result.excess)) and record.n_clipped == int(np.sum(result.clipped))
     assert record.max_abs_tau <= float(result.settings["torque_limit"]) + INPUT_LIMIT_TOL
     assert record.n_steps == result.health.n_control_steps
-    np.testing.assert_array_equal(result.x[0], record.x0)
+    np.testing.assert_array_equal(result.x[0], record_columns([record])["x0"][0])
     if not record.fell:
         np.testing.assert_array_equal(record.final_error, result.x[-1, :3] - result.ref[-1])
 
@@ -113,7 +113,8 @@ def test_an_interrupted_campaign_continues_to_the_same_result(small, tmp_path, m
     for name in camp.RECORD_FIELDS:
         if name != "wall_s":
             np.testing.assert_array_equal(resumed.columns[name], small.columns[name], err_msg=name)
-    assert load_campaign(out).runs == small.runs
+    stored = load_campaign(out)
+    assert all(stored.run(i) == small.run(i) and stored.same_run(i, small.run(i)) for i in range(8))
     again = run_campaign(SHORT, 8, seed=SEED, out=out)
     assert again.n_computed == 0
     with pytest.raises(ValueError, match="other settings or another seed"):
@@ -204,6 +205,8 @@ def test_plots_draw_every_panel(small):
     assert drawn.artists["v_y-theta_p"]["all"][0].get_offsets().shape == (8, 2)
     torque = plot_torque(small)
     assert torque.artists["limit"][0].get_ydata()[0] == small.torque_limit
+    np.testing.assert_array_equal(torque.artists["runs"][0].get_offsets()[:, 1],
+                                  small.torque_limit + small.columns["input_violation"])   # before the clip
     plt.close("all")
 
 

@@ -2,8 +2,7 @@
 processes): the same results as the serial run, bit for bit, also when a worker dies mid-sweep.
 
 One cluster serves the module (started by :func:`cmdlib.analysis.executors.make_executor`);
-the computations are real but small (coarse MCAS sections, 0.5 s Monte Carlo runs), so the
-module takes well under a minute on two cores.
+the computations are real but small (coarse MCAS sections, 0.3 s Monte Carlo runs).
 """
 
 from __future__ import annotations
@@ -22,7 +21,8 @@ import pytest
 from cmdlib import cli
 from cmdlib.analysis import executors
 from cmdlib.analysis.executors import DaskExecutor, SchedulerError, make_executor
-from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo, run_monte_carlo_case
+from cmdlib.analysis.campaign import RunRecord, run_case
+from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo
 from cmdlib.analysis.sections import SectionSpec, compute_section
 from cmdlib.analysis.sweep import SweepItemError, run_sweep
 from cmdlib.controller import fig5_settings, fig6_settings
@@ -31,7 +31,7 @@ from cmdlib.controller import fig5_settings, fig6_settings
 SPECS = [SectionSpec(fig5_settings(1), tol=1e-2), SectionSpec(fig5_settings(2), tol=1e-2),
          SectionSpec(fig6_settings(2), tol=1e-2)]
 #: Short Monte Carlo runs with parameter mismatch and noise.
-SHORT = {"duration": 0.5}
+SHORT = {"duration": 0.3}
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,9 @@ def cluster():
 def same(a, b, where="value"):
     """Assert ``a`` and ``b`` are equal bit for bit, field by field (wall-clock times excepted)."""
     assert type(a) is type(b), where
-    if dataclasses.is_dataclass(a):
+    if isinstance(a, RunRecord):
+        assert a == b, where    # every figure but the wall time, NaN equal to NaN
+    elif dataclasses.is_dataclass(a):
         for f in dataclasses.fields(a):
             if not f.name.endswith("time_s"):
                 same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
@@ -72,7 +74,7 @@ def kill_worker_once(item):
     if marker and not Path(marker).exists():
         Path(marker).touch()
         os.kill(os.getpid(), signal.SIGKILL)
-    return run_monte_carlo_case(case)
+    return run_case(case)
 
 
 def fail_on_three(x):
@@ -105,10 +107,11 @@ def test_a_section_sweep_on_dask_equals_the_serial_one_and_is_cached_by_the_call
 
 def test_a_monte_carlo_on_a_scheduler_address_equals_the_serial_one(cluster):
     address = cluster.client.scheduler.address
-    serial = monte_carlo((0.0, 20.0), 2, max_workers=1, progress=False, cache=False, **SHORT)
+    serial = monte_carlo((0.0, 20.0), 1, noise_scales=(1.0, 3.0), max_workers=1, progress=False, cache=False, **SHORT)
     with make_executor(address) as remote:
         assert isinstance(remote, DaskExecutor) and remote.check_workers() == 2
-        dask = monte_carlo((0.0, 20.0), 2, executor=remote, progress=False, cache=False, **SHORT)
+        dask = monte_carlo((0.0, 20.0), 1, noise_scales=(1.0, 3.0), executor=remote, progress=False, cache=False,
+                           **SHORT)
     assert dask.executor == f"dask({address})" and len(dask.results) == 4
     same(dask.results, serial.results)
     assert dask.table() == serial.table()
@@ -124,7 +127,7 @@ def test_a_sweep_survives_a_worker_killed_mid_sweep(cluster, tmp_path):
                       cache_root=tmp_path)
     assert marker.exists(), "no worker was killed"
     assert swept.n_computed == len(items) and not any(swept.from_cache)
-    same(list(swept), [run_monte_carlo_case(c) for c in cases])
+    same(list(swept), [run_case(c) for c in cases])
     client.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
     assert set(client.run(os.getpid).values()) != pids
     again = run_sweep(kill_worker_once, items, max_workers=1, progress=False, cache_namespace="t-kill",

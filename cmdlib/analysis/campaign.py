@@ -74,9 +74,6 @@ BOOK_CAMPAIGN = {"runs": 20, "seed": 0}
 AXES = ("x", "y", "phi")
 
 
-# ---------------------------------------------------------------------------
-# The campaign's distribution
-# ---------------------------------------------------------------------------
 def _range(name: str, value: Any) -> tuple[float, float]:
     """``value`` as a finite ``(lo, hi)`` with ``lo <= hi``, else a ValueError naming ``name``."""
     try:
@@ -256,9 +253,6 @@ class CampaignCase:
                            progress=progress)
 
 
-# ---------------------------------------------------------------------------
-# The engine: one closed loop, one record, one parallel map
-# ---------------------------------------------------------------------------
 @lru_cache(maxsize=4)
 def _controller(controller_settings, backend: str) -> DualModeMPC:
     """One controller per process and settings (``simulate`` resets it before every run)."""
@@ -269,22 +263,11 @@ def closed_loop(controller_settings, backend: str, x0, reference, duration: floa
                 experiment=None, name: str | None = None, progress: bool = False) -> SimulationResult:
     """The closed loop of every randomised run: :func:`cmdlib.closedloop.simulate` of the dual-mode MPC.
 
-    Parameters
-    ----------
-    controller_settings : ControllerSettings
-        The design (memoised per process), run with the QP ``backend``.
-    x0 : (8,) array_like
-    reference : Reference
-        Sampled at the design's ``T_s``.
-    duration, fall_angle : float
-        Run length (s); ``|theta_p|`` at which the run counts as a fall and stops (rad).
-    experiment : ExperimentSettings, optional
-        The experiment-like plant (mismatch, friction, noise, delay, update period); default
-        the nonlinear plant (11) at ``T_s``.
-
-    Returns
-    -------
-    SimulationResult
+    The design of ``controller_settings`` (memoised per process) with the QP ``backend``, from
+    ``x0`` (8,) with ``reference`` (sampled at the design's ``T_s``) for ``duration`` s, stopped
+    as a fall when ``|theta_p|`` reaches ``fall_angle``; on the nonlinear plant (11) or, with
+    ``experiment`` (ExperimentSettings: mismatch, friction, noise, delay, update period), the
+    experiment-like plant.  Returns the SimulationResult.
     """
     mpc = _controller(controller_settings, backend)
     kw = {"name": name, "fall_angle": fall_angle, "progress": progress}
@@ -410,9 +393,6 @@ def run_cases(cases: Sequence[Any], *, cache_namespace: str | None = None, **swe
     return run_sweep(run_case, cases, cache_namespace=cache_namespace, version=version, **sweep)
 
 
-# ---------------------------------------------------------------------------
-# A campaign: its records as columns, its directory
-# ---------------------------------------------------------------------------
 def record_columns(records: Sequence[RunRecord]) -> dict[str, np.ndarray]:
     """Records of campaign runs as the columns of :data:`RECORD_FIELDS`, draw included (row ``i`` = ``records[i]``)."""
     draws = [draw_run(r.case.settings, r.case.seed, r.case.index) for r in records]
@@ -582,9 +562,6 @@ def replay(settings: CampaignSettings, seed: int, index: int, *, progress: bool 
     return result, measure_run(case, result)
 
 
-# ---------------------------------------------------------------------------
-# Summaries and tables
-# ---------------------------------------------------------------------------
 def _percentiles(values: np.ndarray) -> dict | None:
     """Median, 90th and 99th percentile and maximum of the finite values (None if none)."""
     v = values[np.isfinite(values)]
@@ -699,21 +676,9 @@ def fall_rates(campaign: Campaign, state: str, edges: Sequence[float], *, mask: 
                absolute: bool = True) -> list[dict]:
     """Fall rate of the runs binned by the initial value (by default its absolute value) of one state.
 
-    Parameters
-    ----------
-    campaign : Campaign
-    state : str
-        A state of :data:`cmdlib.model.STATE_NAMES`.
-    edges : sequence of float
-        Increasing bin edges (the last bin is closed).
-    mask : (n,) bool array_like, optional
-        Only these runs (e.g. :func:`lean_into_motion`).
-
-    Returns
-    -------
-    list of dict
-        ``|state|`` (or ``state``: the bin), ``runs``, ``falls``, ``rate``, ``upper_95``
-        (one-sided Clopper-Pearson; None for an empty bin).
+    ``edges`` are increasing bin edges (the last bin closed), ``mask`` selects runs (e.g.
+    :func:`lean_into_motion`).  Rows: the bin (``|state|`` or ``state``), ``runs``, ``falls``,
+    ``rate``, ``upper_95`` (one-sided Clopper-Pearson; None for an empty bin).
     """
     if state not in STATE_NAMES:
         raise ValueError(f"state must be one of {STATE_NAMES}, got {state!r}")

@@ -64,14 +64,6 @@ class Engine:
         return self.kind in ("dask-local", "dask")
 
 
-def _check_workers(workers: int | None) -> int | None:
-    if workers is None:
-        return None
-    if isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    return int(workers)
-
-
 def _parse_address(text: str, source: str) -> str:
     match = _ADDRESS.fullmatch(text)
     scheme = (match.group("scheme") or "tcp") if match else None
@@ -83,30 +75,25 @@ def _parse_address(text: str, source: str) -> str:
 
 def resolve_engine(scheduler: str | None = None, workers: int | None = None, *,
                    environ: Any = os.environ) -> Engine:
-    """The engine of the settings, validated (see the module docstring for the rules).
+    """The :class:`Engine` of the settings, validated.
 
     Parameters
     ----------
     scheduler : str, optional
         ``"local"`` or a scheduler address (``tcp://host:8786``, ``host:8786``, ``tls://...``).
-        Default: ``$CMDLIB_SCHEDULER`` when ``workers`` is None too, else a local pool.
+        Default: ``environ["CMDLIB_SCHEDULER"]`` when ``workers`` is None too, else a local pool.
     workers : int, optional
-        Worker processes of a local engine (default ``os.cpu_count()``; 1: serial). Not with
-        an address: that cluster has its own workers.
-    environ : mapping
-        Where ``CMDLIB_SCHEDULER`` is read.
-
-    Returns
-    -------
-    Engine
+        Worker processes of a local engine (default ``os.cpu_count()``; 1: serial); not with an
+        address (that cluster has its own workers).
 
     Raises
     ------
     ValueError
         For a malformed address, ``workers < 1``, or ``workers`` with an address.
     """
-    workers = _check_workers(workers)
-    source = "scheduler"
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    workers, source = None if workers is None else int(workers), "scheduler"
     if scheduler is None and workers is None and environ.get(ENV_SCHEDULER, "").strip():
         scheduler, source = environ[ENV_SCHEDULER], ENV_SCHEDULER
     if scheduler is None:
@@ -219,69 +206,46 @@ def _connect(distributed, address: str, timeout: float):
 
 
 @contextlib.contextmanager
-def _dask(engine: Engine, timeout: float) -> Iterator[DaskExecutor]:
-    distributed = _distributed()
-    with contextlib.ExitStack() as stack:
-        if engine.kind == "dask-local":
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=engine.workers, threads_per_worker=1, processes=True, dashboard_address=None))
-            client = stack.enter_context(distributed.Client(cluster, set_as_default=False))
-            label = f"dask-local({engine.workers})"
-        else:
-            client = stack.enter_context(_connect(distributed, engine.address, timeout))
-            label = f"dask({engine.address})"
-        executor = DaskExecutor(client, label)
-        executor.check_workers()
-        try:
-            yield executor
-        finally:
-            executor.shutdown(wait=False, cancel_futures=True)
-
-
-@contextlib.contextmanager
 def open_engine(engine: Engine, *, connect_timeout: float = CONNECT_TIMEOUT) -> Iterator[concurrent.futures.Executor]:
     """Start ``engine`` (of :func:`resolve_engine`) and yield its :class:`SerialExecutor`, :class:`ProcessPool`
     or :class:`DaskExecutor`; shut it down (pool, cluster, connection) on exit."""
     if engine.kind == "serial":
         yield SerialExecutor()
-    elif engine.kind == "process-pool":
-        pool = ProcessPool(engine.workers)
-        try:
-            yield pool
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
-    else:
-        with _dask(engine, float(connect_timeout)) as executor:
-            yield executor
+        return
+    with contextlib.ExitStack() as stack:
+        if engine.kind == "process-pool":
+            executor = ProcessPool(engine.workers)
+            stack.callback(executor.shutdown, wait=True, cancel_futures=True)
+        else:
+            distributed = _distributed()
+            if engine.kind == "dask-local":
+                cluster = stack.enter_context(distributed.LocalCluster(
+                    n_workers=engine.workers, threads_per_worker=1, processes=True, dashboard_address=None))
+                client, label = stack.enter_context(distributed.Client(cluster, set_as_default=False)), \
+                    f"dask-local({engine.workers})"
+            else:
+                client = stack.enter_context(_connect(distributed, engine.address, float(connect_timeout)))
+                label = f"dask({engine.address})"
+            executor = DaskExecutor(client, label)
+            executor.check_workers()
+            stack.callback(executor.shutdown, wait=False, cancel_futures=True)
+        yield executor
 
 
 def make_executor(scheduler: str | None = None, workers: int | None = None, *,
                   connect_timeout: float = CONNECT_TIMEOUT) -> contextlib.AbstractContextManager:
-    """A context manager yielding the executor of the settings (shut down on exit).
+    """A context manager yielding the executor of the settings (:func:`resolve_engine`), shut down on exit.
 
-    The settings are checked now (a bad value raises before any work); the pool, cluster or
-    connection is made on entering the ``with`` block::
+    The settings are checked now; the pool, cluster or connection is made on entering::
 
         with make_executor("tcp://10.0.0.5:8786") as executor:
             study = monte_carlo(levels, runs, executor=executor)
-
-    Parameters
-    ----------
-    scheduler, workers
-        See :func:`resolve_engine` (``$CMDLIB_SCHEDULER`` when both are None).
-    connect_timeout : float
-        Seconds to wait for a scheduler at an address.
-
-    Returns
-    -------
-    context manager
-        Yields a :class:`SerialExecutor`, :class:`ProcessPool` or :class:`DaskExecutor`.
 
     Raises
     ------
     ValueError
         Bad settings (now); its subclass :class:`SchedulerError` on entering, when the
-        scheduler cannot be reached or its workers run other code.
+        scheduler cannot be reached (within ``connect_timeout`` s) or its workers run other code.
     ModuleNotFoundError
         A Dask engine without the ``distributed`` package installed (now).
     """

@@ -61,11 +61,9 @@ class MonteCarloCase:
 
     def __post_init__(self):
         get_scenario(self.scenario)
-        object.__setattr__(self, "mismatch_percent", check_nonneg("mismatch_percent", self.mismatch_percent))
-        object.__setattr__(self, "noise_scale", check_nonneg("noise_scale", self.noise_scale))
-        object.__setattr__(self, "seed", check_seed("seed", self.seed))
-        object.__setattr__(self, "duration", check_pos("duration", self.duration))
-        object.__setattr__(self, "fall_angle", check_pos("fall_angle", self.fall_angle))
+        for name, check in (("mismatch_percent", check_nonneg), ("noise_scale", check_nonneg), ("seed", check_seed),
+                            ("duration", check_pos), ("fall_angle", check_pos)):
+            object.__setattr__(self, name, check(name, getattr(self, name)))
         self.experiment_settings()  # validates the rest
 
     def experiment_settings(self) -> ExperimentSettings:
@@ -85,15 +83,11 @@ class MonteCarloCase:
 
 def monte_carlo_cases(levels: Sequence[float], runs: int, *, noise_scales: Sequence[float] = (1.0,),
                       seed: int = 0, **case_fields) -> tuple:
-    """The grid of cases: every mismatch level x noise scale x run, ordered so.
+    """The grid of cases (a tuple of :class:`MonteCarloCase`): every mismatch level x noise scale x run.
 
-    Run ``i`` uses seed ``seed + i`` at every level and noise scale (common random numbers:
-    the same parameter direction and noise sequence, scaled), so differences between levels
-    are not sampling noise.  ``case_fields`` are other :class:`MonteCarloCase` fields.
-
-    Returns
-    -------
-    tuple of MonteCarloCase
+    Run ``i`` uses seed ``seed + i`` at every level and noise scale (common random numbers: the
+    same parameter direction and noise sequence, scaled), so differences between levels are not
+    sampling noise.  ``case_fields`` are other :class:`MonteCarloCase` fields.
     """
     runs, seed = check_count("runs", runs, 1), check_seed("seed", seed)
     if not len(levels) or not len(noise_scales):
@@ -218,22 +212,18 @@ class MonteCarloStudy:
                             "wall_time_s": self.wall_time_s, "executor": self.executor})
 
 
-#: Column headers of :meth:`MonteCarloStudy.to_markdown`, by key of :meth:`MonteCarloStudy.summary_rows`.
-SUMMARY_HEADERS = {
-    "mismatch_percent": "mismatch (%)", "noise_scale": "noise x", "runs": "runs",
-    "fraction_ok": "upright & feasible", "fraction_upright": "upright", "fraction_feasible": "feasible",
-    "worst_input": "worst abs(tau) (N m)", "runs_clipped": "runs clipped",
-    "worst_input_violation": "worst excess before clip (N m)", "worst_output_violation": "worst violation / limit",
-    "theta_p_violation": "theta_p viol. (rad)", "v_y_violation": "v_y viol. (m/s)",
-    "mean_rms_position_error": "RMS pos. error (m)", "mean_final_position_error": "final pos. error (m)",
-}
-#: Number formats of :meth:`MonteCarloStudy.to_markdown`.
-SUMMARY_FORMATS = {
-    "mismatch_percent": "g", "noise_scale": "g", "runs": "d", "fraction_ok": ".2f", "fraction_upright": ".2f",
-    "fraction_feasible": ".2f", "worst_input": ".4f", "runs_clipped": "d", "worst_input_violation": ".3g",
-    "worst_output_violation": ".3f", "theta_p_violation": "+.4f", "v_y_violation": "+.4f",
-    "mean_rms_position_error": ".4f", "mean_final_position_error": ".4f",
-}
+_COLUMNS = (("mismatch_percent", "mismatch (%)", "g"), ("noise_scale", "noise x", "g"), ("runs", "runs", "d"),
+            ("fraction_ok", "upright & feasible", ".2f"), ("fraction_upright", "upright", ".2f"),
+            ("fraction_feasible", "feasible", ".2f"), ("worst_input", "worst abs(tau) (N m)", ".4f"),
+            ("runs_clipped", "runs clipped", "d"), ("worst_input_violation", "worst excess before clip (N m)", ".3g"),
+            ("worst_output_violation", "worst violation / limit", ".3f"),
+            ("theta_p_violation", "theta_p viol. (rad)", "+.4f"), ("v_y_violation", "v_y viol. (m/s)", "+.4f"),
+            ("mean_rms_position_error", "RMS pos. error (m)", ".4f"),
+            ("mean_final_position_error", "final pos. error (m)", ".4f"))
+#: Column headers and number formats of :meth:`MonteCarloStudy.to_markdown`, by key of
+#: :meth:`MonteCarloStudy.summary_rows`.
+SUMMARY_HEADERS = {key: header for key, header, _ in _COLUMNS}
+SUMMARY_FORMATS = {key: fmt for key, _, fmt in _COLUMNS}
 #: Column headers of :meth:`MonteCarloStudy.failed_rows`.
 FAILED_HEADERS = {"mismatch_percent": "mismatch (%)", "seed": "seed", "status": "status",
                   "failed_solves": "failed solves", "max_abs_theta_p": "max abs(theta_p) (rad)",
@@ -274,15 +264,8 @@ BOOK_MONTE_CARLO = {"levels": (0.0, 20.0, 40.0), "runs": 4, "noise_scales": (1.0
 
 def rebuild_cache(*, executor=None, max_workers: int | None = None, progress: bool = True,
                   refresh: bool = True) -> dict:
-    """Recompute the cached Monte Carlo of the Section V chapter (``python -m cmdlib cache rebuild``).
-
-    ``refresh=False`` only fills in the missing runs; see :func:`monte_carlo` for the others.
-
-    Returns
-    -------
-    dict
-        Number of runs, runs computed and the wall-clock time.
-    """
+    """Recompute the cached Monte Carlo of the Section V chapter (``python -m cmdlib cache rebuild``;
+    ``refresh=False`` fills in the missing runs only): the number of runs, computed, and the time."""
     t0 = time.perf_counter()
     study = monte_carlo(**BOOK_MONTE_CARLO, executor=executor, max_workers=max_workers, progress=progress,
                         refresh=refresh)

@@ -66,15 +66,9 @@ class SweepResult(Sequence):
 
 
 def function_name(func: Callable) -> str:
-    """The importable name ``module.qualname`` of a module-level function.
-
-    Raises
-    ------
-    ValueError
-        If ``func`` is a lambda, a closure, a method or anything else that cannot be found
-        again under its module and name: it could be neither sent to a worker process nor
-        identified in a cache key.
-    """
+    """The importable name ``module.qualname`` of a module-level function; ValueError for a lambda, a
+    closure, a method or anything not found again under its name (it could be neither sent to a
+    worker nor identified in a cache key)."""
     module, qualname = getattr(func, "__module__", None), getattr(func, "__qualname__", None)
     if not callable(func) or not module or not qualname or "<" in qualname or "." in qualname:
         raise ValueError(f"func must be a module-level function, got {func!r}")
@@ -179,28 +173,18 @@ def run_sweep(func: Callable[[Any], Any], settings_list: Sequence[Any], *, execu
     func : callable
         A pure module-level function of one argument (see :func:`function_name`).
     settings_list : sequence
-        The settings values; when caching, of a type :func:`cmdlib.cache.canonical_settings`
-        accepts (frozen dataclasses, numbers, tuples, dicts of str keys, arrays).
+        When caching, values :func:`cmdlib.cache.canonical_settings` accepts.
     executor : object, optional
-        Anything with ``submit(fn, arg)`` returning a future with ``result()`` and ``cancel()``;
-        used, not shut down.  Default: ``$CMDLIB_SCHEDULER`` when set and ``max_workers`` is
-        None, else a local process pool, made and shut down here (serial when at most one
-        result is missing).
-    max_workers : int, optional
-        Workers of the default pool (default ``os.cpu_count()``; 1: serial in this process).
-        Given, it overrides ``$CMDLIB_SCHEDULER``; ignored with ``executor``.
+        Anything with ``submit(fn, arg)`` (used, not shut down).  Default: ``$CMDLIB_SCHEDULER``
+        when set and ``max_workers`` is None, else a local pool of ``max_workers`` processes
+        (default one per core; 1, or at most one item to compute: serial in this process).
     progress : bool, callable or bar
-        A tqdm bar over the items to compute, none, a tqdm-like class called as
-        ``progress(total=..., desc=...)``, or a bar (anything with ``update``) to count on.
-    cache_namespace : str, optional
-        Cache namespace (a sub-folder of the cache root); None: no cache.
-    version : str, optional
-        Code version in the cache key (default: :func:`cmdlib.cache.source_version` of
-        ``func``'s module; pass :func:`cmdlib.cache.code_version` of everything it depends on).
-    refresh : bool
-        Recompute every item and overwrite its cached result.
-    cache_root : path-like, optional
-        Cache root (default :func:`cmdlib.cache.cache_root`).
+        A tqdm bar, none, a tqdm-like class called as ``progress(total=..., desc=...)``, or a
+        bar (anything with ``update``) to count on.
+    cache_namespace, version, refresh, cache_root
+        Cache every value under ``cache_namespace`` (None: no cache), keyed with ``version``
+        (default :func:`cmdlib.cache.source_version` of ``func``'s module); ``refresh``
+        recomputes; ``cache_root`` defaults to :func:`cmdlib.cache.cache_root`.
     desc : str, optional
         Progress-bar label (default: the function's name).
 
@@ -211,12 +195,10 @@ def run_sweep(func: Callable[[Any], Any], settings_list: Sequence[Any], *, execu
     Raises
     ------
     ValueError
-        If ``func`` is not a module-level function or ``max_workers < 1``.
+        ``func`` not a module-level function, ``max_workers < 1``, an unusable ``$CMDLIB_SCHEDULER``.
     SweepItemError
         If ``func`` raises for an item; items finished before stay cached, the others are
         cancelled where possible.
-    SchedulerError
-        If ``$CMDLIB_SCHEDULER`` names a scheduler that cannot be used.
     """
     t0 = time.perf_counter()
     name = function_name(func)

@@ -24,16 +24,13 @@ __all__ = ["TABLE_I_FIELDS", "PROTOTYPE_NOISE_STD", "ParameterMismatch", "Measur
 #: order of :data:`cmdlib.paper.TABLE_I`.
 TABLE_I_FIELDS = tuple(TABLE_I)
 
-#: Default standard deviations of the measurement noise, paper state order
-#: ``[x, y, phi, theta_p, v_x, v_y, phi_dot, theta_p_dot]`` (m, m, rad, rad, m/s, m/s,
-#: rad/s, rad/s). Odometry positions 0.5 mm; heading 1 mrad; IMU lean 1 mrad (a filtered
-#: MEMS IMU); encoder-differenced velocities over 10 ms 5 mm/s and 5 mrad/s (the order of one
-#: encoder count per 10 ms); gyro lean rate 10 mrad/s. Assumptions, not measurements.
+#: Default standard deviations of the measurement noise in the paper's state order (m, rad, m/s,
+#: rad/s): odometry 0.5 mm, heading and IMU lean 1 mrad, encoder-differenced velocities over
+#: 10 ms 5 mm/s and 5 mrad/s (about one count), gyro lean rate 10 mrad/s. Assumptions, not measurements.
 PROTOTYPE_NOISE_STD = (5e-4, 5e-4, 1e-3, 1e-3, 5e-3, 5e-3, 5e-3, 1e-2)
 
 # Independent random streams derived from one integer seed: default_rng((seed, stream)).
-_MISMATCH_STREAM = 1
-_NOISE_STREAM = 2
+_MISMATCH_STREAM, _NOISE_STREAM = 1, 2
 
 
 @dataclass(frozen=True)
@@ -105,17 +102,15 @@ class ParameterMismatch:
 
 @dataclass(frozen=True)
 class MeasurementNoise:
-    """White Gaussian noise on each measured state.
+    """White Gaussian noise on each measured state, drawn from ``np.random.default_rng((seed, 2))``
+    (restarted by every ``reset()`` of :class:`ExperimentController`, so a run is reproducible).
 
     Parameters
     ----------
     std : (8,) tuple of float
-        Standard deviation per state in the paper's order (m, m, rad, rad, m/s, m/s, rad/s,
-        rad/s); zeros (the default) switch the noise off. :data:`PROTOTYPE_NOISE_STD` holds
-        the defaults of :func:`prototype_settings`.
+        Standard deviation per state in the paper's order; zeros (the default) switch the noise
+        off (:data:`PROTOTYPE_NOISE_STD`: the prototype's).
     seed : int
-        The noise of a run is drawn from ``np.random.default_rng((seed, 2))``, restarted by
-        every ``reset()`` of :class:`ExperimentController`, so a run is reproducible.
 
     Raises
     ------

@@ -140,7 +140,7 @@ def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
     """The controller's largest ``|tau|`` of every run before the safety clip, against the hard limit.
 
     A run drawn above the limit (dot-dashed) needed the clip: its applied input was moved to
-    the limit (``input_violation`` of its record, the excess).
+    the limit (``input_violation`` of its record is the excess).  The axis is logarithmic.
 
     Parameters
     ----------
@@ -150,14 +150,16 @@ def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
     Returns
     -------
     Drawn
-        Panel "torque"; artists "runs" and "limit".
+        Panel "torque"; artists "runs", "clipped" (the runs that needed the clip, x) and "limit".
     """
     (ax,) = _axes(None if ax is None else [ax], 1, (7.0, 2.4))
     c, limit = campaign.columns, campaign.torque_limit
-    before = limit + c["input_violation"]
+    before = np.maximum(limit + c["input_violation"], 1e-6)
     runs = ax.scatter(c["index"], before, marker=".", s=3, linewidths=0, color=SERIES[0]["color"],
                       rasterized=True, label=r"max $|\tau|$ of a run before the clip")
+    over = c["n_clipped"] > 0
+    clipped = ax.scatter(c["index"][over], before[over], label=f"needed the clip ({int(over.sum())})", **_FALL)
     line = ax.axhline(limit, **CONSTRAINT, label=rf"limit $\bar\tau$ = {limit:g} N m")
-    ax.set(xlabel="run", ylabel=r"max $|\tau|$ (N m)", ylim=(0.0, max(1.25 * limit, 1.05 * float(np.max(before)))))
+    ax.set(xlabel="run", ylabel=r"max $|\tau|$ (N m)", yscale="log")
     ax.legend(loc="lower right")
-    return Drawn(ax.figure, {"torque": ax}, {"runs": [runs], "limit": [line]})
+    return Drawn(ax.figure, {"torque": ax}, {"runs": [runs], "clipped": [clipped], "limit": [line]})
