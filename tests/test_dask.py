@@ -8,6 +8,7 @@ the computations are real but small (coarse MCAS sections, 0.3 s Monte Carlo run
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import signal
@@ -84,11 +85,6 @@ def fail_on_three(x):
     return x
 
 
-def other_version() -> str:
-    """The code version as this process reports it: faked in the test process only."""
-    return os.environ.get("CMDLIB_TEST_FAKE_VERSION") or executors.package_version()
-
-
 def test_a_section_sweep_on_dask_equals_the_serial_one_and_is_cached_by_the_caller(cluster, tmp_path):
     serial = run_sweep(compute_section, SPECS, max_workers=1, progress=False)
     dask = run_sweep(compute_section, SPECS, executor=cluster, progress=False, cache_namespace="t-dask",
@@ -146,7 +142,10 @@ def test_an_item_failing_on_a_worker_names_the_item_and_keeps_the_others(cluster
 
 
 def test_workers_running_other_code_are_refused(cluster, monkeypatch):
-    monkeypatch.setattr(executors, "package_version", other_version)
+    # os.getenv with the true version as default: the workers (spawned before the variable is set)
+    # report it, this process the fake one; a partial of os.getenv pickles without this module
+    monkeypatch.setattr(executors, "package_version",
+                        functools.partial(os.getenv, "CMDLIB_TEST_FAKE_VERSION", executors.package_version()))
     monkeypatch.setenv("CMDLIB_TEST_FAKE_VERSION", "src-0123456789abcdef")  # this process only
     with pytest.raises(SchedulerError, match="run another version of cmdlib"):
         DaskExecutor(cluster.client).check_workers()

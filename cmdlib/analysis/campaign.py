@@ -389,7 +389,7 @@ def run_cases(cases: Sequence[Any], *, cache_namespace: str | None = None, **swe
     arguments of ``run_sweep`` (executor, max_workers, progress, refresh, cache_root, desc).
     """
     cases = list(cases)
-    version = _code_version(*cases[:1]) if cache_namespace else None
+    version = _code_version(*cases) if cache_namespace else None
     return run_sweep(run_case, cases, cache_namespace=cache_namespace, version=version, **sweep)
 
 
