@@ -113,24 +113,6 @@ def test_a_monte_carlo_on_a_scheduler_address_equals_the_serial_one(cluster):
     assert dask.table() == serial.table()
 
 
-def test_a_sweep_survives_a_worker_killed_mid_sweep(cluster, tmp_path):
-    client = cluster.client
-    cases = [MonteCarloCase(mismatch_percent=10.0, seed=s, **SHORT) for s in range(4)]
-    marker = tmp_path / "killed"
-    items = [(case, str(marker) if i == 1 else "") for i, case in enumerate(cases)]
-    pids = set(client.run(os.getpid).values())
-    swept = run_sweep(kill_worker_once, items, executor=cluster, progress=False, cache_namespace="t-kill",
-                      cache_root=tmp_path)
-    assert marker.exists(), "no worker was killed"
-    assert swept.n_computed == len(items) and not any(swept.from_cache)
-    same(list(swept), [run_case(c) for c in cases])
-    client.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
-    assert set(client.run(os.getpid).values()) != pids
-    again = run_sweep(kill_worker_once, items, max_workers=1, progress=False, cache_namespace="t-kill",
-                      cache_root=tmp_path)
-    assert all(again.from_cache)
-
-
 def test_an_item_failing_on_a_worker_names_the_item_and_keeps_the_others(cluster, tmp_path):
     with pytest.raises(SweepItemError, match=r"item 2 \(3\) .*three is not allowed") as info:
         run_sweep(fail_on_three, [1, 2, 3], executor=cluster, progress=False, cache_namespace="t-fail",
@@ -149,6 +131,25 @@ def test_workers_running_other_code_are_refused(cluster, monkeypatch):
     monkeypatch.setenv("CMDLIB_TEST_FAKE_VERSION", "src-0123456789abcdef")  # this process only
     with pytest.raises(SchedulerError, match="run another version of cmdlib"):
         DaskExecutor(cluster.client).check_workers()
+
+
+def test_a_sweep_survives_a_worker_killed_mid_sweep(cluster, tmp_path):
+    # the last test on the cluster: the restarted worker never has to import this module
+    client = cluster.client
+    cases = [MonteCarloCase(mismatch_percent=10.0, seed=s, **SHORT) for s in range(4)]
+    marker = tmp_path / "killed"
+    items = [(case, str(marker) if i == 1 else "") for i, case in enumerate(cases)]
+    pids = set(client.run(os.getpid).values())
+    swept = run_sweep(kill_worker_once, items, executor=cluster, progress=False, cache_namespace="t-kill",
+                      cache_root=tmp_path)
+    assert marker.exists(), "no worker was killed"
+    assert swept.n_computed == len(items) and not any(swept.from_cache)
+    same(list(swept), [run_case(c) for c in cases])
+    client.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
+    assert set(client.run(os.getpid).values()) != pids
+    again = run_sweep(kill_worker_once, items, max_workers=1, progress=False, cache_namespace="t-kill",
+                      cache_root=tmp_path)
+    assert all(again.from_cache)
 
 
 def test_an_unreachable_scheduler_is_one_clear_error(capsys):
