@@ -256,7 +256,6 @@ def test_results_are_cached_as_they_finish_not_in_input_order(tmp_path):
 ])
 def test_engines_are_resolved_from_the_settings(scheduler, workers, expected):
     assert resolve_engine(scheduler, workers, environ={}) == expected
-    assert expected.uses_dask == (expected.kind in ("dask", "dask-local"))
 
 
 def test_the_environment_names_the_scheduler_only_when_no_setting_is_given():

@@ -58,11 +58,6 @@ class Engine:
     workers: int | None = None   # worker processes of a local engine
     address: str | None = None   # the scheduler of kind "dask", with its scheme
 
-    @property
-    def uses_dask(self) -> bool:
-        """Whether this engine needs the ``distributed`` package."""
-        return self.kind in ("dask-local", "dask")
-
 
 def _parse_address(text: str, source: str) -> str:
     match = _ADDRESS.fullmatch(text)
@@ -250,6 +245,6 @@ def make_executor(scheduler: str | None = None, workers: int | None = None, *,
         A Dask engine without the ``distributed`` package installed (now).
     """
     engine = resolve_engine(scheduler, workers)
-    if engine.uses_dask:
-        _distributed()
+    if engine.kind in ("dask-local", "dask"):
+        _distributed()  # ModuleNotFoundError now, not on entering
     return open_engine(engine, connect_timeout=connect_timeout)

@@ -1,12 +1,11 @@
 """One pure function mapped over many settings values, in parallel and cached: :func:`run_sweep`.
 
-The sweeps of Sections III-D to III-H (MCAS sections, the n_i comparison of Fig 4) and the
-randomised runs of :mod:`cmdlib.analysis.campaign` evaluate a pure, module-level function on a
-list of settings values.  Every result is stored with :func:`cmdlib.cache.cached`, keyed by the
-function's name, the exact settings value and a code version, so a rerun computes only what is
-missing and a changed setting never reads a stale result.  The missing results are computed by
-any executor with ``submit(fn, arg)`` (those of :func:`cmdlib.analysis.executors.make_executor`,
-a ``concurrent.futures`` executor, a ``distributed.Client``) and come back in input order.
+The sweeps of Sections III-D to III-H and the randomised runs of :mod:`cmdlib.analysis.campaign`
+evaluate a pure, module-level function on a list of settings values.  Every result is stored
+with :func:`cmdlib.cache.cached`, keyed by the function, the exact settings value and a code
+version, so a rerun computes only what is missing and a changed setting never reads a stale
+result.  The missing results are computed by any executor with ``submit(fn, arg)``
+(:func:`cmdlib.analysis.executors.make_executor`) and come back in input order.
 
 Workers only compute and return; this process writes each result to the cache as it arrives.
 So a cluster needs no shared filesystem, every entry has one writer, and a sweep interrupted

@@ -161,5 +161,5 @@ def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
     clipped = ax.scatter(c["index"][over], before[over], label=f"needed the clip ({int(over.sum())})", **_FALL)
     line = ax.axhline(limit, **CONSTRAINT, label=rf"limit $\bar\tau$ = {limit:g} N m")
     ax.set(xlabel="run", ylabel=r"max $|\tau|$ (N m)", yscale="log")
-    ax.legend(loc="lower right")
+    ax.legend(loc="center right")
     return Drawn(ax.figure, {"torque": ax}, {"runs": [runs], "clipped": [clipped], "limit": [line]})
