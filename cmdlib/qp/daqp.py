@@ -153,6 +153,11 @@ class _DAQPBase(QPSolver):
         self._lam = None                          # multipliers of the last accepted solve
         self._start_sense = np.zeros(self._m_solver, dtype=np.intc)
 
+    @property
+    def row_tolerance(self) -> np.ndarray:
+        """(m_solver,) ndarray: the verification tolerance ``tol_i`` of each row given to DAQP (a copy)."""
+        return self._row_tol.copy()
+
     def active_set(self) -> np.ndarray | None:
         """Rows with a nonzero multiplier at the last accepted solve (DAQP's final working set)."""
         if self._lam is None:
