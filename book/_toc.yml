@@ -16,3 +16,4 @@ chapters:
   - file: notebooks/07_navigation
   - file: notebooks/08_campaign
   - file: notebooks/09_attribution
+  - file: notebooks/10_deploy

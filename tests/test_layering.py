@@ -27,7 +27,7 @@ LAYERS = {
     "model": 2,
     "qp": 3, "sets": 3, "controller": 3,
     "closedloop": 4,
-    "analysis": 5,
+    "analysis": 5, "export": 5,
     "plots": 6,
     "cli": 7, "__main__": 7,
 }

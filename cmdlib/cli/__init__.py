@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import sys
 
-from cmdlib.cli import bench, cache, campaign, certify, montecarlo, navigate, scoreboard, section, simulate
+from cmdlib.cli import bench, cache, campaign, certify, export, montecarlo, navigate, scoreboard, section, simulate
 from cmdlib.cli.common import EXIT_INTERRUPTED, EXIT_USAGE, ArgumentParser, CLIError, positive_int  # noqa: F401
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = (simulate, section, bench, montecarlo, campaign, scoreboard, cache, navigate, certify)
+SUBCOMMANDS = (simulate, section, bench, montecarlo, campaign, scoreboard, cache, navigate, certify, export)
 
 #: Exceptions a run reports as one line with exit status 2 (bad input, found by the library).
 USAGE_ERRORS = (CLIError, ValueError, TypeError)

@@ -18,6 +18,7 @@ controller.
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import hashlib
 import os
 import shutil
@@ -226,6 +227,22 @@ class CompiledMPC:
         """Forget the previous solution and DAQP's working set (``cmd_mpc_reset``)."""
         self._lib.cmd_mpc_reset()
 
+    def replay_steps(self, X: Any, previews: Any, *, repeats: int, run_length: int | None = None) -> dict:
+        """Time the C step on recorded states with the directory's replay driver (no Python in the loop).
+
+        What :func:`cmdlib.analysis.timing.replay` asks of a controller that replays a trace itself:
+        the same steps in order, ``repeats`` times from a reset (and every ``run_length`` steps).
+
+        Returns
+        -------
+        dict
+            ``step_time`` (repeats, n) s (``solve_time``: the same, the driver times the whole step),
+            ``iterations``, ``success``, ``qp_solved`` (n,) and ``u`` (n, n_u), of the first repeat.
+        """
+        r = replay_trace(self.out_dir, X, previews, repeats=repeats, run_length=run_length)
+        return {"step_time": r.step_time, "solve_time": r.step_time, "iterations": r.iterations,
+                "success": ~r.used_safe_action, "qp_solved": ~r.in_mas, "u": r.u}
+
     def _arrays(self, x: Any, r_preview: Any) -> tuple[np.ndarray, np.ndarray]:
         s = self._sizes
         x = np.asarray(x, dtype=float)
@@ -282,7 +299,7 @@ class CompiledMPC:
             cost=float(info.cost), status=f"safe-action:{name}" if safe else name, success=not safe,
             iterations=int(info.iterations), solve_time_s=float(info.solve_time_s),
             step_time_s=float(info.step_time_s), in_mas=bool(info.in_mas), used_safe_action=safe,
-            clipped=bool(info.clipped))
+            excess=float(info.excess))
 
 
 # --------------------------------------------------------------------------- the replay driver
@@ -307,7 +324,8 @@ def _hex_rows(rows: np.ndarray) -> str:
     return "\n".join(" ".join(float(v).hex() for v in row) for row in rows.tolist())
 
 
-def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: int = 1) -> ReplayResult:
+def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: int = 1,
+                 run_length: int | None = None) -> ReplayResult:
     """Run the ``replay`` driver of an exported directory on recorded states and previews.
 
     Parameters
@@ -321,6 +339,8 @@ def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: 
     repeats : int
         Replays of the whole trace, each from a reset controller (a step's time is then the
         minimum over its repeats: :attr:`ReplayResult.step_time`).
+    run_length : int, optional
+        Reset also before every ``run_length``-th step (default: one run).
 
     Returns
     -------
@@ -334,10 +354,12 @@ def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: 
                          f"got {X.shape} and {P.shape}")
     if not (isinstance(repeats, int) and repeats >= 1):
         raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+    if run_length is not None and not (isinstance(run_length, int) and run_length >= 1):
+        raise ValueError(f"run_length must be an integer >= 1, got {run_length!r}")
     driver = build(out_dir, "replay")
     with tempfile.TemporaryDirectory(prefix="cmd_replay_") as tmp:
         trace, out = Path(tmp) / "trace.txt", Path(tmp) / "out.txt"
-        trace.write_text(f"cmd-trace 1\n{X.shape[0]} {repeats}\n"
+        trace.write_text(f"cmd-trace 1\n{X.shape[0]} {repeats} {run_length or 0}\n"
                          + _hex_rows(np.hstack([X, P.reshape(X.shape[0], -1)])) + "\n")
         proc = subprocess.run([str(driver.resolve()), str(trace), str(out)], capture_output=True, text=True)
         if proc.returncode:
@@ -395,19 +417,18 @@ def _build_key(design: ControllerDesign, precision: str, table) -> str:
 def _built(key: str, design: ControllerDesign, precision: str, table) -> Path:
     root = cache_root() / "export"
     final = root / key
-    if not (final / "libcmd_mpc.so").is_file() or not (final / "replay").is_file():
-        root.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}."))
-        try:
-            export_controller(design, tmp / "c", precision=precision, start_table=table)
-            build(tmp / "c", "all")
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / f".{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)          # another process building the same key: wait, then reuse it
+        if not (final / "libcmd_mpc.so").is_file() or not (final / "replay").is_file():
+            shutil.rmtree(final, ignore_errors=True)
+            tmp = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}."))
             try:
+                export_controller(design, tmp / "c", precision=precision, start_table=table)
+                build(tmp / "c", "all")
                 os.replace(tmp / "c", final)
-            except OSError:
-                if not (final / "libcmd_mpc.so").is_file():   # another process won the race: use its build
-                    raise
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
     return final
 
 

@@ -50,11 +50,14 @@ logger = logging.getLogger(__name__)
 #: Precisions of an export: ``c_float`` is double, or float (DAQP built with DAQP_SINGLE_PRECISION).
 PRECISIONS = ("double", "single")
 #: DAQP and verification settings of a single-precision export (the double export uses the Python
-#: backend's :class:`cmdlib.qp.DAQPSettings`): float has about 7 digits, so DAQP's primal
-#: tolerance is DAQP's own default and the duality gap is checked to 1e-4 relative.
-SINGLE_SETTINGS = DAQPSettings(primal_tol=1e-6, dual_tol=1e-6, verify_gap_rtol=1e-4)
-#: Absolute floor (N m-scale units of b) added to each row tolerance of a single-precision export.
-SINGLE_ROW_FLOOR = 1e-5
+#: backend's :class:`cmdlib.qp.DAQPSettings`).  float has about 7 digits and the QP's Hessian a
+#: condition number near 1e10 (slack weights 1e-5 .. 1e5), so DAQP's own default primal
+#: tolerance, and a duality gap checked to 1e-3 of 1 + |J| (J reaches 1e3).
+SINGLE_SETTINGS = DAQPSettings(primal_tol=1e-6, dual_tol=1e-6, verify_gap_rtol=1e-3)
+#: Absolute floor (units of b) added to each row tolerance of a single-precision export: 1e-4, as
+#: float solutions of this QP with many active rows violate rows by up to about 1e-5 (a tighter
+#: floor rejects them and applies the safe action instead).
+SINGLE_ROW_FLOOR = 1e-4
 #: Manifest of an exported directory.
 MANIFEST = "export.json"
 FORMAT = "cmdlib-export 1"
@@ -246,7 +249,9 @@ def _header(design: ControllerDesign, sizes: dict, settings: DAQPSettings, table
     defs += (f"#define CMD_ITER_LIMIT {int(settings.iter_limit)}\n#define CMD_NRP (CMD_NY * CMD_NBLK)\n"
              f"#define CMD_NT_BYTES {(sizes['m'] + 7) // 8}\n#define CMD_EXPORT_SINGLE {int(single)}\n")
     decl = ["c_float cmd_t[CMD_M]", "c_float cmd_Fz[CMD_M * CMD_NZ]", "c_float cmd_Uz[CMD_NU * CMD_NZ]",
-            "c_float cmd_Fw[CMD_M * CMD_NW]", "c_float cmd_H2[CMD_NW * CMD_NW]", "c_float cmd_row_tol[CMD_M]",
+            "c_float cmd_Fw[CMD_M * CMD_NW]",
+            "c_float cmd_R[CMD_NW * (CMD_NW + 1) / 2]" if single else "c_float cmd_H2[CMD_NW * CMD_NW]",
+            "c_float cmd_row_tol[CMD_M]",
             "c_float cmd_Lr[CMD_NCHAT * CMD_NRP]", "int cmd_slack_ptr[CMD_NS + 1]", "int cmd_slack_rows[]",
             "int cmd_state_index[CMD_NX]", "int cmd_ref_column[CMD_NY]"]
     if table is not None:
@@ -268,6 +273,15 @@ def _table_arrays(table, single: bool) -> str:
             + _ints("cmd_tab_active", "CMD_NT * CMD_NT_BYTES", active, "unsigned char"))
 
 
+def _hessian(H: np.ndarray, single: bool) -> str:
+    """``2 H`` as the Python backend hands it to DAQP; for float its Cholesky factor (packed by rows)."""
+    H2 = 2.0 * (0.5 * (H + H.T))                  # cmdlib.qp.base.validate_problem, then DAQPWarmSolver
+    if not single:
+        return _floats("cmd_H2", "CMD_NW * CMD_NW", H2, single)
+    R = np.linalg.cholesky(H2).T
+    return _floats("cmd_R", "CMD_NW * (CMD_NW + 1) / 2", R[np.triu_indices(R.shape[0])], single)
+
+
 def _data(design: ControllerDesign, tol: np.ndarray, table, single: bool, comment: str) -> str:
     """cmd_mpc_data.c: every array the step reads, exactly."""
     d, lay = design, design.layout.model
@@ -279,7 +293,7 @@ def _data(design: ControllerDesign, tol: np.ndarray, table, single: bool, commen
              _floats("cmd_Fz", "CMD_M * CMD_NZ", np.hstack([d.F_x, d.F_r]), single),
              _floats("cmd_Uz", "CMD_NU * CMD_NZ", np.hstack([-d.K, d.P]), single),
              _floats("cmd_Fw", "CMD_M * CMD_NW", d.F_w, single),
-             _floats("cmd_H2", "CMD_NW * CMD_NW", 2.0 * (0.5 * (H + H.T)), single),
+             _hessian(H, single),
              _floats("cmd_row_tol", "CMD_M", tol, single),
              _floats("cmd_Lr", "CMD_NCHAT * CMD_NRP", d.L_r, single),
              _ints("cmd_slack_ptr", "CMD_NS + 1", ptr),

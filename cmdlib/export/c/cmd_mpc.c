@@ -77,9 +77,16 @@ static int setup_workspace(void)
     work.dupper = ws_dupper; work.dlower = ws_dlower; work.sense = ws_sense; work.Rinv = ws_Rinv;
     for (i = 0; i < CMD_M; i++) b_lower[i] = -DAQP_INF;
     qp.n = CMD_NW; qp.m = CMD_M; qp.ms = 0;
-    qp.H = (c_float *)cmd_H2; qp.f = NULL; qp.A = (c_float *)cmd_Fw;
+#if CMD_EXPORT_SINGLE
+    /* float cannot factorise 2H (its condition number is far beyond 1/FLT_EPSILON): DAQP takes
+       the factor R computed in double (problem_type 2: H given as R, packed by rows) */
+    qp.H = (c_float *)cmd_R; qp.problem_type = 2;
+#else
+    qp.H = (c_float *)cmd_H2; qp.problem_type = 0;  /* factorised here, as the Python package does */
+#endif
+    qp.f = NULL; qp.A = (c_float *)cmd_Fw;
     qp.bupper = b_upper; qp.blower = b_lower; qp.sense = zero_sense;
-    qp.break_points = NULL; qp.nh = 0; qp.problem_type = 0;
+    qp.break_points = NULL; qp.nh = 0;
     /* setup_daqp_ldp: form the LDP */
     flag = daqp_update_ldp(DAQP_UPDATE_M | DAQP_UPDATE_d | DAQP_UPDATE_sense | DAQP_UPDATE_Rinv, &work, &qp);
     if (flag >= 0 && work.n_prox > 0) flag = DAQP_EXIT_NONCONVEX;  /* 2H > 0 was checked at export */
@@ -116,6 +123,19 @@ static c_float dot(const c_float *a, const c_float *x, int n)
     return s;
 }
 
+#if CMD_EXPORT_SINGLE
+/* w' H w = |R w|^2 / 2 with 2H = R'R (R packed by rows, computed in double at export) */
+static c_float quadratic(const c_float *v)
+{
+    c_float s = 0;
+    int i, disp;
+    for (i = 0, disp = 0; i < CMD_NW; disp += CMD_NW - i, i++) {
+        c_float ri = dot(cmd_R + disp, v + i, CMD_NW - i);
+        s += ri * ri;
+    }
+    return (c_float)0.5 * s;
+}
+#else
 /* w' H w with H = (2H) / 2 (exact: scaling by 2 is exact) */
 static c_float quadratic(const c_float *v)
 {
@@ -124,6 +144,7 @@ static c_float quadratic(const c_float *v)
     for (i = 0; i < CMD_NW; i++) s += v[i] * dot(cmd_H2 + (size_t)i * CMD_NW, v, CMD_NW);
     return (c_float)0.5 * s;
 }
+#endif
 
 static int status_of(int exitflag)
 {

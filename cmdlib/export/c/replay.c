@@ -3,7 +3,7 @@
  *
  *   ./replay TRACE OUT
  *
- * TRACE (text):  "cmd-trace 1", then "N REPEATS", then N lines of CMD_NSTATE state values
+ * TRACE (text):  "cmd-trace 1", then "N REPEATS RUN_LENGTH", then N lines of CMD_NSTATE state values
  *                followed by CMD_NBLK * CMD_NPOSE preview values (r_{k+1} first), any
  *                strtod format (cmdlib writes hexadecimal floats, exact).
  * OUT (text):    "cmd-replay 1", "N REPEATS", then one line per step: the CMD_NU torques
@@ -12,8 +12,9 @@
  *                every repeat.
  *
  * The steps are replayed REPEATS times, each time from a reset controller (as a closed loop
- * starts), after one untimed step; a step's time is read with clock_gettime(CLOCK_MONOTONIC)
- * around cmd_mpc_step.  Exit status 0, or 1 with one line on stderr.
+ * starts; with RUN_LENGTH > 0 also before every RUN_LENGTH-th step), after one untimed step; a
+ * step's time is read with clock_gettime(CLOCK_MONOTONIC) around cmd_mpc_step.  Exit status 0,
+ * or 1 with one line on stderr.
  */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -43,14 +44,14 @@ int main(int argc, char **argv)
 {
     FILE *f;
     char magic[32];
-    int version, n, repeats, k, r, i, flag;
+    int version, n, repeats, run_length, k, r, i, flag;
     c_float *in, *u;
     cmd_mpc_info *info;
     long long *t;
     if (argc != 3) return fail("usage: replay TRACE OUT", NULL);
     if (!(f = fopen(argv[1], "r"))) return fail("cannot read", argv[1]);
-    if (fscanf(f, "%31s %d %d %d", magic, &version, &n, &repeats) != 4 || strcmp(magic, "cmd-trace")
-        || version != 1 || n < 1 || repeats < 1)
+    if (fscanf(f, "%31s %d %d %d %d", magic, &version, &n, &repeats, &run_length) != 5
+        || strcmp(magic, "cmd-trace") || version != 1 || n < 1 || repeats < 1 || run_length < 0)
         return fail("not a cmd-trace 1 file", argv[1]);
     in = malloc(sizeof *in * (size_t)n * NIN);
     u = malloc(sizeof *u * (size_t)n * CMD_NU);
@@ -69,12 +70,13 @@ int main(int argc, char **argv)
         cmd_mpc_step(in, in + CMD_NSTATE, u0, NULL);    /* untimed: first touch of the data */
     }
     for (r = 0; r < repeats; r++) {
-        cmd_mpc_reset();
         for (k = 0; k < n; k++) {
             const c_float *x = in + (size_t)k * NIN;
             cmd_mpc_info scratch;
             c_float u_scratch[CMD_NU];
-            long long t0 = ns();
+            long long t0;
+            if (k == 0 || (run_length > 0 && k % run_length == 0)) cmd_mpc_reset();
+            t0 = ns();
             cmd_mpc_step(x, x + CMD_NSTATE, r ? u_scratch : u + (size_t)k * CMD_NU, r ? &scratch : info + k);
             t[(size_t)k * repeats + r] = ns() - t0;
         }
