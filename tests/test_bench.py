@@ -1,29 +1,29 @@
-"""Tests of the real-time benchmark (cmdlib.analysis.timing / benchmark / machine / timing_rows,
+"""Tests of timing a control step (cmdlib.analysis.timing, the one engine; benchmark; machine;
 cmdlib.plots.timing and ``python -m cmdlib bench``) in tiny configurations.
 
 Timing is a benchmark, not a test: nothing here asserts a wall-clock value. The tests check
 that the benchmark runs, that its records carry the names outside checks read, that the
 replay reproduces the closed loop it replays (bit for bit for the warm DAQP backend, to the
-solver tolerance for the baseline), that the ratios are computed from the per-step times,
-that the table rows carry the records' values, that the committed reports still load, and
-that the command line writes the JSON list only when asked, checks its options before any
-work and pins BLAS to one thread.
+solver tolerance for the baseline), that a new backend is one entry of the engine, that the
+ratios are computed from the per-step times, that the table rows carry the records' values,
+that the committed reports still load, and that the command line writes the JSON list only
+when asked, checks its options before any work and pins BLAS to one thread.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from cmdlib.analysis import benchmark, machine, timing, timing_rows
+from cmdlib.analysis import benchmark, machine, timing
+from cmdlib.cli import main
+from cmdlib.closedloop import scenario_settings
+from cmdlib.controller import design_controller
 from cmdlib.paper import TIMING
 from cmdlib.plots.timing import plot_horizon_comparison, plot_loop_budget, plot_scaling, plot_step_times, plot_traces
 from cmdlib.report import json_text, markdown_table
@@ -113,7 +113,7 @@ def test_ratios_are_computed_on_the_common_qp_steps(tiny_report):
     assert d["speedup_worst_vs_median"] == pytest.approx(np.median(tb) / t.max())
     assert d["max_ms"] == pytest.approx(1e3 * t.max())
     assert d["median_ms"] == pytest.approx(1e3 * np.median(t))
-    table = markdown_table(timing_rows.record_rows(tiny_report.records), formats=timing_rows.RECORD_FORMATS)
+    table = markdown_table(timing.record_rows(tiny_report.records), formats=timing.FORMATS)
     assert "daqp" in table and "cvxpy-clarabel" in table
 
 
@@ -175,16 +175,16 @@ def test_targets_are_judged_from_the_records():
     assert met["design incl. MAS from scratch, n_c=10 (s)"] is True
 
 
-def test_cli_writes_the_record_list_with_blas_pinned(tmp_path):
+def test_cli_writes_the_record_list_with_blas_pinned(tmp_path, monkeypatch, capfd):
     out, report = tmp_path / "quick.json", tmp_path / "report.json"
-    proc = subprocess.run(
-        [sys.executable, "-m", "cmdlib", "bench", "--scenarios", "disturbance-vy", "--nc", "5", "--backends", "daqp",
-         "clarabel", "--max-steps", "6", "--stride", "3", "--repeats", "1", "--plant", "linear",
-         "--no-one-off", "--json", str(out), "--report", str(report)],
-        capture_output=True, text=True, timeout=300,
-        env={k: v for k, v in os.environ.items() if k not in machine.BLAS_THREAD_VARS},
-    )
-    assert proc.returncode == 0, proc.stderr
+    for var in machine.BLAS_THREAD_VARS:
+        monkeypatch.delenv(var, raising=False)
+    # not pinned here: the command re-executes itself in a child process with the BLAS variables at 1
+    code = main(["bench", "--scenarios", "disturbance-vy", "--nc", "5", "--backends", "daqp", "clarabel",
+                 "--max-steps", "6", "--stride", "3", "--repeats", "1", "--plant", "linear", "--no-one-off",
+                 "--json", str(out), "--report", str(report)])
+    captured = capfd.readouterr()
+    assert code == 0, captured.err
     records = json.loads(out.read_text())
     assert isinstance(records, list) and len(records) == 2
     assert {r["backend"] for r in records} == {"daqp", "clarabel"}
@@ -194,7 +194,7 @@ def test_cli_writes_the_record_list_with_blas_pinned(tmp_path):
     info = benchmark.load_report(report)["machine"]
     assert info["blas_pinned_by_environment"] is True
     assert info["blas_threads"] and set(info["blas_threads"].values()) == {1}
-    assert "clarabel" in proc.stdout and "ratio" in proc.stdout
+    assert "clarabel" in captured.out and "ratio" in captured.out
 
 
 def test_single_blas_thread_sets_and_restores_openblas_threads():
@@ -215,44 +215,43 @@ def test_one_off_and_target_formatting_handle_missing_parts():
                    "40": {"error": "RuntimeError: LP failed"}},
         "feasibility": {"available": False, "note": "cmdlib.feasibility does not exist in this tree"},
     }
-    rows = timing_rows.one_off_rows(one_off)
-    text = markdown_table(rows, formats=timing_rows.ONE_OFF_FORMATS)
+    rows = benchmark.one_off_rows(one_off)
+    text = markdown_table(rows, formats=timing.FORMATS)
     assert "436 rows" in text and "RuntimeError: LP failed" in text and "does not exist" in text
     assert [r["time (s)"] for r in rows] == [0.5, 0.7, None, None]    # no cold model: not a row
     targets = benchmark.check_targets([], one_off)
     assert [t["met"] for t in targets] == [True]
-    assert "| met |" in markdown_table(timing_rows.target_rows(targets), formats=timing_rows.TARGET_FORMATS)
+    assert "| met |" in markdown_table(benchmark.target_rows(targets), formats=timing.FORMATS)
 
 
 def test_iteration_cost_recovers_a_linear_cost_model():
     it = np.array([1, 1, 2, 5, 40, 83, 3])
     t = 100e-6 + 6e-6 * it
     tm = timing.BackendTiming(backend="daqp", steps=np.arange(it.size), step_time=np.vstack([t, t + 1e-3]),
-                             solve_time=np.vstack([t - 60e-6, t]), iterations=it,
-                             success=np.ones(it.size, bool), u=np.zeros((it.size, 4)), every_step=True)
-    case = timing.BenchCase(scenario="step-y", n_c=10, closed_loop=None, timings={"daqp": tm}, n_w=56, m=444,
-                           subset=np.arange(0))
+                              solve_time=np.vstack([t - 60e-6, t]), iterations=it, success=np.ones(it.size, bool),
+                              u=np.zeros((it.size, 4)), every_step=True, qp_solved=np.ones(it.size, bool))
+    case = timing.BenchCase(scenario="step-y", n_c=10, closed_loop=None, timings={"daqp": tm}, n_w=56, m=444)
     (fit,) = timing.iteration_cost([case])
     assert fit["nc"] == 10 and fit["n_steps"] == it.size
     assert fit["fixed_ms"] == pytest.approx(0.1) and fit["per_iteration_us"] == pytest.approx(6.0)
     assert fit["median_outside_solve_ms"] == pytest.approx(0.06)
-    rows = timing_rows.iteration_cost_rows([fit])
+    rows = timing.iteration_cost_rows([fit])
     assert rows[0]["QP size $m \\times n$"] == "444 x 56" and rows[0]["fixed (ms)"] == fit["fixed_ms"]
-    assert "| 444 x 56 |" in markdown_table(rows, formats=timing_rows.ITERATION_COST_FORMATS)
+    assert "| 444 x 56 |" in markdown_table(rows, formats=timing.FORMATS)
 
 
 def test_record_rows_carry_the_record_values(tiny_report):
-    rows = timing_rows.record_rows(tiny_report.records)
+    rows = timing.record_rows(tiny_report.records)
     for row, rec in zip(rows, tiny_report.records, strict=True):
         assert (row["scenario"], row["n_c"], row["backend"]) == (rec["scenario"], rec["nc"], rec["backend"])
         assert (row["median ms"], row["max ms"], row["ratio"]) == (rec["median_ms"], rec["max_ms"],
                                                                    rec["ratio_to_baseline"])
     n = tiny_report.records[0]["n_steps"]
     assert [r["steps"] for r in rows] == [f"all {TINY.max_steps}", f"{tiny_report.records[1]['n_timed']}/{n}"]
-    pooled = timing_rows.record_rows(tiny_report.pooled)
+    pooled = timing.record_rows(tiny_report.pooled)
     assert {r["scenario"] for r in pooled} == {"all"}
     assert [r["steps"] for r in pooled] == [str(r["n_timed"]) for r in tiny_report.pooled]
-    table = markdown_table(rows, formats=timing_rows.RECORD_FORMATS)
+    table = markdown_table(rows, formats=timing.FORMATS)
     assert len(table.splitlines()) == len(rows) + 2
     assert f"| {rows[0]['median ms']:.3f} |" in table
 
@@ -260,7 +259,7 @@ def test_record_rows_carry_the_record_values(tiny_report):
 def test_trace_rows_cite_the_paper_only_where_it_measured(tiny_report):
     case = tiny_report.case("disturbance-vy", 5)
     as_fig7 = dataclasses.replace(case, scenario=TIMING["peak_scenario"][10], n_c=10)
-    rows = timing_rows.trace_rows({"tiny": case, "as Fig. 7": as_fig7})
+    rows = timing.trace_rows({"tiny": case, "as Fig. 7": as_fig7})
     assert [r["paper (ms)"] for r in rows] == [None, pytest.approx(1e3 * TIMING["peak_s"][10])]
     rec = next(r for r in tiny_report.records if r["backend"] == "daqp")
     assert rows[0]["max (ms)"] == rec["max_ms"] and rows[0]["in-situ max (ms)"] == rec["closed_loop_max_ms"]
@@ -269,7 +268,7 @@ def test_trace_rows_cite_the_paper_only_where_it_measured(tiny_report):
 
 def test_tracking_rows_measure_the_distance_from_the_reference(tiny_report):
     case = tiny_report.case("disturbance-vy", 5)
-    (row,) = timing_rows.tracking_rows([case])
+    (row,) = timing.tracking_rows([case])
     res = case.closed_loop
     d = np.hypot(*(np.asarray(res.x)[:, :2] - np.asarray(res.ref)[:, :2]).T)   # the reference is the origin
     assert row["n_c"] == 5 and row["max position error (m)"] == pytest.approx(d.max())
@@ -287,35 +286,35 @@ def test_committed_reports_load_and_keep_their_format(name):
     assert all(set(timing.RECORD_KEYS) <= set(r) for r in doc["records"])
     # written one record a line, floats to 5 significant digits: rewriting reproduces the file
     assert json_text(doc, records_per_line=True, digits=5) == path.read_text()
-    assert len(timing_rows.record_rows(doc["pooled"])) == len(doc["pooled"])
-    assert {r["status"] for r in timing_rows.target_rows(doc["targets"])} <= {"met", "MISSED", "not measured"}
-    assert timing_rows.one_off_rows(doc["one_off"])
+    assert len(timing.record_rows(doc["pooled"])) == len(doc["pooled"])
+    assert {r["status"] for r in benchmark.target_rows(doc["targets"])} <= {"met", "MISSED", "not measured"}
+    assert benchmark.one_off_rows(doc["one_off"])
+    # the targets are the ones check_targets judges from the records and one-off costs
+    again = benchmark.check_targets(doc["records"], doc["one_off"])
+    assert [(t["target"], t["met"]) for t in again] == [(t["target"], t["met"]) for t in doc["targets"]]
+    assert [t["value"] for t in again] == pytest.approx([t["value"] for t in doc["targets"]], rel=1e-4)
 
 
-def _bench(*args, cwd=None, timeout=120):
-    return subprocess.run([sys.executable, "-m", "cmdlib", "bench", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd)
-
-
-def test_cli_checks_options_and_paths_before_any_work(tmp_path):
+def test_cli_checks_options_and_paths_before_any_work(tmp_path, capsys):
     report = tmp_path / "report.json"
-    proc = _bench("--quick", "--report", str(report), "--no-report")
-    assert proc.returncode == 2 and not report.exists()
-    assert len(proc.stderr.strip().splitlines()) == 1 and "--no-report" in proc.stderr
+    assert main(["bench", "--quick", "--report", str(report), "--no-report"]) == 2 and not report.exists()
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--no-report" in err
     blocker = tmp_path / "file"
     blocker.write_text("")
-    proc = _bench("--quick", "--json", str(blocker / "records.json"))
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--json" in proc.stderr
-    assert proc.stdout == ""                                    # nothing was timed
+    assert main(["bench", "--quick", "--json", str(blocker / "records.json")]) == 2
+    out = capsys.readouterr()
+    assert len(out.err.strip().splitlines()) == 1 and "--json" in out.err
+    assert out.out == ""                                        # nothing was timed
 
 
-def test_cli_writes_no_report_unless_asked(tmp_path):
+def test_cli_writes_no_report_unless_asked(tmp_path, monkeypatch, capsys):
     committed = {p: p.stat().st_mtime_ns for p in (REPO / "data" / "benchmarks").iterdir()}
     out = tmp_path / "records.json"
-    proc = _bench("--scenarios", "disturbance-vy", "--nc", "5", "--backends", "daqp", "--max-steps", "3",
-                  "--repeats", "1", "--plant", "linear", "--no-one-off", "--no-pin", "--json", str(out),
-                  cwd=tmp_path, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    monkeypatch.chdir(tmp_path)
+    code = main(["bench", "--scenarios", "disturbance-vy", "--nc", "5", "--backends", "daqp", "--max-steps", "3",
+                 "--repeats", "1", "--plant", "linear", "--no-one-off", "--no-pin", "--json", str(out)])
+    assert code == 0, capsys.readouterr().err
     assert [r["backend"] for r in json.loads(out.read_text())] == ["daqp"]
     assert sorted(tmp_path.iterdir()) == [out]
     assert {p: p.stat().st_mtime_ns for p in (REPO / "data" / "benchmarks").iterdir()} == committed
@@ -344,15 +343,48 @@ def test_plots_draw_what_they_are_given(tiny_report):
     plt.close("all")
 
 
-def test_time_cases_times_each_named_run_and_carries_the_replayed_times():
-    config = dataclasses.replace(TINY, backends=("daqp",), every_step_backends=("daqp",), repeats=1,
-                                 max_steps=None)
-    runs = {"vy5": ("disturbance-vy", 5)}
-    cases = timing.time_cases(runs, config)
-    assert list(cases) == ["vy5"] and cases["vy5"].n_c == 5 and cases["vy5"].scenario == "disturbance-vy"
-    results = timing.timed_results(cases, "daqp")
-    res, per_step = results["vy5"], cases["vy5"].timings["daqp"].per_step
-    assert np.array_equal(res.x, cases["vy5"].closed_loop.x)
-    assert np.array_equal(np.asarray(res.step_time), per_step) and np.all(per_step > 0)
-    with pytest.raises(KeyError):
-        timing.timed_results(cases, "clarabel")
+def test_time_runs_carry_the_replayed_times_of_each_named_run():
+    results = timing.time_runs({"vy5": ("disturbance-vy", 5)}, repeats=1, plant="linear")
+    assert list(results) == ["vy5"] and results["vy5"].settings["n_c"] == 5
+    res = results["vy5"]
+    design = design_controller(scenario_settings("disturbance-vy", n_c=5))
+    again = timing.replay(design, res.x, timing.scenario_previews("disturbance-vy", design, res.n_samples), repeats=1)
+    assert np.array_equal(again.u, res.u)          # the replay is the run, and the run carries replayed times
+    assert np.all(np.asarray(res.step_time) > 0) and np.all(np.asarray(res.solve_time) <= np.asarray(res.step_time))
+
+
+def test_a_new_backend_is_one_entry_of_the_engine(monkeypatch):
+    """A controller of another kind (e.g. compiled) is timed by the same replay, bench and records."""
+    calls = []
+
+    class Fixed:
+        """Steps the DAQP controller and reports a fixed step time of its own."""
+
+        def __init__(self, design, **kw):
+            self.mpc = timing.STEP_BACKENDS["daqp"](design, "daqp", **kw)
+
+        def reset(self):
+            calls.append("reset")
+            self.mpc.reset()
+
+        def step(self, x, r):
+            return dataclasses.replace(self.mpc.step(x, r), step_time_s=1e-4)
+
+    monkeypatch.setitem(timing.STEP_BACKENDS, "fixed", lambda design, name, **kw: Fixed(design, **kw))
+    config = dataclasses.replace(TINY, backends=("daqp", "fixed"), every_step_backends=("daqp", "fixed"), repeats=2)
+    case = benchmark.run_benchmark(config).case("disturbance-vy", 5)
+    fixed = case.timings["fixed"]
+    np.testing.assert_array_equal(fixed.u, case.timings["daqp"].u)
+    assert calls == ["reset", "reset"] and np.all(fixed.per_step == 1e-4)
+    rec = next(r for r in timing.case_records(case) if r["backend"] == "fixed")
+    assert rec["max_ms"] == rec["median_ms"] == pytest.approx(0.1)
+    # runs of two steps: a reset before every second step of each replay
+    calls.clear()
+    design = design_controller(scenario_settings("disturbance-vy", n_c=5))
+    pairs = timing.replay(design, case.closed_loop.x[:6], timing.scenario_previews("disturbance-vy", design, 6),
+                          backend="fixed", repeats=2, run_length=2)
+    assert calls == ["reset"] * 6 and pairs.step_time.shape == (2, 6)
+    with pytest.raises(ValueError, match="backend"):
+        timing.replay(None, np.zeros((1, 8)), [np.zeros((6, 3))], backend="qpoases")
+    with pytest.raises(ValueError, match="backends"):
+        dataclasses.replace(TINY, backends=("qpoases",))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cmdlib.analysis import certify as cert
-from cmdlib.analysis.hit_and_run import chord, hit_and_run, lag_autocorrelation
+from cmdlib.analysis.certify import chord, hit_and_run, lag_autocorrelation
 from cmdlib.cli import certify as cli_certify
 from cmdlib.cli.common import ArgumentParser, CLIError
 from cmdlib.controller import design_controller
@@ -61,8 +61,11 @@ def test_hit_and_run_rejects_bad_input():
     box = Polytope.from_box([0.0], [1.0])
     with pytest.raises(ValueError, match="thin"):
         hit_and_run(box, 10, thin=0)
-    with pytest.raises(ValueError, match="start"):
-        hit_and_run(box, 10, start=np.array([2.0]))
+    with pytest.raises(ValueError, match="burn_in"):
+        hit_and_run(box, 10, burn_in=-1)
+    flat = Polytope(np.array([[1.0], [-1.0]]), np.array([0.0, 0.0]))     # the point {0}: no interior
+    with pytest.raises(ValueError, match="interior"):
+        hit_and_run(flat, 10)
 
 
 def test_lag_autocorrelation_sees_a_random_walk():
@@ -103,6 +106,18 @@ def test_cold_and_warm_counts_are_reproducible(fs10, samples10):
     assert a.cold_ok.all() and a.warm_ok.all()
     # a warm start from the previous working set needs fewer iterations than a cold one on average
     assert a.warm_iterations.mean() < a.cold_iterations.mean()
+
+
+def test_calibration_replays_the_cold_and_warm_steps_of_the_probe(fs10, samples10):
+    """The timed replay (timing.replay, a reset before each cold step) solves the probe's very QPs."""
+    probe = cert.StepProbe(fs10)
+    Z = samples10.points[:12, :fs10.n_z]
+    cal = cert.per_iteration_cost(probe, Z, repeats=2)
+    expected = [(res.iterations, start) for z in Z for res, start in zip(probe.pair(z), ("cold", "warm"))
+                if res.success and not res.in_mas]
+    assert list(zip(cal["iterations"].tolist(), cal["start"].tolist())) == expected
+    assert cal["n_points"] == len(expected) and cal["repeats"] == 2
+    assert np.all(cal["min_ms"] <= cal["median_ms"]) and cal["per_iteration_ms"] > 0
 
 
 # ------------------------------------------------------------------ scenario bound
@@ -162,8 +177,8 @@ def _run(argv):
 
 def test_cli_writes_the_documented_json(tmp_path, capsys):
     out = tmp_path / "c.json"
-    code = _run(["certify", "--nc", "10", "--samples", "200", "--seed", "1", "--thin", "5", "--json", str(out),
-                 "--search-starts", "1", "--search-steps", "3"])
+    code = _run(["certify", "--nc", "10", "--samples", "200", "--seed", "1", "--thin", "5", "--chains", "16",
+                 "--json", str(out), "--search-starts", "1", "--search-steps", "3"])
     assert code == 0
     text = capsys.readouterr().out
     assert "worst cold it" in text and "epsilon (ESS)" in text

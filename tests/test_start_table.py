@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cmdlib.analysis import start_tables
-from cmdlib.analysis.first_step import first_step_comparison
+from cmdlib.analysis.timing import first_step_comparison
 from cmdlib.closedloop import get_scenario, scenario_settings
 from cmdlib.controller import (DualModeMPC, StartTable, coverage_radius, design_controller, pose_positions,
                                qp_fingerprint, relative_point, start_table)

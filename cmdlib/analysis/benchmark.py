@@ -1,29 +1,11 @@
-"""Run a whole benchmark: the cases of :mod:`cmdlib.analysis.timing`, the one-off costs, the targets.
+"""The whole benchmark (``python -m cmdlib bench``): the timed cases, the one-off costs, the targets, the report.
 
-:func:`run_benchmark` designs each horizon of a :class:`~cmdlib.analysis.timing.BenchConfig`
-once, times every scenario (:func:`cmdlib.analysis.timing.time_case`) with every loaded
-OpenBLAS pinned to one thread (:class:`cmdlib.analysis.machine.single_blas_thread`), then
-times the one-off costs (:func:`time_one_off`) and judges the workbench's targets
-(:func:`check_targets`).  The :class:`BenchmarkReport` it returns is written as JSON by
-:meth:`BenchmarkReport.write` (one record a line, floats to 5 significant digits) and read back
-by :func:`load_report`.
-
-One-off costs
--------------
-:func:`time_one_off` times the symbolic model derivation in a fresh process with an empty
-``CMDLIB_CACHE_DIR`` (cold) and again with the file it wrote (cached), the controller design
-with the MAS computed from scratch (``use_cache=False``) and from the cache, for each n_c,
-and the section computations of Figs 5-6 (:mod:`cmdlib.analysis.mcas`: the exact sections and
-the paper's grid method), recording any failure instead of stopping.
-
-Targets
--------
-The paper's execution times (:data:`cmdlib.paper.TIMING`: 3 ms at n_c = 10 on the y step,
-6.4 ms at n_c = 28 on the figure-of-8, qpOASES on an i7-4720HQ) are the reference; the
-targets are the workbench's own: a worst-case step of at most :data:`TARGET_STEP_S` with the
-default backend, at least :data:`TARGET_FACTOR_UNDER_PAPER` times under the paper's figure on
-the same scenario and :data:`TARGET_SPEEDUP` times under the ``cvxpy-clarabel`` baseline, and
-the design with the MAS from scratch at n_c = 10 within :data:`TARGET_MAS_S`.
+:func:`run_benchmark` times every scenario and horizon of a :class:`~cmdlib.analysis.timing.BenchConfig`
+through :func:`cmdlib.analysis.timing.time_case` with BLAS pinned to one thread, times the work
+done once (:func:`time_one_off`), judges the workbench's targets against the paper's
+:data:`cmdlib.paper.TIMING` (:func:`check_targets`) and records the machine it ran on
+(:func:`cmdlib.analysis.machine.machine_info`).  The report is written as JSON (``data/benchmarks/``, whose README
+describes the fields) and read back by :func:`load_report`.
 """
 
 from __future__ import annotations
@@ -34,7 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -53,8 +35,8 @@ from cmdlib.paper import FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT, SECTION_V_Y_RA
 from cmdlib.report import to_jsonable, write_json
 
 __all__ = ["TARGET_STEP_S", "TARGET_MAS_S", "TARGET_MAS_N_C", "TARGET_FACTOR_UNDER_PAPER", "TARGET_SPEEDUP",
-           "REPORT_DIR", "SCHEMA", "BenchmarkReport", "run_benchmark", "time_one_off", "check_targets",
-           "load_report", "latest_report"]
+           "REPORT_DIR", "SCHEMA", "BenchmarkReport", "run_benchmark", "time_one_off", "check_targets", "target_rows",
+           "one_off_rows", "load_report", "latest_report"]
 
 #: The workbench's targets for the worst-case control step with the default backend, s, by n_c.
 TARGET_STEP_S = {10: 0.3e-3, 28: 1.0e-3}
@@ -70,7 +52,6 @@ TARGET_SPEEDUP = 50.0
 REPORT_DIR = Path(__file__).resolve().parents[2] / "data" / "benchmarks"
 #: ``"schema"`` of a report file.
 SCHEMA = "cmdlib-bench/1"
-
 #: Settings of the two feasibility figures whose sections :func:`time_one_off` times.
 _FIGURES = {"fig5": fig5_settings, "fig6": fig6_settings}
 #: The grid of the paper's grid method timed once: Fig. 5 at n_c = 8, 1001 v_y points.
@@ -110,76 +91,54 @@ def _model_probe(cache_dir: str, cold: bool) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _time_section(fig: str, nc: int) -> dict:
-    """Design and the exact sections (through the origin, through theta_p_dot) of one figure."""
+def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+    """``fn()`` and its wall time, s (the one clock of the one-off costs)."""
+    tic = time.perf_counter()
+    value = fn()
+    return value, time.perf_counter() - tic
+
+
+def _recorded(fn: Callable[[dict], None]) -> dict:
+    """``fn(entry)`` fills an entry; a failure is recorded in it (``error``) and the benchmark goes on."""
     entry: dict[str, Any] = {}
     try:
-        tic = time.perf_counter()
-        design = design_controller(_FIGURES[fig](nc))
-        entry["design_s"] = time.perf_counter() - tic
-        through = {"theta_p_dot": SECTION_THROUGH_THETA_P_DOT}
-        for label, thr in (("origin", None), (f"theta_p_dot={SECTION_THROUGH_THETA_P_DOT:g}", through)):
-            tic = time.perf_counter()
-            sec = mcas_section(design, through=thr)
-            entry[label] = {"time_s": time.perf_counter() - tic, "n_lps": int(sec.n_lps),
-                            "converged": bool(sec.converged)}
-    except Exception as exc:   # recorded, the benchmark goes on
+        fn(entry)
+    except Exception as exc:
         entry["error"] = f"{type(exc).__name__}: {exc}"
     return entry
 
 
-def _time_grid() -> dict:
+def _time_section(fig: str, nc: int) -> dict:
+    """Design and the exact sections (through the origin, through theta_p_dot) of one figure."""
+    def fill(entry):
+        design, entry["design_s"] = _timed(lambda: design_controller(_FIGURES[fig](nc)))
+        through = {"theta_p_dot": SECTION_THROUGH_THETA_P_DOT}
+        for label, thr in (("origin", None), (f"theta_p_dot={SECTION_THROUGH_THETA_P_DOT:g}", through)):
+            sec, t = _timed(lambda: mcas_section(design, through=thr))
+            entry[label] = {"time_s": t, "n_lps": int(sec.n_lps), "converged": bool(sec.converged)}
+    return _recorded(fill)
+
+
+def _time_grid(entry: dict) -> None:
     """The paper's grid method once (:data:`_GRID_CASE`, v_y over :data:`cmdlib.paper.SECTION_V_Y_RANGE`)."""
     fig, nc, n = _GRID_CASE
-    try:
-        design = design_controller(_FIGURES[fig](nc))
-        tic = time.perf_counter()
-        grid = grid_section(design, np.linspace(*SECTION_V_Y_RANGE, n))
-        return {"case": f"{fig} n_c={nc}, {n} v_y points", "time_s": time.perf_counter() - tic,
-                "n_lps": int(grid.n_lps)}
-    except Exception as exc:
-        return {"error": f"{type(exc).__name__}: {exc}"}
-
-
-def _time_feasibility(n_c_values: tuple | None, log) -> dict:
-    """Time the section computations of Figs 5-6 (:mod:`cmdlib.analysis.mcas`).
-
-    Per figure and horizon: the design (MAS from the cache when present) and the exact
-    (v_y, theta_p) section through the origin and through theta_p_dot = 4 rad/s
-    (:func:`cmdlib.analysis.mcas.mcas_section`); once, the paper's grid method at Fig. 5,
-    n_c = 8 (v_y from -5 to 5 m/s in 0.01 steps, two LPs per point).  Failures are recorded.
-    """
-    n_c_values = FIGURE_N_C if n_c_values is None else n_c_values
-    out: dict[str, Any] = {"available": True, "sections": {}, "grid": None}
-    t_all = time.perf_counter()
-    for fig in _FIGURES:
-        for nc in n_c_values:
-            entry = out["sections"][f"{fig} n_c={nc}"] = _time_section(fig, nc)
-            log(f"  feasibility {fig} n_c={nc}: " + (entry.get("error") or ", ".join(
-                f"{k} {v['time_s']:.2f} s ({v['n_lps']} LPs)" for k, v in entry.items() if isinstance(v, dict))))
-    out["grid"] = _time_grid()
-    out["total_s"] = time.perf_counter() - t_all
-    return out
+    design = design_controller(_FIGURES[fig](nc))
+    grid, t = _timed(lambda: grid_section(design, np.linspace(*SECTION_V_Y_RANGE, n)))
+    entry.update(case=f"{fig} n_c={nc}, {n} v_y points", time_s=t, n_lps=int(grid.n_lps))
 
 
 def _time_design(nc: int) -> dict:
     """The design of the y-step settings at ``nc``: MAS from scratch, then from the cache."""
     s = scenario_settings(PAPER_SCENARIOS[0], n_c=nc)
-    entry: dict[str, Any] = {}
-    try:
-        tic = time.perf_counter()
-        d = design_controller(s, use_cache=False)
-        entry["cold_s"] = time.perf_counter() - tic
+
+    def fill(entry):
+        d, entry["cold_s"] = _timed(lambda: design_controller(s, use_cache=False))
         entry.update(mas_build_time_s=float(d.mas.build_time_s), mas_rows=int(np.asarray(d.mas.t).size),
                      mas_n_lps=int(d.mas.n_lps), mas_converged=bool(d.mas.converged), n_w=int(d.n_w),
                      m=int(d.t.shape[0]))
         design_controller(s)                   # make sure the cache holds this MAS (untimed)
-        tic = time.perf_counter()
-        design_controller(s)
-        entry["cached_s"] = time.perf_counter() - tic
-    except Exception as exc:   # recorded loudly in the report, the run goes on
-        entry["error"] = f"{type(exc).__name__}: {exc}"
-    return entry
+        entry["cached_s"] = _timed(lambda: design_controller(s))[1]
+    return _recorded(fill)
 
 
 def time_one_off(config: BenchConfig, log: Callable[[str], None] | None = None) -> dict:
@@ -188,104 +147,136 @@ def time_one_off(config: BenchConfig, log: Callable[[str], None] | None = None) 
     Parameters
     ----------
     config : BenchConfig
-        ``model_cold`` selects the cold derivation; ``cold_design_n_c`` the horizons whose
-        design is computed from scratch; ``feasibility`` and ``feasibility_n_c`` the sections.
+        ``model_cold``, ``cold_design_n_c``, ``feasibility`` and ``feasibility_n_c`` select them.
     log : callable, optional
-        Receives progress lines.
+        Receives progress lines (those of :func:`one_off_rows`).
 
     Returns
     -------
     dict
-        ``model``: ``cold`` (a fresh process with an empty ``CMDLIB_CACHE_DIR``:
-        ``derive_symbolic_s``, ``numeric_functions_s`` (code generation), ...) or ``None``, and
-        ``cached`` (a fresh process loading the generated file); ``design``: per n_c the
-        wall time of ``design_controller(use_cache=False)`` (``cold_s``, with the MAS's own
-        ``mas_build_time_s``, rows, LP count, convergence) and with the cache (``cached_s``);
-        ``feasibility``: the section timings (``available``, ``sections``, ``grid``,
-        ``total_s``) or None.
+        ``model``: ``cold`` (a fresh process with an empty ``CMDLIB_CACHE_DIR``, or None) and
+        ``cached``; ``design``: per n_c ``cold_s`` (MAS from scratch, with the MAS's
+        ``mas_build_time_s``, rows, LPs, convergence) and ``cached_s``; ``feasibility``:
+        ``available``, ``sections`` (per figure and n_c), ``grid``, ``total_s`` (or None).
+        A part that failed holds ``error``.
     """
-    log = log or (lambda s: None)
     out: dict[str, Any] = {"model": {}, "design": {}, "feasibility": None}
     with tempfile.TemporaryDirectory(prefix="cmdlib-bench-cache-") as tmp:
-        if config.model_cold:
-            out["model"]["cold"] = _model_probe(tmp, cold=True)
-            log(f"  model derivation (cold): {out['model']['cold']['total_s']:.1f} s")
-        else:
-            out["model"]["cold"] = None
+        out["model"]["cold"] = _model_probe(tmp, cold=True) if config.model_cold else None
+        if not config.model_cold:
             _model_probe(tmp, cold=False)          # populate the temporary cache
         out["model"]["cached"] = _model_probe(tmp, cold=False)
-        log(f"  model (cached): {out['model']['cached']['total_s']:.2f} s")
     for nc in config.cold_design_n_c:
-        entry = out["design"][str(nc)] = _time_design(nc)
-        log(f"  design n_c={nc}: " + (entry.get("error") or
-                                      f"{entry['cold_s']:.2f} s cold (MAS {entry['mas_build_time_s']:.2f} s, "
-                                      f"{entry['mas_rows']} rows), {entry['cached_s']:.3f} s cached"))
-    out["feasibility"] = _time_feasibility(config.feasibility_n_c, log) if config.feasibility else None
+        out["design"][str(nc)] = _time_design(nc)
+    if config.feasibility:
+        t_all = time.perf_counter()
+        feas = out["feasibility"] = {"available": True, "sections": {
+            f"{fig} n_c={nc}": _time_section(fig, nc) for fig in _FIGURES
+            for nc in (FIGURE_N_C if config.feasibility_n_c is None else config.feasibility_n_c)}}
+        feas["grid"] = _recorded(_time_grid)
+        feas["total_s"] = time.perf_counter() - t_all
+    if log:
+        for row in one_off_rows(out):
+            log(f"  {row['cost']}: {row['time (s)']} s; {row['detail']}")
     return out
+
+
+def one_off_rows(one_off: Mapping) -> list[dict]:
+    """One table row per one-off cost of :func:`time_one_off` (``cost``, ``time (s)``, ``detail``).
+
+    A failed part has no time and its error as detail; the cold model derivation is a row only
+    when it was timed.
+    """
+    rows = []
+    cold, cached = one_off["model"].get("cold"), one_off["model"]["cached"]
+    if cold:
+        rows.append({"cost": "model derivation, cold (fresh process, empty cache)", "time (s)": cold["total_s"],
+                     "detail": f"symbolic {cold['derive_symbolic_s']:.1f} s, code generation and import "
+                               f"{cold['numeric_functions_s']:.1f} s"})
+    rows.append({"cost": "model, cached (fresh process, generated file present)", "time (s)": cached["total_s"],
+                 "detail": ""})
+    for nc, d in one_off["design"].items():
+        rows.append({"cost": f"controller design, n_c = {nc}, MAS from scratch", "time (s)": d.get("cold_s"),
+                     "detail": d["error"] if "error" in d else
+                     f"MAS {d['mas_build_time_s']:.2f} s, {d['mas_rows']} rows, {d['mas_n_lps']} LPs; "
+                     f"{d['cached_s']:.3f} s with the MAS from the cache"})
+    feas = one_off.get("feasibility") or {}
+    if not feas.get("available"):
+        return rows + [{"cost": "feasibility sections", "time (s)": None, "detail": feas.get("note", "not measured")}]
+    for key, e in feas["sections"].items():
+        parts = {k: v for k, v in e.items() if isinstance(v, dict)}
+        rows.append({"cost": f"feasibility section {key}",
+                     "time (s)": None if "error" in e else sum(v["time_s"] for v in parts.values()),
+                     "detail": e.get("error") or ", ".join(f"{k} {v['time_s']:.2f} s ({v['n_lps']} LPs)"
+                                                            for k, v in parts.items())})
+    g = feas.get("grid") or {}
+    return rows + [{"cost": "paper's grid method", "time (s)": g.get("time_s"),
+                    "detail": g["error"] if "error" in g else f"{g.get('case')}, {g.get('n_lps')} LPs"}]
+
+
 # ---------------------------------------------------------------------------
 # Targets
 # ---------------------------------------------------------------------------
+def _target(name: str, value, limit, met, detail: str) -> dict:
+    return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met),
+            "detail": detail}
+
+
 def _step_targets(recs: Sequence[dict], nc: int, limit_s: float) -> list[dict]:
     """The worst-case step target of the default backend at ``nc`` (all steps, then after step 0)."""
     worst = max(recs, key=lambda r: r["max_ms"])
     mx, limit = worst["max_ms"], 1e3 * limit_s
-    raw = max(r["max_raw_ms"] for r in recs)
-    p99 = max(r["p99_ms"] for r in recs)
     cl = max(r.get("closed_loop_max_ms", float("nan")) for r in recs)
     per = ", ".join(f"{r['scenario']} {r['max_ms']:.3f} ({r.get('iterations_max', '?')} it.)" for r in recs)
-    out = [{"target": f"worst-case step, {DEFAULT_BACKEND}, n_c={nc} (ms)", "value": mx, "limit": limit,
-            "met": bool(mx <= limit),
-            "detail": f"worst at {worst['scenario']} step {worst['peak_step']}; per scenario: {per}; "
-                      f"p99 {p99:.3f} ms, raw max {raw:.3f} ms, in-situ closed-loop max {cl:.3f} ms"}]
+    out = [_target(f"worst-case step, {DEFAULT_BACKEND}, n_c={nc} (ms)", mx, limit, mx <= limit,
+                   f"worst at {worst['scenario']} step {worst['peak_step']}; per scenario: {per}; "
+                   f"p99 {max(r['p99_ms'] for r in recs):.3f} ms, raw max {max(r['max_raw_ms'] for r in recs):.3f} "
+                   f"ms, in-situ closed-loop max {cl:.3f} ms")]
     after = [r for r in recs if r.get("max_after_step0_ms") is not None]
-    if after and any(r.get("step0_ms") is not None for r in recs):
+    step0 = [r["step0_ms"] for r in recs if r.get("step0_ms") is not None]
+    if after and step0:
         w = max(after, key=lambda r: r["max_after_step0_ms"])
-        s0 = max(r["step0_ms"] for r in recs if r.get("step0_ms") is not None)
-        out.append({"target": f"worst-case step after step 0, {DEFAULT_BACKEND}, n_c={nc} (ms)",
-                    "value": w["max_after_step0_ms"], "limit": limit, "met": bool(w["max_after_step0_ms"] <= limit),
-                    "detail": f"step 0 (the first solve of a run) {s0:.3f} ms; "
-                              f"worst later step at {w['scenario']}"})
+        out.append(_target(f"worst-case step after step 0, {DEFAULT_BACKEND}, n_c={nc} (ms)", w["max_after_step0_ms"],
+                           limit, w["max_after_step0_ms"] <= limit,
+                           f"step 0 (the first solve of a run) {max(step0):.3f} ms; worst later step at "
+                           f"{w['scenario']}"))
     return out
 
 
 def _paper_targets(recs: Sequence[dict], nc: int) -> list[dict]:
     """The factor under the paper's t_exec at ``nc`` (same scenario) and the speedup over the baseline."""
     out = []
-    paper_ms = 1e3 * TIMING["peak_s"][nc]
-    paper_sc = TIMING["peak_scenario"][nc]
+    paper_ms, paper_sc = 1e3 * TIMING["peak_s"][nc], TIMING["peak_scenario"][nc]
     same = [r for r in recs if r["scenario"] == paper_sc]
     if same:
         factor = paper_ms / same[0]["max_ms"]
-        mx = max(r["max_ms"] for r in recs)
-        out.append({"target": f"factor under the paper's {paper_ms:g} ms ({paper_sc}), n_c={nc}", "value": factor,
-                    "limit": TARGET_FACTOR_UNDER_PAPER, "met": bool(factor >= TARGET_FACTOR_UNDER_PAPER),
-                    "detail": f"paper's {TIMING['solver']} worst case ({TIMING['cpu']}) / "
-                              f"this max_ms on the same scenario; over all scenarios timed: {paper_ms / mx:.1f}x"})
+        out.append(_target(f"factor under the paper's {paper_ms:g} ms ({paper_sc}), n_c={nc}", factor,
+                           TARGET_FACTOR_UNDER_PAPER, factor >= TARGET_FACTOR_UNDER_PAPER,
+                           f"paper's {TIMING['solver']} worst case ({TIMING['cpu']}) / this max_ms on the same "
+                           f"scenario; over all scenarios timed: {paper_ms / max(r['max_ms'] for r in recs):.1f}x"))
     sp = [r["speedup_worst"] for r in recs if r.get("speedup_worst") is not None]
     if sp:
-        cons = [r["speedup_worst_vs_median"] for r in recs if r.get("speedup_worst_vs_median") is not None]
-        out.append({"target": f"speedup over {BASELINE_BACKEND}, n_c={nc} (worst case vs worst case)",
-                    "value": min(sp), "limit": TARGET_SPEEDUP, "met": bool(min(sp) >= TARGET_SPEEDUP),
-                    "detail": "min over scenarios of baseline max / default-backend max; baseline median / "
-                              f"default-backend max: {min(cons):.0f}x; on the median: "
-                              + ", ".join(f"{r['speedup']:.0f}x" for r in recs if r.get("speedup") is not None)})
+        cons = min(r["speedup_worst_vs_median"] for r in recs if r.get("speedup_worst_vs_median") is not None)
+        out.append(_target(f"speedup over {BASELINE_BACKEND}, n_c={nc} (worst case vs worst case)", min(sp),
+                           TARGET_SPEEDUP, min(sp) >= TARGET_SPEEDUP,
+                           f"min over scenarios of baseline max / default-backend max; baseline median / "
+                           f"default-backend max: {cons:.0f}x; on the median: "
+                           + ", ".join(f"{r['speedup']:.0f}x" for r in recs if r.get("speedup") is not None)))
     return out
 
 
 def check_targets(records: Sequence[dict], one_off: dict | None = None) -> list[dict]:
-    """Compare the measurements with the workbench's targets (:data:`TARGET_STEP_S`, ...).
+    """Judge the measurements against the workbench's targets (:data:`TARGET_STEP_S` and its neighbours).
 
-    For the default backend at each n_c of :data:`TARGET_STEP_S` (worst case over the
-    scenarios timed): ``max_ms`` against :data:`TARGET_STEP_S`; the factor under the paper's
-    t_exec (:data:`cmdlib.paper.TIMING`) on the scenario it was measured on (target
-    >= :data:`TARGET_FACTOR_UNDER_PAPER`); ``speedup_worst`` against the baseline, worst case
-    against worst case (target >= :data:`TARGET_SPEEDUP`).  And the design including the MAS
-    at n_c = :data:`TARGET_MAS_N_C` (target <= :data:`TARGET_MAS_S`).
+    At each n_c of :data:`TARGET_STEP_S`, over the default backend's records: the worst step
+    against the target (and after step 0), the factor under the paper's t_exec on the scenario
+    it was measured on, the worst-case speedup over the baseline; and the design with the MAS
+    from scratch at n_c = :data:`TARGET_MAS_N_C`.
 
     Parameters
     ----------
     records : sequence of dict
-        From :func:`case_records`.
+        Records of :func:`cmdlib.analysis.timing.case_records`.
     one_off : dict, optional
         From :func:`time_one_off`.
 
@@ -302,10 +293,17 @@ def check_targets(records: Sequence[dict], one_off: dict | None = None) -> list[
     design = (one_off or {}).get("design", {}).get(str(TARGET_MAS_N_C))
     if design is not None:
         val = design.get("cold_s")
-        out.append({"target": f"design incl. MAS from scratch, n_c={TARGET_MAS_N_C} (s)", "value": val,
-                    "limit": TARGET_MAS_S, "met": None if val is None else bool(val <= TARGET_MAS_S),
-                    "detail": design.get("error") or f"MAS alone {design.get('mas_build_time_s', float('nan')):.2f} s"})
+        out.append(_target(f"design incl. MAS from scratch, n_c={TARGET_MAS_N_C} (s)", val, TARGET_MAS_S,
+                           None if val is None else val <= TARGET_MAS_S,
+                           design.get("error") or f"MAS alone {design.get('mas_build_time_s', float('nan')):.2f} s"))
     return out
+
+
+def target_rows(targets: Sequence[Mapping]) -> list[dict]:
+    """One table row per target of :func:`check_targets`: status ``met``, ``MISSED`` or ``not measured``."""
+    state = {True: "met", False: "MISSED", None: "not measured"}
+    return [{"target": t["target"], "measured": t["value"], "limit": t["limit"], "status": state[t["met"]],
+             "detail": t["detail"]} for t in targets]
 
 
 # ---------------------------------------------------------------------------
@@ -313,90 +311,39 @@ def check_targets(records: Sequence[dict], one_off: dict | None = None) -> list[
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BenchmarkReport:
-    """Result of :func:`run_benchmark`.
-
-    Attributes
-    ----------
-    config : BenchConfig
-    machine : dict
-        :func:`cmdlib.analysis.machine.machine_info` at the start of the run.
-    records : list of dict
-        One per (scenario, n_c, backend), from :func:`case_records`.
-    pooled : list of dict
-        Per (n_c, backend) over all scenarios, from :func:`pooled_records`.
-    one_off : dict or None
-        From :func:`time_one_off`.
-    targets : list of dict
-        From :func:`check_targets`.
-    errors : list of str
-        Cases that could not be run (e.g. a design that failed), with the reason.
-    load_average : dict
-        ``before`` and ``after`` the run (1, 5, 15 min).
-    created : str
-        UTC time of the run (ISO 8601).
-    wall_time_s : float
-    cases : tuple of BenchCase
-        The closed loops and per-step timings (not written to JSON).
-    """
+    """Result of :func:`run_benchmark`; everything but :attr:`cases` is written by :meth:`write`."""
 
     config: BenchConfig
-    machine: dict
-    records: list
-    pooled: list
+    machine: dict              # machine_info() at the start of the run
+    records: list              # one per (scenario, n_c, backend): timing.case_records
+    pooled: list               # per (n_c, backend) over the scenarios: timing.pooled_records
     one_off: dict | None
     targets: list
-    errors: list
-    load_average: dict
-    created: str
+    errors: list               # cases that could not be run, with the reason
+    load_average: dict         # "before" and "after" the run (1, 5, 15 min)
+    created: str               # UTC, ISO 8601
     wall_time_s: float
     cases: tuple = field(default=(), repr=False)
 
     def to_dict(self) -> dict:
-        """The JSON document written by :meth:`write` (everything but :attr:`cases`)."""
+        """The JSON document written by :meth:`write`."""
         return to_jsonable({
-            "schema": SCHEMA,
-            "created": self.created,
-            "config": self.config.to_dict(),
-            "machine": self.machine,
-            "load_average": self.load_average,
-            "wall_time_s": self.wall_time_s,
-            "method": _method_text(self.config),
-            "records": self.records,
-            "pooled": self.pooled,
-            "one_off": self.one_off,
-            "targets": self.targets,
+            "schema": SCHEMA, "created": self.created, "config": self.config.to_dict(), "machine": self.machine,
+            "load_average": self.load_average, "wall_time_s": self.wall_time_s, "method": _method_text(self.config),
+            "records": self.records, "pooled": self.pooled, "one_off": self.one_off, "targets": self.targets,
             "errors": self.errors,
         })
 
     def write(self, path) -> Path:
-        """Write :meth:`to_dict` as JSON, one record a line, floats to 5 significant digits.
-
-        Parameters
-        ----------
-        path : str or Path
-            Parent folders are created; the file is replaced atomically.
-
-        Returns
-        -------
-        Path
-        """
+        """Write :meth:`to_dict` atomically to ``path``, one record a line, floats to 5 significant digits."""
         return write_json(path, self.to_dict(), records_per_line=True, digits=5)
 
     def write_records(self, path) -> Path:
-        """Write :attr:`records` alone, as a JSON list (the ``--json FILE`` output).
-
-        Parameters
-        ----------
-        path : str or Path
-
-        Returns
-        -------
-        Path
-        """
+        """Write :attr:`records` alone, as a JSON list (the ``--json FILE`` output)."""
         return write_json(path, self.records, records_per_line=True, digits=5)
 
     def case(self, scenario: str, n_c: int) -> BenchCase:
-        """The :class:`BenchCase` of one scenario and horizon (``KeyError`` if not run)."""
+        """The :class:`~cmdlib.analysis.timing.BenchCase` of one scenario and horizon (``KeyError`` if not run)."""
         for c in self.cases:
             if c.scenario == scenario and c.n_c == n_c:
                 return c
@@ -421,12 +368,10 @@ def _method_text(config: BenchConfig) -> str:
 
 
 def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] | None = None) -> BenchmarkReport:
-    """Run the benchmark described by ``config`` (default :func:`full_config`).
+    """Run the benchmark of ``config`` (default :func:`~cmdlib.analysis.timing.full_config`), BLAS on one thread.
 
-    Designs each horizon once (MAS from the on-disk cache), runs :func:`time_case` for every
-    scenario, then (``config.one_off``) :func:`time_one_off`, and checks the targets.  A
-    horizon whose design fails is recorded in ``errors`` and skipped.  Every loaded OpenBLAS
-    runs one thread meanwhile (:class:`cmdlib.analysis.machine.single_blas_thread`).
+    Each horizon is designed once (MAS from the cache); a design or case that fails is recorded
+    in ``errors`` and skipped.
 
     Parameters
     ----------
@@ -447,7 +392,18 @@ def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] 
         load_before = list(os.getloadavg())
         log(f"cmdlib bench ({config.name}): {machine['cpu_model']}, {machine['usable_cpus']} cpus, "
             f"load {load_before[0]:.2f}, BLAS threads {machine['blas_threads']}")
-        cases, errors = _time_cases(config, log)
+        cases, errors = [], []
+        for nc in config.n_c:
+            design = None
+            for scenario in config.scenarios:
+                try:
+                    settings = scenario_settings(scenario, n_c=nc)
+                    if design is None or settings != design.settings:
+                        design = design_controller(settings)
+                    cases.append(time_case(scenario, design, config, log))
+                except Exception as exc:
+                    errors.append(f"{scenario} n_c={nc}: {type(exc).__name__}: {exc}")
+                    log(f"{scenario} n_c={nc} FAILED: {exc}")
         records = [rec for case in cases for rec in case_records(case)]
         costs = time_one_off(config, log) if config.one_off else None
         return BenchmarkReport(
@@ -457,35 +413,11 @@ def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] 
             created=created, wall_time_s=time.perf_counter() - t0, cases=tuple(cases))
 
 
-def _time_cases(config: BenchConfig, log: Callable[[str], None]) -> tuple[list[BenchCase], list[str]]:
-    """:func:`time_case` for every horizon and scenario; failures are returned as error lines."""
-    cases, errors = [], []
-    for nc in config.n_c:
-        try:
-            tic = time.perf_counter()
-            design = design_controller(scenario_settings(config.scenarios[0], n_c=nc))
-            log(f"design n_c={nc}: {design.n_w} variables, {design.t.shape[0]} rows "
-                f"({time.perf_counter() - tic:.1f} s)")
-        except Exception as exc:
-            errors.append(f"design n_c={nc}: {type(exc).__name__}: {exc}")
-            log(f"design n_c={nc} FAILED: {exc}")
-            continue
-        for scenario in config.scenarios:
-            try:
-                if scenario_settings(scenario, n_c=nc) != design.settings:
-                    design = design_controller(scenario_settings(scenario, n_c=nc))
-                cases.append(time_case(scenario, design, config, log))
-            except Exception as exc:
-                errors.append(f"{scenario} n_c={nc}: {type(exc).__name__}: {exc}")
-                log(f"{scenario} n_c={nc} FAILED: {exc}")
-    return cases, errors
-
-
 # ---------------------------------------------------------------------------
 # Reading reports
 # ---------------------------------------------------------------------------
 def load_report(path) -> dict:
-    """Read a report written by :meth:`BenchmarkReport.write`.
+    """Read a report written by :meth:`BenchmarkReport.write` (``ValueError`` if it is not one).
 
     Parameters
     ----------
@@ -495,11 +427,6 @@ def load_report(path) -> dict:
     -------
     dict
         The JSON document (``records``, ``machine``, ``one_off``, ...).
-
-    Raises
-    ------
-    ValueError
-        If the file is not a cmdlib benchmark report.
     """
     with open(path) as fh:
         doc = json.load(fh)
@@ -509,17 +436,6 @@ def load_report(path) -> dict:
 
 
 def latest_report(directory=None, name: str = "full") -> Path | None:
-    """Path of ``bench-<name>.json`` in ``directory`` (default :data:`REPORT_DIR`), if it exists.
-
-    Parameters
-    ----------
-    directory : str or Path, optional
-    name : str
-        Configuration name.
-
-    Returns
-    -------
-    Path or None
-    """
+    """Path of ``bench-<name>.json`` in ``directory`` (default :data:`REPORT_DIR`), None if absent."""
     path = Path(REPORT_DIR if directory is None else directory) / f"bench-{name}.json"
     return path if path.exists() else None

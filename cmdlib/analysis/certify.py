@@ -1,65 +1,12 @@
-r"""Worst-case solve time of the controller's QP, certified over its feasible set (Section IV timing).
+r"""Worst-case iterations and step time of the controller's QP, certified over its feasible set (Section IV).
 
-The timing benchmark (:mod:`cmdlib.analysis.timing`) reports the worst step along the paper's
-scenarios only.  Here the DAQP iteration count and the step time of the *real* control step
-(:class:`cmdlib.controller.DualModeMPC` with the ``"daqp"`` backend, the same QP rows and the
-same solver settings) are bounded over every state and reference preview where the QP (36)
-is feasible, by sampling, an adversarial search and the scenario approach.
-
-The set
--------
-The QP is feasible at :math:`(x, \underline r)` iff some :math:`w` has
-:math:`F_w w \le t - F_x x - F_r \underline r`.  The slacks are free (and enter their rows
-with coefficient -1 only), so the softened output rows never bind: the feasible set is the
-projection onto :math:`z = (x, \underline r)` of the lifted polytope
-:math:`\{(z, v) : F_x x + F_r \underline r + F_v v \le t\}` over the hard (input) rows, with
-:math:`v = (\hat{\underline c}, c_\infty)` (the MCAS of Section III-D with the preview).
-It is unbounded along a common translation of positions and references, and (with
-:math:`c_\infty`) along the position error, so it is intersected with a documented box
-(:func:`state_box`): every pose and reference component within :data:`POSE_BOX` (m, rad for
-the heading), ``theta_p`` and ``v_y`` within the expected violation set
-(:data:`cmdlib.paper.EXPECTED_VIOLATION`), ``v_x`` and ``phi_dot`` within the same multiple
-of their limits as ``v_y`` (3 times), ``theta_p_dot`` within
-:data:`cmdlib.paper.SECTION_THROUGH_THETA_P_DOT`, the velocity and angle half-widths times
-``box_scale``.
-
-Sampling
---------
-Hit-and-run (:func:`cmdlib.analysis.hit_and_run.hit_and_run`) on the lifted polytope
-(with the box rows), projected onto :math:`z`.  The stationary law is uniform on the lifted
-polytope, so the law of :math:`z` is the projection of it: its density is proportional to the
-volume of the set of feasible :math:`v` at :math:`z` (denser in the middle of the feasible
-set, thinner near its boundary).  The scenario statement below is about this law; the
-adversarial search (:func:`adversarial_search`) explores the boundary that it under-samples.
-
-Cold and warm start
--------------------
-*Cold*: the controller is reset (empty working set, factorisation kept) and stepped at the
-sample.  *Warm*: after that cold step the nominal prediction model is stepped one sample with
-the applied input (:math:`x^+ = A x + B u`, the preview shifted with its last block held, (18))
-and the controller is stepped again without a reset, so DAQP starts from the previous
-working set, as at every step of a closed loop.  By recursive feasibility that second QP is
-feasible.  A step whose QP-free test finds the state in the MAS solves no QP (0 iterations),
-as the controller does.
-
-Scenario bound
---------------
-With :math:`N` independent samples and the worst observed count :math:`k`,
-:math:`P(\text{a new sample needs more than } k) \le \epsilon` with confidence
-:math:`1 - \beta` when :math:`N \ge \ln(1/\beta)/\epsilon` (the scenario approach for the
-maximum: :math:`(1 - \epsilon)^N \le e^{-\epsilon N} \le \beta`).  Points of one chain are
-correlated (``thin`` steps apart); the lag-1 autocorrelation of the iteration counts along
-the chains is reported so the reader can judge the independence assumption, and
-:func:`effective_epsilon` restates the bound with the AR(1) effective sample size.
-
-Time
-----
-Iterations are turned into time by the per-iteration cost measured on this machine: the
-fastest of ``repeats`` step times (the step's own cost, without the preemptions of a shared
-machine) of calibration samples spanning the iteration counts, the worst ones included,
-regressed on iterations (:func:`per_iteration_cost`).  The bound in ms is the larger of the
-regression at the worst count and the slowest measured calibration time of that start; the
-adversarial bound uses the adversarial count.
+The benchmark (:mod:`cmdlib.analysis.timing`) times the paper's scenarios; :func:`certify`
+bounds the DAQP iterations and the time of the real control step over every state and preview
+where the QP (36) is feasible: :func:`hit_and_run` samples of the boxed, lifted feasible
+polytope (:func:`feasible_set`), the cold and the warm step at each sample (:class:`StepProbe`),
+an adversarial search, the scenario bound :math:`\epsilon = \ln(1/\beta)/N` for the maximum,
+and the cost per iteration measured by :func:`cmdlib.analysis.timing.replay`.  The method in
+full and the committed certificates: ``data/certify/README.md``; the chapter: ``04_timing``.
 """
 
 from __future__ import annotations
@@ -75,48 +22,266 @@ from typing import Any
 
 import numpy as np
 
-from cmdlib.analysis.hit_and_run import ChainSamples, hit_and_run, lag_autocorrelation
 from cmdlib.analysis.benchmark import TARGET_STEP_S
-from cmdlib.analysis.start_tables import campaign_start_table
 from cmdlib.analysis.machine import machine_info
+from cmdlib.analysis.start_tables import campaign_start_table
+from cmdlib.analysis.timing import replay
 from cmdlib.controller import ControllerDesign, DualModeMPC, design_controller, paper_settings
-from cmdlib.model import N_X, N_Y, REFERENCE_NAMES, STATE_NAMES
+from cmdlib.model import N_X, N_Y, STATE_NAMES
 from cmdlib.paper import EXPECTED_VIOLATION, SECTION_THROUGH_THETA_P_DOT, TIMING
 from cmdlib.sets import Polytope
 
-__all__ = ["CERTIFY_DIR", "load_certificate", "comparison_rows", "POSE_BOX", "DEFAULT_BETA", "certificate_settings", "state_box", "FeasibleSet", "feasible_set",
-           "scenario_epsilon", "scenario_sample_size", "effective_sample_size", "effective_epsilon", "StepProbe",
-           "StepCounts", "evaluate", "adversarial_search", "per_iteration_cost", "certify", "summary_rows"]
+__all__ = ["CERTIFY_DIR", "POSE_BOX", "DEFAULT_BETA", "ChainSamples", "chord", "hit_and_run", "lag_autocorrelation",
+           "certificate_settings", "state_box", "FeasibleSet", "feasible_set", "scenario_epsilon",
+           "scenario_sample_size", "effective_sample_size", "effective_epsilon", "StepProbe", "StepCounts", "evaluate",
+           "adversarial_search", "per_iteration_cost", "certify", "summary_rows", "load_certificate",
+           "comparison_rows"]
 
 #: Half-width of the box of every pose and reference component (m; rad for phi, r_phi).
 POSE_BOX = 2.0
 #: Confidence parameter of the committed statements: P(violation) <= eps with prob. 1 - beta.
 DEFAULT_BETA = 1e-6
+#: The committed certificates (``python -m cmdlib certify ... --json data/certify/nc<N>.json``).
+CERTIFY_DIR = Path(__file__).resolve().parent.parent.parent / "data" / "certify"
 #: Pose states (the translation directions of the set).
 _POSE = ("x", "y", "phi")
 #: Per-point arrays of :func:`per_iteration_cost` (the report's ``calibration``).
 _CALIBRATION_KEYS = ("iterations", "min_ms", "median_ms", "start")
 #: Worst samples kept in the report (for the plots), per start.
 _KEEP_WORST = 300
+#: Hit-and-run: slacks recomputed from scratch every this many steps (rounding drift).
+_REFRESH = 64
+#: Hit-and-run: ridge added to the burn-in covariance, relative to its diagonal (keeps L nonsingular).
+_RIDGE = 1e-6
+#: Hit-and-run: ridge of the first rounding, from only ``chains`` vertices (a covariance of low rank).
+_FIRST_RIDGE = 0.05
 
 
+# ---------------------------------------------------------------------------
+# Hit-and-run sampling of a bounded polytope {y : A y <= b}
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ChainSamples:
+    """Points recorded by :func:`hit_and_run`."""
+
+    points: np.ndarray         # (n_samples, n), in the order (step, chain): row k is chain k % chains
+    chain: np.ndarray          # (n_samples,) chain of each point
+    chains: int
+    thin: int
+    burn_in: int
+    steps: int                 # hit-and-run steps per chain, burn-in included
+    max_violation: float       # largest max(A y - b) over the points (0 up to rounding)
+
+
+def chord(slack: np.ndarray, Ad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ends ``(lo, hi)`` of the chords ``{y + lambda d}`` inside ``A y <= b``, by a ratio test.
+
+    Parameters
+    ----------
+    slack, Ad : (k, m) ndarray
+        ``b - A y`` (non-negative) of ``k`` points and ``A d`` of their directions.
+
+    Returns
+    -------
+    lo, hi : (k,) ndarray
+        ``lo <= 0 <= hi``; infinite when no row bounds that end (an unbounded set).
+    """
+    slack = np.maximum(slack, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = slack / Ad
+    hi = np.where(Ad > 0, ratio, np.inf).min(axis=1)
+    lo = np.where(Ad < 0, ratio, -np.inf).max(axis=1)
+    return lo, hi
+
+
+def _interior_point(poly: Polytope) -> np.ndarray:
+    """The Chebyshev centre of the polytope (``ValueError`` if it has no interior)."""
+    centre, radius = poly.chebyshev_centre()
+    if centre is None or not radius > 0:
+        raise ValueError(f"polytope has no interior (Chebyshev radius {radius})")
+    return np.asarray(centre, dtype=float)
+
+
+def _random_vertices(poly: Polytope, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` maximisers of random Gaussian objectives (one LP each; ``ValueError`` if one fails)."""
+    out = np.empty((count, poly.dim))
+    for k in range(count):
+        res = poly.maximise(rng.standard_normal(poly.dim))
+        if not res.success:
+            raise ValueError(f"polytope: a random objective is {res.status}, expected bounded")
+        out[k] = res.argmax
+    return out
+
+
+def _step(A, b, Y, S, L, rng):
+    """One hit-and-run step of every chain (rows of Y) in place; returns the new slacks."""
+    D = rng.standard_normal(Y.shape) @ L.T
+    AD = D @ A.T
+    lo, hi = chord(S, AD)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError("hit_and_run: the polytope is unbounded along a sampled direction")
+    lam = lo + (hi - lo) * rng.random(Y.shape[0])
+    Y += lam[:, None] * D
+    S -= lam[:, None] * AD
+    return S
+
+
+def _frozen_rounding(points: np.ndarray, L0: np.ndarray | None, ridge: float = _RIDGE) -> np.ndarray:
+    """Cholesky factor of the covariance of ``points`` plus ``ridge`` times its diagonal.
+
+    ``L0`` (None: the diagonal of the spread) when there are fewer than two points, a
+    coordinate does not vary or the factorisation fails.
+    """
+    fallback = np.diag(np.maximum(np.ptp(points, axis=0), 1e-12)) if L0 is None else L0
+    if points.shape[0] < 2:
+        return fallback
+    cov = np.atleast_2d(np.cov(points, rowvar=False))
+    diag = np.diag(cov)
+    if not np.all(diag > 0):
+        return fallback
+    try:
+        return np.linalg.cholesky(cov + ridge * np.diag(diag))
+    except np.linalg.LinAlgError:
+        return fallback
+
+
+def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 64, thin: int = 20,
+                burn_in: int | None = None, rounds: int = 10,
+                progress: Callable[[int], None] | None = None) -> ChainSamples:
+    """Sample a bounded polytope by hit-and-run with rounding; the uniform law is stationary.
+
+    A step draws a direction ``d = L g`` (``g ~ N(0, I)``), the chord ``{y + lambda d}`` inside
+    the set (:func:`chord`) and a uniform point of it.  Chain ``k`` starts at
+    ``c + u (v_k - c)`` (``c`` the Chebyshev centre, ``v_k`` the maximiser of a random objective,
+    ``u ~ U(0.2, 0.9)``); ``L`` is first the Cholesky factor of the covariance of the ``v_k``,
+    re-estimated after each of ``rounds`` burn-in rounds from the second half of the round's
+    points (all chains pooled), then frozen for the recorded part (a fixed, valid kernel).
+
+    Parameters
+    ----------
+    poly : Polytope
+        The bounded set ``{y : A y <= b}`` with interior.
+    n_samples : int
+        Points to record (``ceil(n_samples / chains)`` per chain, the surplus dropped).
+    seed : int
+        Seed of ``numpy.random.default_rng``: the same seed and parameters give the same points.
+    chains : int
+        Independent chains run side by side (one matrix product per step for all).
+    thin : int
+        Steps between two recorded points of a chain.
+    burn_in : int, optional
+        Steps before the first record (default ``20 * dim``).
+    rounds : int
+        Burn-in rounds of the rounding.
+    progress : callable, optional
+        Called with the number of points recorded so far.
+
+    Returns
+    -------
+    ChainSamples
+
+    Raises
+    ------
+    ValueError
+        For bad parameters or an empty, flat or unbounded polytope.
+    """
+    for name, value in (("n_samples", n_samples), ("chains", chains), ("thin", thin), ("rounds", rounds)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    A, b = np.asarray(poly.A, dtype=float), np.asarray(poly.b, dtype=float)
+    n = poly.dim
+    burn_in = 20 * n if burn_in is None else int(burn_in)
+    if burn_in < 0:
+        raise ValueError(f"burn_in must be >= 0, got {burn_in}")
+    y0 = _interior_point(poly)
+    rng = np.random.default_rng(seed)
+    vertices = _random_vertices(poly, chains, rng)     # spread starts and a first rounding
+    L = _frozen_rounding(vertices, None, ridge=_FIRST_RIDGE)
+    Y = np.tile(y0, (chains, 1)) + rng.uniform(0.2, 0.9, size=(chains, 1)) * (vertices - y0)
+    S = b - Y @ A.T
+    per_round = -(-burn_in // rounds) if burn_in else 0
+    keep = []
+    for k in range(burn_in):
+        S = _step(A, b, Y, S, L, rng)
+        if k % per_round >= per_round // 2:
+            keep.append(Y.copy())
+        if (k + 1) % per_round == 0 or k + 1 == burn_in:   # end of a round: new rounding
+            L = _frozen_rounding(np.concatenate(keep), L)
+            keep = []
+        if (k + 1) % _REFRESH == 0:
+            S = b - Y @ A.T
+    per_chain = -(-int(n_samples) // chains)
+    out = np.empty((per_chain * chains, n))
+    S = b - Y @ A.T
+    for j in range(per_chain):
+        for k in range(thin):
+            S = _step(A, b, Y, S, L, rng)
+            if (j * thin + k + 1) % _REFRESH == 0:
+                S = b - Y @ A.T
+        out[j * chains:(j + 1) * chains] = Y
+        if progress is not None:
+            progress(min((j + 1) * chains, int(n_samples)))
+    out = out[:n_samples]
+    return ChainSamples(points=out, chain=np.arange(out.shape[0]) % chains, chains=int(chains), thin=int(thin),
+                        burn_in=burn_in, steps=burn_in + per_chain * thin, max_violation=float(np.max(out @ A.T - b)))
+
+
+def lag_autocorrelation(values: np.ndarray, chain: np.ndarray, lag: int = 1) -> float:
+    """Correlation of a recorded quantity with itself ``lag`` records later on the same chain.
+
+    Parameters
+    ----------
+    values : (N,) array_like
+        One value per point of :func:`hit_and_run`.
+    chain : (N,) int array_like
+        :attr:`ChainSamples.chain`.
+    lag : int
+
+    Returns
+    -------
+    float
+        NaN when there are too few pairs or the values are constant.
+    """
+    values = np.asarray(values, dtype=float)
+    chain = np.asarray(chain)
+    a, c = [], []
+    for k in np.unique(chain):
+        v = values[chain == k]
+        if v.size > lag:
+            a.append(v[:-lag])
+            c.append(v[lag:])
+    if not a:
+        return float("nan")
+    a, c = np.concatenate(a), np.concatenate(c)
+    if a.size < 3 or np.std(a) == 0 or np.std(c) == 0:
+        return float("nan")
+    return float(np.corrcoef(a, c)[0, 1])
+
+
+# ---------------------------------------------------------------------------
+# The feasible set
+# ---------------------------------------------------------------------------
 def certificate_settings(n_c: int):
     """The controller certified: :func:`paper_settings` with ``n_c = n_r = n_c`` (``n_i`` clipped).
 
-    The same settings as the timing benchmark's at that horizon
-    (:func:`cmdlib.closedloop.scenario_settings` of the step scenarios).
+    The same settings as the benchmark's at that horizon (the step scenarios').
     """
     base = paper_settings()
     return dataclasses.replace(base, n_c=n_c, n_r=n_c, n_i=tuple(min(v, n_c) for v in base.n_i))
 
 
 def state_box(box_scale: float = 1.0, limits=None) -> dict[str, float]:
-    """Half-widths of the box of each state (module docstring), keyed by state name.
+    """Half-widths of the sampled box of each state, keyed by state name.
+
+    Pose states :data:`POSE_BOX`; ``theta_p`` and ``v_y`` the expected violation set
+    (:data:`cmdlib.paper.EXPECTED_VIOLATION`); ``v_x`` and ``phi_dot`` the same multiple of their
+    limits as ``v_y``; ``theta_p_dot`` :data:`cmdlib.paper.SECTION_THROUGH_THETA_P_DOT`; all but
+    the pose times ``box_scale``.
 
     Parameters
     ----------
     box_scale : float
-        Factor on the velocity and angle half-widths (not on the pose ones).
+        Factor on the velocity and angle half-widths.
     limits : Limits, optional
         Output limits (default those of :func:`paper_settings`).
 
@@ -137,28 +302,14 @@ def state_box(box_scale: float = 1.0, limits=None) -> dict[str, float]:
 
 @dataclass(frozen=True, eq=False)
 class FeasibleSet:
-    """The lifted feasible polytope of a design, boxed (module docstring).
-
-    Attributes
-    ----------
-    design : ControllerDesign
-    poly : Polytope
-        ``{y = (x, r, v) : hard rows, box}`` with ``r`` the flattened preview (18) and
-        ``v = (c_hat, c_inf)``.
-    box : dict
-        Half-width per state (:func:`state_box`); references within :data:`POSE_BOX`.
-    z_lower, z_upper : (n_z,) ndarray
-        The box of ``z = (x, r)``.
-    n_hard : int
-        Hard (input) rows of the QP.
-    """
+    """The lifted feasible polytope of a design, boxed (:func:`feasible_set`)."""
 
     design: ControllerDesign
-    poly: Polytope
-    box: dict
-    z_lower: np.ndarray
+    poly: Polytope             # {y = (x, r, v) : hard rows, box}, r the flattened preview, v = (c_hat, c_inf)
+    box: dict                  # half-width per state (state_box); references within POSE_BOX
+    z_lower: np.ndarray        # (n_z,) the box of z = (x, r)
     z_upper: np.ndarray
-    n_hard: int
+    n_hard: int                # hard (input) rows of the QP
 
     @property
     def n_z(self) -> int:
@@ -169,14 +320,16 @@ class FeasibleSet:
         """``(x, r_preview)`` of one ``z`` (the preview as ``(n_r + 1, 3)``)."""
         return z[:N_X], z[N_X:self.n_z].reshape(-1, N_Y)
 
-    def z_names(self) -> list[str]:
-        """Names of the coordinates of ``z``: the states, then ``r_x[1]``, ... per preview block."""
-        blocks = (self.n_z - N_X) // N_Y
-        return list(STATE_NAMES) + [f"{n}[{k + 1}]" for k in range(blocks) for n in REFERENCE_NAMES]
-
 
 def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSet:
-    """The boxed lifted polytope of the QP's feasible set for ``design`` (module docstring).
+    r"""The boxed lifted polytope of the QP's feasible set for ``design``.
+
+    The QP is feasible at :math:`(x, \underline r)` iff :math:`F_w w \le t - F_x x - F_r
+    \underline r` for some :math:`w`; the slacks are free, so only the hard (input) rows
+    count, and the set is the projection on :math:`z = (x, \underline r)` of
+    :math:`\{(z, v) : F_x x + F_r \underline r + F_v v \le t\}`, :math:`v = (\hat{\underline
+    c}, c_\infty)`.  It is unbounded along a common translation of positions and references,
+    so it is intersected with the box of :func:`state_box`.
 
     Parameters
     ----------
@@ -201,11 +354,14 @@ def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSe
                        n_hard=int(hard.sum()))
 
 
+# ---------------------------------------------------------------------------
+# The scenario bound
+# ---------------------------------------------------------------------------
 def scenario_epsilon(n_samples: int, beta: float = DEFAULT_BETA) -> float:
     """Violation level of the scenario bound for the maximum: ``ln(1/beta) / N``.
 
-    With ``N`` independent samples and the worst observed value ``k``,
-    ``P(a new sample exceeds k) <= epsilon`` with confidence ``1 - beta``.
+    With ``N`` independent samples and the worst observed ``k``, ``P(a new sample exceeds k) <=
+    epsilon`` with confidence ``1 - beta``, since ``(1 - eps)^N <= exp(-eps N) <= beta``.
     """
     if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
         raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
@@ -224,10 +380,9 @@ def scenario_sample_size(epsilon: float, beta: float = DEFAULT_BETA) -> int:
 
 
 def effective_sample_size(n_samples: int, rho: float) -> float:
-    """Effective number of independent samples of ``n`` chain samples with lag-1 correlation ``rho``.
+    """Effective number of independent samples of ``n`` chain samples of lag-1 correlation ``rho``.
 
-    The AR(1) approximation ``n (1 - rho) / (1 + rho)`` (``n`` for ``rho <= 0`` or NaN): a
-    rough correction of the scenario bound for correlated chain samples.
+    The AR(1) approximation ``n (1 - rho) / (1 + rho)`` (``n`` for ``rho <= 0`` or NaN).
     """
     if not (isinstance(rho, (int, float)) and rho > 0):
         return float(n_samples)
@@ -237,30 +392,33 @@ def effective_sample_size(n_samples: int, rho: float) -> float:
 
 
 def effective_epsilon(report) -> float:
-    """Scenario epsilon of a report with :func:`effective_sample_size` in place of ``N``.
-
-    Uses the larger lag-1 autocorrelation of the cold and warm iteration counts.
-    """
+    """Scenario epsilon of a report with :func:`effective_sample_size` (the larger lag-1 correlation) for ``N``."""
     rho = max((report[k].get("lag1_autocorrelation") or 0.0) for k in ("cold", "warm"))
     ess = effective_sample_size(report["sampling"]["n_samples"], rho)
     return math.log(1.0 / report["scenario"]["beta"]) / ess
 
 
+# ---------------------------------------------------------------------------
+# The real control step at a sample
+# ---------------------------------------------------------------------------
 class StepProbe:
-    """The real control step at a point ``z = (x, r)``, cold and warm (module docstring).
+    """The real control step at a point ``z = (x, r)``, cold and warm.
+
+    *Cold*: a reset controller (empty working set) stepped at ``z``.  *Warm*: then the nominal
+    model stepped with the applied input (``x+ = A x + B u``, the preview shifted with its last
+    block held, (18)) and the controller stepped again from the previous working set.
 
     Parameters
     ----------
     fs : FeasibleSet
     backend : str
-        QP backend of :class:`DualModeMPC` (the controller's default ``"daqp"``).
+        QP backend of :class:`DualModeMPC`.
     start_table : StartTable, optional
-        Passed to :class:`DualModeMPC`: the cold step starts from the stored working set nearest
-        its point (:mod:`cmdlib.controller.start_table`).
+        The cold step starts from the stored working set nearest its point.
     """
 
     def __init__(self, fs: FeasibleSet, backend: str = "daqp", start_table=None) -> None:
-        self.fs = fs
+        self.fs, self.backend, self.start_table = fs, backend, start_table
         self.mpc = DualModeMPC(fs.design, backend=backend, start_table=start_table)
         self._A, self._B = fs.design.A, fs.design.B
 
@@ -270,14 +428,15 @@ class StepProbe:
         self.mpc.reset()
         return self.mpc.step(x, r)
 
+    def successor(self, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The warm step's point after the input ``u`` at ``z``: ``(A x + B u, shifted preview)``."""
+        x, r = self.fs.split(z)
+        return self._A @ x + self._B @ u, np.vstack([r[1:], r[-1:]])
+
     def pair(self, z: np.ndarray):
         """(cold, warm) StepResults: the cold step, then a step from the predicted next state."""
-        x, r = self.fs.split(z)
-        self.mpc.reset()
-        first = self.mpc.step(x, r)
-        x_next = self._A @ x + self._B @ first.u
-        r_next = np.vstack([r[1:], r[-1:]])
-        return first, self.mpc.step(x_next, r_next)
+        first = self.cold(z)
+        return first, self.mpc.step(*self.successor(z, first.u))
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,10 +484,9 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
                        seed: int = 0, sigma: float = 0.2, scale: np.ndarray | None = None) -> dict[str, Any]:
     """Hill climbing on the iteration count from the given points (never lowers the worst).
 
-    From each start a random perturbation (all coordinates, or one coordinate, with equal
-    probability; Gaussian with standard deviation ``sigma * scale``, clipped to the box) is
-    accepted when the QP stays solvable and the count does not decrease; ``sigma`` grows by
-    1.5 on an improvement and shrinks by 0.7 on a rejection (reset when below 1e-3).
+    A Gaussian perturbation (``sigma * scale``; of all coordinates or of one, with equal
+    probability; clipped to the box) is accepted when the QP stays solvable and the count does
+    not decrease; ``sigma`` grows by 1.5 on an improvement, shrinks by 0.7 on a rejection.
 
     Parameters
     ----------
@@ -336,7 +494,7 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
     starts : (k, n_z) ndarray
         Starting points (e.g. the worst samples).
     start : {"cold", "warm"}
-        The count maximised (:meth:`StepProbe.cold` or the warm step of :meth:`StepProbe.pair`).
+        The count maximised.
     steps : int
         Perturbations tried from each start.
     seed : int
@@ -387,36 +545,32 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
 
 
 def per_iteration_cost(probe: StepProbe, Z: np.ndarray, repeats: int = 5) -> dict[str, Any]:
-    """Measured step time against iterations: the fastest of ``repeats`` cold and warm steps per point.
+    """Step time against iterations, the cold and warm steps at ``Z`` timed by :func:`~cmdlib.analysis.timing.replay`.
 
-    The fastest run is the step's own cost on this machine, without the preemptions of a
-    shared machine (a real-time controller runs on a core of its own); the median is kept
+    The pairs are replayed ``repeats`` times (a reset before each cold step); a step's time is
+    the fastest (its own cost, without the preemptions of a shared machine), the median kept
     for reference.
 
     Returns
     -------
     dict
         ``intercept_ms``, ``per_iteration_ms`` (least-squares line of the fastest times of the
-        steps that solved a QP, cold and warm pooled), ``r2``, ``n_points``, ``repeats``, per
-        start ``max_time_ms_<start>`` (the slowest of the fastest times) with
+        QP-solving steps, cold and warm pooled), ``r2``, ``n_points``, ``repeats``, per start
+        ``max_time_ms_<start>`` (the slowest of the fastest times) with
         ``max_time_iterations_<start>``, and the points ``iterations``, ``min_ms``,
         ``median_ms``, ``start``.
     """
-    iters, best, med, kind = [], [], [], []
+    X, previews = [], []
     for z in Z:
-        times = np.empty((repeats, 2))
-        counts = None
-        for k in range(repeats):
-            pair = probe.pair(z)
-            times[k] = [1e3 * p.step_time_s for p in pair]
-            counts = [(p.iterations, p.success and not p.in_mas) for p in pair]
-        for j, (n_it, solved) in enumerate(counts):
-            if solved:
-                iters.append(n_it)
-                best.append(float(times[:, j].min()))
-                med.append(float(np.median(times[:, j])))
-                kind.append(j)
-    iters, best, kind = np.asarray(iters, dtype=float), np.asarray(best), np.asarray(kind)
+        x, r = probe.fs.split(z)
+        x_next, r_next = probe.successor(z, probe.cold(z).u)      # untimed: the warm step's point
+        X += [x, x_next]
+        previews += [r, r_next]
+    tm = replay(probe.fs.design, np.array(X), previews, backend=probe.backend, repeats=repeats, run_length=2,
+                start_table=probe.start_table)
+    solved = tm.success & tm.qp_solved
+    iters, kind = tm.iterations[solved].astype(float), (np.arange(tm.steps.size) % 2)[solved]
+    best, med = 1e3 * tm.per_step[solved], 1e3 * np.median(tm.step_time, axis=0)[solved]
     if iters.size < 2 or np.ptp(iters) == 0:
         raise ValueError("per_iteration_cost: need QP steps with at least two distinct iteration counts")
     slope, intercept = np.polyfit(iters, best, 1)
@@ -429,8 +583,7 @@ def per_iteration_cost(probe: StepProbe, Z: np.ndarray, repeats: int = 5) -> dic
         top = mine[np.argmax(best[mine])] if mine.size else None
         out[f"max_time_ms_{start}"] = float(best[top]) if top is not None else 0.0
         out[f"max_time_iterations_{start}"] = int(iters[top]) if top is not None else 0
-    out.update(iterations=iters.astype(int), min_ms=best, median_ms=np.asarray(med),
-               start=np.where(kind == 0, "cold", "warm"))
+    out.update(iterations=iters.astype(int), min_ms=best, median_ms=med, start=np.where(kind == 0, "cold", "warm"))
     return out
 
 
@@ -475,6 +628,9 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
             progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """Certificate of the worst-case iterations and step time at horizon ``n_c`` (module docstring).
 
+    The time bound of a start is the larger of the per-iteration line at the worst count and the
+    slowest calibration time; the adversarial bound uses the adversarial count.
+
     Parameters
     ----------
     n_c : int
@@ -482,31 +638,29 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     n_samples : int
         Hit-and-run samples (>= 1e5 for the committed results).
     seed : int
-        Seeds the sampler and the adversarial search: the same seed gives the same samples
-        and the same iteration counts.
+        Seeds the sampler and the search: the same seed gives the same samples and counts.
     beta : float
         Confidence parameter of the scenario statement.
     box_scale, chains, thin, burn_in
-        See :func:`state_box` and :func:`cmdlib.analysis.hit_and_run.hit_and_run`.
+        See :func:`state_box` and :func:`hit_and_run`.
     adversarial_starts, adversarial_steps : int
-        Worst samples the search starts from (per start kind) and perturbations per start.
+        Worst samples the search starts from (per start) and perturbations per start.
     calibration_points, repeats : int
-        Random QP-solving samples timed (besides the 40 worst) and runs per timing.
+        Random QP-solving samples timed (besides the 40 worst) and replays.
     design : ControllerDesign, optional
         Default ``design_controller(certificate_settings(n_c))``.
     start_table : bool
-        The cold step starts from the campaign's stored working sets
-        (:func:`cmdlib.analysis.start_tables.campaign_start_table`) instead of the empty set.
+        The cold step starts from :func:`cmdlib.analysis.start_tables.campaign_start_table`.
     progress : callable, optional
-        ``progress(stage, done, total)`` with stage in ``"sample"``, ``"solve"``, ``"search"``,
-        ``"time"``.
+        ``progress(stage, done, total)``, stage ``"sample"``, ``"solve"``, ``"search"`` or ``"time"``.
 
     Returns
     -------
     dict
         The report (JSON-ready via :func:`cmdlib.report.to_jsonable`); keys ``n_c``, ``settings``,
-        ``sampling``, ``cold``, ``warm``, ``scenario``, ``adversarial``, ``timing``, ``bound``,
-        ``worst_points``, ``worst_z``, ``machine``, ``wall_time_s``, ``created``.
+        ``sampling``, ``cold``, ``warm``, ``scenario``, ``adversarial``, ``timing``,
+        ``calibration``, ``bound``, ``worst_points``, ``worst_z``, ``machine``, ``wall_time_s``,
+        ``created``.
     """
     t_start = time.perf_counter()
     report = progress or (lambda stage, done, total: None)
@@ -591,31 +745,16 @@ def _assemble(fs, samples: ChainSamples, Z, counts: StepCounts, adversarial, tim
 
 def summary_rows(reports) -> list[dict[str, Any]]:
     """One table row per certificate report: samples, worst counts, epsilon, per-iteration cost, bounds."""
-    rows = []
-    for r in reports:
-        rows.append({"n_c": r["n_c"], "samples": r["sampling"]["n_samples"],
-                     "worst cold it": r["cold"]["worst_iterations"], "worst warm it": r["warm"]["worst_iterations"],
-                     "adv cold it": r["adversarial"]["cold"]["found_worst"],
-                     "adv warm it": r["adversarial"]["warm"]["found_worst"],
-                     "epsilon": r["scenario"]["epsilon"], "epsilon (ESS)": effective_epsilon(r),
-                     "beta": r["scenario"]["beta"],
-                     "ms/iteration": r["timing"]["per_iteration_ms"],
-                     "cold bound ms": r["bound"]["cold"]["ms"], "warm bound ms": r["bound"]["warm"]["ms"]})
-    return rows
-
-
-#: The committed certificates (``python -m cmdlib certify ... --json data/certify/nc<N>.json``).
-CERTIFY_DIR = Path(__file__).resolve().parent.parent.parent / "data" / "certify"
+    return [{"n_c": r["n_c"], "samples": r["sampling"]["n_samples"],
+             "worst cold it": r["cold"]["worst_iterations"], "worst warm it": r["warm"]["worst_iterations"],
+             "adv cold it": r["adversarial"]["cold"]["found_worst"], "adv warm it": r["adversarial"]["warm"]["found_worst"],
+             "epsilon": r["scenario"]["epsilon"], "epsilon (ESS)": effective_epsilon(r), "beta": r["scenario"]["beta"],
+             "ms/iteration": r["timing"]["per_iteration_ms"], "cold bound ms": r["bound"]["cold"]["ms"],
+             "warm bound ms": r["bound"]["warm"]["ms"]} for r in reports]
 
 
 def load_certificate(n_c: int, directory: str | Path | None = None) -> dict:
-    """The committed certificate for ``n_c`` (``data/certify/nc<n_c>.json``).
-
-    Raises
-    ------
-    ValueError
-        If the file holds no certificate for that ``n_c``.
-    """
+    """The committed certificate for ``n_c`` (``data/certify/nc<n_c>.json``; ``ValueError`` if it is not one)."""
     path = Path(CERTIFY_DIR if directory is None else directory) / f"nc{int(n_c)}.json"
     report = json.loads(path.read_text())
     if not isinstance(report, dict) or report.get("n_c") != int(n_c) or "bound" not in report:
@@ -624,23 +763,22 @@ def load_certificate(n_c: int, directory: str | Path | None = None) -> dict:
 
 
 def comparison_rows(reports, records, backend: str = "daqp") -> list[dict[str, Any]]:
-    """The certified worst step beside the scenario maxima of a benchmark and the paper's figure.
+    """Per certificate: the certified bounds beside the worst scenario step of a benchmark and the paper's figure.
 
     Parameters
     ----------
     reports : sequence of dict
         Certificates (:func:`certify` / :func:`load_certificate`).
     records : sequence of dict
-        Benchmark records (``cmdlib.analysis.benchmark``): ``scenario``, ``nc``, ``backend``,
-        ``max_ms`` (the worst whole step of that scenario, first step included).
+        Benchmark records (``scenario``, ``nc``, ``backend``, ``max_ms``).
     backend : str
-        The backend the certificate is about (DAQP).
+        The backend the certificate is about.
 
     Returns
     -------
     list of dict
-        Per n_c: the worst scenario step and its scenario, the warm and cold certified bounds,
-        their ratio to the scenario maximum, the workbench's target and the paper's figure (ms).
+        ``n_c``, ``scenario max ms``, ``worst scenario``, ``certified warm ms``, ``certified cold
+        ms``, ``warm / scenario``, ``target ms``, ``paper ms``.
     """
     rows = []
     for r in reports:
@@ -650,14 +788,11 @@ def comparison_rows(reports, records, backend: str = "daqp") -> list[dict[str, A
         peak = TIMING["peak_s"].get(n_c)
         target = TARGET_STEP_S.get(n_c)
         warm, cold = r["bound"]["warm"]["ms"], r["bound"]["cold"]["ms"]
-        rows.append({
-            "n_c": n_c,
-            "scenario max ms": None if worst is None else worst["max_ms"],
-            "worst scenario": None if worst is None else worst["scenario"],
-            "certified warm ms": warm, "certified cold ms": cold,
-            "warm / scenario": None if worst is None else warm / worst["max_ms"],
-            "target ms": None if target is None else 1e3 * target,
-            "paper ms": None if peak is None else 1e3 * peak,
-        })
+        rows.append({"n_c": n_c, "scenario max ms": None if worst is None else worst["max_ms"],
+                     "worst scenario": None if worst is None else worst["scenario"],
+                     "certified warm ms": warm, "certified cold ms": cold,
+                     "warm / scenario": None if worst is None else warm / worst["max_ms"],
+                     "target ms": None if target is None else 1e3 * target,
+                     "paper ms": None if peak is None else 1e3 * peak})
     return rows
 

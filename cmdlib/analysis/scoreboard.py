@@ -27,7 +27,6 @@ gives the JSON records, :func:`table_rows` the rows :func:`cmdlib.report.markdow
 from __future__ import annotations
 
 import dataclasses
-import gc
 import math
 import sys
 from dataclasses import dataclass
@@ -43,6 +42,7 @@ from cmdlib.paper import AUTHOR_VELOCITY_OCTAGON, CLAIMS, FIG5, FIG6, SCENARIO, 
 from . import attribution
 from cmdlib.validate import check_count
 from .feasibility import max_step_translation, smallest_covering_n_c
+from .timing import time_runs
 
 __all__ = ["Claim", "VERDICTS", "verdict", "with_causes", "compute_scoreboard", "scoreboard_rows", "table_rows",
            "verdict_counts", "scoreboard_report"]
@@ -146,22 +146,14 @@ def _diag(values) -> str:
 def _peak_step_time(name: str, n_c: int, repeats: int) -> tuple[float, float, float]:
     """Per-instant minimum over repeats of the whole control-step time (s): (peak, time of peak, median).
 
-    The minimum over repeated identical runs removes scheduler pre-emption (the runs are
-    deterministic, so the same instant does the same work each time); the first instant is
-    excluded (it is a cold solve from an empty working set). The garbage collector is
-    paused during the runs, as in the timing benchmark.
+    Timed by :func:`cmdlib.analysis.timing.time_runs` (the run's states replayed ``repeats``
+    times, the minimum per instant); the first instant is excluded (a cold solve from an empty
+    working set).
     """
-    enabled = gc.isenabled()
-    gc.collect()
-    gc.disable()  # a real-time loop would not collect garbage mid-step either
-    try:
-        runs = [run_scenario(name, n_c=n_c) for _ in range(repeats)]
-    finally:
-        if enabled:
-            gc.enable()
-    st = np.min(np.stack([r.step_time for r in runs]), axis=0)
+    run = time_runs({name: (name, n_c)}, repeats=repeats)[name]
+    st = np.asarray(run.step_time)
     k = 1 + int(np.argmax(st[1:]))
-    return float(st[k]), float(runs[0].t[k]), float(np.median(st))
+    return float(st[k]), float(run.t[k]), float(np.median(st))
 
 
 def _mas_claims(base, design) -> list[Claim]:

@@ -1,21 +1,10 @@
-"""Stored working sets of the campaign's first steps: the :class:`~cmdlib.controller.StartTable` a controller can use.
+"""The stored working sets of the campaign's first steps: the :class:`~cmdlib.controller.StartTable` a controller can use.
 
-An active-set solver meets a QP without a useful previous working set at the first step of a
-run and where the state leaves the MAS (:mod:`cmdlib.controller.start_table`).
-:func:`campaign_start_table` stores the optimal working sets of two families of such QPs:
-
-* the first steps of :data:`START_TABLE_POINTS` draws of the reliability campaign's distribution
-  (:class:`cmdlib.analysis.campaign.CampaignSettings`: initial lean, velocities and yaw rate at
-  random, reference steps at random times; :func:`first_steps`);
-* as many set-point changes from rest (:func:`set_point_changes`): the robot at rest at the
-  origin, a step of random axes and amplitudes (the campaign's amplitude range) entering the
-  preview.
-
-The seeds (:data:`START_TABLE_SEED` and the next) are used by no committed campaign, certificate or
-benchmark: the states the benchmark times are not in the table, though its step scenarios
-(a set-point change from rest) belong to the second family.  The table is cached
-(:func:`cmdlib.cache.cached`), keyed by the campaign settings, the number of points and the seed,
-with the source of the controller and this module as the version.
+:func:`campaign_start_table` stores the optimal working sets of QPs met without a useful previous
+working set (:mod:`cmdlib.controller.start_table`): the first steps of campaign draws
+(:func:`first_steps`) and as many set-point changes from rest (:func:`set_point_changes`), drawn
+with seeds no committed campaign, certificate or benchmark uses.  Cached, keyed by the campaign
+settings, the number of points and the seed.
 """
 
 from __future__ import annotations
@@ -46,7 +35,7 @@ NAMESPACE = "start-table"
 
 
 def first_steps(settings: CampaignSettings, n: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Initial states and first previews of campaign draws ``0 .. n-1`` of ``(settings, seed)``.
+    """Initial states and first previews of the campaign draws ``0 .. n-1`` of ``(settings, seed)``.
 
     Returns
     -------
@@ -65,10 +54,9 @@ def first_steps(settings: CampaignSettings, n: int, seed: int) -> tuple[np.ndarr
 def set_point_changes(settings: CampaignSettings, n: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
     """A robot at rest at the origin given a new set-point: ``n`` random steps entering the preview.
 
-    Draw ``i`` uses ``default_rng(SeedSequence(seed, spawn_key=(i,)))``: each reference axis
-    steps with probability 1/2 (drawn again if none does), by an amplitude uniform in the
-    campaign's ``step_amplitude``; the step is in the last block of the preview only (the moment
-    it enters the preview).
+    Draw ``i`` (``default_rng(SeedSequence(seed, spawn_key=(i,)))``) steps each reference axis
+    with probability 1/2 (at least one) by an amplitude uniform in the campaign's
+    ``step_amplitude``, in the last block of the preview only.
 
     Returns
     -------
@@ -99,10 +87,9 @@ def campaign_start_table(n_c: int = 10, *, points: int = START_TABLE_POINTS, see
     Parameters
     ----------
     n_c : int
-        Horizon (the campaign's controller: ``n_r = n_c``, the paper's other settings, the same
-        as the benchmark's and the certificate's at that horizon).
+        Horizon (``n_r = n_c``: the benchmark's and the certificate's controller at that horizon).
     points, seed : int
-        Draws stored and their seed.
+        Draws stored (and as many set-point changes) and their seed.
     settings : CampaignSettings, optional
         The distribution (default the campaign's, with ``n_c``).
     refresh : bool

@@ -21,19 +21,18 @@ import dataclasses
 import os
 import subprocess
 import sys
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from cmdlib.analysis.benchmark import BenchmarkReport, run_benchmark
+from cmdlib.analysis.benchmark import BenchmarkReport, one_off_rows, run_benchmark, target_rows
 from cmdlib.analysis.machine import BLAS_THREAD_VARS, blas_pinned_by_environment
-from cmdlib.analysis.timing import FULL_N_C, PAPER_SCENARIOS, BenchConfig, full_config, quick_config
-from cmdlib.analysis.timing_rows import ONE_OFF_FORMATS, RECORD_FORMATS, one_off_rows, record_rows, target_rows
+from cmdlib.analysis.timing import (FORMATS, FULL_N_C, PAPER_SCENARIOS, STEP_BACKENDS, BenchConfig, full_config,
+                                    quick_config, record_rows)
 from cmdlib.cli.common import EXIT_FAILED_CHECK, EXIT_OK, CLIError, check_output_file, positive_int
 from cmdlib.closedloop import scenario_names
-from cmdlib.qp import BACKENDS
+from cmdlib.report import markdown_table
 
-__all__ = ["add_parser", "add_arguments", "config_from_args", "argv", "run", "text_table"]
+__all__ = ["add_parser", "add_arguments", "config_from_args", "argv", "run"]
 
 #: Options of ``bench`` as ``(dest, flag, kind)``; kind ``"flag"`` (store_true), ``"list"`` or
 #: ``"value"``.  :func:`argv` rebuilds the command line from them for the pinned child process.
@@ -88,8 +87,8 @@ def add_arguments(parser) -> None:
                         help="do not write the full report (the default; excludes --report)")
     parser.add_argument("--nc", type=positive_int, nargs="+", default=None, metavar="N",
                         help=f"horizons n_c = n_r (default {' '.join(map(str, FULL_N_C))}; quick 10 28)")
-    parser.add_argument("--backends", nargs="+", choices=BACKENDS, default=None, metavar="B",
-                        help=f"QP backends (default all: {' '.join(BACKENDS)})")
+    parser.add_argument("--backends", nargs="+", choices=list(STEP_BACKENDS), default=None, metavar="B",
+                        help=f"backends (default all: {' '.join(STEP_BACKENDS)})")
     parser.add_argument("--scenarios", nargs="+", choices=scenario_names(), default=None, metavar="S",
                         help=f"scenarios (default {' '.join(PAPER_SCENARIOS)}; quick step-y figure8)")
     parser.add_argument("--repeats", type=positive_int, default=None, metavar="R",
@@ -168,66 +167,19 @@ def argv(args) -> list[str]:
     return out
 
 
-def _cell(value: Any, spec: str | None) -> str:
-    if value is None:
-        return "-"
-    if spec is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
-        return format(value, spec)
-    return format(value, ".4g") if isinstance(value, float) else str(value)
-
-
-def text_table(rows: Sequence[Mapping], formats: Mapping[str, str] | None = None, *,
-               group: Sequence[str] = ()) -> str:
-    """Rows as a fixed-width console table (text columns left-aligned, numbers right-aligned).
-
-    Parameters
-    ----------
-    rows : sequence of mapping
-        The rows of a :mod:`cmdlib.analysis.timing_rows` function.
-    formats : mapping, optional
-        Number formats by column, as for :func:`cmdlib.report.markdown_table`.
-    group : sequence of str
-        Columns whose change starts a new block (a blank line).
-
-    Returns
-    -------
-    str
-    """
-    if not rows:
-        return ""
-    formats = dict(formats or {})
-    keys = list(rows[0])
-    cells = [[_cell(r[k], formats.get(k)) for k in keys] for r in rows]
-    numeric = [all(isinstance(r[k], (int, float)) or r[k] is None for r in rows) for k in keys]
-    widths = [max(len(k), *(len(c[j]) for c in cells)) for j, k in enumerate(keys)]
-
-    def line(items):
-        return "  ".join(c.rjust(w) if num else c.ljust(w) for c, w, num in zip(items, widths, numeric)).rstrip()
-
-    out = [line(keys), "  ".join("-" * w for w in widths)]
-    prev = None
-    for r, c in zip(rows, cells):
-        key = tuple(r[g] for g in group)
-        if group and prev is not None and key != prev:
-            out.append("")
-        prev = key
-        out.append(line(c))
-    return "\n".join(out)
-
-
 def _print_report(report: BenchmarkReport) -> None:
-    print(text_table(record_rows(report.records), RECORD_FORMATS, group=("scenario", "n_c")))
+    print(markdown_table(record_rows(report.records), formats=FORMATS))
     if report.pooled:
         print("\nPooled over scenarios (per n_c and backend):")
-        print(text_table(record_rows(report.pooled), RECORD_FORMATS))
+        print(markdown_table(record_rows(report.pooled), formats=FORMATS))
     if report.targets:
         print("\nTargets:")
         for t in target_rows(report.targets):
-            print(f"  [{t['status']}] {t['target']}: {_cell(t['measured'], '.3g')} (limit {t['limit']:g}); "
-                  f"{t['detail']}")
+            measured = "-" if t["measured"] is None else format(t["measured"], ".3g")
+            print(f"  [{t['status']}] {t['target']}: {measured} (limit {t['limit']:g}); {t['detail']}")
     if report.one_off:
         print("\nOne-off costs:")
-        print(text_table(one_off_rows(report.one_off), ONE_OFF_FORMATS))
+        print(markdown_table(one_off_rows(report.one_off), formats=FORMATS))
     la = report.load_average
     print(f"\nload average before {la['before'][0]:.2f}, after {la['after'][0]:.2f} (1 min); "
           f"BLAS threads {report.machine['blas_threads']}; wall time {report.wall_time_s:.1f} s")
