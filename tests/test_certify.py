@@ -101,11 +101,10 @@ def test_cold_and_warm_counts_are_reproducible(fs10, samples10):
     Z = samples10.points[:20, :fs10.n_z]
     a = cert.evaluate(cert.StepProbe(fs10), Z)
     b = cert.evaluate(cert.StepProbe(fs10), Z)
-    assert np.array_equal(a.cold_iterations, b.cold_iterations)
-    assert np.array_equal(a.warm_iterations, b.warm_iterations)
-    assert a.cold_ok.all() and a.warm_ok.all()
+    assert np.array_equal(a.iterations, b.iterations) and a.iterations.shape == (2, 20)
+    assert a.ok.all()
     # a warm start from the previous working set needs fewer iterations than a cold one on average
-    assert a.warm_iterations.mean() < a.cold_iterations.mean()
+    assert a.iterations[1].mean() < a.iterations[0].mean()
 
 
 def test_calibration_replays_the_cold_and_warm_steps_of_the_probe(fs10, samples10):
@@ -156,9 +155,9 @@ def test_adversarial_search_never_lowers_the_worst(fs10, samples10):
     probe = cert.StepProbe(fs10)
     Z = samples10.points[:, :fs10.n_z]
     counts = cert.evaluate(probe, Z)
-    starts = Z[np.argsort(-counts.cold_iterations)[:2]]
+    starts = Z[np.argsort(-counts.iterations[0])[:2]]
     out = cert.adversarial_search(probe, starts, "cold", steps=8, seed=0)
-    assert out["start_worst"] == counts.cold_iterations.max()
+    assert out["start_worst"] == counts.iterations[0].max()
     assert out["found_worst"] >= out["start_worst"]
     assert all(p["found"] >= p["start"] for p in out["per_start"])
     assert probe.cold(out["z"]).iterations == out["found_worst"]

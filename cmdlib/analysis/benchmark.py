@@ -58,9 +58,7 @@ _FIGURES = {"fig5": fig5_settings, "fig6": fig6_settings}
 _GRID_CASE = ("fig5", 8, 1001)
 
 
-# ---------------------------------------------------------------------------
-# One-off costs
-# ---------------------------------------------------------------------------
+# -- one-off costs ------------------------------------------------------------
 _MODEL_PROBE = """
 import json, time
 t0 = time.perf_counter()
@@ -142,23 +140,13 @@ def _time_design(nc: int) -> dict:
 
 
 def time_one_off(config: BenchConfig, log: Callable[[str], None] | None = None) -> dict:
-    """Time the one-off costs: model derivation, controller design / MAS, feasibility sections.
+    """Time the work done once: the model (a fresh process, cold and cached), the designs, the sections.
 
-    Parameters
-    ----------
-    config : BenchConfig
-        ``model_cold``, ``cold_design_n_c``, ``feasibility`` and ``feasibility_n_c`` select them.
-    log : callable, optional
-        Receives progress lines (those of :func:`one_off_rows`).
-
-    Returns
-    -------
-    dict
-        ``model``: ``cold`` (a fresh process with an empty ``CMDLIB_CACHE_DIR``, or None) and
-        ``cached``; ``design``: per n_c ``cold_s`` (MAS from scratch, with the MAS's
-        ``mas_build_time_s``, rows, LPs, convergence) and ``cached_s``; ``feasibility``:
-        ``available``, ``sections`` (per figure and n_c), ``grid``, ``total_s`` (or None).
-        A part that failed holds ``error``.
+    ``config`` selects the parts (``model_cold``, ``cold_design_n_c``, ``feasibility``,
+    ``feasibility_n_c``); ``log`` receives the rows of :func:`one_off_rows`.  Returns ``model``
+    (``cold``, ``cached``), ``design`` (per n_c: ``cold_s`` with the MAS's build time, rows and
+    LPs, ``cached_s``) and ``feasibility`` (``sections``, ``grid``, ``total_s``) or None; a part
+    that failed holds ``error``.
     """
     out: dict[str, Any] = {"model": {}, "design": {}, "feasibility": None}
     with tempfile.TemporaryDirectory(prefix="cmdlib-bench-cache-") as tmp:
@@ -182,11 +170,7 @@ def time_one_off(config: BenchConfig, log: Callable[[str], None] | None = None) 
 
 
 def one_off_rows(one_off: Mapping) -> list[dict]:
-    """One table row per one-off cost of :func:`time_one_off` (``cost``, ``time (s)``, ``detail``).
-
-    A failed part has no time and its error as detail; the cold model derivation is a row only
-    when it was timed.
-    """
+    """One table row per one-off cost of :func:`time_one_off` (a failed part: no time, its error as detail)."""
     rows = []
     cold, cached = one_off["model"].get("cold"), one_off["model"]["cached"]
     if cold:
@@ -214,9 +198,7 @@ def one_off_rows(one_off: Mapping) -> list[dict]:
                     "detail": g["error"] if "error" in g else f"{g.get('case')}, {g.get('n_lps')} LPs"}]
 
 
-# ---------------------------------------------------------------------------
-# Targets
-# ---------------------------------------------------------------------------
+# -- targets ------------------------------------------------------------------
 def _target(name: str, value, limit, met, detail: str) -> dict:
     return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met),
             "detail": detail}
@@ -266,24 +248,12 @@ def _paper_targets(recs: Sequence[dict], nc: int) -> list[dict]:
 
 
 def check_targets(records: Sequence[dict], one_off: dict | None = None) -> list[dict]:
-    """Judge the measurements against the workbench's targets (:data:`TARGET_STEP_S` and its neighbours).
+    """Judge records (:func:`~cmdlib.analysis.timing.case_records`) and one-off costs against the targets.
 
-    At each n_c of :data:`TARGET_STEP_S`, over the default backend's records: the worst step
-    against the target (and after step 0), the factor under the paper's t_exec on the scenario
-    it was measured on, the worst-case speedup over the baseline; and the design with the MAS
-    from scratch at n_c = :data:`TARGET_MAS_N_C`.
-
-    Parameters
-    ----------
-    records : sequence of dict
-        Records of :func:`cmdlib.analysis.timing.case_records`.
-    one_off : dict, optional
-        From :func:`time_one_off`.
-
-    Returns
-    -------
-    list of dict
-        ``{"target", "value", "limit", "met", "detail"}``; ``met`` is None when not measured.
+    At each n_c of :data:`TARGET_STEP_S`, over the default backend: the worst step (and after
+    step 0), the factor under the paper's t_exec on its scenario, the worst-case speedup over
+    the baseline; and the design with the MAS from scratch at :data:`TARGET_MAS_N_C`.  Returns
+    ``{"target", "value", "limit", "met", "detail"}`` dicts, ``met`` None when not measured.
     """
     out = []
     for nc, limit in TARGET_STEP_S.items():
@@ -306,9 +276,7 @@ def target_rows(targets: Sequence[Mapping]) -> list[dict]:
              "detail": t["detail"]} for t in targets]
 
 
-# ---------------------------------------------------------------------------
-# Report
-# ---------------------------------------------------------------------------
+# -- report -------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BenchmarkReport:
     """Result of :func:`run_benchmark`; everything but :attr:`cases` is written by :meth:`write`."""
@@ -370,18 +338,8 @@ def _method_text(config: BenchConfig) -> str:
 def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] | None = None) -> BenchmarkReport:
     """Run the benchmark of ``config`` (default :func:`~cmdlib.analysis.timing.full_config`), BLAS on one thread.
 
-    Each horizon is designed once (MAS from the cache); a design or case that fails is recorded
-    in ``errors`` and skipped.
-
-    Parameters
-    ----------
-    config : BenchConfig, optional
-    log : callable, optional
-        Receives progress lines (e.g. ``print``).
-
-    Returns
-    -------
-    BenchmarkReport
+    Each horizon is designed once (MAS from the cache); a case that fails is recorded in
+    ``errors`` and skipped; ``log`` receives progress lines (e.g. ``print``).
     """
     config = full_config() if config is None else config
     log = log or (lambda s: None)
@@ -413,21 +371,9 @@ def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] 
             created=created, wall_time_s=time.perf_counter() - t0, cases=tuple(cases))
 
 
-# ---------------------------------------------------------------------------
-# Reading reports
-# ---------------------------------------------------------------------------
+# -- reading reports ----------------------------------------------------------
 def load_report(path) -> dict:
-    """Read a report written by :meth:`BenchmarkReport.write` (``ValueError`` if it is not one).
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    dict
-        The JSON document (``records``, ``machine``, ``one_off``, ...).
-    """
+    """The JSON document of a report written by :meth:`BenchmarkReport.write` (``ValueError`` if it is not one)."""
     with open(path) as fh:
         doc = json.load(fh)
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:

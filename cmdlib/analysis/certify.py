@@ -33,7 +33,7 @@ from cmdlib.sets import Polytope
 
 __all__ = ["CERTIFY_DIR", "POSE_BOX", "DEFAULT_BETA", "ChainSamples", "chord", "hit_and_run", "lag_autocorrelation",
            "certificate_settings", "state_box", "FeasibleSet", "feasible_set", "scenario_epsilon",
-           "scenario_sample_size", "effective_sample_size", "effective_epsilon", "StepProbe", "StepCounts", "evaluate",
+           "scenario_sample_size", "effective_sample_size", "effective_epsilon", "STARTS", "StepProbe", "StepCounts", "evaluate",
            "adversarial_search", "per_iteration_cost", "certify", "summary_rows", "load_certificate",
            "comparison_rows"]
 
@@ -57,9 +57,7 @@ _RIDGE = 1e-6
 _FIRST_RIDGE = 0.05
 
 
-# ---------------------------------------------------------------------------
-# Hit-and-run sampling of a bounded polytope {y : A y <= b}
-# ---------------------------------------------------------------------------
+# -- Hit-and-run sampling of a bounded polytope {y : A y <= b} ----------------
 @dataclass(frozen=True, eq=False)
 class ChainSamples:
     """Points recorded by :func:`hit_and_run`."""
@@ -74,17 +72,10 @@ class ChainSamples:
 
 
 def chord(slack: np.ndarray, Ad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ends ``(lo, hi)`` of the chords ``{y + lambda d}`` inside ``A y <= b``, by a ratio test.
+    """Ends ``lo <= 0 <= hi``, (k,) each, of the chords ``{y + lambda d}`` inside ``A y <= b`` (ratio test).
 
-    Parameters
-    ----------
-    slack, Ad : (k, m) ndarray
-        ``b - A y`` (non-negative) of ``k`` points and ``A d`` of their directions.
-
-    Returns
-    -------
-    lo, hi : (k,) ndarray
-        ``lo <= 0 <= hi``; infinite when no row bounds that end (an unbounded set).
+    ``slack`` is ``b - A y`` of ``k`` points, ``Ad`` is ``A d`` of their directions, (k, m) each;
+    an end no row bounds is infinite.
     """
     slack = np.maximum(slack, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -92,25 +83,6 @@ def chord(slack: np.ndarray, Ad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     hi = np.where(Ad > 0, ratio, np.inf).min(axis=1)
     lo = np.where(Ad < 0, ratio, -np.inf).max(axis=1)
     return lo, hi
-
-
-def _interior_point(poly: Polytope) -> np.ndarray:
-    """The Chebyshev centre of the polytope (``ValueError`` if it has no interior)."""
-    centre, radius = poly.chebyshev_centre()
-    if centre is None or not radius > 0:
-        raise ValueError(f"polytope has no interior (Chebyshev radius {radius})")
-    return np.asarray(centre, dtype=float)
-
-
-def _random_vertices(poly: Polytope, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` maximisers of random Gaussian objectives (one LP each; ``ValueError`` if one fails)."""
-    out = np.empty((count, poly.dim))
-    for k in range(count):
-        res = poly.maximise(rng.standard_normal(poly.dim))
-        if not res.success:
-            raise ValueError(f"polytope: a random objective is {res.status}, expected bounded")
-        out[k] = res.argmax
-    return out
 
 
 def _step(A, b, Y, S, L, rng):
@@ -164,15 +136,10 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
     n_samples : int
         Points to record (``ceil(n_samples / chains)`` per chain, the surplus dropped).
     seed : int
-        Seed of ``numpy.random.default_rng``: the same seed and parameters give the same points.
-    chains : int
-        Independent chains run side by side (one matrix product per step for all).
-    thin : int
-        Steps between two recorded points of a chain.
-    burn_in : int, optional
-        Steps before the first record (default ``20 * dim``).
-    rounds : int
-        Burn-in rounds of the rounding.
+        The same seed and parameters give the same points.
+    chains, thin, burn_in, rounds : int
+        Chains run side by side; steps between records; steps before the first (default
+        ``20 * dim``); burn-in rounds of the rounding.
     progress : callable, optional
         Called with the number of points recorded so far.
 
@@ -193,9 +160,16 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
     burn_in = 20 * n if burn_in is None else int(burn_in)
     if burn_in < 0:
         raise ValueError(f"burn_in must be >= 0, got {burn_in}")
-    y0 = _interior_point(poly)
-    rng = np.random.default_rng(seed)
-    vertices = _random_vertices(poly, chains, rng)     # spread starts and a first rounding
+    y0, radius = poly.chebyshev_centre()
+    if y0 is None or not radius > 0:
+        raise ValueError(f"polytope has no interior (Chebyshev radius {radius})")
+    y0, rng = np.asarray(y0, dtype=float), np.random.default_rng(seed)
+    vertices = np.empty((chains, n))                   # spread starts and a first rounding
+    for k in range(chains):
+        res = poly.maximise(rng.standard_normal(n))
+        if not res.success:
+            raise ValueError(f"polytope: a random objective is {res.status}, expected bounded")
+        vertices[k] = res.argmax
     L = _frozen_rounding(vertices, None, ridge=_FIRST_RIDGE)
     Y = np.tile(y0, (chains, 1)) + rng.uniform(0.2, 0.9, size=(chains, 1)) * (vertices - y0)
     S = b - Y @ A.T
@@ -227,21 +201,8 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
 
 
 def lag_autocorrelation(values: np.ndarray, chain: np.ndarray, lag: int = 1) -> float:
-    """Correlation of a recorded quantity with itself ``lag`` records later on the same chain.
-
-    Parameters
-    ----------
-    values : (N,) array_like
-        One value per point of :func:`hit_and_run`.
-    chain : (N,) int array_like
-        :attr:`ChainSamples.chain`.
-    lag : int
-
-    Returns
-    -------
-    float
-        NaN when there are too few pairs or the values are constant.
-    """
+    """Correlation of ``values`` (one per point of :func:`hit_and_run`) with themselves ``lag`` records later
+    on the same ``chain`` (:attr:`ChainSamples.chain`); NaN for too few pairs or constant values."""
     values = np.asarray(values, dtype=float)
     chain = np.asarray(chain)
     a, c = [], []
@@ -258,37 +219,20 @@ def lag_autocorrelation(values: np.ndarray, chain: np.ndarray, lag: int = 1) -> 
     return float(np.corrcoef(a, c)[0, 1])
 
 
-# ---------------------------------------------------------------------------
-# The feasible set
-# ---------------------------------------------------------------------------
+# -- The feasible set ---------------------------------------------------------
 def certificate_settings(n_c: int):
-    """The controller certified: :func:`paper_settings` with ``n_c = n_r = n_c`` (``n_i`` clipped).
-
-    The same settings as the benchmark's at that horizon (the step scenarios').
-    """
+    """The controller certified: :func:`paper_settings` with ``n_c = n_r = n_c`` (``n_i`` clipped), as the bench's."""
     base = paper_settings()
     return dataclasses.replace(base, n_c=n_c, n_r=n_c, n_i=tuple(min(v, n_c) for v in base.n_i))
 
 
 def state_box(box_scale: float = 1.0, limits=None) -> dict[str, float]:
-    """Half-widths of the sampled box of each state, keyed by state name.
+    """``{state: half-width}`` of the sampled box; ``limits`` default those of :func:`paper_settings`.
 
     Pose states :data:`POSE_BOX`; ``theta_p`` and ``v_y`` the expected violation set
     (:data:`cmdlib.paper.EXPECTED_VIOLATION`); ``v_x`` and ``phi_dot`` the same multiple of their
     limits as ``v_y``; ``theta_p_dot`` :data:`cmdlib.paper.SECTION_THROUGH_THETA_P_DOT`; all but
     the pose times ``box_scale``.
-
-    Parameters
-    ----------
-    box_scale : float
-        Factor on the velocity and angle half-widths.
-    limits : Limits, optional
-        Output limits (default those of :func:`paper_settings`).
-
-    Returns
-    -------
-    dict
-        ``{state: half-width}`` for every name of :data:`cmdlib.model.STATE_NAMES`.
     """
     if not (isinstance(box_scale, (int, float)) and math.isfinite(box_scale) and box_scale > 0):
         raise ValueError(f"box_scale must be a finite number > 0, got {box_scale!r}")
@@ -331,15 +275,7 @@ def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSe
     c}, c_\infty)`.  It is unbounded along a common translation of positions and references,
     so it is intersected with the box of :func:`state_box`.
 
-    Parameters
-    ----------
-    design : ControllerDesign
-    box_scale : float
-        See :func:`state_box`.
-
-    Returns
-    -------
-    FeasibleSet
+    ``box_scale``: see :func:`state_box`.
     """
     box = state_box(box_scale, design.settings.limits)
     hard = ~design.slack_map.any(axis=1) if design.n_s else np.ones(design.t.size, dtype=bool)
@@ -354,9 +290,7 @@ def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSe
                        n_hard=int(hard.sum()))
 
 
-# ---------------------------------------------------------------------------
-# The scenario bound
-# ---------------------------------------------------------------------------
+# -- The scenario bound -------------------------------------------------------
 def scenario_epsilon(n_samples: int, beta: float = DEFAULT_BETA) -> float:
     """Violation level of the scenario bound for the maximum: ``ln(1/beta) / N``.
 
@@ -398,9 +332,7 @@ def effective_epsilon(report) -> float:
     return math.log(1.0 / report["scenario"]["beta"]) / ess
 
 
-# ---------------------------------------------------------------------------
-# The real control step at a sample
-# ---------------------------------------------------------------------------
+# -- The real control step at a sample ----------------------------------------
 class StepProbe:
     """The real control step at a point ``z = (x, r)``, cold and warm.
 
@@ -439,36 +371,31 @@ class StepProbe:
         return first, self.mpc.step(*self.successor(z, first.u))
 
 
+#: The two starts of :class:`StepProbe`, the rows of :class:`StepCounts`.
+STARTS = ("cold", "warm")
+
+
 @dataclass(frozen=True, eq=False)
 class StepCounts:
-    """Iterations, step times and flags of the cold and warm steps at each sample (:func:`evaluate`)."""
+    """The cold (row 0) and warm (row 1) step at each sample (:func:`evaluate`)."""
 
-    cold_iterations: np.ndarray
-    warm_iterations: np.ndarray
-    cold_ms: np.ndarray
-    warm_ms: np.ndarray
-    cold_ok: np.ndarray
-    warm_ok: np.ndarray
-    cold_in_mas: np.ndarray
-    warm_in_mas: np.ndarray
+    iterations: np.ndarray     # (2, n) int
+    ms: np.ndarray             # (2, n) the single step time, ms
+    ok: np.ndarray             # (2, n) bool: success
+    in_mas: np.ndarray         # (2, n) bool
 
 
 def evaluate(probe: StepProbe, Z: np.ndarray, progress: Callable[[int], None] | None = None) -> StepCounts:
-    """Cold and warm step at every row of ``Z`` (:meth:`StepProbe.pair`)."""
+    """Cold and warm step at every row of ``Z`` (:meth:`StepProbe.pair`); ``progress(done)`` every 100 rows."""
     n = Z.shape[0]
-    it = np.zeros((2, n), dtype=int)
-    ms = np.zeros((2, n))
-    ok = np.zeros((2, n), dtype=bool)
-    mas = np.zeros((2, n), dtype=bool)
+    it, ms = np.zeros((2, n), dtype=int), np.zeros((2, n))
+    ok, mas = np.zeros((2, n), dtype=bool), np.zeros((2, n), dtype=bool)
     for k in range(n):
         for j, res in enumerate(probe.pair(Z[k])):
-            it[j, k], ms[j, k] = res.iterations, 1e3 * res.step_time_s
-            ok[j, k], mas[j, k] = res.success, res.in_mas
-        if progress is not None and (k + 1) % 100 == 0:
-            progress(100)
-    if progress is not None:
-        progress(n % 100)
-    return StepCounts(it[0], it[1], ms[0], ms[1], ok[0], ok[1], mas[0], mas[1])
+            it[j, k], ms[j, k], ok[j, k], mas[j, k] = res.iterations, 1e3 * res.step_time_s, res.success, res.in_mas
+        if progress is not None and ((k + 1) % 100 == 0 or k + 1 == n):
+            progress(k + 1)
+    return StepCounts(it, ms, ok, mas)
 
 
 def _objective(probe: StepProbe, z: np.ndarray, start: str) -> int | None:
@@ -495,19 +422,15 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
         Starting points (e.g. the worst samples).
     start : {"cold", "warm"}
         The count maximised.
-    steps : int
-        Perturbations tried from each start.
-    seed : int
-    sigma : float
-        Initial relative step.
+    steps, seed, sigma : int, int, float
+        Perturbations per start, seed, initial relative step.
     scale : (n_z,) ndarray, optional
         Coordinate scale (default half the box width).
 
     Returns
     -------
     dict
-        ``start_worst`` (best count among the starts), ``found_worst`` (>= it), ``z`` (the point
-        reaching it), ``per_start`` (count before and after per start), ``evaluations``.
+        ``start_worst``, ``found_worst`` (>= it), ``z`` (reaching it), ``per_start``, ``evaluations``.
     """
     if start not in ("cold", "warm"):
         raise ValueError(f"start must be 'cold' or 'warm', got {start!r}")
@@ -547,18 +470,16 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
 def per_iteration_cost(probe: StepProbe, Z: np.ndarray, repeats: int = 5) -> dict[str, Any]:
     """Step time against iterations, the cold and warm steps at ``Z`` timed by :func:`~cmdlib.analysis.timing.replay`.
 
-    The pairs are replayed ``repeats`` times (a reset before each cold step); a step's time is
-    the fastest (its own cost, without the preemptions of a shared machine), the median kept
-    for reference.
+    A reset before each cold step; a step's time is the fastest of ``repeats`` (its own cost,
+    without the preemptions of a shared machine), the median kept for reference.
 
     Returns
     -------
     dict
-        ``intercept_ms``, ``per_iteration_ms`` (least-squares line of the fastest times of the
-        QP-solving steps, cold and warm pooled), ``r2``, ``n_points``, ``repeats``, per start
-        ``max_time_ms_<start>`` (the slowest of the fastest times) with
-        ``max_time_iterations_<start>``, and the points ``iterations``, ``min_ms``,
-        ``median_ms``, ``start``.
+        ``intercept_ms``, ``per_iteration_ms`` (the least-squares line of the QP steps, cold and
+        warm pooled), ``r2``, ``n_points``, ``repeats``, ``max_time_ms_<start>`` (the slowest)
+        with ``max_time_iterations_<start>``; per point ``iterations``, ``min_ms``, ``median_ms``,
+        ``start``.
     """
     X, previews = [], []
     for z in Z:
@@ -578,28 +499,28 @@ def per_iteration_cost(probe: StepProbe, Z: np.ndarray, repeats: int = 5) -> dic
     r2 = 1.0 - float(resid @ resid) / float(((best - best.mean()) ** 2).sum())
     out = {"intercept_ms": float(intercept), "per_iteration_ms": float(slope), "r2": r2,
            "n_points": int(iters.size), "repeats": int(repeats)}
-    for j, start in enumerate(("cold", "warm")):
+    for j, start in enumerate(STARTS):
         mine = np.flatnonzero(kind == j)
         top = mine[np.argmax(best[mine])] if mine.size else None
         out[f"max_time_ms_{start}"] = float(best[top]) if top is not None else 0.0
         out[f"max_time_iterations_{start}"] = int(iters[top]) if top is not None else 0
-    out.update(iterations=iters.astype(int), min_ms=best, median_ms=med, start=np.where(kind == 0, "cold", "warm"))
+    out.update(iterations=iters.astype(int), min_ms=best, median_ms=med, start=np.array(STARTS)[kind])
     return out
 
 
 def _worst_rows(fs: FeasibleSet, Z: np.ndarray, counts: StepCounts) -> list[dict[str, Any]]:
     """The worst samples by cold and by warm count (union), with the coordinates the plots use."""
-    order = np.unique(np.concatenate([np.argsort(-counts.cold_iterations, kind="stable")[:_KEEP_WORST],
-                                      np.argsort(-counts.warm_iterations, kind="stable")[:_KEEP_WORST]]))
+    it = counts.iterations
     rows = []
-    for k in order:
+    for k in np.unique(np.argsort(-it, axis=1, kind="stable")[:, :_KEEP_WORST]):
         x, r = fs.split(Z[k])
-        rows.append({"sample": int(k), "cold_iterations": int(counts.cold_iterations[k]),
-                     "warm_iterations": int(counts.warm_iterations[k]), "x": x, "r_next": r[0], "r_last": r[-1]})
+        rows.append({"sample": int(k), "cold_iterations": int(it[0, k]), "warm_iterations": int(it[1, k]), "x": x,
+                     "r_next": r[0], "r_last": r[-1]})
     return rows
 
 
-def _start_stats(it: np.ndarray, ms: np.ndarray, ok: np.ndarray, in_mas: np.ndarray) -> dict[str, Any]:
+def _start_stats(counts: StepCounts, j: int) -> dict[str, Any]:
+    it, ms, ok, in_mas = counts.iterations[j], counts.ms[j], counts.ok[j], counts.in_mas[j]
     values, freq = np.unique(it, return_counts=True)
     return {"worst_iterations": int(it.max()), "worst_sample": int(np.argmax(it)), "mean_iterations": float(it.mean()),
             "p99_iterations": float(np.percentile(it, 99)), "p999_iterations": float(np.percentile(it, 99.9)),
@@ -609,9 +530,8 @@ def _start_stats(it: np.ndarray, ms: np.ndarray, ok: np.ndarray, in_mas: np.ndar
 
 def _calibration_points(Z: np.ndarray, counts: StepCounts, n_points: int, rng) -> np.ndarray:
     """Calibration samples: the 20 worst cold and warm ones and random QP-solving ones."""
-    worst = np.concatenate([np.argsort(-counts.cold_iterations, kind="stable")[:20],
-                            np.argsort(-counts.warm_iterations, kind="stable")[:20]])
-    solving = np.flatnonzero(~counts.cold_in_mas & counts.cold_ok)
+    worst = np.argsort(-counts.iterations, axis=1, kind="stable")[:, :20].ravel()
+    solving = np.flatnonzero(~counts.in_mas[0] & counts.ok[0])
     extra = rng.choice(solving, size=min(n_points, solving.size), replace=False) if solving.size else []
     return Z[np.unique(np.concatenate([worst, np.asarray(extra, dtype=int)]))]
 
@@ -671,17 +591,10 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     Z = samples.points[:, :fs.n_z]
     table = campaign_start_table(n_c) if start_table else None
     probe = StepProbe(fs, start_table=table)
-    done = [0]
-
-    def solved(k):
-        done[0] += k
-        report("solve", done[0], n_samples)
-
-    counts = evaluate(probe, Z, solved)
+    counts = evaluate(probe, Z, lambda done: report("solve", done, n_samples))
     adversarial = {}
-    for j, kind in enumerate(("cold", "warm")):
-        it = counts.cold_iterations if kind == "cold" else counts.warm_iterations
-        starts = Z[np.argsort(-it, kind="stable")[:adversarial_starts]]
+    for j, kind in enumerate(STARTS):
+        starts = Z[np.argsort(-counts.iterations[j], kind="stable")[:adversarial_starts]]
         adversarial[kind] = adversarial_search(probe, starts, kind, steps=adversarial_steps, seed=seed + 1 + j,
                                                scale=_search_scale(fs, Z))
         report("search", j + 1, 2)
@@ -700,20 +613,18 @@ def _assemble(fs, samples: ChainSamples, Z, counts: StepCounts, adversarial, tim
     """The certificate report of :func:`certify` from its parts."""
     d, n = fs.design, Z.shape[0]
     eps = scenario_epsilon(n, beta)
-    cold = _start_stats(counts.cold_iterations, counts.cold_ms, counts.cold_ok, counts.cold_in_mas)
-    warm = _start_stats(counts.warm_iterations, counts.warm_ms, counts.warm_ok, counts.warm_in_mas)
-    for stats, it in ((cold, counts.cold_iterations), (warm, counts.warm_iterations)):
-        stats["lag1_autocorrelation"] = lag_autocorrelation(it, samples.chain)
+    stats = {kind: {**_start_stats(counts, j), "lag1_autocorrelation": lag_autocorrelation(counts.iterations[j],
+                                                                                            samples.chain)}
+             for j, kind in enumerate(STARTS)}
     a, b = timing["intercept_ms"], timing["per_iteration_ms"]
     bound = {}
-    for kind, stats in (("cold", cold), ("warm", warm)):
-        k = stats["worst_iterations"]
-        k_adv = adversarial[kind]["found_worst"]
+    for kind in STARTS:
+        k, k_adv = stats[kind]["worst_iterations"], adversarial[kind]["found_worst"]
         ms = max(a + b * k, timing[f"max_time_ms_{kind}"])
         bound[kind] = {"iterations": k, "ms": ms, "adversarial_iterations": k_adv,
                        "adversarial_ms": max(ms, a + b * k_adv)}
-    worst_z = {kind: {"sampled": Z[(counts.cold_iterations if kind == "cold" else counts.warm_iterations).argmax()],
-                      "adversarial": adversarial[kind]["z"]} for kind in ("cold", "warm")}
+    worst_z = {kind: {"sampled": Z[counts.iterations[j].argmax()], "adversarial": adversarial[kind]["z"]}
+               for j, kind in enumerate(STARTS)}
     return {
         "n_c": d.settings.n_c, "n_r": d.layout.n_r,
         "settings": {"slack": d.settings.slack, "n_i": d.settings.n_i, "Ts": d.settings.Ts,
@@ -726,7 +637,7 @@ def _assemble(fs, samples: ChainSamples, Z, counts: StepCounts, adversarial, tim
                      "pose_box": POSE_BOX, "max_violation": samples.max_violation,
                      "warm": "cold step, nominal model stepped with the applied u, preview shifted, "
                              "second step from the previous working set"},
-        "cold": cold, "warm": warm,
+        "cold": stats["cold"], "warm": stats["warm"],
         "scenario": {"beta": beta, "epsilon": eps, "epsilon_exact": 1.0 - beta ** (1.0 / n),
                      "n_required_for_epsilon": scenario_sample_size(eps, beta),
                      "statement": f"with confidence 1 - {beta:g}, a state drawn from the sampling law needs more "

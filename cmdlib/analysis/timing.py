@@ -68,9 +68,7 @@ def _python_controller(design, backend: str, *, skip_qp_in_mas: bool, start_tabl
 STEP_BACKENDS: dict[str, Callable[..., Any]] = {name: _python_controller for name in BACKENDS}
 
 
-# ---------------------------------------------------------------------------
-# Configuration
-# ---------------------------------------------------------------------------
+# -- configuration ------------------------------------------------------------
 def _ints(name: str, value: Any, minimum: int) -> tuple[int, ...]:
     items = tuple(np.ravel(np.asarray(value, dtype=object)).tolist())
     if not items or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum for v in items):
@@ -88,56 +86,26 @@ def _names(name: str, value: Any, valid: Sequence[str], allow_empty: bool = Fals
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """Settings of one benchmark run (immutable; variants with :func:`dataclasses.replace`).
+    """Settings of one benchmark run (variants with :func:`dataclasses.replace`; bad values: ``ValueError``)."""
 
-    Parameters
-    ----------
-    name : str
-        Label recorded in the report.
-    scenarios : tuple of str
-        :mod:`cmdlib.closedloop` scenario names.
-    n_c : tuple of int
-        Horizons (``n_c = n_r``, :func:`cmdlib.closedloop.scenario_settings`).
-    backends, every_step_backends : tuple of str
-        Backends of :data:`STEP_BACKENDS` to time; those timed at every step (``repeats``
-        replays), the others on :func:`subset_steps` (``subset_repeats`` replays).
-    repeats, subset_repeats, stride, n_peak_steps : int
-        Replays, and the subset: every ``stride``-th QP step and the ``n_peak_steps`` slowest.
-    max_steps : int or None
-        Time only the first ``max_steps`` steps of each closed loop (tests).
-    plant : {"nonlinear", "linear"}
-        Plant of the closed loop whose states are replayed.
-    one_off, model_cold, feasibility : bool
-        Also time the one-off costs (:func:`cmdlib.analysis.benchmark.time_one_off`), with the
-        cold model derivation, with the feasibility sections.
-    design_n_c, feasibility_n_c : tuple of int or None
-        Horizons of the designs timed from scratch (None: ``n_c``) and of the sections (None:
-        :data:`cmdlib.paper.FIGURE_N_C`).
-    skip_qp_in_mas : bool
-        The controller's option: no QP while the state is in the MAS.
-    start_table : bool
-        The DAQP backends start from the stored working sets of
-        :func:`cmdlib.analysis.start_tables.campaign_start_table`.
-    """
-
-    name: str = "full"
+    name: str = "full"                 # label recorded in the report
     scenarios: tuple = PAPER_SCENARIOS
-    n_c: tuple = FULL_N_C
-    backends: tuple = ("daqp", "daqp-cold", "clarabel", "cvxpy-clarabel")
-    every_step_backends: tuple = ("daqp", "daqp-cold")
-    repeats: int = 5
-    subset_repeats: int = 2
-    stride: int = 5
-    n_peak_steps: int = 5
-    max_steps: int | None = None
-    plant: str = "nonlinear"
-    one_off: bool = True
-    model_cold: bool = True
-    design_n_c: tuple | None = None
-    feasibility: bool = True
-    feasibility_n_c: tuple | None = None
-    skip_qp_in_mas: bool = True
-    start_table: bool = False
+    n_c: tuple = FULL_N_C              # horizons, n_r = n_c (cmdlib.closedloop.scenario_settings)
+    backends: tuple = ("daqp", "daqp-cold", "clarabel", "cvxpy-clarabel")     # keys of STEP_BACKENDS
+    every_step_backends: tuple = ("daqp", "daqp-cold")    # timed at every step; the others on subset_steps
+    repeats: int = 5                   # replays of the every-step backends
+    subset_repeats: int = 2            # replays of the subset
+    stride: int = 5                    # the subset: every stride-th QP step ...
+    n_peak_steps: int = 5              # ... and the n_peak_steps slowest DAQP steps
+    max_steps: int | None = None       # time only the first max_steps steps of each closed loop (tests)
+    plant: str = "nonlinear"           # plant of the closed loop whose states are replayed
+    one_off: bool = True               # also time the one-off costs (benchmark.time_one_off) ...
+    model_cold: bool = True            # ... with the cold model derivation,
+    design_n_c: tuple | None = None    # the designs from scratch at these n_c (None: n_c),
+    feasibility: bool = True           # the feasibility sections,
+    feasibility_n_c: tuple | None = None   # at these n_c (None: cmdlib.paper.FIGURE_N_C)
+    skip_qp_in_mas: bool = True        # the controller's option: no QP while the state is in the MAS
+    start_table: bool = False          # DAQP starts from start_tables.campaign_start_table
 
     def __post_init__(self):
         setv = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -183,9 +151,7 @@ def quick_config() -> BenchConfig:
                        subset_repeats=1, stride=10, feasibility_n_c=(8,))
 
 
-# ---------------------------------------------------------------------------
-# The engine
-# ---------------------------------------------------------------------------
+# -- the engine ---------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BackendTiming:
     """Step times of one backend replayed on recorded states (:func:`replay`); times in s."""
@@ -275,9 +241,7 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
                          success=ok, u=np.array(U, dtype=float).reshape(n, -1), every_step=every, qp_solved=solved)
 
 
-# ---------------------------------------------------------------------------
-# Closed loops timed
-# ---------------------------------------------------------------------------
+# -- closed loops timed -------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BenchCase:
     """One scenario at one horizon: the DAQP closed loop and every backend's replay of it."""
@@ -298,25 +262,9 @@ def scenario_previews(name: str, design, N: int) -> list[np.ndarray]:
 
 def subset_steps(closed_loop, previews: Sequence[np.ndarray], daqp_times: np.ndarray, *, stride: int,
                  n_peak: int, n_steps: int, candidates: np.ndarray | None = None) -> np.ndarray:
-    """Steps timed for the slow backends: a stride, the DAQP peaks and the reference events.
-
-    Parameters
-    ----------
-    closed_loop : SimulationResult
-        The DAQP closed loop (its ``ref`` gives the reference step instant).
-    previews : sequence of (n_r + 1, 3) ndarray
-        Preview window of each step (the first change enters the subset).
-    daqp_times : (n_steps,) ndarray
-        DAQP step time of each step, s (its ``n_peak`` largest enter the subset).
-    stride, n_peak, n_steps : int
-    candidates : (c,) ndarray of int, optional
-        Steps the stride runs over (default all; :func:`time_case` passes the QP steps).
-
-    Returns
-    -------
-    (k,) ndarray of int
-        Sorted unique step indices.
-    """
+    """Steps timed for the slow backends, sorted: every ``stride``-th of ``candidates`` (default all),
+    the ``n_peak`` largest of ``daqp_times``, the first change of the ``previews`` and the step
+    before the first change of ``closed_loop.ref`` (the reference step instant)."""
     pool = np.arange(n_steps) if candidates is None or len(candidates) == 0 else np.asarray(candidates, dtype=int)
     steps = {int(k) for k in pool[::stride]}
     if n_peak and daqp_times.size:
@@ -329,21 +277,8 @@ def subset_steps(closed_loop, previews: Sequence[np.ndarray], daqp_times: np.nda
 
 
 def time_case(scenario: str, design, config: BenchConfig, log: Callable[[str], None] | None = None) -> BenchCase:
-    """Run the DAQP closed loop of ``scenario`` and :func:`replay` every backend of ``config`` on it.
-
-    Parameters
-    ----------
-    scenario : str
-    design : ControllerDesign
-        Made with :func:`cmdlib.closedloop.scenario_settings` of the scenario.
-    config : BenchConfig
-    log : callable, optional
-        Receives progress lines.
-
-    Returns
-    -------
-    BenchCase
-    """
+    """Run the DAQP closed loop of ``scenario`` (``design`` from its settings) and :func:`replay` every backend
+    of ``config`` on it; ``log`` receives progress lines."""
     n_c = design.settings.n_c
     closed = run_scenario(scenario, n_c=n_c, design=design, backend=DEFAULT_BACKEND, plant=config.plant)
     N = closed.n_samples if config.max_steps is None else min(closed.n_samples, config.max_steps)
@@ -377,14 +312,13 @@ def time_case(scenario: str, design, config: BenchConfig, log: Callable[[str], N
 
 def time_runs(runs: Mapping[str, tuple[str, int]], *, repeats: int = 5, plant: str = "nonlinear",
               progress: bool = False, desc: str = "runs") -> dict[str, Any]:
-    """Named closed loops with the replayed step times of the default backend (:func:`time_case`).
+    """Named closed loops, their ``step_time`` and ``solve_time`` the per-step minimum of ``repeats`` replays.
 
     Parameters
     ----------
     runs : mapping of str to (str, int)
         Run name -> (scenario, ``n_c = n_r``), each designed from its scenario's settings.
     repeats : int
-        Replays of every step (the minimum is kept).
     plant : {"nonlinear", "linear"}
     progress : bool
         A progress bar over the runs, labelled ``desc``.
@@ -393,8 +327,6 @@ def time_runs(runs: Mapping[str, tuple[str, int]], *, repeats: int = 5, plant: s
     Returns
     -------
     dict of str to SimulationResult
-        By run name: the closed loop, its ``step_time`` and ``solve_time`` replaced by the
-        per-step minimum of the replays.
     """
     config = BenchConfig(name=desc, backends=(DEFAULT_BACKEND,), every_step_backends=(DEFAULT_BACKEND,),
                          repeats=repeats, plant=plant, one_off=False)
@@ -410,9 +342,7 @@ def time_runs(runs: Mapping[str, tuple[str, int]], *, repeats: int = 5, plant: s
     return out
 
 
-# ---------------------------------------------------------------------------
-# Records (fields: data/benchmarks/README.md)
-# ---------------------------------------------------------------------------
+# -- records (their fields: data/benchmarks/README.md) ------------------------
 def _ms(v) -> float:
     return float(1e3 * v)
 
@@ -445,18 +375,7 @@ def _baseline_fields(tm: BackendTiming, base: BackendTiming | None, baseline: st
 
 
 def case_records(case: BenchCase, baseline: str = BASELINE_BACKEND) -> list[dict]:
-    """One record per backend of a :class:`BenchCase` (keys include :data:`RECORD_KEYS`).
-
-    Parameters
-    ----------
-    case : BenchCase
-    baseline : str
-        Backend the ratios refer to (None when it was not timed).
-
-    Returns
-    -------
-    list of dict
-    """
+    """One record per backend of ``case`` (keys include :data:`RECORD_KEYS`; ratios to ``baseline``, None if not timed)."""
     closed, base, out = case.closed_loop, case.timings.get(baseline), []
     for name, tm in case.timings.items():
         t = tm.per_step
@@ -480,21 +399,8 @@ def case_records(case: BenchCase, baseline: str = BASELINE_BACKEND) -> list[dict
 
 
 def pooled_records(cases: Sequence[BenchCase], baseline: str = BASELINE_BACKEND) -> list[dict]:
-    """Per (n_c, backend), in the order met: the statistics of the per-step times of all scenarios pooled.
-
-    Parameters
-    ----------
-    cases : sequence of BenchCase
-    baseline : str
-        Backend of ``speedup_worst`` (its pooled max over this one's) and
-        ``speedup_worst_vs_median`` (its pooled median of the QP steps over this one's max).
-
-    Returns
-    -------
-    list of dict
-        ``nc, backend, scenarios, steps ("pooled"), n_timed``, the statistics of
-        :func:`case_records` and the two speedups.
-    """
+    """One record per (n_c, backend), in the order met: the statistics of all scenarios' steps pooled,
+    and the worst-case speedups over ``baseline`` (its pooled max, its QP steps' median, over this max)."""
     pools: dict[tuple, list] = {}
     for case in cases:
         for name, tm in case.timings.items():
@@ -517,21 +423,13 @@ def pooled_records(cases: Sequence[BenchCase], baseline: str = BASELINE_BACKEND)
 
 
 def iteration_cost(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND) -> list[dict]:
-    """Where the step time goes: a fixed cost and a cost per solver iteration, per n_c.
-
-    A least-squares fit ``t_k = t_fixed + t_iter * iterations_k`` over the QP steps of the cases
-    with the same n_c, and the split of those steps into the QP solve and the rest.
-
-    Parameters
-    ----------
-    cases : sequence of BenchCase
-    backend : str
+    """Where the step time goes, per n_c: the fit ``t_k = t_fixed + t_iter * iterations_k`` over the QP steps.
 
     Returns
     -------
     list of dict
         ``nc, m, n_w, n_steps, fixed_ms, per_iteration_us, median_step_ms, median_solve_ms,
-        median_outside_solve_ms`` per n_c (``m`` x ``n_w``: the QP's constraint matrix).
+        median_outside_solve_ms`` (``m`` x ``n_w``: the QP's constraint matrix).
     """
     groups: dict[int, list] = {}
     for case in cases:
@@ -559,27 +457,11 @@ def first_step_comparison(n_c: Sequence[int] = (10, 28), scenarios: Sequence[str
                           repeats: int = 5) -> list[dict[str, Any]]:
     """The first QP and the worst step of each scenario, from the empty working set and from the start table.
 
-    Each closed loop is run once and :func:`replay`-ed twice with the default backend, without
-    and with :func:`cmdlib.analysis.start_tables.campaign_start_table`.
-
-    Parameters
-    ----------
-    n_c : sequence of int
-        Horizons (``n_r = n_c``).
-    scenarios : sequence of str
-    repeats : int
-        Replays per variant.
-
-    Returns
-    -------
-    list of dict
-        Per (scenario, n_c): the step of the first QP, its iterations and time and the worst
-        step's time for both variants (``empty`` / ``table``), and the ratio of the worst steps.
-
-    Raises
-    ------
-    RuntimeError
-        If the two replays apply torques differing by more than :data:`INPUT_AGREEMENT`.
+    Each closed loop is run once and :func:`replay`-ed (``repeats``) without and with
+    :func:`cmdlib.analysis.start_tables.campaign_start_table`; one row per (scenario, n_c): the
+    step of the first QP, its iterations and time and the worst step for both (``empty`` /
+    ``table``), and the ratio of the worst steps.  ``RuntimeError`` if the two replays apply
+    torques differing by more than :data:`INPUT_AGREEMENT`.
     """
     rows = []
     for nc in n_c:
@@ -604,19 +486,16 @@ def first_step_comparison(n_c: Sequence[int] = (10, 28), scenarios: Sequence[str
     return rows
 
 
-# ---------------------------------------------------------------------------
-# Table rows (one number format per column: FORMATS, for cmdlib.report.markdown_table)
-# ---------------------------------------------------------------------------
-_MS3 = ".3f"
-#: Number formats of the columns of every table of this module and :mod:`cmdlib.analysis.benchmark`.
-FORMATS = {**{k: _MS3 for k in ("median ms", "p99 ms", "max ms", "raw max ms", "QP median ms", "fixed (ms)",
-                                 "median QP step (ms)", "median solve call (ms)", "median outside the solve call (ms)",
-                                 "median (ms)", "p99 (ms)", "in-situ p99 (ms)", "in-situ max (ms)", "worst step (ms)",
-                                 "first QP ms (empty)", "first QP ms (table)", "worst ms (empty)", "worst ms (table)",
-                                 "worst ratio")},
-           "max (ms)": _MS3, "ratio": ".4f", "speedup": ".0f", "worst speedup": ".0f", "per iteration (us)": ".1f",
-           "max at t (s)": ".2f", "paper (ms)": "g", "rms x error (m)": ".4f", "rms y error (m)": ".4f",
-           "max position error (m)": ".3f", "measured": ".3g", "limit": "g", "time (s)": ".3g"}
+# -- table rows (one number format per column: FORMATS) -----------------------
+#: Number format of each column of the tables of this module and :mod:`cmdlib.analysis.benchmark`.
+FORMATS = {**dict.fromkeys(("median ms", "p99 ms", "max ms", "raw max ms", "QP median ms", "fixed (ms)", "median (ms)",
+                            "median QP step (ms)", "median solve call (ms)", "median outside the solve call (ms)",
+                            "p99 (ms)", "max (ms)", "in-situ p99 (ms)", "in-situ max (ms)", "worst step (ms)",
+                            "first QP ms (empty)", "first QP ms (table)", "worst ms (empty)", "worst ms (table)",
+                            "worst ratio", "max position error (m)"), ".3f"),
+           "ratio": ".4f", "speedup": ".0f", "worst speedup": ".0f", "per iteration (us)": ".1f", "max at t (s)": ".2f",
+           "paper (ms)": "g", "rms x error (m)": ".4f", "rms y error (m)": ".4f", "measured": ".3g", "limit": "g",
+           "time (s)": ".3g"}
 
 
 def _steps_cell(r: Mapping) -> str:
@@ -625,19 +504,7 @@ def _steps_cell(r: Mapping) -> str:
 
 
 def record_rows(records: Sequence[Mapping]) -> list[dict]:
-    """One table row per record (of a case, or pooled: scenario ``"all"``), in the order given.
-
-    Parameters
-    ----------
-    records : sequence of dict
-        ``records`` or ``pooled`` of a benchmark report (or of a loaded one).
-
-    Returns
-    -------
-    list of dict
-        Scenario, n_c, backend, steps timed, median / p99 / max / raw max (ms), QP steps and
-        their median, max iterations, ratio to the baseline, speedup, worst-case speedup.
-    """
+    """One table row per record of a report's ``records`` or ``pooled`` (scenario ``"all"``), in order."""
     return [{
         "scenario": r.get("scenario", "all"), "n_c": r["nc"], "backend": r["backend"], "steps": _steps_cell(r),
         "median ms": r["median_ms"], "p99 ms": r["p99_ms"], "max ms": r["max_ms"], "raw max ms": r.get("max_raw_ms"),
@@ -655,20 +522,8 @@ def iteration_cost_rows(cost: Sequence[Mapping]) -> list[dict]:
 
 
 def trace_rows(runs: Mapping[str, BenchCase], backend: str = DEFAULT_BACKEND) -> list[dict]:
-    """One row per labelled case: replayed and in-situ step times beside the paper's t_exec.
-
-    Parameters
-    ----------
-    runs : mapping of str to BenchCase
-    backend : str
-        Backend whose record is shown (the in-situ columns exist for the default backend).
-
-    Returns
-    -------
-    list of dict
-        ``paper (ms)`` is :data:`cmdlib.paper.TIMING` where the paper timed the same scenario at
-        the same n_c, else None.
-    """
+    """One row per labelled case: the replayed and in-situ step times, and the paper's t_exec where
+    it timed the same scenario at the same n_c (:data:`cmdlib.paper.TIMING`, else None)."""
     rows = []
     for label, case in runs.items():
         r = next(r for r in case_records(case) if r["backend"] == backend)

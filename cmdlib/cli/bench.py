@@ -37,20 +37,11 @@ __all__ = ["add_parser", "add_arguments", "config_from_args", "argv", "run"]
 #: Options of ``bench`` as ``(dest, flag, kind)``; kind ``"flag"`` (store_true), ``"list"`` or
 #: ``"value"``.  :func:`argv` rebuilds the command line from them for the pinned child process.
 OPTIONS = (
-    ("quick", "--quick", "flag"),
-    ("json", "--json", "value"),
-    ("report", "--report", "value"),
-    ("no_report", "--no-report", "flag"),
-    ("nc", "--nc", "list"),
-    ("backends", "--backends", "list"),
-    ("scenarios", "--scenarios", "list"),
-    ("repeats", "--repeats", "value"),
-    ("stride", "--stride", "value"),
-    ("max_steps", "--max-steps", "value"),
-    ("plant", "--plant", "value"),
-    ("no_one_off", "--no-one-off", "flag"),
-    ("no_pin", "--no-pin", "flag"),
-    ("no_skip_in_mas", "--no-skip-in-mas", "flag"),
+    ("quick", "--quick", "flag"), ("json", "--json", "value"), ("report", "--report", "value"),
+    ("no_report", "--no-report", "flag"), ("nc", "--nc", "list"), ("backends", "--backends", "list"),
+    ("scenarios", "--scenarios", "list"), ("repeats", "--repeats", "value"), ("stride", "--stride", "value"),
+    ("max_steps", "--max-steps", "value"), ("plant", "--plant", "value"), ("no_one_off", "--no-one-off", "flag"),
+    ("no_pin", "--no-pin", "flag"), ("no_skip_in_mas", "--no-skip-in-mas", "flag"),
     ("start_table", "--start-table", "flag"),
 )
 #: ``bench`` option -> :class:`~cmdlib.analysis.timing.BenchConfig` field it overrides.
@@ -70,12 +61,7 @@ def add_parser(subparsers) -> None:
 
 
 def add_arguments(parser) -> None:
-    """Declare the options of ``python -m cmdlib bench`` on an argparse parser.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser
-    """
+    """Declare the options of ``python -m cmdlib bench`` on an :class:`argparse.ArgumentParser`."""
     parser.add_argument("--quick", action="store_true",
                         help="y step and figure-of-8 at n_c = 10, 28, all backends (< 2 min)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
@@ -112,21 +98,7 @@ def add_arguments(parser) -> None:
 
 
 def config_from_args(args) -> BenchConfig:
-    """The :class:`~cmdlib.analysis.timing.BenchConfig` selected by parsed ``bench`` options.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    BenchConfig
-
-    Raises
-    ------
-    ValueError
-        From :class:`~cmdlib.analysis.timing.BenchConfig` for an invalid combination.
-    """
+    """The :class:`~cmdlib.analysis.timing.BenchConfig` of parsed ``bench`` options (its ``ValueError`` if invalid)."""
     base = quick_config() if args.quick else full_config()
     over: dict[str, Any] = {}
     for dest, key in _CONFIG_FIELDS:
@@ -145,16 +117,7 @@ def config_from_args(args) -> BenchConfig:
 
 
 def argv(args) -> list[str]:
-    """The ``bench`` command line that reproduces parsed options (for the pinned child process).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    list of str
-    """
+    """The ``bench`` command line (list of str) that reproduces parsed options, for the pinned child process."""
     out = []
     for dest, flag, kind in OPTIONS:
         value = getattr(args, dest, None)
@@ -186,16 +149,7 @@ def _print_report(report: BenchmarkReport) -> None:
 
 
 def run(args) -> int:
-    """Runner of ``python -m cmdlib bench`` (see the module docstring).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        0, or 1 if a case failed or a solve failed.
+    """Runner of ``python -m cmdlib bench``: 0, or 1 if a case or a solve failed.
 
     Raises
     ------

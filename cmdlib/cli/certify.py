@@ -89,12 +89,7 @@ class _Progress:
 
 
 def run(args) -> int:
-    """Runner of ``python -m cmdlib certify`` (see the module docstring).
-
-    Returns
-    -------
-    int
-        0.
+    """Runner of ``python -m cmdlib certify`` (see the module docstring); returns 0.
 
     Raises
     ------

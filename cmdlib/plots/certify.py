@@ -1,11 +1,7 @@
-"""Figures of the worst-case certificate (:mod:`cmdlib.analysis.certify`): where the worst cases lie.
+"""Figures of the worst-case certificate (:mod:`cmdlib.analysis.certify`, a report or its JSON).
 
-:func:`plot_worst_cases` draws the worst samples of a certificate report (its
-``worst_points``) in two projections of the state space, ``(v_y, theta_p)`` and the position
-error ``(x - r_x, y - r_y)`` against the next reference, coloured by the DAQP iteration count,
-one row for the cold start and one for the warm start.  :func:`plot_calibration` draws the
-measured step time (fastest run) against iterations with the fitted per-iteration cost.  Both take the
-report as returned by :func:`cmdlib.analysis.certify.certify` or read back from its JSON.
+:func:`plot_worst_cases`: where the worst samples lie; :func:`plot_calibration`: the measured
+step time against iterations with the fitted per-iteration cost.
 """
 
 from __future__ import annotations
@@ -52,17 +48,8 @@ def _box_outline(ax, half_x: float, half_y: float):
 def plot_worst_cases(report: Mapping, *, figsize=(7.0, 5.4)) -> Drawn:
     """The worst samples in the (v_y, theta_p) and (x - r_x, y - r_y) planes, coloured by iterations.
 
-    Parameters
-    ----------
-    report : mapping
-        A certificate report (:func:`cmdlib.analysis.certify.certify`, or its JSON).
-    figsize : tuple
-
-    Returns
-    -------
-    Drawn
-        Panels ``cold-velocity``, ``cold-position``, ``warm-velocity``, ``warm-position``; the
-        dashed-dotted rectangle in the velocity panels is the sampled box.
+    Panels ``cold-velocity``, ``cold-position``, ``warm-velocity``, ``warm-position``; the
+    dash-dotted rectangle of the velocity panels is the sampled box.
     """
     import matplotlib.pyplot as plt
 

@@ -1,9 +1,7 @@
-"""Figures of the real-time benchmark (Section IV, the t_exec of Figs 7 and 10).
+"""Figures of timing a control step (Section IV, the t_exec of Figs 7 and 10).
 
-They draw the results of :mod:`cmdlib.analysis.timing` and :mod:`cmdlib.analysis.benchmark`
-(a :class:`~cmdlib.analysis.timing.BenchCase`, a report's ``pooled`` records) and compute
-nothing but what they draw.  Each takes an optional ``ax`` and returns a
-:class:`cmdlib.plots.style.Drawn`.
+They draw :class:`~cmdlib.analysis.timing.BenchCase` values and a report's ``pooled`` records
+(:mod:`cmdlib.analysis.timing`), take an optional ``ax`` and return a :class:`cmdlib.plots.style.Drawn`.
 """
 
 from __future__ import annotations
@@ -43,28 +41,9 @@ def _axes(ax, figsize):
 
 def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False,
                     ax=None, log_scale: bool = True) -> Drawn:
-    """Per-step control-step time along one closed loop, in ms (the t_exec panel of Fig. 7).
-
-    Backends timed at every step are drawn as lines of their per-step time (minimum over the
-    replays), subset backends as markers at their steps; optionally the in-situ time of the
-    closed loop itself (one sample per step) in grey.
-
-    Parameters
-    ----------
-    case : BenchCase
-    backends : sequence of str, optional
-        Backends to draw (default: all timed).
-    in_situ : bool
-        Also draw the closed loop's own ``step_time``.
-    ax : Axes, optional
-    log_scale : bool
-        Logarithmic time axis (the backends differ by orders of magnitude).
-
-    Returns
-    -------
-    Drawn
-        ``artists`` keyed by backend (and ``"in-situ"``).
-    """
+    """Per-step time along one closed loop, ms (the t_exec panel of Fig. 7): lines for the every-step
+    backends (``backends``, default all), markers for the subset ones, the closed loop's own
+    ``step_time`` in grey with ``in_situ``; ``artists`` keyed by backend (and ``"in-situ"``)."""
     ax = _axes(ax, (6.0, 2.6))
     t = np.asarray(case.closed_loop.t)
     markers = ("o", "s", "^", "D")
@@ -93,19 +72,8 @@ def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, i
 
 
 def plot_iteration_cost(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND, *, ax=None) -> Drawn:
-    """Per-step time against solver iterations (one marker per QP step), per n_c, with the fit.
-
-    Parameters
-    ----------
-    cases : sequence of BenchCase
-    backend : str
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        ``artists`` keyed by ``"n_c=<n>"``.
-    """
+    """Per-step time against solver iterations (a marker per QP step) and the fit of
+    :func:`~cmdlib.analysis.timing.iteration_cost`, per n_c (``artists`` keyed ``"n_c=<n>"``)."""
     ax = _axes(ax, (6.0, 2.8))
     fits = {r["nc"]: r for r in iteration_cost(cases, backend)}
     art = {}
@@ -127,22 +95,9 @@ def plot_iteration_cost(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKE
 
 
 def plot_scaling(pooled: Sequence[Mapping], *, ax=None) -> Drawn:
-    """Worst (line), 99th percentile (x) and median QP step (dot) time against n_c per backend.
-
-    With the paper's qpOASES figures (stars, :data:`cmdlib.paper.TIMING`) and its 10 ms
-    loop (dot-dashed).
-
-    Parameters
-    ----------
-    pooled : sequence of dict
-        :attr:`cmdlib.analysis.benchmark.BenchmarkReport.pooled` (or ``"pooled"`` of a loaded report).
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        ``artists`` keyed by backend, ``"paper"`` and ``"budget"``.
-    """
+    """Worst (line), 99th percentile (x) and median QP step (dot) of the ``pooled`` records against n_c per
+    backend, with the paper's figures (stars, :data:`cmdlib.paper.TIMING`) and its 10 ms loop
+    (``artists`` keyed by backend, ``"paper"`` and ``"budget"``)."""
     ax = _axes(ax, (6.0, 3.0))
     art = {}
     names = list(dict.fromkeys(r["backend"] for r in pooled))
@@ -167,19 +122,8 @@ def plot_scaling(pooled: Sequence[Mapping], *, ax=None) -> Drawn:
 
 
 def plot_traces(runs: Mapping[str, BenchCase], backend: str = DEFAULT_BACKEND) -> Drawn:
-    """One panel per labelled run: the replayed step time of ``backend`` and the in-situ samples.
-
-    Parameters
-    ----------
-    runs : mapping of str to BenchCase
-        Panel label -> case (the label is written in the panel's corner).
-    backend : str
-
-    Returns
-    -------
-    Drawn
-        ``axes`` and ``artists`` keyed by label.
-    """
+    """One panel per labelled case: the replayed step time of ``backend`` and the in-situ samples
+    (``axes`` and ``artists`` keyed by label)."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(runs), 1, figsize=(6.0, 1.8 * len(runs)), squeeze=False)
@@ -195,21 +139,8 @@ def plot_traces(runs: Mapping[str, BenchCase], backend: str = DEFAULT_BACKEND) -
 
 
 def plot_loop_budget(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND, *, ax=None) -> Drawn:
-    """Replayed step times of several horizons against the paper's 10 ms loop and t_exec.
-
-    Parameters
-    ----------
-    cases : sequence of BenchCase
-        E.g. the figure-of-8 at n_c = 10 and 28; one line per case, labelled by n_c.
-    backend : str
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        ``artists`` keyed by ``"n_c=<n>"``, ``"budget"`` (the loop period, dot-dashed) and
-        ``"paper"`` (dotted: the paper's t_exec of each case the paper timed, same scenario and n_c).
-    """
+    """Replayed step times of several cases (one line each, by n_c) against the paper's 10 ms loop
+    (``"budget"``) and its t_exec where it timed the same scenario and n_c (``"paper"``)."""
     ax = _axes(ax, (6.0, 2.4))
     art = {}
     for j, case in enumerate(cases):
@@ -228,19 +159,8 @@ def plot_loop_budget(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND,
 
 
 def plot_horizon_comparison(results: Sequence) -> Drawn:
-    """Left: the paths in the plane against the reference; right: the distance from the reference.
-
-    Parameters
-    ----------
-    results : sequence of SimulationResult
-        E.g. the figure-of-8 closed loops at n_c = 10 and 28 (labelled by their ``n_c``).
-
-    Returns
-    -------
-    Drawn
-        ``axes["xy"]``, ``axes["error"]``; ``artists``: those of
-        :func:`cmdlib.plots.closedloop.plot_xy_trajectory` and ``"error"``, the error lines.
-    """
+    """Left (``"xy"``): the paths of ``results`` in the plane against the reference; right (``"error"``): the
+    distance from the reference, one line per result labelled by its ``n_c``."""
     import matplotlib.pyplot as plt
 
     fig, (ax_xy, ax_e) = plt.subplots(1, 2, figsize=(9.0, 3.0), gridspec_kw={"width_ratios": [1.3, 1]})
