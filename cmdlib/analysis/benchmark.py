@@ -1,11 +1,9 @@
 """The whole benchmark (``python -m cmdlib bench``): the timed cases, the one-off costs, the targets, the report.
 
-:func:`run_benchmark` times every scenario and horizon of a :class:`~cmdlib.analysis.timing.BenchConfig`
-through :func:`cmdlib.analysis.timing.time_case` with BLAS pinned to one thread, times the work
-done once (:func:`time_one_off`), judges the workbench's targets against the paper's
-:data:`cmdlib.paper.TIMING` (:func:`check_targets`) and records the machine it ran on
-(:func:`cmdlib.analysis.machine.machine_info`).  The report is written as JSON (``data/benchmarks/``, whose README
-describes the fields) and read back by :func:`load_report`.
+:func:`run_benchmark` times every case of a :class:`~cmdlib.analysis.timing.BenchConfig` by
+:func:`cmdlib.analysis.timing.time_case` (BLAS on one thread), the work done once
+(:func:`time_one_off`), and judges the workbench's targets beside :data:`cmdlib.paper.TIMING`
+(:func:`check_targets`).  Reports: ``data/benchmarks/`` (its README describes the fields).
 """
 
 from __future__ import annotations
@@ -60,22 +58,20 @@ _GRID_CASE = ("fig5", 8, 1001)
 
 # -- one-off costs ------------------------------------------------------------
 _MODEL_PROBE = """
-import json, time
-t0 = time.perf_counter()
+import json
+from time import perf_counter as clock
+t0 = clock()
 from cmdlib import model
-t1 = time.perf_counter()
-derive = None
+t1 = clock()
 if {cold}:
     model.derive_symbolic()
-    derive = time.perf_counter() - t1
-t2 = time.perf_counter()
+t2 = clock()
 model.numeric_functions()
-t3 = time.perf_counter()
-A, B = model.linearise()
-model.discretise(A, B, {Ts!r})
-t4 = time.perf_counter()
-print(json.dumps({{"import_s": t1 - t0, "derive_symbolic_s": derive, "numeric_functions_s": t3 - t2,
-                  "linearise_discretise_s": t4 - t3, "total_s": t4 - t0}}))
+t3 = clock()
+model.discretise(*model.linearise(), {Ts!r})
+t4 = clock()
+print(json.dumps({{"import_s": t1 - t0, "derive_symbolic_s": t2 - t1 if {cold} else None,
+                  "numeric_functions_s": t3 - t2, "linearise_discretise_s": t4 - t3, "total_s": t4 - t0}}))
 """
 
 
@@ -142,11 +138,9 @@ def _time_design(nc: int) -> dict:
 def time_one_off(config: BenchConfig, log: Callable[[str], None] | None = None) -> dict:
     """Time the work done once: the model (a fresh process, cold and cached), the designs, the sections.
 
-    ``config`` selects the parts (``model_cold``, ``cold_design_n_c``, ``feasibility``,
-    ``feasibility_n_c``); ``log`` receives the rows of :func:`one_off_rows`.  Returns ``model``
-    (``cold``, ``cached``), ``design`` (per n_c: ``cold_s`` with the MAS's build time, rows and
-    LPs, ``cached_s``) and ``feasibility`` (``sections``, ``grid``, ``total_s``) or None; a part
-    that failed holds ``error``.
+    ``config`` selects the parts; ``log`` receives the rows of :func:`one_off_rows`.  Returns
+    ``model`` (``cold``, ``cached``), ``design`` (per n_c: ``cold_s``, the MAS, ``cached_s``) and
+    ``feasibility`` (``sections``, ``grid``, ``total_s``) or None; a failed part holds ``error``.
     """
     out: dict[str, Any] = {"model": {}, "design": {}, "feasibility": None}
     with tempfile.TemporaryDirectory(prefix="cmdlib-bench-cache-") as tmp:

@@ -1,12 +1,10 @@
 r"""Worst-case iterations and step time of the controller's QP, certified over its feasible set (Section IV).
 
-The benchmark (:mod:`cmdlib.analysis.timing`) times the paper's scenarios; :func:`certify`
-bounds the DAQP iterations and the time of the real control step over every state and preview
-where the QP (36) is feasible: :func:`hit_and_run` samples of the boxed, lifted feasible
-polytope (:func:`feasible_set`), the cold and the warm step at each sample (:class:`StepProbe`),
-an adversarial search, the scenario bound :math:`\epsilon = \ln(1/\beta)/N` for the maximum,
-and the cost per iteration measured by :func:`cmdlib.analysis.timing.replay`.  The method in
-full and the committed certificates: ``data/certify/README.md``; the chapter: ``04_timing``.
+:func:`certify` bounds the DAQP iterations and the real control step's time over every state and
+preview where the QP (36) is feasible: :func:`hit_and_run` samples of the boxed lifted feasible
+polytope (:func:`feasible_set`), the cold and warm step at each (:class:`StepProbe`), an
+adversarial search, the scenario bound :math:`\epsilon = \ln(1/\beta)/N` for the maximum, and the
+cost per iteration timed by :func:`cmdlib.analysis.timing.replay`.  Method: ``data/certify/README.md``.
 """
 
 from __future__ import annotations
@@ -33,8 +31,8 @@ from cmdlib.sets import Polytope
 
 __all__ = ["CERTIFY_DIR", "POSE_BOX", "DEFAULT_BETA", "ChainSamples", "chord", "hit_and_run", "lag_autocorrelation",
            "certificate_settings", "state_box", "FeasibleSet", "feasible_set", "scenario_epsilon",
-           "scenario_sample_size", "effective_sample_size", "effective_epsilon", "STARTS", "StepProbe", "StepCounts", "evaluate",
-           "adversarial_search", "per_iteration_cost", "certify", "summary_rows", "load_certificate",
+           "scenario_sample_size", "effective_sample_size", "effective_epsilon", "STARTS", "StepProbe", "StepCounts",
+           "evaluate", "adversarial_search", "per_iteration_cost", "certify", "summary_rows", "load_certificate",
            "comparison_rows"]
 
 #: Half-width of the box of every pose and reference component (m; rad for phi, r_phi).
@@ -49,12 +47,9 @@ _POSE = ("x", "y", "phi")
 _CALIBRATION_KEYS = ("iterations", "min_ms", "median_ms", "start")
 #: Worst samples kept in the report (for the plots), per start.
 _KEEP_WORST = 300
-#: Hit-and-run: slacks recomputed from scratch every this many steps (rounding drift).
-_REFRESH = 64
-#: Hit-and-run: ridge added to the burn-in covariance, relative to its diagonal (keeps L nonsingular).
-_RIDGE = 1e-6
-#: Hit-and-run: ridge of the first rounding, from only ``chains`` vertices (a covariance of low rank).
-_FIRST_RIDGE = 0.05
+#: Hit-and-run: slacks recomputed every this many steps (drift); ridges (relative to the diagonal) of
+#: the burn-in covariance and of the first rounding (from only ``chains`` vertices, of low rank).
+_REFRESH, _RIDGE, _FIRST_RIDGE = 64, 1e-6, 0.05
 
 
 # -- Hit-and-run sampling of a bounded polytope {y : A y <= b} ----------------
@@ -122,12 +117,10 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
                 progress: Callable[[int], None] | None = None) -> ChainSamples:
     """Sample a bounded polytope by hit-and-run with rounding; the uniform law is stationary.
 
-    A step draws a direction ``d = L g`` (``g ~ N(0, I)``), the chord ``{y + lambda d}`` inside
-    the set (:func:`chord`) and a uniform point of it.  Chain ``k`` starts at
-    ``c + u (v_k - c)`` (``c`` the Chebyshev centre, ``v_k`` the maximiser of a random objective,
-    ``u ~ U(0.2, 0.9)``); ``L`` is first the Cholesky factor of the covariance of the ``v_k``,
-    re-estimated after each of ``rounds`` burn-in rounds from the second half of the round's
-    points (all chains pooled), then frozen for the recorded part (a fixed, valid kernel).
+    A step moves to a uniform point of the chord (:func:`chord`) along ``d = L g``, ``g ~ N(0,
+    I)``.  Chain ``k`` starts between the Chebyshev centre and the maximiser ``v_k`` of a random
+    objective; ``L`` is the Cholesky factor of the covariance of the ``v_k``, re-estimated after
+    each burn-in round, then frozen for the recorded part (a fixed, valid kernel).
 
     Parameters
     ----------
@@ -268,14 +261,10 @@ class FeasibleSet:
 def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSet:
     r"""The boxed lifted polytope of the QP's feasible set for ``design``.
 
-    The QP is feasible at :math:`(x, \underline r)` iff :math:`F_w w \le t - F_x x - F_r
-    \underline r` for some :math:`w`; the slacks are free, so only the hard (input) rows
-    count, and the set is the projection on :math:`z = (x, \underline r)` of
-    :math:`\{(z, v) : F_x x + F_r \underline r + F_v v \le t\}`, :math:`v = (\hat{\underline
-    c}, c_\infty)`.  It is unbounded along a common translation of positions and references,
-    so it is intersected with the box of :func:`state_box`.
-
-    ``box_scale``: see :func:`state_box`.
+    The QP (36) is feasible at :math:`z = (x, \underline r)` iff the hard (input) rows admit a
+    :math:`v = (\hat{\underline c}, c_\infty)` (the slacks are free): the projection on
+    :math:`z` of :math:`\{(z, v) : F_x x + F_r \underline r + F_v v \le t\}`, unbounded along a
+    common translation of poses and references, so intersected with :func:`state_box`.
     """
     box = state_box(box_scale, design.settings.limits)
     hard = ~design.slack_map.any(axis=1) if design.n_s else np.ones(design.t.size, dtype=bool)
@@ -339,14 +328,7 @@ class StepProbe:
     *Cold*: a reset controller (empty working set) stepped at ``z``.  *Warm*: then the nominal
     model stepped with the applied input (``x+ = A x + B u``, the preview shifted with its last
     block held, (18)) and the controller stepped again from the previous working set.
-
-    Parameters
-    ----------
-    fs : FeasibleSet
-    backend : str
-        QP backend of :class:`DualModeMPC`.
-    start_table : StartTable, optional
-        The cold step starts from the stored working set nearest its point.
+    ``backend`` and ``start_table`` are the :class:`DualModeMPC`'s.
     """
 
     def __init__(self, fs: FeasibleSet, backend: str = "daqp", start_table=None) -> None:
@@ -411,9 +393,9 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
                        seed: int = 0, sigma: float = 0.2, scale: np.ndarray | None = None) -> dict[str, Any]:
     """Hill climbing on the iteration count from the given points (never lowers the worst).
 
-    A Gaussian perturbation (``sigma * scale``; of all coordinates or of one, with equal
-    probability; clipped to the box) is accepted when the QP stays solvable and the count does
-    not decrease; ``sigma`` grows by 1.5 on an improvement, shrinks by 0.7 on a rejection.
+    A Gaussian perturbation (``sigma * scale``, of all coordinates or of one, clipped to the box)
+    is kept when the QP stays solvable and the count does not drop; ``sigma`` then grows by 1.5
+    (on a rejection it shrinks by 0.7).
 
     Parameters
     ----------
@@ -473,13 +455,10 @@ def per_iteration_cost(probe: StepProbe, Z: np.ndarray, repeats: int = 5) -> dic
     A reset before each cold step; a step's time is the fastest of ``repeats`` (its own cost,
     without the preemptions of a shared machine), the median kept for reference.
 
-    Returns
-    -------
-    dict
-        ``intercept_ms``, ``per_iteration_ms`` (the least-squares line of the QP steps, cold and
-        warm pooled), ``r2``, ``n_points``, ``repeats``, ``max_time_ms_<start>`` (the slowest)
-        with ``max_time_iterations_<start>``; per point ``iterations``, ``min_ms``, ``median_ms``,
-        ``start``.
+    Returns ``intercept_ms``, ``per_iteration_ms`` (the least-squares line of the QP steps, cold
+    and warm pooled), ``r2``, ``n_points``, ``repeats``, ``max_time_ms_<start>`` (the slowest)
+    with ``max_time_iterations_<start>``, and per point ``iterations``, ``min_ms``, ``median_ms``,
+    ``start``.
     """
     X, previews = [], []
     for z in Z:
@@ -536,11 +515,6 @@ def _calibration_points(Z: np.ndarray, counts: StepCounts, n_points: int, rng) -
     return Z[np.unique(np.concatenate([worst, np.asarray(extra, dtype=int)]))]
 
 
-def _search_scale(fs: FeasibleSet, Z: np.ndarray) -> np.ndarray:
-    """Coordinate scale of the adversarial search: 3 sample standard deviations, capped by the box."""
-    return np.minimum(3.0 * Z.std(axis=0) + 1e-9, 0.5 * (fs.z_upper - fs.z_lower))
-
-
 def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BETA, box_scale: float = 1.0,
             chains: int = 64, thin: int = 100, burn_in: int | None = None, adversarial_starts: int = 10,
             adversarial_steps: int = 100, calibration_points: int = 200, repeats: int = 5,
@@ -553,20 +527,16 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
 
     Parameters
     ----------
-    n_c : int
-        Horizon (``n_c = n_r``, :func:`certificate_settings`).
-    n_samples : int
-        Hit-and-run samples (>= 1e5 for the committed results).
-    seed : int
-        Seeds the sampler and the search: the same seed gives the same samples and counts.
+    n_c, n_samples, seed : int
+        Horizon (``n_r = n_c``, :func:`certificate_settings`); hit-and-run samples (>= 1e5 for the
+        committed results); the seed of the sampler and the search (same seed, same counts).
     beta : float
         Confidence parameter of the scenario statement.
     box_scale, chains, thin, burn_in
         See :func:`state_box` and :func:`hit_and_run`.
-    adversarial_starts, adversarial_steps : int
-        Worst samples the search starts from (per start) and perturbations per start.
-    calibration_points, repeats : int
-        Random QP-solving samples timed (besides the 40 worst) and replays.
+    adversarial_starts, adversarial_steps, calibration_points, repeats : int
+        Worst samples the search starts from and its perturbations per start; random QP-solving
+        samples timed besides the 40 worst, and replays.
     design : ControllerDesign, optional
         Default ``design_controller(certificate_settings(n_c))``.
     start_table : bool
@@ -577,10 +547,7 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     Returns
     -------
     dict
-        The report (JSON-ready via :func:`cmdlib.report.to_jsonable`); keys ``n_c``, ``settings``,
-        ``sampling``, ``cold``, ``warm``, ``scenario``, ``adversarial``, ``timing``,
-        ``calibration``, ``bound``, ``worst_points``, ``worst_z``, ``machine``, ``wall_time_s``,
-        ``created``.
+        The report (JSON-ready via :func:`cmdlib.report.to_jsonable`), keys as in ``data/certify/``.
     """
     t_start = time.perf_counter()
     report = progress or (lambda stage, done, total: None)
@@ -593,10 +560,11 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     probe = StepProbe(fs, start_table=table)
     counts = evaluate(probe, Z, lambda done: report("solve", done, n_samples))
     adversarial = {}
+    scale = np.minimum(3.0 * Z.std(axis=0) + 1e-9, 0.5 * (fs.z_upper - fs.z_lower))    # 3 sigma, capped by the box
     for j, kind in enumerate(STARTS):
         starts = Z[np.argsort(-counts.iterations[j], kind="stable")[:adversarial_starts]]
         adversarial[kind] = adversarial_search(probe, starts, kind, steps=adversarial_steps, seed=seed + 1 + j,
-                                               scale=_search_scale(fs, Z))
+                                               scale=scale)
         report("search", j + 1, 2)
     rng = np.random.default_rng(seed + 3)
     timing = per_iteration_cost(probe, _calibration_points(Z, counts, calibration_points, rng), repeats)
@@ -658,7 +626,8 @@ def summary_rows(reports) -> list[dict[str, Any]]:
     """One table row per certificate report: samples, worst counts, epsilon, per-iteration cost, bounds."""
     return [{"n_c": r["n_c"], "samples": r["sampling"]["n_samples"],
              "worst cold it": r["cold"]["worst_iterations"], "worst warm it": r["warm"]["worst_iterations"],
-             "adv cold it": r["adversarial"]["cold"]["found_worst"], "adv warm it": r["adversarial"]["warm"]["found_worst"],
+             "adv cold it": r["adversarial"]["cold"]["found_worst"],
+             "adv warm it": r["adversarial"]["warm"]["found_worst"],
              "epsilon": r["scenario"]["epsilon"], "epsilon (ESS)": effective_epsilon(r), "beta": r["scenario"]["beta"],
              "ms/iteration": r["timing"]["per_iteration_ms"], "cold bound ms": r["bound"]["cold"]["ms"],
              "warm bound ms": r["bound"]["warm"]["ms"]} for r in reports]
@@ -674,23 +643,8 @@ def load_certificate(n_c: int, directory: str | Path | None = None) -> dict:
 
 
 def comparison_rows(reports, records, backend: str = "daqp") -> list[dict[str, Any]]:
-    """Per certificate: the certified bounds beside the worst scenario step of a benchmark and the paper's figure.
-
-    Parameters
-    ----------
-    reports : sequence of dict
-        Certificates (:func:`certify` / :func:`load_certificate`).
-    records : sequence of dict
-        Benchmark records (``scenario``, ``nc``, ``backend``, ``max_ms``).
-    backend : str
-        The backend the certificate is about.
-
-    Returns
-    -------
-    list of dict
-        ``n_c``, ``scenario max ms``, ``worst scenario``, ``certified warm ms``, ``certified cold
-        ms``, ``warm / scenario``, ``target ms``, ``paper ms``.
-    """
+    """Per certificate of ``reports``: its bounds beside the worst scenario step of the benchmark ``records``
+    of ``backend`` (``scenario``, ``nc``, ``backend``, ``max_ms``), the target and the paper's figure."""
     rows = []
     for r in reports:
         n_c = int(r["n_c"])

@@ -1,9 +1,7 @@
 """The machine a benchmark runs on: BLAS pinned to one thread, the CPU, the libraries and the git commit.
 
-The workbench's matrices are small, so a multi-threaded BLAS only adds contention:
-``python -m cmdlib bench`` re-executes itself with :data:`BLAS_THREAD_VARS` set to 1 before
-numpy is imported, and :func:`cmdlib.analysis.benchmark.run_benchmark` runs under
-:class:`cmdlib.blas.single_blas_thread`; :func:`machine_info` records what was in force.
+The matrices are small, so a multi-threaded BLAS only adds contention: ``bench`` re-executes
+itself with :data:`BLAS_THREAD_VARS` at 1 and runs under :class:`cmdlib.blas.single_blas_thread`.
 """
 
 from __future__ import annotations
@@ -68,17 +66,8 @@ def _version(distribution: str) -> str | None:
 
 
 def machine_info() -> dict:
-    """The machine and software a benchmark runs on.
-
-    Returns
-    -------
-    dict
-        ``cpu_model``, ``cpuinfo``, ``logical_cpus``, ``usable_cpus`` (affinity), ``platform``,
-        ``python``, ``python_implementation``, ``libraries`` (versions of :data:`LIBRARIES`),
-        ``blas`` (numpy's), ``blas_threads`` (in force), ``blas_env``,
-        ``blas_pinned_by_environment``, ``threadpoolctl``, ``load_average`` and ``git_commit``
-        (``+dirty`` if modified, None outside a checkout).
-    """
+    """The machine and software a benchmark runs on: CPU, cores, libraries (:data:`LIBRARIES`), BLAS
+    threads in force, load average, git commit (``+dirty`` if modified), as a JSON-able dict."""
     info = _cpuinfo()
     try:
         blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]

@@ -1,10 +1,8 @@
-"""The stored working sets of the campaign's first steps: the :class:`~cmdlib.controller.StartTable` a controller can use.
+"""The stored working sets of the campaign's first steps: a :class:`~cmdlib.controller.StartTable` to use.
 
-:func:`campaign_start_table` stores the optimal working sets of QPs met without a useful previous
-working set (:mod:`cmdlib.controller.start_table`): the first steps of campaign draws
-(:func:`first_steps`) and as many set-point changes from rest (:func:`set_point_changes`), drawn
-with seeds no committed campaign, certificate or benchmark uses.  Cached, keyed by the campaign
-settings, the number of points and the seed.
+:func:`campaign_start_table` stores the optimal working sets of QPs without a useful previous
+one (:mod:`cmdlib.controller.start_table`): campaign first steps (:func:`first_steps`) and as many
+set-point changes from rest (:func:`set_point_changes`), of seeds nothing committed uses; cached.
 """
 
 from __future__ import annotations
@@ -35,13 +33,7 @@ NAMESPACE = "start-table"
 
 
 def first_steps(settings: CampaignSettings, n: int, seed: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Initial states and first previews of the campaign draws ``0 .. n-1`` of ``(settings, seed)``.
-
-    Returns
-    -------
-    states : (n, 8) ndarray
-    previews : list of (n_r + 1, 3) ndarray
-    """
+    """Initial states, (n, 8), and first previews, n of (n_r + 1, 3), of the campaign draws ``0 .. n-1``."""
     check_count("n", n, 1)
     check_seed("seed", seed)
     design = design_for(settings.controller_settings())
@@ -56,13 +48,8 @@ def set_point_changes(settings: CampaignSettings, n: int, seed: int) -> tuple[np
 
     Draw ``i`` (``default_rng(SeedSequence(seed, spawn_key=(i,)))``) steps each reference axis
     with probability 1/2 (at least one) by an amplitude uniform in the campaign's
-    ``step_amplitude``, in the last block of the preview only.
-
-    Returns
-    -------
-    states : (n, 8) ndarray
-        Zeros.
-    previews : list of (n_r + 1, 3) ndarray
+    ``step_amplitude``, in the last block of the preview only.  Returns the states, (n, 8)
+    zeros, and the previews, n of (n_r + 1, 3).
     """
     check_count("n", n, 1)
     check_seed("seed", seed)
@@ -84,20 +71,9 @@ def campaign_start_table(n_c: int = 10, *, points: int = START_TABLE_POINTS, see
                          settings: CampaignSettings | None = None, refresh: bool = False) -> StartTable:
     """The start table of the campaign's first steps at horizon ``n_c`` (cached; module docstring).
 
-    Parameters
-    ----------
-    n_c : int
-        Horizon (``n_r = n_c``: the benchmark's and the certificate's controller at that horizon).
-    points, seed : int
-        Draws stored (and as many set-point changes) and their seed.
-    settings : CampaignSettings, optional
-        The distribution (default the campaign's, with ``n_c``).
-    refresh : bool
-        Recompute even if cached.
-
-    Returns
-    -------
-    StartTable
+    ``n_c``: the benchmark's and the certificate's controller at that horizon; ``points`` draws
+    (and as many set-point changes) of ``seed`` and the distribution ``settings`` (default the
+    campaign's with ``n_c``); ``refresh`` recomputes even if cached.
     """
     settings = CampaignSettings(n_c=n_c) if settings is None else settings
     check_count("points", points, 1)

@@ -1,14 +1,12 @@
 r"""Timing a control step (Section IV, the :math:`t_{exec}` of Figs 7 and 10): the one engine.
 
-:func:`replay` times the whole step of a controller (right-hand side :math:`b = t - F_x x - F_r
-\underline r`, QP (36), control law (32)) on recorded states and preview windows: a fresh
-controller of a backend of :data:`STEP_BACKENDS` steps through them ``repeats`` times from a
-reset, the garbage collector paused, and a step's time is its minimum over the repeats (noise
-only adds time).  The benchmark (:mod:`cmdlib.analysis.benchmark`, the cases of
-:func:`time_case`), :func:`time_runs` (the simulation chapter, the scoreboard's t_exec claims),
-:func:`first_step_comparison` and the certificate's calibration all time through it, and
-:func:`record_rows` and its neighbours format the results.  The fields of the records are
-described in ``data/benchmarks/README.md``.
+:func:`replay` times the whole step (:math:`b = t - F_x x - F_r \underline r`, QP (36), control
+law (32)) of a fresh controller of a backend of :data:`STEP_BACKENDS` on recorded states and
+previews, ``repeats`` times from a reset with the garbage collector paused; a step's time is its
+minimum over the repeats.  The bench (:func:`time_case`, :mod:`cmdlib.analysis.benchmark`),
+:func:`time_runs` (simulation chapter, scoreboard), :func:`first_step_comparison` and the
+certificate's calibration time through it; :func:`record_rows` and its neighbours format the
+results (fields: ``data/benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -30,13 +28,11 @@ from cmdlib.report import to_jsonable
 
 from .start_tables import campaign_start_table
 
-__all__ = [
-    "DEFAULT_BACKEND", "BASELINE_BACKEND", "PAPER_SCENARIOS", "FULL_N_C", "RECORD_KEYS", "START_TABLE_BACKENDS",
-    "STEP_BACKENDS", "FORMATS", "INPUT_AGREEMENT", "BenchConfig", "quick_config", "full_config", "BackendTiming",
-    "BenchCase", "replay", "scenario_previews", "subset_steps", "time_case", "time_runs", "case_records",
-    "pooled_records", "iteration_cost", "first_step_comparison", "record_rows", "iteration_cost_rows",
-    "trace_rows", "tracking_rows",
-]
+__all__ = ["DEFAULT_BACKEND", "BASELINE_BACKEND", "PAPER_SCENARIOS", "FULL_N_C", "RECORD_KEYS", "START_TABLE_BACKENDS",
+           "STEP_BACKENDS", "FORMATS", "INPUT_AGREEMENT", "BenchConfig", "quick_config", "full_config",
+           "BackendTiming", "BenchCase", "replay", "scenario_previews", "subset_steps", "time_case", "time_runs",
+           "case_records", "pooled_records", "iteration_cost", "first_step_comparison", "record_rows",
+           "iteration_cost_rows", "trace_rows", "tracking_rows"]
 
 #: The controller's default QP backend (``DualModeMPC``'s default).
 DEFAULT_BACKEND = "daqp"
@@ -185,10 +181,8 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
     Parameters
     ----------
     design : ControllerDesign
-    X : (N, 8) ndarray
-        Recorded states.
-    previews : sequence of N (n_r + 1, 3) ndarray
-        Recorded preview windows.
+    X, previews : (N, 8) ndarray, sequence of N (n_r + 1, 3) ndarray
+        Recorded states and preview windows.
     backend : str
         A key of :data:`STEP_BACKENDS`.
     steps : (n,) ndarray of int, optional
@@ -196,10 +190,10 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
     repeats : int
         Replays, each from a reset controller; a step's time is its minimum over them.
     run_length : int, optional
-        Reset the controller also before every ``run_length``-th timed step (runs of that
-        length, e.g. 2 for the certificate's cold/warm pairs); default one run.
+        Reset also before every ``run_length``-th timed step (e.g. 2: the certificate's
+        cold/warm pairs); default one run.
     skip_qp_in_mas, start_table
-        Passed to the controller (:class:`cmdlib.controller.DualModeMPC`).
+        Passed to the controller.
 
     Returns
     -------
@@ -312,22 +306,9 @@ def time_case(scenario: str, design, config: BenchConfig, log: Callable[[str], N
 
 def time_runs(runs: Mapping[str, tuple[str, int]], *, repeats: int = 5, plant: str = "nonlinear",
               progress: bool = False, desc: str = "runs") -> dict[str, Any]:
-    """Named closed loops, their ``step_time`` and ``solve_time`` the per-step minimum of ``repeats`` replays.
-
-    Parameters
-    ----------
-    runs : mapping of str to (str, int)
-        Run name -> (scenario, ``n_c = n_r``), each designed from its scenario's settings.
-    repeats : int
-    plant : {"nonlinear", "linear"}
-    progress : bool
-        A progress bar over the runs, labelled ``desc``.
-    desc : str
-
-    Returns
-    -------
-    dict of str to SimulationResult
-    """
+    """Named closed loops (SimulationResult), their ``step_time`` and ``solve_time`` the per-step minimum of
+    ``repeats`` replays; ``runs`` maps a name to (scenario, ``n_c = n_r``), each designed from its
+    scenario's settings; ``progress`` shows a bar labelled ``desc``."""
     config = BenchConfig(name=desc, backends=(DEFAULT_BACKEND,), every_step_backends=(DEFAULT_BACKEND,),
                          repeats=repeats, plant=plant, one_off=False)
     items = runs.items()
@@ -375,7 +356,7 @@ def _baseline_fields(tm: BackendTiming, base: BackendTiming | None, baseline: st
 
 
 def case_records(case: BenchCase, baseline: str = BASELINE_BACKEND) -> list[dict]:
-    """One record per backend of ``case`` (keys include :data:`RECORD_KEYS`; ratios to ``baseline``, None if not timed)."""
+    """One record per backend of ``case`` (keys include :data:`RECORD_KEYS`; ratios to ``baseline``, if timed)."""
     closed, base, out = case.closed_loop, case.timings.get(baseline), []
     for name, tm in case.timings.items():
         t = tm.per_step
@@ -423,14 +404,8 @@ def pooled_records(cases: Sequence[BenchCase], baseline: str = BASELINE_BACKEND)
 
 
 def iteration_cost(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND) -> list[dict]:
-    """Where the step time goes, per n_c: the fit ``t_k = t_fixed + t_iter * iterations_k`` over the QP steps.
-
-    Returns
-    -------
-    list of dict
-        ``nc, m, n_w, n_steps, fixed_ms, per_iteration_us, median_step_ms, median_solve_ms,
-        median_outside_solve_ms`` (``m`` x ``n_w``: the QP's constraint matrix).
-    """
+    """Where the step time goes, per n_c: the fit ``t_k = t_fixed + t_iter * iterations_k`` over the QP steps
+    (``fixed_ms``, ``per_iteration_us``), the medians of the step, the solve call and the rest."""
     groups: dict[int, list] = {}
     for case in cases:
         if backend in case.timings:
@@ -457,11 +432,9 @@ def first_step_comparison(n_c: Sequence[int] = (10, 28), scenarios: Sequence[str
                           repeats: int = 5) -> list[dict[str, Any]]:
     """The first QP and the worst step of each scenario, from the empty working set and from the start table.
 
-    Each closed loop is run once and :func:`replay`-ed (``repeats``) without and with
-    :func:`cmdlib.analysis.start_tables.campaign_start_table`; one row per (scenario, n_c): the
-    step of the first QP, its iterations and time and the worst step for both (``empty`` /
-    ``table``), and the ratio of the worst steps.  ``RuntimeError`` if the two replays apply
-    torques differing by more than :data:`INPUT_AGREEMENT`.
+    Each closed loop is run once and :func:`replay`-ed without and with
+    :func:`cmdlib.analysis.start_tables.campaign_start_table` (``empty`` / ``table``); one row per
+    (scenario, n_c).  ``RuntimeError`` if the torques differ by more than :data:`INPUT_AGREEMENT`.
     """
     rows = []
     for nc in n_c:
