@@ -176,7 +176,7 @@ def _run(argv):
 
 def test_cli_writes_the_documented_json(tmp_path, capsys):
     out = tmp_path / "c.json"
-    code = _run(["certify", "--nc", "10", "--samples", "200", "--seed", "1", "--thin", "5", "--chains", "16",
+    code = _run(["certify", "--nc", "5", "--samples", "200", "--seed", "1", "--thin", "5", "--chains", "16",
                  "--json", str(out), "--search-starts", "1", "--search-steps", "3"])
     assert code == 0
     text = capsys.readouterr().out
@@ -185,7 +185,7 @@ def test_cli_writes_the_documented_json(tmp_path, capsys):
     for key in ("n_c", "settings", "sampling", "cold", "warm", "scenario", "adversarial", "timing", "calibration",
                 "bound", "worst_points", "worst_z", "machine", "wall_time_s", "created"):
         assert key in rep, key
-    assert rep["n_c"] == 10 and rep["sampling"]["n_samples"] == 200 and rep["sampling"]["seed"] == 1
+    assert rep["n_c"] == 5 and rep["sampling"]["n_samples"] == 200 and rep["sampling"]["seed"] == 1
     assert rep["scenario"]["epsilon"] == pytest.approx(math.log(1e6) / 200, rel=1e-6)
     assert rep["cold"]["n_failed"] == 0 and rep["warm"]["n_failed"] == 0
     assert rep["bound"]["cold"]["iterations"] == rep["cold"]["worst_iterations"]
