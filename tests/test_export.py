@@ -20,9 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cmdlib.cli.simulate as cli_simulate
+from cmdlib.analysis import timing
 from cmdlib.analysis.start_tables import campaign_start_table
 from cmdlib.analysis.timing import scenario_previews
-from cmdlib.cli import main
+from cmdlib.cli import build_parser, main
+from cmdlib.cli.bench import config_from_args
 from cmdlib.closedloop import get_scenario, simulate
 from cmdlib.controller import DualModeMPC, design_controller
 from cmdlib.export import (TORQUE_TOL, CompiledMPC, compare_campaign, compare_closed_loops, compare_scenarios,
@@ -224,3 +227,34 @@ def test_cli_report_option_is_checked_before_work(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cmdlib", "export", "--report", str(tmp_path)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "is a directory" in proc.stderr
+
+
+# --------------------------------------------------------------------------- the workbench's entry points
+def test_the_timing_engine_times_the_c_step_with_its_replay_driver(c10, design10):
+    table = campaign_start_table(10)
+    sc = get_scenario("step-y")
+    res = simulate(DualModeMPC(design10, start_table=table), sc.initial_state(), sc.make_reference(0.035), 2.5)
+    X, P = res.x[:res.n_samples], scenario_previews("step-y", design10, res.n_samples)
+    c = timing.replay(design10, X, P, backend="c", repeats=2, start_table=table)
+    py = timing.replay(design10, X, P, backend="daqp", repeats=1, start_table=table)
+    assert c.step_time.shape == (2, len(X)) and c.every_step and np.all(c.per_step > 0)
+    assert np.max(np.abs(c.u - py.u)) <= TORQUE_TOL and np.array_equal(c.iterations, py.iterations)
+    assert np.array_equal(c.qp_solved, py.qp_solved)
+    args = build_parser().parse_args(["bench", "--quick", "--c", "--json", "x.json"])
+    config = config_from_args(args)
+    assert {"c", "c-single"} <= set(config.backends) and {"c", "c-single"} <= set(config.every_step_backends)
+
+
+def test_simulate_controller_c_runs_the_compiled_step(c10, tmp_path, monkeypatch):
+    table = campaign_start_table(10)
+    # the CLI builds the design without stored working sets; the session's build has them (one compile)
+    monkeypatch.setattr(cli_simulate, "compiled_controller", lambda d: compiled_controller(d, start_table=table))
+    assert main(["simulate", "step-x", "--controller", "c", "--out", str(tmp_path / "c")]) == 0
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["health"]["n_qp_failures"] == 0
+    ts = np.load(tmp_path / "c" / "timeseries.npz")
+    design = c10.design
+    ref = simulate(DualModeMPC(design, start_table=table), get_scenario("step-x").initial_state(),
+                   get_scenario("step-x").make_reference(0.035), get_scenario("step-x").duration)
+    assert np.max(np.abs(ts["u"] - ref.u)) <= TORQUE_TOL
+    assert json.loads(str(ts["settings_json"]))["backend"] == "c"

@@ -22,6 +22,7 @@ import numpy as np
 
 from cmdlib.closedloop import get_scenario, run_scenario, scenario_names, scenario_settings, tracking_error
 from cmdlib.controller import DualModeMPC, design_controller
+from cmdlib.export.compiled import compiled_controller
 from cmdlib.paper import TIMING
 from cmdlib.qp import BACKENDS
 from cmdlib.report import to_jsonable
@@ -58,10 +59,21 @@ def _python_controller(design, backend: str, *, skip_qp_in_mas: bool, start_tabl
     return mpc
 
 
+def _c_controller(design, backend: str, *, skip_qp_in_mas: bool, start_table):
+    """The exported C step (:func:`cmdlib.export.compiled_controller`, built once): ``"c"`` in double,
+    ``"c-single"`` in single precision; it replays a trace with its own driver (``replay_steps``)."""
+    if not skip_qp_in_mas:
+        raise ValueError(f"backend {backend!r}: the exported C step always skips the QP in the MAS")
+    return compiled_controller(design, precision="single" if backend == "c-single" else "double",
+                               start_table=start_table)
+
+
 #: Backend name -> ``factory(design, name, *, skip_qp_in_mas, start_table)`` of a controller ready to
 #: time: ``reset()`` and ``step(x, r_preview)`` returning a :class:`~cmdlib.controller.StepResult`
-#: (``step_time_s`` is the time it reports for its own step).  A new backend is one more entry.
-STEP_BACKENDS: dict[str, Callable[..., Any]] = {name: _python_controller for name in BACKENDS}
+#: (``step_time_s`` is the time it reports for its own step), or ``replay_steps`` if it times a
+#: whole trace in its own loop (the C replay driver).  A new backend is one more entry.
+STEP_BACKENDS: dict[str, Callable[..., Any]] = {**{name: _python_controller for name in BACKENDS},
+                                                "c": _c_controller, "c-single": _c_controller}
 
 
 # -- configuration ------------------------------------------------------------
@@ -213,6 +225,10 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
     steps = np.arange(len(previews)) if every else np.asarray(steps, dtype=int)
     n = steps.size
     mpc = STEP_BACKENDS[backend](design, backend, skip_qp_in_mas=skip_qp_in_mas, start_table=start_table)
+    if hasattr(mpc, "replay_steps"):           # times the trace in its own loop: the C driver, no Python inside
+        out = mpc.replay_steps(np.asarray(X)[steps], [previews[k] for k in steps], repeats=repeats,
+                               run_length=run_length)
+        return BackendTiming(backend=backend, steps=steps, every_step=every, **out)
     step_t, solve_t = np.empty((repeats, n)), np.empty((repeats, n))
     iters, ok, solved, U = np.zeros(n, dtype=int), np.ones(n, dtype=bool), np.ones(n, dtype=bool), [None] * n
     enabled = gc.isenabled()

@@ -7,7 +7,8 @@ targets and the one-off costs.  Files are written only when asked for: ``--repor
 full report (``machine``, ``config``, ``method``, ``records``, ``pooled``, ``one_off``,
 ``targets``, ``errors``; the committed ones are ``data/benchmarks/bench-<quick|full>.json``),
 ``--json FILE`` the list of records ``{"scenario", "nc", "backend", "median_ms", "p99_ms",
-"max_ms", ...}`` (keep these names).  Both paths are checked before anything is timed.
+"max_ms", ...}`` (keep these names); ``--c`` adds the rows of the exported C step (``backend``
+``"c"`` and ``"c-single"``, the same fields).  Both paths are checked before anything is timed.
 
 Unless ``--no-pin`` is given or the BLAS variables are already 1, the command re-executes
 itself with :data:`cmdlib.analysis.machine.BLAS_THREAD_VARS` set to 1 (before numpy is
@@ -42,8 +43,10 @@ OPTIONS = (
     ("scenarios", "--scenarios", "list"), ("repeats", "--repeats", "value"), ("stride", "--stride", "value"),
     ("max_steps", "--max-steps", "value"), ("plant", "--plant", "value"), ("no_one_off", "--no-one-off", "flag"),
     ("no_pin", "--no-pin", "flag"), ("no_skip_in_mas", "--no-skip-in-mas", "flag"),
-    ("start_table", "--start-table", "flag"),
+    ("start_table", "--start-table", "flag"), ("c", "--c", "flag"),
 )
+#: Backends ``--c`` adds (timed at every step): the exported C step in double and single precision.
+C_BACKENDS = ("c", "c-single")
 #: ``bench`` option -> :class:`~cmdlib.analysis.timing.BenchConfig` field it overrides.
 _CONFIG_FIELDS = (("nc", "n_c"), ("backends", "backends"), ("scenarios", "scenarios"), ("repeats", "repeats"),
                   ("stride", "stride"), ("max_steps", "max_steps"), ("plant", "plant"))
@@ -93,6 +96,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--start-table", action="store_true",
                         help="DAQP starts the first step of each run from the stored working sets of the "
                              "campaign's first steps (cmdlib.analysis.start_tables)")
+    parser.add_argument("--c", action="store_true",
+                        help="also time the exported C step, double and single precision (backends c and c-single, "
+                             "built with cc once, timed at every step by its replay driver)")
     parser.add_argument("--no-pin", action="store_true",
                         help="run in this process without re-executing with BLAS pinned to one thread")
 
@@ -113,6 +119,10 @@ def config_from_args(args) -> BenchConfig:
         over["skip_qp_in_mas"] = False
     if getattr(args, "start_table", False):
         over["start_table"] = True
+    if getattr(args, "c", False):
+        extra = tuple(b for b in C_BACKENDS if b not in over.get("backends", base.backends))
+        over["backends"] = tuple(over.get("backends", base.backends)) + extra
+        over["every_step_backends"] = tuple(base.every_step_backends) + extra
     return dataclasses.replace(base, **over) if over else base
 
 

@@ -26,6 +26,7 @@ from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, CLIError, 
                                parse_assignments, positive_int)
 from cmdlib.closedloop import SCENARIOS, run_scenario, scenario_summary
 from cmdlib.controller import INPUT_LIMIT_TOL
+from cmdlib.export import compiled_controller
 from cmdlib.model import STATE_NAMES
 from cmdlib.qp import BACKENDS
 
@@ -56,6 +57,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--nc", type=positive_int, default=None, metavar="N",
                    help="control horizon n_c = n_r (default: the scenario's)")
     p.add_argument("--backend", default="daqp", choices=BACKENDS, help="QP backend (default: daqp)")
+    p.add_argument("--controller", default="python", choices=("python", "c"),
+                   help="python: DualModeMPC with --backend (default); c: the design exported as C and compiled "
+                        "once (cmdlib.export.compiled_controller; needs cc)")
     p.add_argument("--plant", default="nonlinear", choices=("nonlinear", "linear"),
                    help="plant model (default: nonlinear)")
     p.add_argument("--no-preview", action="store_true", help="give the controller a constant preview r_{k+1}")
@@ -82,7 +86,8 @@ def run(args) -> int:
     sc = SCENARIOS[args.scenario]
     x0 = parse_assignments(args.x0, "--x0", STATE_NAMES if sc.model is None else sc.model.state_names)
     check_output_dir(out, "--out")
-    result = run_scenario(args.scenario, n_c=args.nc, backend=args.backend, plant=args.plant,
+    make = compiled_controller if args.controller == "c" else None
+    result = run_scenario(args.scenario, n_c=args.nc, backend=args.backend, plant=args.plant, make_controller=make,
                           preview=not args.no_preview, progress=args.progress, options=options, x0=x0)
     summary = scenario_summary(result)
     written = result.save(out, csv=args.csv, summary=summary)

@@ -421,6 +421,7 @@ def run_scenario(
     progress: bool = False,
     options=None,
     x0=None,
+    make_controller=None,
 ) -> SimulationResult:
     """Design the controller for a scenario and run its closed loop.
 
@@ -451,6 +452,9 @@ def run_scenario(
     x0 : mapping, optional
         ``{state name: value}`` replacing entries of the scenario's initial state
         (:meth:`Scenario.initial_state`).
+    make_controller : callable, optional
+        ``make_controller(design)`` in place of ``DualModeMPC(design, backend=backend)`` (e.g.
+        :func:`cmdlib.export.compiled_controller`, the exported C step).
 
     Returns
     -------
@@ -475,7 +479,7 @@ def run_scenario(
     elif design.settings != s:
         raise ValueError(f"design was made for other settings than scenario {name!r} needs: "
                          f"{design.settings!r} != {s!r}")
-    controller = DualModeMPC(design, backend=backend)
+    controller = DualModeMPC(design, backend=backend) if make_controller is None else make_controller(design)
     if sc.heading_aware:
         controller = HeadingAwareMPC(controller)
     return simulate(controller, sc.initial_state(x0), reference, sc.duration, plant=plant, params=params,

@@ -12,13 +12,13 @@
 
 from cmdlib.export.compiled import (PARAMS, SETTINGS_NAMES, CompiledMPC, ReplayResult, compiled_controller,
                                     footprint, named_design, replay_trace)
-from cmdlib.export.equality import (EMBEDDED_TARGET, EQUALITY_SCENARIOS, TORQUE_TOL, RunComparison, compare_campaign,
+from cmdlib.export.equality import (C_TARGETS, EMBEDDED_TARGET, EQUALITY_SCENARIOS, TORQUE_TOL, RunComparison, compare_campaign,
                                     compare_closed_loops, compare_scenarios, comparison_rows, deployment_report,
-                                    equality_rows, equality_summary, footprint_rows, load_report)
+                                    equality_rows, equality_summary, footprint_rows, load_report, timing_rows)
 from cmdlib.export.writer import PRECISIONS, daqp_sources, export_controller
 
 __all__ = ["PRECISIONS", "SETTINGS_NAMES", "PARAMS", "export_controller", "daqp_sources", "named_design",
            "CompiledMPC", "compiled_controller", "replay_trace", "ReplayResult", "footprint", "EQUALITY_SCENARIOS",
            "TORQUE_TOL", "RunComparison", "compare_closed_loops", "compare_scenarios", "compare_campaign",
            "equality_summary", "deployment_report", "EMBEDDED_TARGET", "load_report", "comparison_rows",
-           "equality_rows", "footprint_rows"]
+           "equality_rows", "footprint_rows", "C_TARGETS", "timing_rows"]

@@ -31,6 +31,7 @@ from cmdlib.analysis.experiment import design_for
 from cmdlib.analysis.start_tables import campaign_start_table
 from cmdlib.closedloop import (final_tracking_error, get_scenario, input_violation, scenario_settings, simulate)
 from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, design_controller
+from cmdlib.paper import TIMING
 from cmdlib.validate import check_count
 
 from .compiled import compiled_controller, footprint
@@ -38,7 +39,7 @@ from .writer import PRECISIONS, SINGLE_ROW_FLOOR, daqp_version
 
 __all__ = ["EQUALITY_SCENARIOS", "TORQUE_TOL", "SINGLE_LIMIT_TOL", "FOOTPRINT_N_C", "EMBEDDED_TARGET", "RunComparison",
            "compare_closed_loops", "compare_scenarios", "compare_campaign", "equality_summary", "deployment_report",
-           "load_report", "comparison_rows", "equality_rows", "footprint_rows"]
+           "load_report", "comparison_rows", "equality_rows", "footprint_rows", "C_TARGETS", "timing_rows"]
 
 #: The paper's closed loops compared: (scenario, n_c).
 EQUALITY_SCENARIOS = (("step-y", 10), ("step-x", 10), ("disturbance-vy", 10), ("figure8", 10),
@@ -55,6 +56,10 @@ CAMPAIGN_SEED = 0
 #: The embedded target class the footprint is compared with: a Cortex-M7 microcontroller board
 #: (e.g. an STM32H7 with 2 MB flash; 512 KB of its RAM in one block).
 EMBEDDED_TARGET = {"name": "Cortex-M7 board", "ram": 512 * 1024, "flash": 2 * 1024 * 1024}
+#: Targets of the C step (issue 20, this machine): worst whole step at n_c = 10 and 28 and the
+#: median at n_c = 10, ms, over the bench's scenarios (``bench --c --start-table``).
+C_TARGETS = ({"nc": 10, "field": "max_ms", "limit": 0.25}, {"nc": 28, "field": "max_ms", "limit": 0.8},
+             {"nc": 10, "field": "median_ms", "limit": 0.010})
 #: The committed report (``python -m cmdlib export --report data/export/report.json``).
 REPORT_PATH = Path(__file__).resolve().parent.parent.parent / "data" / "export" / "report.json"
 
@@ -290,3 +295,22 @@ def footprint_rows(report: Mapping, target: Mapping = EMBEDDED_TARGET) -> list[d
              "flash": f["flash"] / kib, "RAM": f["ram"] / kib,
              f"fits {target['name']}": f["flash"] <= target["flash"] and f["ram"] <= target["ram"]}
             for f in report["footprint"]]
+
+
+def timing_rows(bench: Mapping, backends: Sequence[str] = ("c", "c-single", "daqp", "cvxpy-clarabel")) -> list[dict]:
+    """A bench report's pooled step times of ``backends`` per n_c, beside the paper's qpOASES worst case
+    and the C step's targets (:data:`C_TARGETS`; ``bench`` is :func:`cmdlib.analysis.benchmark.load_report`)."""
+    rows = []
+    for r in bench["pooled"]:
+        if r["backend"] not in backends:
+            continue
+        targets = [t for t in C_TARGETS if t["nc"] == r["nc"]] if r["backend"] == "c" else []
+        met = [f"{t['field'].split('_')[0]} <= {t['limit']:g} ms: {'met' if r[t['field']] <= t['limit'] else 'MISSED'}"
+               for t in targets]
+        paper = TIMING["peak_s"].get(r["nc"])
+        rows.append({"n_c": r["nc"], "backend": r["backend"], "median ms": r["median_ms"], "p99 ms": r["p99_ms"],
+                     "max ms": r["max_ms"], "iter max": r.get("iterations_max"),
+                     f"paper (qpOASES, {TIMING['cpu']}) ms": None if paper is None else 1e3 * paper,
+                     "target": "; ".join(met) or "-"})
+    order = {b: i for i, b in enumerate(backends)}
+    return sorted(rows, key=lambda row: (row["n_c"], order[row["backend"]]))
