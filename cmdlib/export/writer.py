@@ -308,11 +308,10 @@ def _data(design: ControllerDesign, tol: np.ndarray, table, single: bool, commen
 # --------------------------------------------------------------------------- the directory
 def _describe(design: ControllerDesign, recipe: dict | None, precision: str, table, fingerprint: str) -> str:
     s = design.settings
-    name = "custom settings" if recipe is None else (f"settings {recipe['settings']!r}, params "
-                                                      f"{recipe['params']!r}")
+    name = "" if recipe is None else f"settings {recipe['settings']!r}, params {recipe['params']!r}, "
     tab = ("no stored working sets" if table is None
            else f"stored working sets: {table.n_points} points, radius {table.radius:.6g} ({table.source or 'table'})")
-    return (f" * Exported by cmdlib.export: {name}, n_c = {s.n_c}, n_r = {design.n_r}, Ts = {s.Ts} s,\n"
+    return (f" * Exported by cmdlib.export: {name}n_c = {s.n_c}, n_r = {design.n_r}, Ts = {s.Ts} s,\n"
             f" * torque limit {s.limits.torque} N m, {precision} precision, DAQP {daqp_version()}.\n"
             f" * {tab}.\n * Design fingerprint (sha256 of cmdlib.controller.qp_fingerprint): {fingerprint}\n"
             f" * Numbers are hexadecimal floating-point literals: exact.\n")
