@@ -50,13 +50,13 @@ logger = logging.getLogger(__name__)
 #: Precisions of an export: ``c_float`` is double, or float (DAQP built with DAQP_SINGLE_PRECISION).
 PRECISIONS = ("double", "single")
 #: DAQP and verification settings of a single-precision export (the double export uses the Python
-#: backend's :class:`cmdlib.qp.DAQPSettings`).  float has about 7 digits and the QP's Hessian a
-#: condition number near 1e10 (slack weights 1e-5 .. 1e5), so DAQP's own default primal
-#: tolerance, and a duality gap checked to 1e-3 of 1 + |J| (J reaches 1e3).
+#: backend's :class:`cmdlib.qp.DAQPSettings`).  float has about 7 digits and the QP's Hessian the
+#: condition number of its slack weights (1e-5 .. 1e5), so DAQP's own default primal tolerance,
+#: and a duality gap checked to 1e-3 of 1 + |J|.
 SINGLE_SETTINGS = DAQPSettings(primal_tol=1e-6, dual_tol=1e-6, verify_gap_rtol=1e-3)
-#: Absolute floor (units of b) added to each row tolerance of a single-precision export: 1e-4, as
-#: float solutions of this QP with many active rows violate rows by up to about 1e-5 (a tighter
-#: floor rejects them and applies the safe action instead).
+#: Absolute floor (units of b) added to each row tolerance of a single-precision export: float
+#: solutions of this QP with many active rows violate rows by more than a floor near float's
+#: resolution, which would reject them and apply the safe action instead.
 SINGLE_ROW_FLOOR = 1e-4
 #: Manifest of an exported directory.
 MANIFEST = "export.json"
