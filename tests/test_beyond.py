@@ -1,5 +1,6 @@
 """Tests of the Section VI future work: move blocking and the disturbance observer
-(cmdlib.controller), sparse waypoints (cmdlib.closedloop) and their studies (cmdlib.analysis.beyond)."""
+(cmdlib.controller), sparse waypoints (cmdlib.closedloop) and their studies (cmdlib.analysis.beyond,
+cmdlib.analysis.navigation for the waypoint runs, cmdlib.analysis.fig14 for the observer's)."""
 
 from __future__ import annotations
 
@@ -16,12 +17,9 @@ from cmdlib.analysis.beyond import (
     blocking_findings,
     blocking_study,
     final_error_rows,
-    limit_rows,
-    offset_free_rows,
-    offset_free_study,
-    waypoint_arrivals,
-    waypoint_rows,
 )
+from cmdlib.analysis.fig14 import offset_free_rows, offset_free_study
+from cmdlib.analysis.navigation import limit_rows, waypoint_arrival_times, waypoint_rows
 from cmdlib.closedloop import simulate, step_reference, waypoint_reference
 from cmdlib.plots.beyond import plot_offset_free, plot_waypoint_run
 from cmdlib.controller import (
@@ -210,7 +208,7 @@ def test_closed_loop_reaches_last_waypoint_within_torque_limit(design):
     W = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
     ref = waypoint_reference(W, design.settings.Ts, 3.0)
     res = simulate(DualModeMPC(design), np.zeros(8), ref, 14.0, plant="linear")
-    arrivals = waypoint_arrivals(res, W, tol=0.05)
+    arrivals = waypoint_arrival_times(res, W, tol=0.05, heading_tol=np.inf)
     assert all(t is not None for t in arrivals)
     assert list(arrivals) == sorted(arrivals)
     assert np.hypot(*res.x[-1, :2]) < 1e-2

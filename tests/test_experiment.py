@@ -1,8 +1,8 @@
-"""Tests of cmdlib.analysis.experiment, friction, uncertainty and montecarlo: every effect of the
-experiment-like plant does what it says.
+"""Tests of cmdlib.analysis.experiment, fig14 (friction band), uncertainty and montecarlo and of the
+Coulomb friction of cmdlib.model.friction: every effect of the experiment-like plant does what it says.
 
 Independent routes: the all-off plant against the nominal loop of cmdlib.closedloop (bitwise);
-the closed-form friction against the general contact-Jacobian route and against the
+the closed-form friction against a contact-Jacobian route written here and against the
 inverse kinematics (2); the x offset against the friction band (Coulomb force / controller
 stiffness), which vanishes with the friction; the delay against a hand-computed law on the
 recorded states; the noise against its sample statistics; the process pool against the
@@ -22,15 +22,16 @@ import pytest
 
 from cmdlib import model
 from cmdlib.analysis.experiment import (ExperimentController, ExperimentSettings, ExperimentPlant, comparison_rows,
-                                        design_for, friction_scan, prototype_settings, run_experiment,
-                                        saturation_time, settings_rows, steady_state_offset)
-from cmdlib.analysis.friction import Friction, FrictionForce, friction_band
+                                        design_for, prototype_settings, run_experiment, saturation_time,
+                                        settings_rows, settling_time, steady_state_offset)
+from cmdlib.analysis.fig14 import friction_band, friction_scan
 from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo, monte_carlo_cases, run_monte_carlo_case
 from cmdlib.analysis.sweep import run_sweep
 from cmdlib.analysis.uncertainty import PROTOTYPE_NOISE_STD, TABLE_I_FIELDS, MeasurementNoise, ParameterMismatch
 from cmdlib.cli import main
 from cmdlib.closedloop import get_scenario, scenario_settings, simulate, step_reference
 from cmdlib.controller import DualModeMPC, StepResult
+from cmdlib.model import CoulombFriction, FrictionForce
 from cmdlib.params import RobotParams
 from cmdlib.plots.experiment import FIGURE_PANELS, plot_beside, plot_figure_panels, plot_monte_carlo, plot_offset_zoom
 
@@ -75,7 +76,7 @@ def test_all_effects_off_reproduce_the_nominal_loop_bitwise(design):
     off = ExperimentSettings(
         mismatch=ParameterMismatch(factors={"m_p": 1.0, "I_p": (1.0, 1.0, 1.0)}, percent=0.0, seed=3),
         noise=MeasurementNoise((0.0,) * 8, seed=7),
-        friction=Friction.none(),
+        friction=CoulombFriction.none(),
         delay_samples=0,
         update_period=TS,
     )
@@ -97,40 +98,67 @@ def test_experiment_plant_without_friction_is_the_model_plant():
         for _ in range(5):
             x, u = rng.normal(size=8) * 0.3, rng.normal(size=4) * 0.05
             assert np.array_equal(a.rhs(0.0, x, u), b.rhs(0.0, x, u))
-    assert ExperimentPlant(friction=Friction.none()).friction_force is None
+    assert ExperimentPlant(friction=CoulombFriction.none()).generalised_force is None
 
 
 # ---------------------------------------------------------------------------
 # friction
 # ---------------------------------------------------------------------------
+def _rolling_jacobian(zeta, params):
+    """Rows ``e_i^T J_c,i``: contact speed along each roller's free-rolling direction ``e_i``, from the
+    contact-point velocity ``(v_x, v_y + l_i phi' + r_w theta_i')`` in B with theta' from (2)."""
+    phi = float(zeta[2])
+    c, s = math.cos(phi), math.sin(phi)
+    W = np.column_stack([model.inverse_kinematics(np.concatenate([[0, 0, phi, 0], [c * e[0] + s * e[1],
+                         -s * e[0] + c * e[1], e[2], e[3]]]), params) for e in np.eye(4)])
+    Jc = np.zeros((4, 2, 4))
+    Jc[:, 0, :2] = (c, s)
+    Jc[:, 1, :2] = (-s, c)
+    Jc[:, 1, 2] = params.l
+    Jc[:, 1, :] += params.r_w * W
+    a = np.asarray(params.alpha)
+    return -np.sin(a)[:, None] * Jc[:, 0, :] + np.cos(a)[:, None] * Jc[:, 1, :]
+
+
+def _general_force(friction, zeta, zd, params):
+    """The friction force by the general route: contact Jacobians and ``H`` of :func:`cmdlib.model.input_map`."""
+    J = _rolling_jacobian(zeta, params)
+    v = J @ zd
+    Fc, br = friction.roller_coulomb_torque / friction.roller_radius, friction.roller_viscous / friction.roller_radius ** 2
+    H = model.input_map(zeta, params)
+    w = H.T @ zd
+    T = friction.axle_coulomb_torque * np.tanh(w / friction.axle_smoothing_rate) + friction.axle_viscous * w
+    return -J.T @ (Fc * np.tanh(v / friction.roller_smoothing_speed) + br * v) - H @ T
+
+
 def test_friction_force_closed_form_matches_contact_jacobian_route_and_dissipates():
     rng = np.random.default_rng(1)
     for params in (RobotParams(), ParameterMismatch(percent=20, seed=4).apply()):
-        ff = FrictionForce(Friction(), params)
+        ff = FrictionForce(CoulombFriction(), params)
         a = np.asarray(params.alpha)
         for _ in range(20):
             x = rng.normal(size=8) * np.array([1, 1, 2, 0.2, 0.5, 0.5, 2, 2])
             zeta, zd = model.state_to_zeta(x)
             Q = ff(zeta, zd)
-            assert np.allclose(Q, ff.general_force(zeta, zd), rtol=0, atol=1e-12)
+            assert np.allclose(Q, _general_force(CoulombFriction(), zeta, zd, params), rtol=0, atol=1e-12)
             assert zd @ Q < 0.0  # friction only dissipates
             # rollers turn only with v_x: v_roll_i = -v_x / sin(alpha_i)
-            assert np.allclose(ff.rolling_jacobian(zeta) @ zd, -x[4] / np.sin(a), atol=1e-12)
+            assert np.allclose(_rolling_jacobian(zeta, params) @ zd, -x[4] / np.sin(a), atol=1e-12)
             # the axle rate H^T zeta' is theta_i' - theta_p' of the inverse kinematics (2)
             H = model.input_map(zeta, params)
             assert np.allclose(H.T @ zd, model.inverse_kinematics(x, params) - x[7], atol=1e-10)
-    ff = FrictionForce(Friction(), None)
+    ff = FrictionForce(CoulombFriction(), None)
     # pure y motion: no roller force, only axle friction (along y and on theta_p)
     zeta, zd = np.zeros(4), np.array([0.0, 0.3, 0.0, 0.0])
-    Qr = FrictionForce(dataclasses.replace(Friction(), axle_coulomb_torque=0.0, axle_viscous=0.0))(zeta, zd)
+    Qr = FrictionForce(dataclasses.replace(CoulombFriction(), axle_coulomb_torque=0.0, axle_viscous=0.0))(zeta, zd)
     assert np.allclose(Qr, 0.0, atol=1e-15)
-    assert Friction().scaled(0.0).is_zero and not Friction().is_zero
-    assert np.allclose(FrictionForce(Friction().scaled(2.0))(zeta, zd), 2 * ff(zeta, zd), atol=1e-15)
+    assert CoulombFriction().scaled(0.0).is_zero and not CoulombFriction().is_zero
+    assert np.allclose(FrictionForce(CoulombFriction().scaled(2.0))(zeta, zd), 2 * ff(zeta, zd), atol=1e-15)
 
 
 def test_friction_band_is_where_the_controller_force_meets_the_coulomb_force():
     d = design_for(scenario_settings("step-x"))
-    fr = dataclasses.replace(Friction(), roller_viscous=0.0, axle_viscous=0.0)
+    fr = dataclasses.replace(CoulombFriction(), roller_viscous=0.0, axle_viscous=0.0)
     band = friction_band(fr, d)
     # Coulomb friction at a velocity far above the smoothing, from the force itself
     F = abs(FrictionForce(fr)(np.zeros(4), np.array([1.0, 0.0, 0.0, 0.0]))[0])
@@ -142,11 +170,18 @@ def test_friction_band_is_where_the_controller_force_meets_the_coulomb_force():
     assert math.isclose(friction_band(fr.scaled(0.5), d), band / 2, rel_tol=1e-12)
 
 
+def test_settling_time_is_the_start_of_the_last_settled_stretch():
+    t = np.arange(6.0)
+    assert settling_time(t, [False, True, False, True, True, True]) == 3.0
+    assert settling_time(t, [True] * 6) == 0.0
+    assert settling_time(t, [True] * 5 + [False]) is None
+
+
 def test_friction_leaves_an_x_offset_inside_a_band_that_vanishes_with_friction():
     d = design_for(scenario_settings("step-x"))
     offsets = {}
     for k in (1.0, 0.1, 0.0):
-        fr = Friction().scaled(k)
+        fr = CoulombFriction().scaled(k)
         res = run_experiment("step-x", ExperimentSettings(friction=fr), design=d, duration=5.0)
         offsets[k] = steady_state_offset(res, "x", window=0.5)
         assert abs(offsets[k]) <= 1.05 * friction_band(fr, d) + 1e-4
@@ -280,7 +315,7 @@ def test_settings_validation():
     with pytest.raises(ValueError, match="std must have 8"):
         MeasurementNoise((0.1,) * 7)
     with pytest.raises(ValueError, match="roller_radius"):
-        Friction(roller_radius=0.0)
+        CoulombFriction(roller_radius=0.0)
     with pytest.raises(ValueError, match="unknown scenario"):
         MonteCarloCase(scenario="nope")
 
@@ -333,7 +368,7 @@ def test_montecarlo_command(tmp_path, capsys):
 def test_settings_rows_list_every_switched_on_effect():
     proto = prototype_settings(seed=3, noise_scale=2.0)
     rows = {r["setting"]: r["value"] for r in settings_rows(proto)}
-    assert all(rows[f.name] == getattr(proto.friction, f.name) for f in dataclasses.fields(Friction))
+    assert all(rows[f.name] == getattr(proto.friction, f.name) for f in dataclasses.fields(CoulombFriction))
     noise = [v for k, v in rows.items() if k.startswith("noise std ")]
     assert noise == [2.0 * s for s in PROTOTYPE_NOISE_STD]
     assert rows["delay_samples"] == 1 and rows["update_period (s)"] == 0.01
@@ -346,7 +381,7 @@ def test_friction_scan_rows_match_the_band_and_cost_more_with_friction():
     d = design_for(scenario_settings("step-x"))
     assert [r["friction scale"] for r in rows] == [0.0, 1.0]
     assert rows[0]["friction band (mm)"] == 0.0
-    assert math.isclose(rows[1]["friction band (mm)"], 1e3 * friction_band(Friction(), d), rel_tol=1e-12)
+    assert math.isclose(rows[1]["friction band (mm)"], 1e3 * friction_band(CoulombFriction(), d), rel_tol=1e-12)
     # the steep smoothed Coulomb law costs the integrator right-hand-side evaluations
     assert rows[1]["RHS evaluations per interval"] > rows[0]["RHS evaluations per interval"]
 

@@ -1,15 +1,16 @@
-"""Friction in the prediction model: regressors, fit, validation, the Fig 14 rows (Section V)."""
+"""Friction in the prediction model: regressors, fit, validation (identification), the Fig 14 rows (fig14)."""
 
 import numpy as np
 import pytest
 
+from cmdlib.analysis import fig14
 from cmdlib.analysis import identification as idf
 from cmdlib.closedloop import run_scenario
 from cmdlib.controller import design_controller, paper_settings
-from cmdlib.model import TABLE_I_MODEL, Model, ViscousFriction
+from cmdlib.model import TABLE_I_MODEL, CoulombFriction, Model, ViscousFriction
 from cmdlib.params import TABLE_I
 
-KNOWN = ViscousFriction(k_vw=4e-5, K_rw=1e-4, k_vr=5e-5, r_r=idf.Friction().roller_radius)
+KNOWN = ViscousFriction(k_vw=4e-5, K_rw=1e-4, k_vr=5e-5, r_r=CoulombFriction().roller_radius)
 
 
 @pytest.fixture(scope="module")
@@ -75,12 +76,15 @@ def _run(err):
             "design_torque": 0.08, "torque_limit": 0.1, "step_time": 1.0}
 
 
-def test_settling_time_and_rows():
+def test_fig14_rows_read_offsets_and_settling_times():
+    def settling(run):
+        return fig14.fig14_rows({"a": run}, after=(), band=2e-3)[0]["settling time (s, 2 mm band)"]
+
     run = _run([0.0, 0.5, 0.1, 0.01, 0.001, 0.001, 0.0005])     # inside 2 mm from t = 2 s
-    assert idf.settling_time(run) == pytest.approx(1.0)          # 2 s - step at 1 s
-    assert idf.settling_time(_run([0.0, 0.5, 0.003])) is None    # still outside at the end
-    assert idf.settling_time(_run([0.0, 0.0])) == 0.0
-    rows = idf.fig14_rows({"a": run}, after=(0.5, 1.0), band=2e-3)
+    assert settling(run) == pytest.approx(1.0)                   # 2 s - step at 1 s
+    assert settling(_run([0.0, 0.5, 0.003])) is None             # still outside at the end
+    assert settling(_run([0.0, 0.0])) == 0.0
+    rows = fig14.fig14_rows({"a": run}, after=(0.5, 1.0), band=2e-3)
     assert rows[0]["offset 0.5 s after the step (mm)"] == pytest.approx(10.0)
     assert rows[0]["offset 1 s after the step (mm)"] == pytest.approx(1.0)
     assert rows[0]["within the limit"] and rows[0]["design torque limit (N m)"] == 0.08
@@ -88,4 +92,4 @@ def test_settling_time_and_rows():
 
 def test_fig14_run_checks_its_variant():
     with pytest.raises(ValueError, match="variant"):
-        idf.fig14_run("integral action", TABLE_I_MODEL)
+        fig14.fig14_run("integral action", TABLE_I_MODEL)

@@ -117,14 +117,27 @@ def test_roller_terms_change_only_the_v_x_column():
         ("v_x", "v_x", -7.741), ("phi_dot", "v_x", -1.119)]
 
 
+def _fit_viscous_friction(A_ref, params, r_r, roller_self_damping=False):
+    """Least-squares ``(k_vw, K_rw, k_vr)`` of the velocity block of a linearisation at rest:
+    ``M(0)^{-1} (dw/dzeta' - D)`` with ``D`` linear in the coefficients; and the largest misfit."""
+    A0, _ = model.linearise(params)
+    M0 = model.numeric_functions().linear_terms(params.as_vector())[0]
+    units = [fr.ViscousFriction(*e, r_r=r_r, roller_self_damping=roller_self_damping) for e in np.eye(3)]
+    X = np.column_stack([-np.linalg.solve(M0, fr.body_damping_matrix(u, params)).ravel() for u in units])
+    target = (np.asarray(A_ref, dtype=float)[4:8, 4:8] - A0[4:8, 4:8]).ravel()
+    k, *_ = np.linalg.lstsq(X, target, rcond=None)
+    return k, float(np.abs(X @ k - target).max())
+
+
 def test_least_squares_recovers_the_committed_coefficients():
-    fitted, residual = pt.fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055)
+    """An independent check that the committed coefficients are the ones behind the authors' A."""
+    k, residual = _fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055)
     f = pt.PROTOTYPE_FRICTION
-    np.testing.assert_allclose([fitted.k_vw, fitted.K_rw, fitted.k_vr], [f.k_vw, f.K_rw, f.k_vr], rtol=1e-9)
+    np.testing.assert_allclose(k, [f.k_vw, f.K_rw, f.k_vr], rtol=1e-9)
     assert residual < 1e-12
     # the fit can fail: the structure with the roller's own damping does not explain their A
-    with pytest.raises(ValueError, match="does not explain A_ref"):
-        pt.fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055, roller_self_damping=True)
+    k, residual = _fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055, roller_self_damping=True)
+    assert np.any(k < 0) or residual > 1e-6
 
 
 def _full_velocities(zeta, zd, params):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cmdlib.analysis.twip_compare import SIDEWAYS, path_length, settling_time, sideways_comparison
+from cmdlib.analysis.twip_compare import SIDEWAYS, path_length, sideways_comparison
 from cmdlib.closedloop import SimulationResult, run_scenario, scenario_summary
 from cmdlib.controller import (CMD_LAYOUT, INPUT_LIMIT_TOL, TWIP_LAYOUT, ControllerSettings, DualModeMPC, Limits,
                                TwipLimits, TwipSettings, design_controller, model_layout, paper_settings,
@@ -183,11 +183,8 @@ def test_the_linear_plant_of_the_twip_is_its_full_model(twip_design):
 
 
 # --------------------------------------------------------------------------- sideways
-def test_settling_time_and_path_length():
-    t = np.arange(5.0)
+def test_path_length():
     pose = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0, 0], [0.501, 0, 0], [0.5, 0, 0]])
-    assert settling_time(t, pose, [0.5, 0, 0]) == 2.0
-    assert settling_time(t, pose, [2.0, 0, 0]) is None
     assert path_length(pose) == pytest.approx(1.0 + 0.5 + 0.001 + 0.001)
 
 

@@ -40,7 +40,7 @@ from cmdlib.controller import fig5_settings, paper_settings
 from cmdlib.model import OUTPUT_NAMES, PROTOTYPE_MODEL, PROTOTYPE_PARAMS, Model
 from cmdlib.paper import AUTHOR_REPOSITORY, CLAIMS, FIG5, FIGURE_N_C, SIMULATION, PaperClaim
 
-from . import identification
+from . import fig14, identification
 from .attribution_factors import (BASELINE, COUNTING, EVALUATED_CLAIMS, MAS_CLAIMS, Variant, affects, evaluate,
                                   torque_for_covering, torque_search, variant_design)
 from .sections import SectionSpec, section_sweep
@@ -467,13 +467,13 @@ def author_script_rows() -> list[dict]:
 
 #: Cache namespaces of this study and of the identification (cleared by ``rebuild_cache(refresh=True)``).
 CACHE_NAMESPACES = ("attribution-eval", "attribution-run", "attribution-cover", "identification-run",
-                    "identification-study", "identification-fig14")
+                    "identification-study", "fig14-run")
 
 
 def rebuild_cache(*, executor=None, progress: bool = True, refresh: bool = False) -> dict:
     """Compute every cached result of the chapter "Why the numbers differ" (``cache rebuild``).
 
-    The identification and the Fig 14 comparison (:mod:`cmdlib.analysis.identification`), the
+    The identification and the Fig 14 comparison (:mod:`cmdlib.analysis.fig14`), the
     attribution study, the sweeps of its figures and the authors'-script comparison. Each result
     is keyed by its settings and code version, so existing entries are reused unless ``refresh``.
 
@@ -497,7 +497,7 @@ def rebuild_cache(*, executor=None, progress: bool = True, refresh: bool = False
             clear_cache(namespace)
     out = {}
     t0 = time.perf_counter()
-    identification.fig14_comparison(identification.identified_model())
+    fig14.fig14_comparison(identification.identified_model())
     out["identification_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     study = attribution_study(progress=progress)

@@ -66,7 +66,7 @@ from cmdlib.model import N_X, OUTPUT_NAMES, OUTPUT_STATE_INDICES, STATE_NAMES
 from cmdlib.qp import BACKENDS
 from cmdlib.report import atomic_write, to_jsonable, write_json
 
-from . import experiment, friction, uncertainty
+from . import experiment, uncertainty
 from cmdlib.validate import check_count, check_pos, check_seed
 from .campaign_summary import (agreement_rows, campaign_summary, fall_rates, fall_rows, lean_into_motion, summary_rows,
                                yaw_coupling)
@@ -582,7 +582,7 @@ def _progress(progress: bool, total: int, initial: int):
 
 def _code_version() -> str:
     """Source version of this module and of everything a run depends on."""
-    return code_version(sys.modules[__name__], closedloop, experiment, friction, uncertainty)
+    return code_version(sys.modules[__name__], closedloop, experiment, uncertainty)
 
 
 def _resume(out: Path | None, settings: CampaignSettings, seed: int) -> list:

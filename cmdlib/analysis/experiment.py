@@ -1,41 +1,16 @@
 r"""Section V without the robot: the experiment-like plant and its measurement chain (Figs 12-15).
 
-The paper's Section V runs the controller of Section III on the prototype. What differs from
-the simulations of Section IV is listed there: state estimates with noise, a control update
-"as continuously as execution time allows, with a typical control update rate of 10 ms"
-while the controller is designed at :math:`T_s = 35` ms, torque limits held for many samples,
-and "static friction in the Mecanum wheel roller bearings" that leaves a steady-state error
-in :math:`x` (Fig. 14). No hardware is available, so this module builds the plant and the
-measurement chain that stand in for it. Every effect is a field of
-:class:`ExperimentSettings`, switchable on its own and seeded:
-
-==========================  ==============================================================
-effect                      what it does
-==========================  ==============================================================
-:class:`ParameterMismatch`  the plant's Table I values scaled by given factors, or drawn
-                            uniformly within ``+-percent`` (the controller keeps Table I)
-:class:`MeasurementNoise`   white Gaussian noise added to each measured state, seeded
-``delay_samples``           the input computed at instant k is applied from instant
-                            k + delay (one sample of computation delay in the prototype)
-``update_period``           the loop period (10 ms) of a controller designed at T_s = 35 ms
-:class:`Friction`           roller-bearing and axle friction, Coulomb (smooth tanh) plus
-                            viscous, as generalised forces added to (11)
-==========================  ==============================================================
-
-``ExperimentSettings()`` switches everything off and reproduces the nominal simulation of
-:func:`cmdlib.closedloop.run_scenario` exactly; :func:`prototype_settings` switches on the
-documented defaults used for Figs 12-15. The friction model is described in
-:mod:`cmdlib.analysis.friction`, the robustness study in :mod:`cmdlib.analysis.montecarlo`.
-
-Update period and preview
--------------------------
-The robot's controller is designed at ``T_s = 35`` ms but updated every 10 ms. Its preview
-must still advance in 35 ms reference samples (its prediction model steps 35 ms): the
-reference is held between its 35 ms samples, and at loop instant ``t`` the controller gets
-the held reference read at ``t + T_s, t + 2 T_s, ...``, i.e. the window of the 35 ms sample
-``j = floor(t / T_s)`` that contains ``t`` (``simulate(..., Ts=0.01, reference_Ts=0.035)``).
-The safe action of a failed solve shifts the previous plan by one 35 ms step; at a 10 ms
-update this shift is too long, which only matters after a failed solve.
+Section V runs the controller on the prototype, where the state is a noisy estimate, the input
+is updated every 10 ms while the controller is designed at :math:`T_s = 35` ms, and roller
+friction leaves a steady x error (Fig. 14). Each of these effects is a field of
+:class:`ExperimentSettings`, off by default (``ExperimentSettings()`` reproduces
+:func:`cmdlib.closedloop.run_scenario` exactly) and seeded when random; :func:`prototype_settings`
+is the stand-in used for Figs 12-15. The plant is (11) with a parameter mismatch and a
+:class:`cmdlib.model.CoulombFriction`; the controller sees the state through
+:class:`ExperimentController` (noise, delay). At a 10 ms update the preview still advances in
+35 ms reference samples (``simulate(..., Ts=0.01, reference_Ts=0.035)``). Mismatch and noise are
+in :mod:`cmdlib.analysis.uncertainty`, the Fig. 14 studies in :mod:`cmdlib.analysis.fig14`, the
+robustness study in :mod:`cmdlib.analysis.montecarlo`, the chapter is ``05_experiment``.
 """
 
 from __future__ import annotations
@@ -47,42 +22,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cmdlib.closedloop import get_scenario, run_scenario, scenario_settings, simulate
+from cmdlib.closedloop import get_scenario, longest_run, run_scenario, scenario_settings, simulate
 from cmdlib.controller import DualModeMPC, design_controller
-from cmdlib.model import STATE_NAMES, Plant
+from cmdlib.model import STATE_NAMES, CoulombFriction, FrictionForce, Plant
 from cmdlib.paper import SCENARIO
 from cmdlib.params import RobotParams
 from cmdlib.report import to_jsonable
-
 from cmdlib.validate import check_count, check_pos
-from .friction import Friction, FrictionForce, friction_band
+
 from .uncertainty import PROTOTYPE_NOISE_STD, MeasurementNoise, ParameterMismatch
 
-__all__ = [
-    "FIGURE_SCENARIOS",
-    "ExperimentSettings",
-    "prototype_settings",
-    "settings_rows",
-    "ExperimentPlant",
-    "RobotFell",
-    "ExperimentController",
-    "design_for",
-    "run_experiment",
-    "figure_runs",
-    "friction_scan",
-    "steady_state_offset",
-    "saturation_time",
-    "tracking_lag",
-    "comparison_rows",
-]
+__all__ = ["FIGURE_SCENARIOS", "ExperimentSettings", "prototype_settings", "settings_rows", "ExperimentPlant",
+           "RobotFell", "ExperimentController", "design_for", "run_experiment", "figure_runs", "steady_state_offset",
+           "settling_time", "saturation_time", "tracking_lag", "comparison_rows"]
 
 #: Scenario of each experimental figure of Section V.
 FIGURE_SCENARIOS = {12: "step-y", 13: "disturbance-vy", 14: "step-x", 15: "figure8"}
 
 
-# ---------------------------------------------------------------------------
-# Settings, plant and controller wrapper
-# ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ExperimentSettings:
     """Every effect of the experiment-like plant; the defaults switch all of them off.
@@ -93,14 +50,14 @@ class ExperimentSettings:
         Plant parameters against the controller's Table I (default: none).
     noise : MeasurementNoise
         Noise on the measured state (default: none).
-    friction : Friction or None
+    friction : CoulombFriction or None
         Roller and axle friction (default ``None``: frictionless as in Section II).
     delay_samples : int
         Computation delay in loop samples, ``>= 0``: the input computed at instant k is
         applied over ``[t_{k+d}, t_{k+d+1})``; zero torque is applied before the first one.
     update_period : float or None
         Loop period, s (``None``: the controller's ``T_s``, as in Section IV; the prototype:
-        0.01). The preview still advances in ``T_s`` samples (module docstring).
+        0.01).
 
     Raises
     ------
@@ -110,7 +67,7 @@ class ExperimentSettings:
 
     mismatch: ParameterMismatch = field(default_factory=ParameterMismatch)
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
-    friction: Friction | None = None
+    friction: CoulombFriction | None = None
     delay_samples: int = 0
     update_period: float | None = None
 
@@ -119,67 +76,38 @@ class ExperimentSettings:
             raise ValueError(f"mismatch must be a ParameterMismatch, got {self.mismatch!r}")
         if not isinstance(self.noise, MeasurementNoise):
             raise ValueError(f"noise must be a MeasurementNoise, got {self.noise!r}")
-        if self.friction is not None and not isinstance(self.friction, Friction):
-            raise ValueError(f"friction must be a Friction or None, got {self.friction!r}")
+        if self.friction is not None and not isinstance(self.friction, CoulombFriction):
+            raise ValueError(f"friction must be a CoulombFriction or None, got {self.friction!r}")
         object.__setattr__(self, "delay_samples", check_count("delay_samples", self.delay_samples))
         if self.update_period is not None:
             object.__setattr__(self, "update_period", check_pos("update_period", self.update_period))
 
     def plant_params(self) -> RobotParams:
-        """Plant parameters: Table I with :attr:`mismatch` applied.
-
-        Returns
-        -------
-        RobotParams
-        """
+        """Plant parameters: Table I with :attr:`mismatch` applied."""
         return self.mismatch.apply(RobotParams())
 
 
-def prototype_settings(*, seed: int = 0, friction: Friction | None = None, noise_scale: float = 1.0,
+def prototype_settings(*, seed: int = 0, friction: CoulombFriction | None = None, noise_scale: float = 1.0,
                        mismatch: ParameterMismatch | None = None) -> ExperimentSettings:
     """The stand-in for the paper's prototype (Section V) used for Figs 12-15.
 
-    Friction :class:`Friction` defaults, noise :data:`PROTOTYPE_NOISE_STD`, one sample of
+    :class:`cmdlib.model.CoulombFriction` defaults (or ``friction``), noise
+    :data:`PROTOTYPE_NOISE_STD` seeded by ``seed`` and scaled by ``noise_scale``, one sample of
     computation delay, a 10 ms update (:data:`cmdlib.paper.SCENARIO` ``experiment_period``) of
-    the 35 ms controller, Table I plant (no mismatch).
-
-    Parameters
-    ----------
-    seed : int
-        Noise seed.
-    friction : Friction, optional
-        Replaces the default friction.
-    noise_scale : float
-        Multiplies every noise standard deviation.
-    mismatch : ParameterMismatch, optional
-        Plant parameter mismatch (default none).
-
-    Returns
-    -------
-    ExperimentSettings
+    the 35 ms controller, Table I plant (or ``mismatch``).
     """
     return ExperimentSettings(
         mismatch=ParameterMismatch() if mismatch is None else mismatch,
         noise=MeasurementNoise(PROTOTYPE_NOISE_STD, seed=seed).scaled(noise_scale),
-        friction=Friction() if friction is None else friction,
+        friction=CoulombFriction() if friction is None else friction,
         delay_samples=1,
         update_period=SCENARIO["experiment_period"],
     )
 
 
 def settings_rows(settings: ExperimentSettings) -> list:
-    """The switched-on effects of ``settings`` as table rows.
-
-    Parameters
-    ----------
-    settings : ExperimentSettings
-
-    Returns
-    -------
-    list of dict
-        Keys ``setting`` and ``value``: every :class:`Friction` field (if there is friction),
-        the noise standard deviation of each state, ``delay_samples`` and the update period (s).
-    """
+    """The effects of ``settings`` as rows ``setting``, ``value``: every friction field (if any), the
+    noise standard deviation of each state, ``delay_samples`` and the update period (s)."""
     rows = []
     if settings.friction is not None:
         rows += [{"setting": f.name, "value": getattr(settings.friction, f.name)}
@@ -190,70 +118,20 @@ def settings_rows(settings: ExperimentSettings) -> list:
     return rows
 
 
-class ExperimentPlant:
-    """The continuous plant of the experiment: (11) with mismatched parameters and friction.
+class ExperimentPlant(Plant):
+    """The plant (11) of the experiment: :class:`cmdlib.model.Plant` with ``params`` (Table I when
+    omitted) and ``friction`` (``None`` or all zero: exactly the frictionless plant)."""
 
-    Parameters
-    ----------
-    params : RobotParams, optional
-        Plant parameters (Table I when omitted).
-    friction : Friction, optional
-        ``None`` or an all-zero :class:`Friction`: the frictionless model of Section II (the
-        right-hand side is then exactly :class:`cmdlib.model.Plant`'s).
-
-    Notes
-    -----
-    Has ``.rhs(t, x, u)``, so :func:`cmdlib.closedloop.simulate` integrates it like the
-    nominal plant.
-    """
-
-    def __init__(self, params: RobotParams | None = None, friction: Friction | None = None):
-        self.params = RobotParams() if params is None else params
+    def __init__(self, params: RobotParams | None = None, friction: CoulombFriction | None = None):
+        params = RobotParams() if params is None else params
+        force = None if friction is None or friction.is_zero else FrictionForce(friction, params)
+        super().__init__(params, generalised_force=force)
         self.friction = friction
-        force = None if friction is None or friction.is_zero else FrictionForce(friction, self.params)
-        self.friction_force = force
-        self._plant = Plant(self.params, generalised_force=force)
-
-    def __call__(self, x, u) -> np.ndarray:
-        """State derivative ``x' = f(x, u)``.
-
-        Parameters
-        ----------
-        x : (8,) array_like
-        u : (4,) array_like
-
-        Returns
-        -------
-        xdot : (8,) ndarray
-        """
-        return self._plant(x, u)
-
-    def rhs(self, t, x, u) -> np.ndarray:
-        """``f(x, u)`` with an unused time argument.
-
-        Parameters
-        ----------
-        t : float
-        x : (8,) array_like
-        u : (4,) array_like
-
-        Returns
-        -------
-        xdot : (8,) ndarray
-        """
-        return self._plant(x, u)
 
 
 class RobotFell(RuntimeError):
-    """Raised by :class:`ExperimentController` when ``|theta_p|`` passes its ``fall_angle``.
-
-    Attributes
-    ----------
-    step : int
-        Loop instant at which the fall was detected.
-    theta_p : float
-        The true lean angle then, rad.
-    """
+    """Raised by :class:`ExperimentController` when ``|theta_p|`` (``theta_p``, rad) passes its
+    ``fall_angle`` at loop instant ``step``."""
 
     def __init__(self, step: int, theta_p: float, fall_angle: float):
         super().__init__(f"|theta_p| = {abs(theta_p):.3g} rad passed the fall angle {fall_angle:g} rad at step {step}")
@@ -277,11 +155,6 @@ class ExperimentController:
     fall_angle : float, optional
         If given, a true ``|theta_p|`` above it raises :class:`RobotFell` (the model has no
         floor, so a fallen robot's run means nothing and costs a lot to integrate).
-
-    Attributes
-    ----------
-    measured : (N, 8) ndarray
-        The states the controller was given since the last ``reset()``.
     """
 
     def __init__(self, controller, *, noise: MeasurementNoise | None = None, delay_samples: int = 0,
@@ -319,32 +192,14 @@ class ExperimentController:
         return np.array(self._measured).reshape(-1, 8)
 
     def history(self) -> dict:
-        """What the wrapper saw since the last reset (also after :class:`RobotFell`).
-
-        Returns
-        -------
-        dict
-            ``x`` (k, 8) true states (including the one that raised :class:`RobotFell`),
-            ``measured``, ``u`` (applied inputs) and ``success`` (QP successes) of the steps
-            completed.
-        """
+        """What the wrapper saw since the last reset (also after :class:`RobotFell`): ``x`` (k, 8)
+        true states (with the one that raised), ``measured``, ``u`` (applied) and ``success``."""
         return {"x": np.array(self._true).reshape(-1, 8), "measured": self.measured,
                 "u": np.array(self._applied).reshape(-1, 4), "success": np.array(self._success, dtype=bool)}
 
     def step(self, x, r_preview):
-        """One controller step on the measured state, returning the delayed input.
-
-        Parameters
-        ----------
-        x : (8,) array_like
-            True state at this instant.
-        r_preview : (n_r + 1, 3) array_like
-
-        Returns
-        -------
-        StepResult
-            The wrapped step's result with ``u`` replaced by the input applied now.
-        """
+        """One step on the measured state of the true state ``x`` (8,): the wrapped step's result
+        with ``u`` replaced by the (delayed) input applied now."""
         x = np.asarray(x, dtype=float)
         self._true.append(x.copy())
         if self.fall_angle is not None and abs(x[3]) > self.fall_angle:
@@ -363,19 +218,8 @@ class ExperimentController:
 
 @functools.lru_cache(maxsize=8)
 def design_for(settings):
-    """The controller design of ``settings``, memoised in this process.
-
-    :func:`cmdlib.controller.design_controller` caches the MAS on disk; this keeps the design
-    itself, so the runs of a study share one object.
-
-    Parameters
-    ----------
-    settings : ControllerSettings
-
-    Returns
-    -------
-    ControllerDesign
-    """
+    """:func:`cmdlib.controller.design_controller` of ``settings``, memoised in this process (the runs
+    of a study share one design; the MAS is cached on disk anyway)."""
     return design_controller(settings)
 
 
@@ -385,15 +229,13 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
                    controller=None):
     """Run a Section IV scenario on the experiment-like plant (Figs 12-15).
 
-    The controller is designed for Table I at ``T_s`` exactly as in
-    :func:`cmdlib.closedloop.run_scenario`; the plant, the measurement, the delay and the
-    update period follow ``settings``.
+    The controller is designed for Table I at ``T_s`` as in :func:`cmdlib.closedloop.run_scenario`;
+    the plant, the measurement, the delay and the update period follow ``settings``.
 
     Parameters
     ----------
     scenario : str
-        A name of :func:`cmdlib.closedloop.scenario_names` ("step-y" for Fig 12,
-        "disturbance-vy" Fig 13, "step-x" Fig 14, "figure8" Fig 15).
+        A name of :func:`cmdlib.closedloop.scenario_names` (:data:`FIGURE_SCENARIOS`).
     settings : ExperimentSettings, optional
         Default ``ExperimentSettings()``: everything off, the nominal simulation.
     n_c : int, optional
@@ -409,12 +251,10 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
     progress : bool
         tqdm progress bar.
     controller_out : list, optional
-        If given, the :class:`ExperimentController` used is appended to it (to read its
-        :meth:`~ExperimentController.history` after a :class:`RobotFell`).
+        Receives the :class:`ExperimentController` used (its ``history()`` after a :class:`RobotFell`).
     controller : optional
-        A controller to run instead of ``DualModeMPC(design, backend=backend)`` (anything with
-        ``reset`` and ``step(x, r_preview)``, e.g. an :class:`~cmdlib.controller.OffsetFreeMPC`);
-        ``design`` and ``backend`` are then not used.
+        A controller to run instead of ``DualModeMPC(design, backend=backend)`` (e.g. an
+        :class:`~cmdlib.controller.OffsetFreeMPC`).
 
     Returns
     -------
@@ -464,21 +304,9 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
 
 
 def figure_runs(settings: ExperimentSettings, figures=tuple(FIGURE_SCENARIOS)) -> dict:
-    """The nominal and the experiment-like run of each experimental figure (Figs 12-15).
-
-    Parameters
-    ----------
-    settings : ExperimentSettings
-        The experiment-like plant (e.g. :func:`prototype_settings`).
-    figures : sequence of int
-        Keys of :data:`FIGURE_SCENARIOS`.
-
-    Returns
-    -------
-    dict
-        ``{figure: (nominal, experiment)}``: :func:`cmdlib.closedloop.run_scenario` of the
-        figure's scenario (Section IV) and :func:`run_experiment` of it under ``settings``.
-    """
+    """``{figure: (nominal, experiment)}`` for the keys ``figures`` of :data:`FIGURE_SCENARIOS`:
+    :func:`cmdlib.closedloop.run_scenario` of the figure's scenario and :func:`run_experiment` of it
+    under ``settings``."""
     for fig in figures:
         if fig not in FIGURE_SCENARIOS:
             raise ValueError(f"figures must be among {sorted(FIGURE_SCENARIOS)}, got {fig!r}")
@@ -486,58 +314,8 @@ def figure_runs(settings: ExperimentSettings, figures=tuple(FIGURE_SCENARIOS)) -
             for fig in figures}
 
 
-def friction_scan(scales, *, scenario: str = "step-x", friction: Friction | None = None,
-                  duration: float | None = None) -> list:
-    """The x offset a scaled friction leaves, against its friction band (Fig. 14).
-
-    Every run has friction only (35 ms loop, no noise, no delay, Table I plant), so the
-    friction is the only effect.
-
-    Parameters
-    ----------
-    scales : sequence of float
-        Factors of :meth:`Friction.scaled` (>= 0).
-    scenario : str
-        Scenario run (default the x step of Figs 8/14).
-    friction : Friction, optional
-        The friction scaled (default the :class:`Friction` defaults).
-    duration : float, optional
-        Run length, s (default the scenario's).
-
-    Returns
-    -------
-    list of dict
-        Per scale: ``friction scale``, ``x offset, last 0.5 s (mm)``
-        (:func:`steady_state_offset`), ``friction band (mm)`` (:func:`friction_band`) and
-        ``RHS evaluations per interval`` (the integrator's cost of the friction law).
-    """
-    base = Friction() if friction is None else friction
-    design = design_for(scenario_settings(scenario))
-    rows = []
-    for k in scales:
-        fr = base.scaled(k)
-        res = run_experiment(scenario, ExperimentSettings(friction=fr), design=design, duration=duration)
-        rows.append({"friction scale": k, "x offset, last 0.5 s (mm)": 1e3 * steady_state_offset(res, "x"),
-                     "friction band (mm)": 1e3 * friction_band(fr, design),
-                     "RHS evaluations per interval": res.timing["rhs_evaluations"] / res.n_samples})
-    return rows
-
-
 def steady_state_offset(result, axis: str = "x", *, window: float = 0.5) -> float:
-    """Mean tracking error ``C x - r`` along ``axis`` over the last ``window`` seconds.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    axis : {"x", "y", "phi"}
-    window : float
-        Averaging window at the end of the run, s (> 0).
-
-    Returns
-    -------
-    float
-        m (x, y) or rad (phi); negative = short of the reference for a positive step.
-    """
+    """Mean tracking error ``C x - r`` along ``axis`` (x, y: m; phi: rad) over the last ``window`` s."""
     i = {"x": 0, "y": 1, "phi": 2}.get(axis)
     if i is None:
         raise ValueError(f"axis must be 'x', 'y' or 'phi', got {axis!r}")
@@ -549,19 +327,10 @@ def steady_state_offset(result, axis: str = "x", *, window: float = 0.5) -> floa
 def comparison_rows(nominal, experiment, *, lag_axis: str | tuple | None = None) -> list:
     """Measured figures of a nominal run and an experiment-like run, side by side.
 
-    Parameters
-    ----------
-    nominal, experiment : SimulationResult
-    lag_axis : {"x", "y"} or tuple of them, optional
-        Also report :func:`tracking_lag` along these axes (the figure-of-8).
-
-    Returns
-    -------
-    list of dict
-        Keys ``quantity``, ``simulation`` (``nominal``'s value) and ``experiment-like``:
-        max |tau| (N m), longest unbroken input saturation (s), output violations
-        ``max |x_i| - limit`` (theta_p, v_x, v_y), the x and y offsets over the last 0.5 s
-        (m), the RMS x and y tracking errors (m), failed QP solves, and the lags (s) if asked.
+    Rows ``quantity``, ``simulation``, ``experiment-like``: max |tau| (N m), the longest input
+    saturation (s), ``max |x_i| - limit`` of theta_p, v_x, v_y, the x and y offsets over the
+    last 0.5 s and RMS errors (m), failed QP solves, and :func:`tracking_lag` (s) along
+    ``lag_axis`` ("x", "y" or a tuple of them) if given.
     """
     def violation(name):
         i = STATE_NAMES.index(name)
@@ -589,13 +358,7 @@ def comparison_rows(nominal, experiment, *, lag_axis: str | tuple | None = None)
 
 def saturation_time(result, *, tol: float = 1e-9) -> dict:
     """How long the input sits on the torque limit (Fig 14: "saturate the input for a large
-    number of timesteps").
-
-    Parameters
-    ----------
-    result : SimulationResult
-    tol : float
-        A sample is saturated when some ``|tau_i| >= limit - tol``.
+    number of timesteps"); saturated: some ``|tau_i| >= limit - tol``.
 
     Returns
     -------
@@ -607,35 +370,17 @@ def saturation_time(result, *, tol: float = 1e-9) -> dict:
     if lim is None:
         raise ValueError("result.settings has no torque_limit")
     sat = np.max(np.abs(result.u), axis=1) >= float(lim) - tol
-    longest = run = 0
-    for v in sat:
-        run = run + 1 if v else 0
-        longest = max(longest, run)
+    longest = longest_run(sat)
     Ts = float(result.settings["Ts"])
     return {"total_s": float(sat.sum() * Ts), "longest_s": float(longest * Ts), "samples": int(sat.sum()),
             "longest_samples": int(longest)}
 
 
 def tracking_lag(result, axis: str = "y", *, max_lag: float = 1.5, resolution: float = 1e-3) -> float:
-    """Time lag of a coordinate behind its reference (the figure-of-8 lag of Figs 10 and 15).
+    """Time lag (s) of the coordinate ``axis`` behind its reference (the figure-of-8 lag of Figs 10 and 15).
 
-    The delay ``d`` in ``[0, max_lag]`` that minimises the mean squared difference between
-    ``p(t)`` and the (linearly interpolated) reference ``r(t - d)`` over the samples with
-    ``t >= max_lag``.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    axis : {"x", "y", "phi"}
-    max_lag : float
-        Largest delay searched, s.
-    resolution : float
-        Grid step of the search, s.
-
-    Returns
-    -------
-    float
-        Lag, s.
+    The delay ``d`` in ``[0, max_lag]`` on a grid of ``resolution`` (s) that minimises the mean
+    squared difference between ``p(t)`` and the interpolated ``r(t - d)`` over ``t >= max_lag``.
     """
     i = {"x": 0, "y": 1, "phi": 2}.get(axis)
     if i is None:
@@ -650,3 +395,22 @@ def tracking_lag(result, axis: str = "y", *, max_lag: float = 1.5, resolution: f
     return float(lags[int(np.argmin(cost))])
 
 
+def settling_time(t, settled) -> float | None:
+    """First instant from which ``settled`` holds at every later sample (``t[0]`` if always).
+
+    Parameters
+    ----------
+    t : (N,) array_like
+    settled : (N,) array_like of bool
+        E.g. ``abs(x - r_x) <= band``.
+
+    Returns
+    -------
+    float or None
+        ``None`` if the last sample is not settled.
+    """
+    ok = np.asarray(settled, dtype=bool)
+    if not ok[-1]:
+        return None
+    out = np.flatnonzero(~ok)
+    return float(np.asarray(t)[0 if out.size == 0 else out[-1] + 1])

@@ -13,28 +13,18 @@ A map file is one JSON object::
       "clearance": 0.04
     }
 
-Coordinates are metres in the world frame of the controller, headings radians (``phi`` of the
-state).  ``boundary`` (optional) is the outline of the free space: everything outside it is an
-obstacle.  ``obstacles`` are simple polygons (a ring of at least three ``[x, y]`` points, closed
-implicitly), ``start`` and ``goal`` poses ``[x, y, phi]``.  ``robot`` (either ``wheel_spacing``,
-``wheel_width`` and ``depth``, or ``length`` and ``depth``) and ``clearance`` are optional
-(defaults below).  :func:`load_map` / :func:`parse_map` check everything and raise
-:class:`MapError` (a ``ValueError``) naming the field: an unknown key, a malformed or
-self-intersecting polygon, a start or goal inside an obstacle or outside the boundary, or a
-footprint at the start or goal that overlaps an obstacle.
+in metres and radians (the controller's world frame). ``boundary`` (optional) outlines the free
+space; ``obstacles`` are simple polygons (at least three ``[x, y]`` points, closed implicitly);
+``start`` and ``goal`` are poses ``[x, y, phi]``; ``robot`` (``wheel_spacing``, ``wheel_width``
+and ``depth``, or ``length`` and ``depth``) and ``clearance`` are optional. :func:`load_map` /
+:func:`parse_map` raise :class:`MapError` (a ``ValueError``) naming the field for anything else.
 
-The footprint
--------------
-The robot's footprint is a rectangle centred on ``(x, y)``: its *length* lies along the body
-``x`` axis, the wheel axis (the direction of ``v_x``, the Mecanum motion of opposed wheels), and
-spans the outer wheels, ``2 max|l_i|`` of Table I (0.21 m between the outer wheel centres)
-plus one wheel width; its *depth* lies along the body ``y`` axis (``v_y``, the balancing
-direction in which all four wheels roll together as in a TWIP).  The paper gives neither the
-wheel width nor the body depth: :data:`DEFAULT_WHEEL_WIDTH` and :data:`DEFAULT_DEPTH` are this
-workbench's assumptions (a 60 mm Mecanum wheel about 30 mm wide; a body 0.10 m deep including
-its lean), and a map may set its own.  The CMD passes a gap narrower than its length by
-translating along its wheel axis, presenting its depth (Section I); a TWIP can only move
-along its balancing direction, presenting its length.
+The footprint (:class:`Footprint`) is a rectangle centred on ``(x, y)``: its *length* lies along
+the wheel axis (body x, ``v_x``) and spans the outer wheels (``2 max|l_i|`` of Table I) plus one
+wheel width, its *depth* along the balancing direction (body y, ``v_y``). The paper gives neither
+the wheel width nor the body depth: :data:`DEFAULT_WHEEL_WIDTH` and :data:`DEFAULT_DEPTH` are this
+workbench's assumptions. The CMD passes a gap narrower than its length by moving along its wheel
+axis; a TWIP can only present its length.
 """
 
 from __future__ import annotations
@@ -96,18 +86,8 @@ class Footprint:
         return 0.5 * math.hypot(self.length, self.depth)
 
     def corners(self, poses: Any) -> np.ndarray:
-        """The four corners of the footprint at each pose.
-
-        Parameters
-        ----------
-        poses : (n, 3) or (3,) array_like
-            ``(x, y, phi)``.
-
-        Returns
-        -------
-        (n, 4, 2) ndarray
-            Counter-clockwise corners (one pose: ``(1, 4, 2)``).
-        """
+        """The four corners (n, 4, 2), counter-clockwise, of the footprint at each pose ``(x, y, phi)``
+        of ``poses`` (n, 3) or (3,)."""
         P = np.atleast_2d(np.asarray(poses, dtype=float))
         a, b = 0.5 * self.length, 0.5 * self.depth
         local = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
@@ -137,32 +117,16 @@ class Footprint:
 
 @dataclass(frozen=True, eq=False)
 class NavigationMap:
-    """A checked map: obstacles, free-space outline, start and goal, footprint and clearance.
-
-    Build it with :func:`parse_map` or :func:`load_map`.
-
-    Attributes
-    ----------
-    name, description : str
-    boundary : (m, 2) ndarray or None
-        Outline of the free space.
-    obstacles : tuple of (str, (m, 2) ndarray)
-        Named obstacle rings.
-    start, goal : (3,) ndarray
-        Poses ``(x, y, phi)``.
-    footprint : Footprint
-    clearance : float
-        Distance the planner keeps between the footprint and every obstacle, m.
-    """
+    """A checked map (build it with :func:`parse_map` or :func:`load_map`)."""
 
     name: str
     description: str
-    boundary: np.ndarray | None
-    obstacles: tuple
-    start: np.ndarray
+    boundary: np.ndarray | None     # (m, 2) outline of the free space
+    obstacles: tuple                # (name, (m, 2) ring) per obstacle
+    start: np.ndarray               # (3,) pose (x, y, phi)
     goal: np.ndarray
     footprint: Footprint
-    clearance: float
+    clearance: float                # kept by the planner between footprint and obstacles, m
 
     def obstacle_shapes(self) -> list:
         """``(name, shapely geometry)`` of every obstacle; the outside of the boundary is ``"outside"``."""
@@ -278,16 +242,7 @@ def _check_pose_free(nav: NavigationMap, which: str) -> None:
 
 
 def parse_map(data: Mapping) -> NavigationMap:
-    """Check a map given as plain data (the module docstring's format) and build it.
-
-    Parameters
-    ----------
-    data : mapping
-        The decoded JSON object.
-
-    Returns
-    -------
-    NavigationMap
+    """Check a map given as plain data (the decoded JSON object of the module docstring's format).
 
     Raises
     ------

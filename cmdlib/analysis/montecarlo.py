@@ -24,14 +24,13 @@ import numpy as np
 from cmdlib import closedloop, validate
 from cmdlib.cache import code_version
 from cmdlib.closedloop import get_scenario, scenario_settings
-from cmdlib.model import OUTPUT_NAMES, OUTPUT_STATE_INDICES
+from cmdlib.model import OUTPUT_NAMES, OUTPUT_STATE_INDICES, CoulombFriction
 from cmdlib.paper import SCENARIO
 from cmdlib.report import markdown_table, to_jsonable
 from cmdlib.validate import check_count, check_nonneg, check_pos, check_seed
 
-from . import experiment, friction, uncertainty
+from . import experiment, uncertainty
 from .experiment import ExperimentSettings, RobotFell, run_experiment
-from .friction import Friction
 from .sweep import run_sweep
 from .uncertainty import PROTOTYPE_NOISE_STD, MeasurementNoise, ParameterMismatch
 
@@ -69,8 +68,8 @@ class MonteCarloCase:
         Seed of both the parameter draw and the noise (independent streams).
     duration : float
         Run length, s.
-    friction : Friction or None
-        Plant friction (default: the :class:`Friction` defaults).
+    friction : CoulombFriction or None
+        Plant friction (default: the :class:`cmdlib.model.CoulombFriction` defaults).
     delay_samples : int
         Computation delay in loop samples.
     update_period : float or None
@@ -87,7 +86,7 @@ class MonteCarloCase:
     noise_scale: float = 1.0
     seed: int = 0
     duration: float = 6.0
-    friction: Friction | None = field(default_factory=Friction)
+    friction: CoulombFriction | None = field(default_factory=CoulombFriction)
     delay_samples: int = 1
     update_period: float | None = SCENARIO["experiment_period"]
     fall_angle: float = 0.6
@@ -398,7 +397,7 @@ FAILED_HEADERS = {"mismatch_percent": "mismatch (%)", "seed": "seed", "status": 
                   "plant_factors": "plant factors"}
 def _cache_version() -> str:
     """:func:`cmdlib.cache.code_version` of this module and of every module a run depends on."""
-    return code_version(sys.modules[__name__], closedloop, validate, uncertainty, friction, experiment)
+    return code_version(sys.modules[__name__], closedloop, validate, uncertainty, experiment)
 
 
 def monte_carlo(levels: Sequence[float] = (0.0, 10.0, 20.0), runs: int = 8, *,

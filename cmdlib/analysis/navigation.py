@@ -1,28 +1,14 @@
 r"""Navigation of a known map with the heading-aware MPC (Section VI), and the heading studies.
 
-The conclusion of the paper proposes a high-level controller that gives the MPC a few
-waypoints "located at points where a change of direction is desired", the MPC deriving the
-dynamically feasible trajectory in between.  Here the waypoints of
-:func:`cmdlib.analysis.planner.plan_path` go to :class:`cmdlib.controller.heading.HeadingAwareMPC`
-as a sparse, piecewise-constant reference (:func:`cmdlib.closedloop.waypoint_reference`: no
-trajectory is generated between them) and the run on the nonlinear plant is checked:
-
-* :func:`waypoint_schedule`: how long each waypoint stays the reference: the settling time of
-  its primitive (a single-axis step or a turn, measured on the linear model (12) at
-  ``phi = 0``, which the heading-aware controller makes exact for the first sample at any
-  heading), plus the preview horizon, so that the robot has settled before it sees the next
-  waypoint;
-* :func:`footprint_clearance`: the footprint rectangle at every sampled pose *and* the motion
-  between consecutive samples (the convex hull of the two footprints), against every obstacle;
-* :func:`navigate` / :class:`NavigationRun`: plan, schedule, run and measure (minimum
-  clearance, time to goal, arrival at each waypoint, the torque limit and the soft limits);
-* :func:`mode_comparison_rows`: the CMD's plan against a TWIP-style plan on the same map.
-
-Heading studies (:mod:`cmdlib.controller.heading`): :func:`heading_step_study` runs the
-heading-step manoeuvre with the paper's ``phi = 0`` controller and with the heading-aware one;
-:func:`tangent_heading_reference` turns a path into a reference whose heading follows the path
-tangent, and :func:`figure8_heading_study` compares the paper's fixed-heading figure-of-8 with
-one whose heading rotates along the path.
+The paper's conclusion proposes a high-level controller that hands the MPC a few waypoints
+"located at points where a change of direction is desired". :func:`navigate` plans them
+(:func:`cmdlib.analysis.planner.plan_path`), holds each as a piecewise-constant reference for the
+settling time of its primitive plus the preview (:func:`waypoint_schedule`), runs
+:class:`cmdlib.controller.HeadingAwareMPC` on the nonlinear plant and checks the run: the swept
+footprint against the obstacles (:func:`footprint_clearance`), the arrivals
+(:func:`waypoint_arrival_times`), the time to goal and the limits. The heading studies compare the
+paper's ``phi = 0`` controller with the heading-aware one (:func:`heading_step_study`,
+:func:`figure8_heading_study`). Maps: :mod:`cmdlib.analysis.maps`; chapters ``06_beyond``, ``07_navigation``.
 """
 
 from __future__ import annotations
@@ -45,10 +31,12 @@ from cmdlib.controller.heading import HeadingAwareMPC
 from cmdlib.model import N_X
 from cmdlib.report import write_json
 
+from .experiment import settling_time
+
 __all__ = ["ARRIVAL_TOL", "HEADING_TOL", "PLAN_NAME", "primitive_time", "calibrated_costs", "waypoint_schedule",
-           "footprint_clearance", "waypoint_arrival_times", "time_to_goal", "NavigationRun", "navigate",
-           "mode_comparison_rows", "heading_step_study", "tangent_heading_reference", "TANGENT_OFFSETS",
-           "figure8_heading_study"]
+           "footprint_clearance", "waypoint_arrival_times", "waypoint_rows", "limit_rows", "time_to_goal",
+           "NavigationRun", "navigate", "mode_comparison_rows", "heading_step_study", "tangent_heading_reference",
+           "TANGENT_OFFSETS", "figure8_heading_study"]
 
 #: Position tolerance of an arrival, m.
 ARRIVAL_TOL = 0.01
@@ -67,50 +55,37 @@ def _primitive_target(kind: str, axis: str | None, amount: float) -> np.ndarray:
     return np.array([amount, 0.0, 0.0]) if axis == "sideways" else np.array([0.0, amount, 0.0])
 
 
+def _near(x: np.ndarray, target: Any, tol: float, heading_tol: float) -> np.ndarray:
+    """Samples whose pose ``x[:, :3]`` is within ``tol`` (m) and ``heading_tol`` (rad) of ``target``."""
+    e = x[:, :3] - target
+    return (np.hypot(e[:, 0], e[:, 1]) <= tol) & (np.abs(e[:, 2]) <= heading_tol)
+
+
 def primitive_time(design: ControllerDesign, kind: str, axis: str | None, amount: float, *,
                    tol: float = ARRIVAL_TOL, heading_tol: float = HEADING_TOL) -> float:
-    """Settling time of one primitive of a plan from rest, on the linear model (12) at ``phi = 0``.
+    """Settling time (s) of one primitive of a plan from rest, on the linear model (12) at ``phi = 0``.
 
-    A sideways move is a step in ``r_x``, a forward move a step in ``r_y``, a turn a step in
-    ``r_phi`` (the body frame at ``phi = 0``).  The time is the first instant after which the
-    position stays within ``tol`` and the heading within ``heading_tol`` of the target.
+    A sideways move is a step of ``amount`` (m) in ``r_x``, a forward move in ``r_y``, a turn
+    (rad) in ``r_phi``; settled: the pose stays within ``tol`` and ``heading_tol`` of the target.
 
-    Parameters
-    ----------
-    design : ControllerDesign
-    kind : {"move", "turn"}
-    axis : {"sideways", "forward"} or None
-    amount : float
-        Length (m) or angle (rad).
-    tol, heading_tol : float
-        Settling tolerances, m and rad.
-
-    Returns
-    -------
-    float
-        Seconds.
+    Raises
+    ------
+    RuntimeError
+        If the step has not settled at the end of its run.
     """
     target = _primitive_target(kind, axis, amount)
     duration = 3.0 + 2.0 * abs(amount)
     res = simulate(DualModeMPC(design), np.zeros(N_X), target, duration, plant="linear")
-    e = res.x[:, :3] - target
-    out = (np.hypot(e[:, 0], e[:, 1]) > tol) | (np.abs(e[:, 2]) > heading_tol)
-    idx = np.nonzero(out)[0]
-    if idx.size and idx[-1] == len(out) - 1:
+    t = settling_time(res.t, _near(res.x, target, tol, heading_tol))
+    if t is None:
         raise RuntimeError(f"the {kind} of {amount:g} did not settle within {duration:g} s on the linear model")
-    return float(res.t[idx[-1] + 1]) if idx.size else 0.0
+    return t
 
 
 def calibrated_costs(design: ControllerDesign, lengths: Sequence[float] = (0.5, 2.0)) -> PlannerCosts:
-    """Planner costs fitted to the controller's own settling times (:func:`primitive_time`).
-
-    Each move's time is fitted as ``start + L / speed`` through the two ``lengths``; the yaw
-    rate from a quarter turn.
-
-    Returns
-    -------
-    PlannerCosts
-    """
+    """:class:`~cmdlib.analysis.planner.PlannerCosts` fitted to the controller's own settling times
+    (:func:`primitive_time`): each move as ``start + L / speed`` through the two ``lengths``, the
+    yaw rate from a quarter turn."""
     l0, l1 = (float(v) for v in lengths)
     fit = {}
     for axis in ("sideways", "forward"):
@@ -124,20 +99,8 @@ def calibrated_costs(design: ControllerDesign, lengths: Sequence[float] = (0.5, 
 
 
 def waypoint_schedule(design: ControllerDesign, plan: Plan, *, pad: float | None = None) -> np.ndarray:
-    """How long each waypoint after the start stays the reference, s (module docstring).
-
-    Parameters
-    ----------
-    design : ControllerDesign
-    plan : Plan
-    pad : float, optional
-        Added to each settling time (default the preview horizon ``(n_r + 1) T_s``).
-
-    Returns
-    -------
-    (n_steps,) ndarray
-        Dwell of ``plan.waypoints[1:]``, each a whole number of samples.
-    """
+    """How long (s) each of ``plan.waypoints[1:]`` stays the reference: the :func:`primitive_time`
+    of its step plus ``pad`` (default the preview ``(n_r + 1) T_s``), in whole samples; (n_steps,) ndarray."""
     Ts = design.settings.Ts
     pad = (design.n_r + 1) * Ts if pad is None else float(pad)
     memo: dict = {}
@@ -152,16 +115,10 @@ def waypoint_schedule(design: ControllerDesign, plan: Plan, *, pad: float | None
 
 # --------------------------------------------------------------------------- checks of a run
 def footprint_clearance(nav: NavigationMap, result: SimulationResult) -> np.ndarray:
-    """Distance from the swept footprint of each sample interval to the nearest obstacle, m.
+    """Distance (m, (N,) ndarray) from the swept footprint of each sample interval to the nearest obstacle.
 
-    Interval ``k`` is the convex hull of the footprints at the poses ``x_k`` and ``x_{k+1}``
-    (the last one ends at ``x_end``): the footprint at every sampled pose and the sampled
-    motion in between.  Zero where it touches or overlaps an obstacle.
-
-    Returns
-    -------
-    (N,) ndarray
-        Clearance of each interval of the run (one per instant).
+    Interval ``k`` is the convex hull of the footprints at ``x_k`` and ``x_{k+1}`` (the last
+    ends at ``x_end``); zero where it touches or overlaps an obstacle.
     """
     import shapely
 
@@ -174,7 +131,7 @@ def footprint_clearance(nav: NavigationMap, result: SimulationResult) -> np.ndar
 
 def waypoint_arrival_times(result: SimulationResult, waypoints: Any, *, tol: float = ARRIVAL_TOL,
                            heading_tol: float = HEADING_TOL) -> list:
-    """First time the pose is within tolerance of each waypoint while it is the reference.
+    """First time (s) the pose is within tolerance of each waypoint while it is the reference.
 
     Parameters
     ----------
@@ -182,64 +139,69 @@ def waypoint_arrival_times(result: SimulationResult, waypoints: Any, *, tol: flo
         A run with a :func:`cmdlib.closedloop.waypoint_reference` through ``waypoints``.
     waypoints : (n, 3) array_like
     tol, heading_tol : float
-        Position (m) and heading (rad) tolerances.
+        Position (m) and heading (rad) tolerances (``math.inf``: the heading is not tested).
 
     Returns
     -------
     list of (float or None)
-        Seconds; ``None`` for a waypoint not reached while it was the reference.
+        ``None`` for a waypoint not reached while it was the reference.
     """
     out = []
     for w in np.asarray(waypoints, dtype=float):
         active = np.all(np.abs(result.ref - w) < 1e-9, axis=1)
-        e = result.x[:, :3] - w
-        near = (np.hypot(e[:, 0], e[:, 1]) <= tol) & (np.abs(e[:, 2]) <= heading_tol)
-        hit = np.nonzero(active & near)[0]
+        hit = np.nonzero(active & _near(result.x, w, tol, heading_tol))[0]
         out.append(float(result.t[hit[0]]) if hit.size else None)
     return out
 
 
+def waypoint_rows(waypoints: Any, dwell: float | Sequence[float], arrivals: Sequence, *, tol: float) -> list[dict]:
+    """When each waypoint became the reference and when it was reached, as table rows.
+
+    ``dwell`` (s, one or per waypoint) as given to the reference, ``arrivals`` from
+    :func:`waypoint_arrival_times` with position tolerance ``tol`` (m). Keys ``waypoint``
+    ("(x, y)"), ``active from (s)`` and ``reached within <tol> cm at (s)``.
+    """
+    W = np.asarray(waypoints, dtype=float)
+    d = np.broadcast_to(np.asarray(dwell, dtype=float), (W.shape[0],))
+    starts = np.concatenate([[0.0], np.cumsum(d)[:-1]])
+    reached = f"reached within {tol * 100:g} cm at (s)"
+    return [{"waypoint": f"({w[0]:g}, {w[1]:g})", "active from (s)": float(t0), reached: a}
+            for w, t0, a in zip(W, starts, arrivals)]
+
+
+def limit_rows(result: SimulationResult) -> list[dict]:
+    """A run's peak input and outputs beside their limits, its final error and safe actions.
+
+    Keys ``quantity``, ``value`` and ``limit`` (``None`` where there is none).
+    """
+    s = result.summary()
+    return [
+        {"quantity": "max abs(tau) (N m)", "value": s["max_abs_input"], "limit": s["torque_limit"]},
+        *({"quantity": f"max abs({k})", "value": v, "limit": v - s["output_violation"][k]}
+          for k, v in s["max_abs_output"].items()),
+        {"quantity": "final position error (m)", "value": s["final_position_error"], "limit": None},
+        {"quantity": "safe actions", "value": s["n_safe_actions"], "limit": None},
+    ]
+
+
 def time_to_goal(result: SimulationResult, goal: Any, *, tol: float = ARRIVAL_TOL,
                  heading_tol: float = HEADING_TOL) -> float | None:
-    """First time after which the pose stays within tolerance of ``goal`` to the end of the run, s.
-
-    ``goal`` is compared with its heading as given (the plan's goal pose, unwrapped).
-    ``None`` if the robot is not there at the end.
-    """
-    g = np.asarray(goal, dtype=float)
-    e = result.x[:, :3] - g
-    out = (np.hypot(e[:, 0], e[:, 1]) > tol) | (np.abs(e[:, 2]) > heading_tol)
-    if out[-1]:
-        return None
-    idx = np.nonzero(out)[0]
-    return float(result.t[idx[-1] + 1]) if idx.size else 0.0
+    """First time (s) after which the pose stays within tolerance of ``goal`` (heading as given, unwrapped)
+    to the end of the run; ``None`` if the robot is not there at the end."""
+    return settling_time(result.t, _near(result.x, np.asarray(goal, dtype=float), tol, heading_tol))
 
 
 # --------------------------------------------------------------------------- a navigation run
 @dataclass(frozen=True, eq=False)
 class NavigationRun:
-    """A planned and simulated navigation of a map (:func:`navigate`).
-
-    Attributes
-    ----------
-    nav : NavigationMap
-    plan : Plan
-    dwell : (n,) ndarray
-        Time each waypoint after the start was the reference, s.
-    result : SimulationResult
-        The closed loop (reference: the waypoints, piecewise constant).
-    clearance : (N,) ndarray
-        :func:`footprint_clearance` of every sample interval, m.
-    arrivals : list of (float or None)
-        :func:`waypoint_arrival_times` of the waypoints after the start, s.
-    """
+    """A planned and simulated navigation of a map (:func:`navigate`)."""
 
     nav: NavigationMap
     plan: Plan
-    dwell: np.ndarray
+    dwell: np.ndarray                  # time each waypoint after the start was the reference, s
     result: SimulationResult
-    clearance: np.ndarray
-    arrivals: list = field(default_factory=list)
+    clearance: np.ndarray              # footprint_clearance of every sample interval, m
+    arrivals: list = field(default_factory=list)   # waypoint_arrival_times of plan.waypoints[1:]
 
     @property
     def min_clearance(self) -> float:
@@ -275,18 +237,10 @@ class NavigationRun:
             "planning_clearance": self.nav.clearance,
         }
 
-
     def save(self, directory, *, csv: bool = False) -> dict:
-        """Write the run directory: ``plan.json`` (:data:`PLAN_NAME`), then the run as
-        :meth:`cmdlib.closedloop.SimulationResult.save` does (``timeseries.npz``, optionally
-        ``timeseries.csv``, and ``summary.json`` last, with this run's :meth:`summary` under
-        ``"navigation"``).
-
-        Returns
-        -------
-        dict
-            File name -> path of every file written.
-        """
+        """Write ``plan.json`` (:data:`PLAN_NAME`), then the run as
+        :meth:`cmdlib.closedloop.SimulationResult.save` does, with :meth:`summary` under
+        ``"navigation"`` in ``summary.json``; returns file name -> path of every file written."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         plan = {"map": self.nav.to_dict(), "plan": self.plan.to_dict(), "dwell": self.dwell.tolist(),
@@ -299,10 +253,7 @@ class NavigationRun:
 
 def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign | None = None,
              plan: Plan | None = None, costs: PlannerCosts | None = None, backend: str = "daqp") -> NavigationRun:
-    """Plan the map, run the heading-aware MPC through the waypoints on the nonlinear plant and check the run.
-
-    The nonlinear plant (11) only: the linear model (12) keeps the position kinematics of
-    ``phi = 0``, which a navigation leaves.
+    """Plan the map, run the heading-aware MPC through the waypoints on the nonlinear plant (11) and check the run.
 
     Parameters
     ----------
@@ -343,22 +294,16 @@ def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign 
 
 def mode_comparison_rows(nav: NavigationMap, design: ControllerDesign | None = None, *,
                          runs: dict | None = None) -> tuple[list[dict], dict]:
-    """The CMD's plan against a TWIP-style plan (forward moves only) on one map.
+    """The CMD's plan against a TWIP-style plan (forward moves only) on one map, both driven by the CMD.
 
-    Parameters
-    ----------
-    nav : NavigationMap
-    design : ControllerDesign, optional
-    runs : dict, optional
-        Already computed ``{mode: NavigationRun}`` to reuse.
+    ``runs``: already computed ``{mode: NavigationRun}`` to reuse.
 
     Returns
     -------
     rows : list of dict
         One row per mode: plan length, turning, waypoints, estimated and simulated time to
         goal, minimum clearance, max |tau|, the largest soft-limit excess of (37) (the output and
-        its largest value minus its limit; positive: exceeded); "no path" where the planner
-        finds none.
+        its largest value minus its limit; positive: exceeded); "no path" where there is none.
     runs : dict
         ``{mode: NavigationRun or NoPathError}``.
     """
@@ -391,17 +336,9 @@ def mode_comparison_rows(nav: NavigationMap, design: ControllerDesign | None = N
 
 
 # --------------------------------------------------------------------------- heading studies
-def _final_position_error(res: SimulationResult) -> float:
-    e = tracking_error(res)[-1]
-    return float(math.hypot(e[0], e[1]))
-
-
 def heading_step_study(phis: Sequence[float], design: ControllerDesign | None = None) -> tuple[list[dict], dict]:
-    """The heading-step manoeuvre at several headings with the paper's and the heading-aware controller.
-
-    Runs the reference of the ``heading-step`` scenario (:mod:`cmdlib.closedloop.scenarios`) on
-    the nonlinear plant with :class:`~cmdlib.controller.DualModeMPC` (linearised at
-    ``phi = 0``) and with :class:`~cmdlib.controller.heading.HeadingAwareMPC`.
+    """The ``heading-step`` scenario at several headings ``phis`` on the nonlinear plant, with the
+    paper's controller (linearised at ``phi = 0``) and with the heading-aware one.
 
     Returns
     -------
@@ -420,7 +357,7 @@ def heading_step_study(phis: Sequence[float], design: ControllerDesign | None = 
         for label, ctrl in (("paper", DualModeMPC(design)), ("heading-aware", HeadingAwareMPC(DualModeMPC(design)))):
             res = simulate(ctrl, sc.initial_state(), ref, sc.duration, name=f"heading-step {label}")
             results[(float(phi), label)] = res
-            row[f"{label}: final position error (m)"] = _final_position_error(res)
+            row[f"{label}: final position error (m)"] = float(math.hypot(*tracking_error(res)[-1][:2]))
             row[f"{label}: max |tau| (N m)"] = max_abs_input(res)
             row[f"{label}: fell"] = bool(res.health.fell)
         rows.append(row)
@@ -430,20 +367,8 @@ def heading_step_study(phis: Sequence[float], design: ControllerDesign | None = 
 def tangent_heading_reference(reference: Reference, offset: float = -0.5 * math.pi) -> Reference:
     """The same path with the heading along its tangent: ``r_phi = atan2(r_y', r_x') + offset``.
 
-    The tangent angle comes from central differences of the samples and is unwrapped, so the
-    heading turns continuously.
-
-    Parameters
-    ----------
-    reference : Reference
-        A path (its ``r_phi`` is replaced).
-    offset : float
-        Heading minus tangent angle, rad: ``-pi/2`` (default) drives forward, along the
-        balancing direction (body y); ``0`` sideways, along the wheel axis (body x).
-
-    Returns
-    -------
-    Reference
+    The tangent is taken by central differences and unwrapped; ``offset`` (rad) ``-pi/2`` drives
+    forward (the balancing direction, body y), ``0`` sideways (the wheel axis, body x).
     """
     v = np.array(reference.values, dtype=float)
     if len(v) < 3:
@@ -453,14 +378,9 @@ def tangent_heading_reference(reference: Reference, offset: float = -0.5 * math.
     return Reference(v, Ts=reference.Ts, name=f"{reference.name} heading along the tangent{offset:+.3f}")
 
 
-def _rms_position_error(res: SimulationResult) -> float:
-    e = tracking_error(res)
-    return float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
-
-
 def _figure8_row(label: str, res: SimulationResult) -> dict:
     e = tracking_error(res)
-    return {"run": label, "RMS position error (m)": _rms_position_error(res),
+    return {"run": label, "RMS position error (m)": float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
             "max position error (m)": float(np.max(np.hypot(e[:, 0], e[:, 1]))),
             "max heading error (rad)": float(np.max(np.abs(e[:, 2]))), "max |tau| (N m)": max_abs_input(res),
             "largest soft-limit excess": float(max(output_violation(res).values())), "fell": bool(res.health.fell)}
@@ -473,11 +393,9 @@ TANGENT_OFFSETS = {"forward": -0.5 * math.pi, "sideways": 0.0}
 def figure8_heading_study(design: ControllerDesign | None = None) -> tuple[list[dict], dict]:
     """The paper's fixed-heading figure-of-8 beside ones whose heading follows the path tangent.
 
-    Runs on the nonlinear plant, one lap of the ``figure8`` scenario, each from rest on the
-    reference's first pose: the paper's run (heading held at 0, :class:`~cmdlib.controller.DualModeMPC`);
-    the tangent-heading references of :data:`TANGENT_OFFSETS` (:func:`tangent_heading_reference`:
-    driving forward along the balancing direction, and sideways along the wheel axis) with the
-    heading-aware controller; and the forward one with the paper's controller.
+    One lap of ``figure8`` on the nonlinear plant from rest on the reference's first pose: the
+    paper's run (heading held at 0); the references of :data:`TANGENT_OFFSETS` with the
+    heading-aware controller; the forward one with the paper's controller.
 
     Returns
     -------

@@ -1,44 +1,24 @@
 r"""A waypoint planner for a known map (Section VI): a few poses ``(x, y, phi)`` for the MPC.
 
-The conclusion of the paper proposes a high-level controller that hands the MPC "a small number
-of waypoints, located at points where a change of direction is desired", the MPC deriving the
-trajectory in between.  :func:`plan_path` computes such waypoints on a
-:class:`~cmdlib.analysis.maps.NavigationMap`.
+:func:`plan_path` plans, on a :class:`~cmdlib.analysis.maps.NavigationMap`, the "small number of
+waypoints, located at points where a change of direction is desired" of the paper's conclusion.
+A plan is made of two primitives, each of which the MPC tracks as a single-axis step of the body
+frame (a step diagonal to the body axes leaves the straight line, see
+:mod:`cmdlib.analysis.navigation`): a **move** along one body axis at a constant heading, either
+*sideways* (the wheel axis, body x: heading = direction of travel) or *forward* (the balancing
+direction, body y: heading = direction - pi/2), and a **turn** on the spot. A CMD may use both
+moves; a TWIP-style plan (``mode="twip"``) only forward moves.
 
-Motion primitives
------------------
-The plan is made of two primitives, each of which the MPC tracks as a *single-axis step* of
-the body frame (a straight line, measured in :mod:`cmdlib.analysis.navigation`; a step
-diagonal to the body axes leaves the line by tens of centimetres, because the balancing axis
-answers more slowly and first moves backwards):
-
-* a **move** along one body axis at a constant heading: *sideways* (along the wheel axis, body
-  x, ``v_x``: heading = direction of travel) or *forward* (along the balancing direction, body
-  y, ``v_y``: heading = direction - pi/2);
-* a **turn** on the spot.
-
-A CMD may use both moves; a TWIP-style robot (``mode="twip"``) only forward moves (and turns),
-which is the nonholonomic constraint of its wheels.
-
-The graph
----------
-* Nodes: the vertices of the obstacles inflated (mitred) by the footprint's circumradius plus
-  the clearance, where the robot can turn freely; for every pair of obstacles whose gap is
-  narrower than that inflation but wide enough for the footprint's depth (a doorway), the two
-  points where the line through the gap, perpendicular to its narrowest cross-section, first
-  reaches turning clearance on either side; the start and the goal.
-* Move edges: every pair of nodes, for each allowed axis, whose swept footprint (the convex
-  hull of the footprints at both ends, exact for a translation) keeps the clearance from every
-  obstacle.  Cost: :meth:`PlannerCosts.move`.
-* Turn edges: at each node, between the headings of its move edges (and the start or goal
-  heading), linked around the circle of headings; a turn at the start or goal is checked by
-  sweeping the footprint.  Cost: :meth:`PlannerCosts.turn`.
-
-The footprint is symmetric under a half turn, so headings are planned modulo pi and the goal
-heading is met modulo pi (the plan's headings are unwrapped from the start heading, every turn
-the shorter way).  The shortest path (networkx Dijkstra) minimises the estimated time; moves
-along one line at one heading are merged.  A gap between two parts of *one* polygon is not
-searched for doorway nodes: give walls as separate polygons.
+The graph: nodes at the vertices of the obstacles inflated (mitred) by the footprint's
+circumradius plus the clearance (where the robot can turn), at the two points where the line
+through each doorway (a gap narrower than that but wider than the footprint's depth) first
+reaches turning clearance, and at the start and the goal; move edges between node pairs whose
+swept footprint (the hull of the footprints at both ends, exact for a translation) keeps the
+clearance, per allowed axis; turn edges between the headings at a node, checked by sweeping the
+footprint. Headings are planned modulo pi (the footprint is symmetric under a half turn) and
+unwrapped from the start heading; networkx Dijkstra minimises the estimated time
+(:class:`PlannerCosts`) and collinear moves are merged. A gap between two parts of *one* polygon
+is not searched for doorways: give walls as separate polygons.
 """
 
 from __future__ import annotations
@@ -72,12 +52,10 @@ class NoPathError(MapError):
 
 @dataclass(frozen=True)
 class PlannerCosts:
-    """Estimated time of the primitives (the planner's cost), s.
-
-    A move of length L along ``axis`` costs ``start[axis] + L / speed[axis]``; a turn by
-    ``angle`` costs ``|angle| / yaw_rate``.  :func:`default_costs` builds them from the soft
-    limits of (37); :func:`cmdlib.analysis.navigation.calibrated_costs` from step responses of
-    the controller.
+    """Estimated time of the primitives (the planner's cost), s: a move of length L along ``axis``
+    costs ``start_<axis> + L / speed_<axis>``, a turn ``|angle| / yaw_rate``. :meth:`default` uses
+    the soft limits of (37); :func:`cmdlib.analysis.navigation.calibrated_costs` the controller's
+    step responses.
     """
 
     speed_sideways: float
@@ -106,50 +84,25 @@ class PlannerCosts:
 
 @dataclass(frozen=True)
 class PlanStep:
-    """One primitive of a plan.
+    """One primitive of a plan."""
 
-    Attributes
-    ----------
-    kind : {"move", "turn"}
-    start, end : (3,) tuple of float
-        Poses ``(x, y, phi)`` before and after.
-    axis : {"sideways", "forward"} or None
-        Body axis of a move (None for a turn).
-    amount : float
-        Length of a move (m) or signed angle of a turn (rad).
-    time : float
-        Estimated time (:class:`PlannerCosts`), s.
-    """
-
-    kind: str
-    start: tuple
-    end: tuple
-    axis: str | None
-    amount: float
-    time: float
+    kind: str              # "move" or "turn"
+    start: tuple           # pose (x, y, phi) before
+    end: tuple             # ... and after
+    axis: str | None       # "sideways" or "forward" for a move, None for a turn
+    amount: float          # length of a move (m), signed angle of a turn (rad)
+    time: float            # estimated time (PlannerCosts), s
 
 
 @dataclass(frozen=True, eq=False)
 class Plan:
-    """A planned path: waypoints and the primitives between them.
+    """A planned path: waypoints and the primitives between them."""
 
-    Attributes
-    ----------
-    mode : {"cmd", "twip"}
-    waypoints : (n, 3) ndarray
-        The start pose, then the pose at the end of each step.
-    steps : tuple of PlanStep
-    estimated_time : float
-        Sum of the steps' estimated times, s.
-    n_nodes, n_edges : int
-        Size of the searched graph (poses and primitives).
-    """
-
-    mode: str
-    waypoints: np.ndarray
-    steps: tuple
-    estimated_time: float
-    n_nodes: int
+    mode: str                  # "cmd" or "twip"
+    waypoints: np.ndarray      # (n, 3): the start pose, then the pose at the end of each step
+    steps: tuple               # PlanStep
+    estimated_time: float      # sum of the steps' times, s
+    n_nodes: int               # size of the searched graph
     n_edges: int
 
     @property
@@ -204,13 +157,8 @@ def _doorway_nodes(shapes: list, union: Any, nav: NavigationMap, r_turn: float) 
 
 
 def planner_nodes(nav: NavigationMap) -> np.ndarray:
-    """The turning nodes of the graph (module docstring), without the start and goal.
-
-    Returns
-    -------
-    (n, 2) ndarray
-        Points with at least the footprint's circumradius plus the clearance to every obstacle.
-    """
+    """The turning nodes (n, 2) of the graph (module docstring) without the start and goal: points
+    with at least the footprint's circumradius plus the clearance to every obstacle."""
     import shapely
 
     shapes = nav.obstacle_shapes()
@@ -337,17 +285,8 @@ def _collinear(prev: PlanStep, end: tuple) -> bool:
 def plan_path(nav: NavigationMap, *, mode: str = "cmd", costs: PlannerCosts | None = None) -> Plan:
     """Plan waypoints from the map's start to its goal (module docstring).
 
-    Parameters
-    ----------
-    nav : NavigationMap
-    mode : {"cmd", "twip"}
-        ``"cmd"``: sideways and forward moves; ``"twip"``: forward moves only.
-    costs : PlannerCosts, optional
-        Estimated times of the primitives (default :meth:`PlannerCosts.default`).
-
-    Returns
-    -------
-    Plan
+    ``mode`` ``"cmd"``: sideways and forward moves; ``"twip"``: forward moves only. ``costs``:
+    the primitives' estimated times (default :meth:`PlannerCosts.default`).
 
     Raises
     ------

@@ -1,33 +1,14 @@
 r"""Moving sideways: the CMD against the two-wheeled inverted pendulum (the paper's introduction).
 
 The introduction motivates the Collinear Mecanum Drive by what a two-wheeled inverted pendulum
-(TWIP) cannot do: move along its wheel axis.  :func:`sideways_comparison` measures it on the
-two nonlinear plants with their dual-mode MPCs of Section III:
-
-* the **CMD** (:data:`cmdlib.model.TABLE_I_MODEL`, :func:`cmdlib.controller.paper_settings`)
-  gets one step reference ``r_x = d`` (its wheel axis ``b_x`` is the world ``x`` at
-  ``phi = 0``) and drives there directly;
-* the **TWIP** (:data:`cmdlib.model.TWIP_MODEL`, :func:`cmdlib.controller.twip_settings`) cannot
-  (``x`` is uncontrollable about ``phi = 0``, :mod:`cmdlib.model.twip`): it turns on the spot to
-  ``phi = -pi/2`` (its forward direction ``(-sin phi, cos phi)`` is then ``+x``), drives ``d``
-  forward and turns back to ``phi = 0``: a piecewise-constant reference of three steps, each
-  given when the previous has settled (:func:`settling_time`).
-
-The TWIP's linear controller is designed about ``phi = 0``; each leg runs it in the frame of
-that leg's target pose (origin at the target position, turned by the target heading), so each
-leg regulates to the origin of its frame and the controller's linearisation is exact where the
-leg settles.  This is exact for the plant, which is invariant to a rotation and translation of
-the world frame (the position enters (11) only through the kinematics ``x' = -sin(phi) v``,
-``y' = cos(phi) v``).  A leg's state is mapped into its frame, simulated with
-:func:`cmdlib.closedloop.simulate`, cut at its settling instant and mapped back.  (With the
-frame of the leg's *start* instead, the turn back ends 90 degrees away from the frame's
-heading, where the linear model cannot move the robot along the frame's forward axis, and
-settles several times slower.)
-
-Reported for each robot (:class:`SidewaysRun`): the time until the last step has settled, the
-path length of the wheel-axle centre and the heading turned through.  Settled means: the
-position within :data:`SIDEWAYS` ``["position_tol"]`` of the target and the heading within
-``["heading_tol"]``, at that sample and at every later one of the leg's run.
+(TWIP) cannot do: move along its wheel axis. :func:`sideways_comparison` measures it on the two
+nonlinear plants with their dual-mode MPCs: the CMD gets one step ``r_x = d`` along its wheel
+axis; the TWIP (``x`` is uncontrollable about ``phi = 0``, :mod:`cmdlib.model.twip`) turns on the
+spot to ``phi = -pi/2``, drives ``d`` forward and turns back, each leg given when the previous
+one has settled (position within :data:`SIDEWAYS` ``position_tol``, heading within
+``heading_tol``, to the end of the leg's run). Each TWIP leg runs in the frame of its target pose
+(the plant is invariant to a rotation and translation of the world frame), so the controller's
+linearisation about ``phi = 0`` is exact where the leg settles. Chapter: ``07_navigation``.
 """
 
 from __future__ import annotations
@@ -42,8 +23,9 @@ from cmdlib.closedloop import constant_reference, simulate
 from cmdlib.controller import DualModeMPC, design_controller, paper_settings, rotation, twip_settings
 from cmdlib.model import TWIP_MODEL
 
-__all__ = ["SIDEWAYS", "SidewaysRun", "settling_time", "path_length", "cmd_sideways", "twip_sideways",
-           "sideways_comparison", "sideways_rows"]
+from .experiment import settling_time
+
+__all__ = ["SIDEWAYS", "SidewaysRun", "path_length", "cmd_sideways", "twip_sideways", "sideways_comparison"]
 
 #: The manoeuvre: distance along the wheel axis (m), settling tolerances (m, rad), run length of
 #: one leg (s; a leg that has not settled by then is an error).
@@ -53,35 +35,15 @@ SIDEWAYS = MappingProxyType({"distance": 0.5, "position_tol": 0.005, "heading_to
 
 @dataclass(frozen=True, eq=False)
 class SidewaysRun:
-    """One robot's sideways manoeuvre in the world frame.
+    """One robot's sideways manoeuvre in the world frame (the legs concatenated)."""
 
-    Attributes
-    ----------
-    robot : str
-        ``"CMD"`` or ``"TWIP"``.
-    manoeuvre : str
-        What it was asked to do.
-    t : (N,) ndarray
-        Time from the first step, s (concatenated legs).
-    pose : (N, 3) ndarray
-        World ``(x, y, phi)`` of the wheel-axle centre.
-    u : (N, n_u) ndarray
-        Applied wheel torques, N m.
-    torque_limit : float
-        The controller's hard torque limit, N m.
-    leg_times : tuple of float
-        Settling time of each leg, s (one leg for the CMD).
-    fell : bool
-        A leg's run reported a fall.
-    """
-
-    robot: str
-    manoeuvre: str
-    t: np.ndarray
-    pose: np.ndarray
-    u: np.ndarray
-    torque_limit: float
-    leg_times: tuple
+    robot: str                 # "CMD" or "TWIP"
+    manoeuvre: str             # what it was asked to do
+    t: np.ndarray              # (N,) from the first step, s
+    pose: np.ndarray           # (N, 3) world (x, y, phi) of the wheel-axle centre
+    u: np.ndarray              # (N, n_u) applied wheel torques, N m
+    torque_limit: float        # the controller's hard limit, N m
+    leg_times: tuple           # settling time of each leg, s
     fell: bool
 
     @property
@@ -116,33 +78,6 @@ class SidewaysRun:
                 "max |tau| (N m)": self.max_abs_input, "legs": len(self.leg_times)}
 
 
-def settling_time(t: Any, pose: Any, target: Any, *, position_tol: float = SIDEWAYS["position_tol"],
-                  heading_tol: float = SIDEWAYS["heading_tol"]) -> float | None:
-    """First instant from which the pose stays within the tolerances of ``target`` to the end.
-
-    Parameters
-    ----------
-    t : (N,) array_like
-    pose : (N, 3) array_like
-        ``(x, y, phi)`` per instant.
-    target : (3,) array_like
-    position_tol, heading_tol : float
-        m and rad.
-
-    Returns
-    -------
-    float or None
-        ``None`` if the last instant is not within the tolerances.
-    """
-    t, pose, target = (np.asarray(a, dtype=float) for a in (t, pose, target))
-    inside = ((np.hypot(*(pose[:, :2] - target[:2]).T) <= position_tol)
-              & (np.abs(pose[:, 2] - target[2]) <= heading_tol))
-    if not inside[-1]:
-        return None
-    outside = np.flatnonzero(~inside)
-    return float(t[0 if outside.size == 0 else outside[-1] + 1])
-
-
 def path_length(pose: Any) -> float:
     """Length of the polyline through the sampled positions ``pose[:, :2]``, m."""
     p = np.asarray(pose, dtype=float)[:, :2]
@@ -174,7 +109,9 @@ def _leg(controller, x0_world: np.ndarray, target_world: np.ndarray, origin: np.
     target = _to_frame(np.concatenate([target_world, np.zeros(x0_world.size - 3)]), origin, psi)[:3]
     res = simulate(controller, _to_frame(x0_world, origin, psi), constant_reference(target), duration, name=name)
     pose_world = _to_world(np.asarray(res.x[:, :3]), origin, psi)
-    t_s = settling_time(res.t, pose_world, target_world)
+    e = pose_world - target_world
+    t_s = settling_time(res.t, (np.hypot(e[:, 0], e[:, 1]) <= SIDEWAYS["position_tol"])
+                        & (np.abs(e[:, 2]) <= SIDEWAYS["heading_tol"]))
     if t_s is None or res.fell:
         raise RuntimeError(f"{name}: the leg to {np.round(target_world, 4).tolist()} did not settle within "
                            f"{duration:g} s (fell: {res.fell})")
@@ -249,10 +186,6 @@ def twip_sideways(distance: float = SIDEWAYS["distance"], *, design=None,
 
 def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=None,
                         twip_design=None) -> tuple[SidewaysRun, SidewaysRun]:
-    """:func:`cmd_sideways` and :func:`twip_sideways` for the same distance: ``(cmd, twip)``."""
+    """:func:`cmd_sideways` and :func:`twip_sideways` for the same distance: ``(cmd, twip)``; their
+    :meth:`SidewaysRun.row` are table rows."""
     return cmd_sideways(distance, design=cmd_design), twip_sideways(distance, design=twip_design)
-
-
-def sideways_rows(runs) -> list[dict]:
-    """Table rows of :meth:`SidewaysRun.row` for the runs of :func:`sideways_comparison`."""
-    return [run.row() for run in runs]

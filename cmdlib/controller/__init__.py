@@ -131,7 +131,7 @@ from cmdlib.controller.layout import (CMD_LAYOUT, TWIP_LAYOUT, ModelLayout, ZLay
                                       shift_matrix)
 from cmdlib.controller.heading import HeadingAwareMPC, body_frame_problem, heading_aware_controller, rotation
 from cmdlib.controller.offset_free import (DisturbanceObserver, OffsetFreeMPC, input_disturbance_basis,
-                                           observer_gain, offset_free_design)
+                                           observer_gain, offset_free_controller, offset_free_design)
 from cmdlib.controller.online import IN_MAS_TOL, INPUT_LIMIT_TOL, DualModeMPC, StepResult
 from cmdlib.controller.polygon import polygon_design, polygon_rows
 from cmdlib.controller.start_table import (FINGERPRINT_RTOL, RADIUS_BINS, SCALE_FLOOR, StartTable, coverage_radius,
@@ -166,6 +166,7 @@ __all__ = [
     "make_controller",
     # offset-free tracking
     "input_disturbance_basis", "DisturbanceObserver", "offset_free_design", "OffsetFreeMPC", "observer_gain",
+    "offset_free_controller",
     # heading-aware tracking
     "HeadingAwareMPC", "heading_aware_controller", "body_frame_problem", "rotation",
 ]

@@ -1,28 +1,22 @@
 r"""Offset-free tracking with an input-disturbance observer (Section V, Fig. 14).
 
-Section V attributes the x offset of Fig. 14 to roller friction and proposes integral action
-"through an output disturbance observer".  Here the disturbance is modelled at the input,
-:math:`x_{k+1} = A x_k + B (u_k + V d)`, with :math:`V` (4 x 3) an orthonormal basis of the
-row space of :math:`B` (B has rank 3, so only 3 torque patterns act on the robot).  Because
-:math:`B V d` lies in the range of :math:`B`, the offset-free steady state of reference r is
-:math:`x = M_x r` (unchanged) with :math:`u = M_u r - V d`: the whole correction is a
-constant input offset.  So the MPC of Section III is run unchanged on the *effective* input
-:math:`\tilde u = u + V \hat d` and the applied torque is :math:`u = \tilde u - V \hat d`.
-
-*Constraints.*  The design's torque limit is tightened by a margin,
-:math:`|\tilde u| \le \bar\tau - \delta`, and the estimate is saturated to
-:math:`\|V \hat d\|_\infty \le \delta`, so the applied torque satisfies
-:math:`|u| \le \bar\tau` exactly, with no change to the QP or its MAS.
-
-*Observer.*  The full state is measured, so the disturbance alone is estimated from the
-one-step prediction error (a Luenberger observer whose error dynamics
-:math:`e_{k+1} = (1 - \alpha) e_k` are placed by the gain :math:`\alpha`):
+Section V proposes integral action against the x offset of Fig. 14. The disturbance is
+modelled at the input, :math:`x_{k+1} = A x_k + B (u_k + V d)`, with :math:`V` (4 x 3) an
+orthonormal basis of the row space of :math:`B` (:func:`input_disturbance_basis`). Since
+:math:`B V d` lies in the range of :math:`B`, the offset-free steady state of a reference is
+the nominal one with a constant input offset, so the MPC of Section III runs unchanged on the
+effective input :math:`\tilde u = u + V \hat d` and the applied torque is
+:math:`u = \tilde u - V \hat d`. The design's torque limit is tightened by a margin
+:math:`\delta` (:func:`offset_free_design`) and :math:`\|V \hat d\|_\infty` is saturated to
+:math:`\delta`, so :math:`|u| \le \bar\tau`. The observer (:class:`DisturbanceObserver`)
+corrects the estimate with the one-step prediction error of the measured state, its error
+shrinking by :math:`1 - \alpha` per sample:
 
 .. math::  \hat d_k = \hat d_{k-1} + \alpha (B V)^+ (x_k - A x_{k-1} - B u_{k-1} - B V \hat d_{k-1}),
 
-with :math:`(A, B)` discretised at the loop period (10 ms on the prototype stand-in) and
-:math:`u_{k-1}` the input actually applied over the last interval (a computation delay is
-accounted for).
+with :math:`(A, B)` at the loop period and :math:`u_{k-1}` the input applied over the last
+interval. :func:`offset_free_controller` builds the whole controller; the studies on the
+experiment-like plant are in :mod:`cmdlib.analysis.fig14`.
 """
 
 from __future__ import annotations
@@ -35,9 +29,10 @@ import numpy as np
 from cmdlib.controller.design import ControllerDesign, design_controller
 from cmdlib.controller.online import DualModeMPC, StepResult
 from cmdlib.controller.settings import paper_settings
+from cmdlib.model import as_model
 
 __all__ = ["input_disturbance_basis", "DisturbanceObserver", "offset_free_design", "OffsetFreeMPC",
-           "observer_gain"]
+           "observer_gain", "offset_free_controller"]
 
 
 def input_disturbance_basis(B: Any, *, tol: float = 1e-9) -> np.ndarray:
@@ -73,10 +68,7 @@ class DisturbanceObserver:
     gain : float
         alpha in (0, 1]: the estimation error shrinks by (1 - alpha) per sample.
 
-    Attributes
-    ----------
-    d : (p,) ndarray
-        Current estimate.
+    The current estimate is ``d`` (p,).
     """
 
     def __init__(self, A: Any, B: Any, V: Any, gain: float) -> None:
@@ -168,12 +160,11 @@ class OffsetFreeMPC:
     delay_samples : int
         Samples between computing and applying an input (the observer uses the applied one).
 
-    Attributes
-    ----------
-    estimates : (N, 3) ndarray
-        d_hat at each step since the last reset.
-    saturated : (N,) ndarray of bool
-        Steps where the estimate had to be saturated to the margin.
+    Notes
+    -----
+    A step's ``excess`` and ``clipped`` are the wrapped controller's (its input before the
+    clip against the tightened limit); since ``|V d_hat| <= margin`` they bound the excess of
+    the applied torque over the true limit.
     """
 
     def __init__(self, controller: DualModeMPC, *, A_obs: Any, B_obs: Any, gain: float = 0.05,
@@ -267,3 +258,36 @@ def observer_gain(time_constant: float, period: float) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be > 0, got {v!r}")
     return float(-np.expm1(-period / time_constant))
+
+
+def offset_free_controller(settings: Any = None, *, margin: float = 0.01, time_constant: float = 1.0,
+                           period: float | None = None, delay_samples: int = 0, params: Any = None,
+                           backend: str = "daqp") -> OffsetFreeMPC:
+    """The offset-free MPC: :func:`offset_free_design`, its :class:`DualModeMPC` and the observer.
+
+    Parameters
+    ----------
+    settings : ControllerSettings, optional
+        Default :func:`cmdlib.controller.paper_settings`; ``limits.torque`` is the true limit.
+    margin : float
+        delta, N m (:func:`offset_free_design`).
+    time_constant : float
+        Observer error time constant, s (:func:`observer_gain` at ``period``).
+    period : float, optional
+        Loop period, s: the observer's model is discretised at it (default the design's ``T_s``).
+    delay_samples : int
+        Computation delay of the loop, samples.
+    params : RobotParams or Model, optional
+        The prediction model of the design and of the observer (Table I).
+    backend : str
+        QP backend.
+
+    Returns
+    -------
+    OffsetFreeMPC
+    """
+    design = offset_free_design(settings, margin=margin, params=params)
+    period = design.settings.Ts if period is None else period
+    A_obs, B_obs = as_model(params).discretise(period)
+    return OffsetFreeMPC(DualModeMPC(design, backend=backend), A_obs=A_obs, B_obs=B_obs,
+                         gain=observer_gain(time_constant, period), margin=margin, delay_samples=delay_samples)

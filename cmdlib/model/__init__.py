@@ -12,8 +12,8 @@
   the plant ``f(x, u)``, the full eight-coordinate model (3), open-loop simulation;
 - :mod:`cmdlib.model.linear`    linearisation about upright rest and the discrete-time
   prediction model (12), the PBH test;
-- :mod:`cmdlib.model.friction`  viscous friction of the authors' prototype model as a
-  generalised force of (11) (plant hook and linearisation);
+- :mod:`cmdlib.model.friction`  friction as a generalised force of (11): the authors' viscous
+  model (plant hook and linearisation) and the experiment stand-in's Coulomb law;
 - :mod:`cmdlib.model.prototype` the authors' committed prototype values and their
   reference linearisation;
 - :mod:`cmdlib.model.twip`      the two-wheeled inverted pendulum: the same derivation with
@@ -26,7 +26,7 @@ The derivation takes a few seconds; its generated numeric functions are cached o
 """
 
 from cmdlib.model.codegen import numeric_functions
-from cmdlib.model.friction import FrictionForce, ViscousFriction, damping_matrix
+from cmdlib.model.friction import CoulombFriction, FrictionForce, ViscousFriction, damping_matrix
 from cmdlib.model.linear import discretise, linearise, separation_index, uncontrollable_modes
 from cmdlib.model.models import (
     MODELS,
@@ -113,6 +113,7 @@ __all__ = [
     "reduced_model_expressions",
     "uncontrollable_modes", "separation_index",
     "ViscousFriction",
+    "CoulombFriction",
     "FrictionForce",
     "damping_matrix",
     "PROTOTYPE_PARAMS",

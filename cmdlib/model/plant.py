@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg.lapack import dgesv as _dgesv
 
 from cmdlib.model.codegen import numeric_functions
-from cmdlib.model.friction import FrictionForce, ViscousFriction
+from cmdlib.model.friction import CoulombFriction, FrictionForce, ViscousFriction
 from cmdlib.model.state import state_to_zeta, zeta_to_state
 from cmdlib.params import TABLE_I, RobotParams
 
@@ -222,7 +222,7 @@ class Plant:
 
 
 def plant(params: RobotParams | None = None, *, coriolis: str = "projected",
-          friction: ViscousFriction | None = None) -> Plant:
+          friction: ViscousFriction | CoulombFriction | None = None) -> Plant:
     """The nonlinear plant of Section II as a callable ``f(x, u)``.
 
     Parameters
@@ -230,9 +230,9 @@ def plant(params: RobotParams | None = None, *, coriolis: str = "projected",
     params : RobotParams, optional
     coriolis : {"projected", "paper"}
         See :class:`Plant`.
-    friction : ViscousFriction, optional
-        Viscous friction (the authors' prototype model, :mod:`cmdlib.model.friction`) as
-        the plant's ``generalised_force``; ``None`` (default): the paper's frictionless model.
+    friction : ViscousFriction or CoulombFriction, optional
+        Friction (:mod:`cmdlib.model.friction`) as the plant's ``generalised_force``;
+        ``None`` (default): the paper's frictionless model.
 
     Returns
     -------
@@ -274,7 +274,8 @@ def full_model_accelerations(q, qd, tau, params=None):
     return sol[:8], sol[8:]
 
 
-def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eval=None, rtol=1e-10, atol=1e-12):
+def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eval=None, rtol=1e-10, atol=1e-12,
+                       plant=None, substeps=None):
     """Integrate the nonlinear model (11) under a constant torque.
 
     Parameters
@@ -293,6 +294,12 @@ def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eva
         Output times; default 201 points.
     rtol, atol : float
         Integrator tolerances (DOP853).
+    plant : callable, optional
+        A plant ``f(x, u)`` in the paper's state order (e.g. a :class:`Plant` with friction)
+        integrated instead of (11) in ``(zeta, zeta')``; ``params`` and ``coriolis`` are then unused.
+    substeps : int, optional
+        Classical fixed-step RK4 with this many steps between consecutive output times
+        instead of the adaptive DOP853.
 
     Returns
     -------
@@ -300,21 +307,44 @@ def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eva
     x : (k, 8) ndarray
     """
     _check_coriolis(coriolis)
-    nf = numeric_functions()
-    p = _pvec(params)
     u = np.asarray(u, dtype=float)
-    Cfun = nf.coriolis_matrix if coriolis == "projected" else nf.paper_christoffel_C
+    if plant is None:
+        nf = numeric_functions()
+        p = _pvec(params)
+        Cfun = nf.coriolis_matrix if coriolis == "projected" else nf.paper_christoffel_C
 
-    def rhs(t, s):
-        z, zd = s[:4], s[4:]
-        w = nf.input_map(z, p) @ u - Cfun(z, zd, p) @ zd - nf.gravity_vector(z, p)
-        return np.concatenate([zd, np.linalg.solve(nf.mass_matrix(z, p), w)])
+        def rhs(t, s):
+            z, zd = s[:4], s[4:]
+            w = nf.input_map(z, p) @ u - Cfun(z, zd, p) @ zd - nf.gravity_vector(z, p)
+            return np.concatenate([zd, np.linalg.solve(nf.mass_matrix(z, p), w)])
 
-    zeta0, zd0 = state_to_zeta(x0)
-    if t_eval is None:
-        t_eval = np.linspace(0.0, t_end, 201)
-    sol = solve_ivp(rhs, (0.0, t_end), np.concatenate([zeta0, zd0]), method="DOP853", rtol=rtol, atol=atol, t_eval=t_eval)
-    if not sol.success:
-        raise RuntimeError(f"open-loop integration failed: {sol.message}")
-    x = np.array([zeta_to_state(s[:4], s[4:]) for s in sol.y.T])
-    return sol.t, x
+        s0 = np.concatenate(state_to_zeta(x0))
+    else:
+        def rhs(t, s):
+            return plant(s, u)
+
+        s0 = np.asarray(x0, dtype=float)
+    t_eval = np.linspace(0.0, t_end, 201) if t_eval is None else np.asarray(t_eval, dtype=float)
+    if substeps is None:
+        sol = solve_ivp(rhs, (0.0, t_end), s0, method="DOP853", rtol=rtol, atol=atol, t_eval=t_eval)
+        if not sol.success:
+            raise RuntimeError(f"open-loop integration failed: {sol.message}")
+        t, S = sol.t, sol.y.T
+    else:
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        grid = t_eval if t_eval[0] == 0.0 else np.concatenate([[0.0], t_eval])    # x0 is the state at t = 0
+        s, S = s0, [s0]
+        for t_a, t_b in zip(grid[:-1], grid[1:]):
+            h = (t_b - t_a) / substeps
+            for _ in range(substeps):
+                k1 = rhs(t_a, s)
+                k2 = rhs(t_a, s + 0.5 * h * k1)
+                k3 = rhs(t_a, s + 0.5 * h * k2)
+                k4 = rhs(t_a, s + h * k3)
+                s = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            S.append(s)
+        t, S = t_eval, S[len(grid) - len(t_eval):]
+    if plant is not None:
+        return t, np.array(S)
+    return t, np.array([zeta_to_state(s[:4], s[4:]) for s in S])

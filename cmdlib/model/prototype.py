@@ -16,14 +16,8 @@ the largest entry (``tests/test_prototype.py`` allows 1e-12). The rollers of the
 their spin rates follow from the rolling constraint and they enter only through the
 friction forces, which cmdlib projects the same way; the one term of the committed
 ``Q_fric`` that does not reach their linearisation (the roller's own damping, written in
-accelerations there) is left out by default and quantified in
-:mod:`cmdlib.model.friction`. Without the roller terms, only two entries change:
-``A[v_x, v_x]`` (-1.879 -> -0.288) and ``A[phi_dot, v_x]`` (1.892 -> 0.580).
-
-:func:`fit_viscous_friction` identifies the three coefficients from a linearisation's
-damping entries by least squares with cmdlib's derivation: from the authors' ``A`` it
-returns the committed values (to 1e-9 relative), an independent check that the committed
-coefficients are the ones behind their ``A``.
+accelerations there) is left out by default (:mod:`cmdlib.model.friction`); the entries it
+and the roller terms change are checked in ``tests/test_prototype.py``.
 """
 
 from __future__ import annotations
@@ -33,16 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cmdlib.model.codegen import numeric_functions
-from cmdlib.model.friction import ViscousFriction, body_damping_matrix
-from cmdlib.model.linear import linearise
+from cmdlib.model.friction import ViscousFriction
 from cmdlib.model.state import INPUT_NAMES, STATE_NAMES
 from cmdlib.paper import AUTHOR_REPOSITORY
 from cmdlib.params import GRAVITY, RobotParams
 
 __all__ = [
     "PROTOTYPE_SOURCE", "PROTOTYPE_PARAMS", "PROTOTYPE_FRICTION", "REFERENCE_LINEARISATION",
-    "reference_linearisation", "linearisation_differences", "fit_viscous_friction",
+    "reference_linearisation", "linearisation_differences",
 ]
 
 #: Where the prototype's values come from.
@@ -132,46 +124,3 @@ def linearisation_differences(A, B, A_ref, B_ref, *, threshold: float = 0.0) -> 
             rows.append({"matrix": name, "row": STATE_NAMES[i], "column": cols[j], "value": float(M[i, j]),
                          "reference": float(R[i, j]), "difference": float(M[i, j] - R[i, j])})
     return sorted(rows, key=lambda r: -abs(r["difference"]))
-
-
-def fit_viscous_friction(A_ref, params: RobotParams, r_r: float, *,
-                         roller_self_damping: bool = False) -> tuple[ViscousFriction, float]:
-    """Identify ``(k_vw, K_rw, k_vr)`` from the damping entries of a linearisation, by least squares.
-
-    The velocity block of ``A`` is ``M(0)^{-1} (dw/dzeta' - D)`` with ``D`` linear in the three
-    coefficients (:func:`cmdlib.model.friction.body_damping_matrix`), so the coefficients
-    solve a linear least-squares problem over the 16 entries of that block.
-
-    Parameters
-    ----------
-    A_ref : (8, 8) array_like
-        A linearisation at rest (e.g. the authors', :func:`reference_linearisation`).
-    params : RobotParams
-        The parameters it was computed with.
-    r_r : float
-        Roller radius, m.
-    roller_self_damping : bool
-        Model structure to fit (:class:`cmdlib.model.friction.ViscousFriction`).
-
-    Returns
-    -------
-    friction : ViscousFriction
-    residual : float
-        Largest absolute misfit of the fitted velocity block, 1/s.
-
-    Raises
-    ------
-    ValueError
-        When a fitted coefficient is negative: the structure does not explain ``A_ref``.
-    """
-    A0, _ = linearise(params)
-    M0 = numeric_functions().linear_terms(params.as_vector())[0]
-    units = [ViscousFriction(*e, r_r=r_r, roller_self_damping=roller_self_damping) for e in np.eye(3)]
-    X = np.column_stack([-np.linalg.solve(M0, body_damping_matrix(u, params)).ravel() for u in units])
-    target = (np.asarray(A_ref, dtype=float)[4:8, 4:8] - A0[4:8, 4:8]).ravel()
-    k, *_ = np.linalg.lstsq(X, target, rcond=None)
-    residual = float(np.abs(X @ k - target).max())
-    if np.any(k < 0):
-        raise ValueError(f"fit_viscous_friction: the least-squares (k_vw, K_rw, k_vr) = {tuple(k.tolist())} are "
-                         f"not all >= 0 (residual {residual:.3g} 1/s): this friction structure does not explain A_ref")
-    return ViscousFriction(*k, r_r=r_r, roller_self_damping=roller_self_damping), residual

@@ -126,7 +126,7 @@ def plot_torque_searches(study, *, claims=None, axes=None) -> Drawn:
 
 
 def plot_fig14_comparison(runs, *, ax=None, ylim: float = 10.0) -> Drawn:
-    """x - r_x (mm) of the four controllers of :func:`cmdlib.analysis.identification.fig14_comparison`."""
+    """x - r_x (mm) of the four controllers of :func:`cmdlib.analysis.fig14.fig14_comparison`."""
     ax = _axes(ax, (7.0, 3.2))
     art = []
     for style, (name, run) in zip(SERIES, runs.items()):

@@ -1,7 +1,7 @@
-r"""Figures of the studies beyond the paper (Section VI waypoints, Section V offset-free tracking).
+r"""Figures of the studies beyond the paper: a waypoint run (Section VI) and offset-free tracking (Section V).
 
-Each function takes results (and optionally axes) and draws; the runs come from
-:mod:`cmdlib.analysis.beyond`.
+Each function takes results (and optionally axes) and draws; the offset-free runs come from
+:func:`cmdlib.analysis.fig14.offset_free_study`.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def plot_waypoint_run(result, waypoints, *, axes=None):
 
 
 def plot_offset_free(runs: Mapping[str, tuple], *, axis: str = "x", ylim: float = 15.0, axes=None):
-    """Tracking error and disturbance estimate of the runs of :func:`cmdlib.analysis.beyond.offset_free_study`.
+    """Tracking error and disturbance estimate of the runs of :func:`cmdlib.analysis.fig14.offset_free_study`.
 
     Parameters
     ----------

@@ -163,7 +163,7 @@ def plot_offset_zoom(nominal, experiment, band: float, *, axis: str = "x", t_sta
     ----------
     nominal, experiment : SimulationResult
     band : float
-        Half-width of the band shown, m (:func:`cmdlib.analysis.friction.friction_band`).
+        Half-width of the band shown, m (:func:`cmdlib.analysis.fig14.friction_band`).
     axis : {"x", "y"}
     t_start : float
         Left end of the time axis, s.
