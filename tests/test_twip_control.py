@@ -191,8 +191,7 @@ def test_path_length():
 def test_cmd_moves_sideways_faster_than_the_twip(sideways):
     cmd, twip = sideways
     d = SIDEWAYS["distance"]
-    for run in (cmd, twip):
-        assert not run.fell
+    for run in (cmd, twip):          # a leg that falls or does not settle raises
         assert run.max_abs_input <= run.torque_limit + INPUT_LIMIT_TOL
         assert np.hypot(*(run.final_pose[:2] - [d, 0])) <= SIDEWAYS["position_tol"]
         assert abs(run.final_pose[2]) <= SIDEWAYS["heading_tol"]

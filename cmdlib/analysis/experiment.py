@@ -44,20 +44,9 @@ FIGURE_SCENARIOS = {12: "step-y", 13: "disturbance-vy", 14: "step-x", 15: "figur
 class ExperimentSettings:
     """Every effect of the experiment-like plant; the defaults switch all of them off.
 
-    Parameters
-    ----------
-    mismatch : ParameterMismatch
-        Plant parameters against the controller's Table I (default: none).
-    noise : MeasurementNoise
-        Noise on the measured state (default: none).
-    friction : CoulombFriction or None
-        Roller and axle friction (default ``None``: frictionless as in Section II).
-    delay_samples : int
-        Computation delay in loop samples, ``>= 0``: the input computed at instant k is
-        applied over ``[t_{k+d}, t_{k+d+1})``; zero torque is applied before the first one.
-    update_period : float or None
-        Loop period, s (``None``: the controller's ``T_s``, as in Section IV; the prototype:
-        0.01).
+    ``delay_samples`` (>= 0): the input computed at instant k is applied over
+    ``[t_{k+d}, t_{k+d+1})``, zero torque before the first one. ``update_period``: the loop
+    period, s (``None``: the controller's ``T_s``, as in Section IV; the prototype: 0.01).
 
     Raises
     ------
@@ -65,9 +54,9 @@ class ExperimentSettings:
         Wrong types, a negative delay or a non-positive update period.
     """
 
-    mismatch: ParameterMismatch = field(default_factory=ParameterMismatch)
-    noise: MeasurementNoise = field(default_factory=MeasurementNoise)
-    friction: CoulombFriction | None = None
+    mismatch: ParameterMismatch = field(default_factory=ParameterMismatch)   # plant vs the controller's Table I
+    noise: MeasurementNoise = field(default_factory=MeasurementNoise)        # on the measured state
+    friction: CoulombFriction | None = None                                  # None: frictionless (Section II)
     delay_samples: int = 0
     update_period: float | None = None
 

@@ -46,17 +46,10 @@ def friction_band(friction: CoulombFriction, design, params: RobotParams | None 
     """Half-width (m) of the x band in which Coulomb friction can hold the robot against the controller.
 
     At rest with every other state on target the controller (13) pushes with the generalised x
-    force ``k_x e``, ``k_x = |H_x K_x|`` (row x of ``H(0)``, column x of ``K``); the Coulomb
-    friction resists with at most ``F = F_roller sum_i 1 / |sin alpha_i| + T_axle sum_i |H_x,i|``,
-    so a robot that comes to rest stays within ``|e| <= F / k_x``.
-
-    Parameters
-    ----------
-    friction : CoulombFriction
-    design : ControllerDesign
-        For ``K``.
-    params : RobotParams, optional
-        Plant parameters (Table I).
+    force ``k_x e``, ``k_x = |H_x K_x|`` (row x of ``H(0)``, column x of the ``design``'s ``K``);
+    the Coulomb friction resists with at most ``F = F_roller sum_i 1 / |sin alpha_i| + T_axle
+    sum_i |H_x,i|``, so a robot that comes to rest stays within ``|e| <= F / k_x`` (``params``:
+    the plant's, Table I).
     """
     p = RobotParams() if params is None else params
     H = input_map(np.zeros(4), p)
@@ -147,16 +140,8 @@ def fig14_comparison(model: Model, **kwargs) -> dict:
 
 def fig14_rows(runs: Mapping[str, dict], *, after: Sequence[float] = (4.0, 8.0, 12.0),
                band: float = 2e-3) -> list[dict]:
-    """The offsets after the step, the settling time and the torques of :func:`fig14_comparison`, in mm.
-
-    Parameters
-    ----------
-    runs : mapping variant -> :func:`fig14_run` result
-    after : sequence of float
-        Times after the step at which the offset ``x - r_x`` is read, s.
-    band : float
-        Settling band, m: the settling time is when ``|x - r_x|`` enters it for good, after the
-        step (None: not settled by the end).
+    """The offsets ``x - r_x`` (mm) ``after`` the step (s), the settling time into ``band`` (m; None: not
+    settled by the end) and the torques of each run of :func:`fig14_comparison` (variant -> run).
 
     Returns
     -------
@@ -184,23 +169,11 @@ def fig14_rows(runs: Mapping[str, dict], *, after: Sequence[float] = (4.0, 8.0, 
 
 def offset_free_study(time_constants: Sequence[float], *, scenario: str = "step-x", settings: Any = None,
                       margin: float = 0.02, duration: float | None = None) -> dict:
-    """The MPC without and with the disturbance observer on the experiment-like plant.
+    """The MPC without and with the disturbance observer (one run per observer time constant, s) on the
+    experiment-like plant ``settings`` (default :func:`cmdlib.analysis.experiment.prototype_settings`).
 
-    Every controller runs on the design tightened by ``margin``
-    (:func:`cmdlib.controller.offset_free_design`), so the observer is the only difference.
-
-    Parameters
-    ----------
-    time_constants : sequence of float
-        Observer error time constants, s (one run each).
-    scenario : str
-        Default the x step of Fig. 14.
-    settings : ExperimentSettings, optional
-        Default :func:`cmdlib.analysis.experiment.prototype_settings`.
-    margin : float
-        Torque margin, N m.
-    duration : float, optional
-        Run length, s (default the scenario's).
+    Every controller runs on the design tightened by ``margin`` (N m,
+    :func:`cmdlib.controller.offset_free_design`), so the observer is the only difference.
 
     Returns
     -------
@@ -219,23 +192,9 @@ def offset_free_study(time_constants: Sequence[float], *, scenario: str = "step-
 
 def offset_free_rows(runs: Mapping[str, tuple], *, axis: str = "x", check_at: float = 6.0,
                      settle_from: float = 4.0) -> list[dict]:
-    """The tracking error (mm) along ``axis`` of each run of :func:`offset_free_study`.
-
-    Parameters
-    ----------
-    runs : mapping label -> (SimulationResult, controller)
-    axis : {"x", "y"}
-    check_at : float
-        Time of the intermediate reading, s.
-    settle_from : float
-        Start of the averaging window, s.
-
-    Returns
-    -------
-    list of dict
-        Keys ``controller``, ``<axis> error at <check_at> s (mm)``, ``<axis> error at the end (mm)``,
-        ``mean abs(<axis> error) from <settle_from> s (mm)`` and ``max abs(tau) (N m)``.
-    """
+    """The tracking error (mm) along ``axis`` ("x" or "y") of each run (label -> (result, controller)) of
+    :func:`offset_free_study`: ``controller``, ``<axis> error at <check_at> s (mm)``, ``<axis> error at
+    the end (mm)``, ``mean abs(<axis> error) from <settle_from> s (mm)``, ``max abs(tau) (N m)``."""
     i = {"x": 0, "y": 1}.get(axis)
     if i is None:
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")

@@ -1,27 +1,14 @@
 r"""Friction in the prediction model (Section V's second remedy): a damping identified from data.
 
-Section V names "incorporation of friction into the prediction model" as a remedy for the x
-offset of Fig 14. This module identifies the three viscous terms of
-:class:`cmdlib.model.ViscousFriction` (axles, wheel-ground, rollers; added to (11) as
-``Q = -D(phi) zeta'``) from closed-loop runs of the experiment-like plant
-(:mod:`cmdlib.analysis.experiment`), and validates the model on held-out runs;
-:func:`cmdlib.analysis.fig14.fig14_comparison` then runs a controller designed on it.
-
-*Regressors (equation error over one loop interval).* From the measured state ``x_k`` with the
-applied torque ``u_k`` the frictionless Table I plant is integrated over the loop period ``T``
-(:func:`cmdlib.model.simulate_open_loop`, RK4 with :data:`RK4_SUBSTEPS` substeps) to
-``x_hat_{k+1}``. The friction force is linear in the coefficients, so to first order in ``T``
-
-.. math::  y_k = v_{k+1} - \hat v_{k+1} \approx T \sum_j \theta_j\, g_j(\bar x_k),
-           \qquad \bar x_k = (x_k + x_{k+1}) / 2,
-
-with ``v`` the four measured velocities and ``g_j`` the velocity rates that the unit coefficient
-``j`` adds to the plant. Each row is divided by the noise of its velocity
-(:data:`cmdlib.analysis.uncertainty.PROTOTYPE_NOISE_STD`) and the coefficients solve a
-non-negative least-squares problem (friction dissipates); the unconstrained solution is kept beside it.
-*Validation* (:func:`prediction_errors`): the weighted RMS error of the predicted velocities one
-and :data:`PREDICTION_HORIZON` intervals ahead (recorded torques applied open loop), Table I
-alone against Table I with the identified damping. Chapter: ``09_attribution``.
+The three viscous terms of :class:`cmdlib.model.ViscousFriction` (axles, wheel-ground, rollers)
+are fitted to closed-loop runs of the experiment-like plant (:mod:`cmdlib.analysis.experiment`)
+by non-negative least squares on the one-interval equation error of the velocities
+(:func:`damping_regressors`: the frictionless Table I plant integrated over the loop period from
+the measured state with the applied torque, by :func:`cmdlib.model.simulate_open_loop` with RK4,
+against the velocity rates each unit coefficient adds, rows weighted by the measurement noise),
+and validated by the prediction error on held-out runs (:func:`prediction_errors`).
+:func:`cmdlib.analysis.fig14.fig14_comparison` runs a controller designed on the result; the
+chapter is ``09_attribution``.
 """
 
 from __future__ import annotations
@@ -115,20 +102,19 @@ def _predict(f, x, u, period: float) -> np.ndarray:
 
 
 def damping_regressors(data: RunData, params=TABLE_I) -> tuple[np.ndarray, np.ndarray]:
-    """The weighted regression ``y ~ Phi theta`` of one run (module docstring).
+    """The weighted regression ``y ~ Phi theta`` of one run.
 
-    Parameters
-    ----------
-    data : RunData
-    params : RobotParams
-        The frictionless model the damping is added to (Table I).
+    For interval ``k`` (period ``T``): ``y_k = (v_{k+1} - v_hat_{k+1}) / sigma`` with ``v_hat`` the
+    velocities of ``params`` (frictionless, Table I) integrated from the measured ``x_k`` with ``u_k``,
+    and row ``T g_j(x_bar_k) / sigma`` with ``g_j`` the velocity rates that the unit coefficient ``j``
+    adds at ``x_bar_k = (x_k + x_{k+1}) / 2`` (first order in ``T``).
 
     Returns
     -------
     y : (4 (N - 1),) ndarray
-        ``(v_{k+1} - v_hat_{k+1}) / sigma`` per interval, rows ``[v_x, v_y, phi', theta_p']``.
+        Rows ``[v_x, v_y, phi', theta_p']`` per interval.
     Phi : (4 (N - 1), 3) ndarray
-        ``T g_j(x_bar_k) / sigma``, columns in the order of :data:`DAMPING_TERMS`.
+        Columns in the order of :data:`DAMPING_TERMS`.
     """
     base = plant(params)
     units = [plant(params, friction=ViscousFriction(*e, r_r=_ROLLER_RADIUS)) for e in np.eye(len(DAMPING_TERMS))]
@@ -243,20 +229,9 @@ class IdentificationStudy:
 def identification_study(training: Sequence = TRAINING_RUNS, validation: Sequence = VALIDATION_RUNS, *,
                          duration: float | None = None, horizons: Sequence[int] = (1, PREDICTION_HORIZON)
                          ) -> IdentificationStudy:
-    """Collect the runs, fit the damping and validate it on held-out runs (cached on disk).
-
-    Parameters
-    ----------
-    training, validation : sequence of (scenario, seed)
-    duration : float, optional
-        Length of every run, s (default each scenario's).
-    horizons : sequence of int
-        Prediction horizons of the validation, intervals.
-
-    Returns
-    -------
-    IdentificationStudy
-    """
+    """Collect the runs, fit the damping on ``training`` and validate it on ``validation`` (each a sequence
+    of (scenario, seed)) at the prediction ``horizons`` (intervals); runs of ``duration`` s (default each
+    scenario's); cached on disk."""
     training, validation = tuple(map(tuple, training)), tuple(map(tuple, validation))
     horizons = tuple(check_count("horizon", h, 1) for h in horizons)
 

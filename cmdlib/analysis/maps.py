@@ -13,18 +13,14 @@ A map file is one JSON object::
       "clearance": 0.04
     }
 
-in metres and radians (the controller's world frame). ``boundary`` (optional) outlines the free
-space; ``obstacles`` are simple polygons (at least three ``[x, y]`` points, closed implicitly);
-``start`` and ``goal`` are poses ``[x, y, phi]``; ``robot`` (``wheel_spacing``, ``wheel_width``
-and ``depth``, or ``length`` and ``depth``) and ``clearance`` are optional. :func:`load_map` /
+in metres and radians (the controller's world frame); ``boundary`` (the outline of the free
+space), ``robot`` (``wheel_spacing``, ``wheel_width`` and ``depth``, or ``length`` and ``depth``)
+and ``clearance`` are optional; obstacles are simple polygons. :func:`load_map` /
 :func:`parse_map` raise :class:`MapError` (a ``ValueError``) naming the field for anything else.
-
-The footprint (:class:`Footprint`) is a rectangle centred on ``(x, y)``: its *length* lies along
-the wheel axis (body x, ``v_x``) and spans the outer wheels (``2 max|l_i|`` of Table I) plus one
-wheel width, its *depth* along the balancing direction (body y, ``v_y``). The paper gives neither
-the wheel width nor the body depth: :data:`DEFAULT_WHEEL_WIDTH` and :data:`DEFAULT_DEPTH` are this
-workbench's assumptions. The CMD passes a gap narrower than its length by moving along its wheel
-axis; a TWIP can only present its length.
+The robot's :class:`Footprint` is a rectangle: its length along the wheel axis (body x) spans
+the outer wheels of Table I plus a wheel width, its depth lies along the balancing direction
+(body y); the paper gives neither the wheel width nor the depth (:data:`DEFAULT_WHEEL_WIDTH`,
+:data:`DEFAULT_DEPTH` are assumptions).
 """
 
 from __future__ import annotations
@@ -60,18 +56,10 @@ class MapError(ValueError):
 
 @dataclass(frozen=True)
 class Footprint:
-    """The rectangle the robot covers on the ground.
+    """The rectangle the robot covers on the ground, centred on ``(x, y)``, m."""
 
-    Parameters
-    ----------
-    length : float
-        Extent along the body x axis (the wheel axis), m.
-    depth : float
-        Extent along the body y axis (the balancing direction), m.
-    """
-
-    length: float
-    depth: float
+    length: float        # along the body x axis (the wheel axis)
+    depth: float         # along the body y axis (the balancing direction)
 
     @classmethod
     def from_robot(cls, wheel_spacing: float | None = None, wheel_width: float = DEFAULT_WHEEL_WIDTH,
@@ -103,12 +91,8 @@ class Footprint:
         return shapely.polygons(self.corners(poses))
 
     def swept(self, poses_a: Any, poses_b: Any) -> np.ndarray:
-        """Convex hull of the footprints at ``poses_a[i]`` and ``poses_b[i]``, shape (n,).
-
-        Exactly the area swept by a translation at a constant heading; for two nearby poses
-        of a sampled motion, the area swept in between up to the bulge of a rotation
-        (below a micrometre for 35 ms samples).
-        """
+        """Convex hull of the footprints at ``poses_a[i]`` and ``poses_b[i]``, shape (n,): exactly the area
+        swept by a translation at a constant heading, and for nearby poses up to the bulge of a rotation."""
         import shapely
 
         pts = np.concatenate([self.corners(poses_a), self.corners(poses_b)], axis=1)

@@ -1,24 +1,13 @@
 r"""A waypoint planner for a known map (Section VI): a few poses ``(x, y, phi)`` for the MPC.
 
-:func:`plan_path` plans, on a :class:`~cmdlib.analysis.maps.NavigationMap`, the "small number of
-waypoints, located at points where a change of direction is desired" of the paper's conclusion.
-A plan is made of two primitives, each of which the MPC tracks as a single-axis step of the body
-frame (a step diagonal to the body axes leaves the straight line, see
-:mod:`cmdlib.analysis.navigation`): a **move** along one body axis at a constant heading, either
-*sideways* (the wheel axis, body x: heading = direction of travel) or *forward* (the balancing
-direction, body y: heading = direction - pi/2), and a **turn** on the spot. A CMD may use both
-moves; a TWIP-style plan (``mode="twip"``) only forward moves.
-
-The graph: nodes at the vertices of the obstacles inflated (mitred) by the footprint's
-circumradius plus the clearance (where the robot can turn), at the two points where the line
-through each doorway (a gap narrower than that but wider than the footprint's depth) first
-reaches turning clearance, and at the start and the goal; move edges between node pairs whose
-swept footprint (the hull of the footprints at both ends, exact for a translation) keeps the
-clearance, per allowed axis; turn edges between the headings at a node, checked by sweeping the
-footprint. Headings are planned modulo pi (the footprint is symmetric under a half turn) and
-unwrapped from the start heading; networkx Dijkstra minimises the estimated time
-(:class:`PlannerCosts`) and collinear moves are merged. A gap between two parts of *one* polygon
-is not searched for doorways: give walls as separate polygons.
+:func:`plan_path` searches a visibility graph on a :class:`~cmdlib.analysis.maps.NavigationMap`
+(nodes where the robot can turn on the spot and at each doorway, :func:`planner_nodes`) for the
+fastest sequence of two primitives the MPC tracks as single-axis steps of the body frame: a
+**move** along one body axis at a constant heading, *sideways* (the wheel axis, body x) or
+*forward* (body y, heading = direction - pi/2), whose swept footprint keeps the clearance, and a
+**turn** on the spot (:func:`turn_is_free`). A TWIP-style plan (``mode="twip"``) has forward
+moves only. Headings are planned modulo pi (the footprint is symmetric under a half turn);
+walls must be separate polygons for their gaps to be searched. Chapter: ``07_navigation``.
 """
 
 from __future__ import annotations
@@ -157,8 +146,10 @@ def _doorway_nodes(shapes: list, union: Any, nav: NavigationMap, r_turn: float) 
 
 
 def planner_nodes(nav: NavigationMap) -> np.ndarray:
-    """The turning nodes (n, 2) of the graph (module docstring) without the start and goal: points
-    with at least the footprint's circumradius plus the clearance to every obstacle."""
+    """The turning nodes (n, 2) of the graph, without the start and goal: the vertices of the obstacles
+    inflated (mitred) by the footprint's circumradius plus the clearance, and the two points where the
+    line through each doorway (a gap narrower than that, wider than the footprint's depth) first
+    reaches that distance; every node keeps it to every obstacle."""
     import shapely
 
     shapes = nav.obstacle_shapes()

@@ -21,11 +21,11 @@ import numpy as np
 
 from cmdlib.closedloop import constant_reference, simulate
 from cmdlib.controller import DualModeMPC, design_controller, paper_settings, rotation, twip_settings
-from cmdlib.model import TWIP_MODEL
+from cmdlib.model import N_X, TWIP_MODEL
 
 from .experiment import settling_time
 
-__all__ = ["SIDEWAYS", "SidewaysRun", "path_length", "cmd_sideways", "twip_sideways", "sideways_comparison"]
+__all__ = ["SIDEWAYS", "SidewaysRun", "path_length", "sideways_comparison"]
 
 #: The manoeuvre: distance along the wheel axis (m), settling tolerances (m, rad), run length of
 #: one leg (s; a leg that has not settled by then is an error).
@@ -44,7 +44,6 @@ class SidewaysRun:
     u: np.ndarray              # (N, n_u) applied wheel torques, N m
     torque_limit: float        # the controller's hard limit, N m
     leg_times: tuple           # settling time of each leg, s
-    fell: bool
 
     @property
     def time(self) -> float:
@@ -102,10 +101,8 @@ def _to_world(pose: np.ndarray, origin: np.ndarray, psi: float) -> np.ndarray:
 
 def _leg(controller, x0_world: np.ndarray, target_world: np.ndarray, origin: np.ndarray, psi: float,
          duration: float, name: str):
-    """Run one leg towards ``target_world`` in the frame ``(origin, psi)``; cut at its settling instant.
-
-    Returns ``(settling time, world poses, inputs, world state at the cut, fell)``.
-    """
+    """Run one leg towards ``target_world`` in the frame ``(origin, psi)``, cut at its settling instant:
+    ``(settling time, world poses, inputs, world state at the cut)``; RuntimeError if it does not settle."""
     target = _to_frame(np.concatenate([target_world, np.zeros(x0_world.size - 3)]), origin, psi)[:3]
     res = simulate(controller, _to_frame(x0_world, origin, psi), constant_reference(target), duration, name=name)
     pose_world = _to_world(np.asarray(res.x[:, :3]), origin, psi)
@@ -118,74 +115,51 @@ def _leg(controller, x0_world: np.ndarray, target_world: np.ndarray, origin: np.
     k = int(np.flatnonzero(np.isclose(res.t, t_s))[0])
     x_cut = np.array(res.x[k], dtype=float)
     x_cut[:3] = pose_world[k]
-    return t_s, pose_world[:k + 1], np.asarray(res.u[:k + 1]), x_cut, res.fell
+    return t_s, pose_world[:k + 1], np.asarray(res.u[:k + 1]), x_cut
 
 
-def cmd_sideways(distance: float = SIDEWAYS["distance"], *, design=None,
-                 duration: float = SIDEWAYS["leg_duration"]) -> SidewaysRun:
-    """The CMD moves ``distance`` along its wheel axis with one step reference ``r = (distance, 0, 0)``.
-
-    Parameters
-    ----------
-    distance : float
-        m.
-    design : ControllerDesign, optional
-        Default ``design_controller(paper_settings())``.
-    duration : float
-        Length of the run, s.
-
-    Returns
-    -------
-    SidewaysRun
-    """
-    design = design_controller(paper_settings()) if design is None else design
-    target = np.array([float(distance), 0.0, 0.0])
-    t_s, pose, u, _, fell = _leg(DualModeMPC(design), np.zeros(design.A.shape[0]), target, np.zeros(2), 0.0,
-                                 duration, "cmd-sideways")
-    return SidewaysRun("CMD", f"one step r_x = {distance:g} m", np.round(np.arange(len(pose)) * design.settings.Ts, 12),
-                       pose, u, float(design.settings.limits.torque), (t_s,), fell)
-
-
-def twip_sideways(distance: float = SIDEWAYS["distance"], *, design=None,
-                  duration: float = SIDEWAYS["leg_duration"]) -> SidewaysRun:
-    """The TWIP moves ``distance`` sideways: turn to ``-pi/2``, drive ``distance``, turn back (module docstring).
-
-    Parameters
-    ----------
-    distance : float
-        m, along the world ``x`` (the wheel axis at the start).
-    design : ControllerDesign, optional
-        Default ``design_controller(twip_settings(), TWIP_MODEL)``.
-    duration : float
-        Length of each leg's run, s.
-
-    Returns
-    -------
-    SidewaysRun
-        Three legs.
-    """
-    design = design_controller(twip_settings(), TWIP_MODEL) if design is None else design
+def _manoeuvre(robot: str, manoeuvre: str, design, n_x: int, targets: list, frames: list,
+               duration: float) -> SidewaysRun:
+    """The legs to ``targets`` (world poses), each run in its frame ``(origin, psi)``, concatenated."""
     controller = DualModeMPC(design)
-    turn = -np.pi / 2
-    targets = [np.array([0.0, 0.0, turn]), np.array([float(distance), 0.0, turn]), np.array([float(distance), 0.0, 0.0])]
-    x = np.zeros(len(TWIP_MODEL.state_names))
-    poses, inputs, times, fell = [], [], [], False
-    for i, target in enumerate(targets):
-        t_s, pose, u, x, leg_fell = _leg(controller, x, target, target[:2], float(target[2]), duration,
-                                         f"twip-sideways-leg{i + 1}")
+    x = np.zeros(n_x)
+    poses, inputs, times = [], [], []
+    for i, (target, (origin, psi)) in enumerate(zip(targets, frames)):
+        t_s, pose, u, x = _leg(controller, x, target, origin, psi, duration, f"{robot} sideways leg {i + 1}")
         keep = slice(None) if i == len(targets) - 1 else slice(None, -1)   # the next leg starts at the cut
         poses.append(pose[keep])
         inputs.append(u[keep])
         times.append(t_s)
-        fell = fell or leg_fell
     pose = np.vstack(poses)
-    return SidewaysRun("TWIP", f"turn to {turn:.4g} rad, drive {distance:g} m, turn back",
-                       np.round(np.arange(len(pose)) * design.settings.Ts, 12), pose, np.vstack(inputs),
-                       float(design.settings.limits.torque), tuple(times), fell)
+    return SidewaysRun(robot, manoeuvre, np.round(np.arange(len(pose)) * design.settings.Ts, 12), pose,
+                       np.vstack(inputs), float(design.settings.limits.torque), tuple(times))
 
 
-def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=None,
-                        twip_design=None) -> tuple[SidewaysRun, SidewaysRun]:
-    """:func:`cmd_sideways` and :func:`twip_sideways` for the same distance: ``(cmd, twip)``; their
-    :meth:`SidewaysRun.row` are table rows."""
-    return cmd_sideways(distance, design=cmd_design), twip_sideways(distance, design=twip_design)
+def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=None, twip_design=None,
+                        duration: float = SIDEWAYS["leg_duration"]) -> tuple[SidewaysRun, SidewaysRun]:
+    """The CMD and the TWIP move ``distance`` (m) along the world ``x``, the wheel axis at the start.
+
+    The CMD with one step ``r = (distance, 0, 0)``; the TWIP turns to ``-pi/2``, drives and turns
+    back (module docstring). Each leg runs for ``duration`` (s) and must settle in it.
+
+    Parameters
+    ----------
+    distance : float
+    cmd_design, twip_design : ControllerDesign, optional
+        Default ``design_controller(paper_settings())`` and ``design_controller(twip_settings(), TWIP_MODEL)``.
+    duration : float
+
+    Returns
+    -------
+    (SidewaysRun, SidewaysRun)
+        The CMD's (one leg) and the TWIP's (three legs); :meth:`SidewaysRun.row` are table rows.
+    """
+    cmd_design = design_controller(paper_settings()) if cmd_design is None else cmd_design
+    twip_design = design_controller(twip_settings(), TWIP_MODEL) if twip_design is None else twip_design
+    d, turn = float(distance), -np.pi / 2
+    cmd = _manoeuvre("CMD", f"one step r_x = {distance:g} m", cmd_design, N_X, [np.array([d, 0.0, 0.0])],
+                     [(np.zeros(2), 0.0)], duration)
+    targets = [np.array([0.0, 0.0, turn]), np.array([d, 0.0, turn]), np.array([d, 0.0, 0.0])]
+    twip = _manoeuvre("TWIP", f"turn to {turn:.4g} rad, drive {distance:g} m, turn back", twip_design,
+                      len(TWIP_MODEL.state_names), targets, [(t[:2], float(t[2])) for t in targets], duration)
+    return cmd, twip
