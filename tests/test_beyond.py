@@ -20,9 +20,10 @@ from cmdlib.analysis.beyond import (
 )
 from cmdlib.analysis.fig14 import offset_free_rows, offset_free_study
 from cmdlib.analysis.navigation import limit_rows, waypoint_arrival_times, waypoint_rows
-from cmdlib.closedloop import simulate, step_reference, waypoint_reference
+from cmdlib.closedloop import input_violation, simulate, step_reference, waypoint_reference
 from cmdlib.plots.beyond import plot_offset_free, plot_waypoint_run
 from cmdlib.controller import (
+    INPUT_LIMIT_TOL,
     BlockedMPC,
     DisturbanceObserver,
     DualModeMPC,
@@ -138,7 +139,7 @@ def test_blocked_solution_matches_equality_constrained_full_qp(design, blocked):
     full = DualModeMPC(design).step(x, r)
     assert full.success
     assert step.cost >= full.cost * (1 - 1e-9)
-    assert np.abs(step.u).max() <= design.settings.limits.torque + 1e-9
+    assert step.excess <= INPUT_LIMIT_TOL and not step.clipped          # the QP's own input, before the clip
 
 
 def test_blocked_controller_is_the_unconstrained_law_inside_the_mas(design, blocked):
@@ -166,7 +167,9 @@ def test_blocked_safe_action_after_a_failed_solve(design, blocked):
     res = ctrl.step(x, np.zeros(3))
     assert res.used_safe_action and not res.success
     assert res.c_hat.shape == (4 * design.n_c,)
-    assert np.abs(res.u).max() <= design.settings.limits.torque + 1e-12
+    # the same state twice: the shifted plan is no candidate here and exceeds the limit; the step says so
+    assert res.clipped and res.excess > INPUT_LIMIT_TOL
+    assert np.abs(res.u).max() <= design.settings.limits.torque + 1e-12    # and the safety clip holds it
     # the applied sequence is block-constant
     c = res.c_hat.reshape(design.n_c, 4)
     np.testing.assert_array_equal(c[2], c[3])
@@ -177,13 +180,13 @@ def test_blocking_study_rows_and_replayed_times(design, blocked):
     study = blocking_study({"full": design, "blocked": blocked}, scenario="step-y", plant="linear", repeats=1)
     rows = study.by_label()
     assert list(rows) == ["full", "blocked"] and rows["full"] is study.rows[0]
-    assert study.max_abs_input == max(r.max_abs_input for r in study.rows) and study.n_safe_actions == 0
+    assert study.n_safe_actions == sum(r.n_safe_actions for r in study.rows) == 0
     assert rows["full"].dof == design.n_w and rows["blocked"].dof == blocked.dof
     assert rows["blocked"].n_blocks == len(BLOCKS) and rows["full"].n_blocks == design.n_c
     assert isinstance(make_controller(blocked), BlockedMPC) and not isinstance(make_controller(design), BlockedMPC)
     for label, res in study.results.items():
         assert np.all(np.isfinite(res.step_time)) and np.all(res.step_time > 0)
-        assert rows[label].max_abs_input <= design.settings.limits.torque + 1e-9
+        assert input_violation(res) <= INPUT_LIMIT_TOL and res.health.n_clipped == 0     # before the safety clip
         assert abs(res.x[-1, 1] - 1.0) < 1e-2                # both reach the step
 
 
@@ -212,7 +215,7 @@ def test_closed_loop_reaches_last_waypoint_within_torque_limit(design):
     assert all(t is not None for t in arrivals)
     assert list(arrivals) == sorted(arrivals)
     assert np.hypot(*res.x[-1, :2]) < 1e-2
-    assert np.abs(res.u).max() <= design.settings.limits.torque + 1e-9
+    assert input_violation(res) <= INPUT_LIMIT_TOL and res.health.n_clipped == 0     # before the safety clip
     assert not res.safe_action.any()
     # every waypoint is reached after it became the reference
     table = waypoint_rows(W, 3.0, arrivals, tol=0.05)
@@ -221,6 +224,8 @@ def test_closed_loop_reaches_last_waypoint_within_torque_limit(design):
     limits = {r["quantity"]: r for r in limit_rows(res)}
     lim = design.settings.limits
     assert limits["max abs(tau) (N m)"]["value"] == np.abs(res.u).max()
+    assert limits["largest excess over the limit before the clip (N m)"]["value"] == input_violation(res)
+    assert limits["steps whose input needed the clip"]["value"] == res.health.n_clipped
     assert limits["max abs(tau) (N m)"]["limit"] == lim.torque
     assert limits["max abs(v_y)"]["value"] == np.abs(res.x[:, 5]).max()
     assert limits["max abs(v_y)"]["limit"] == pytest.approx(lim.v_y, abs=1e-12)
@@ -293,7 +298,8 @@ def test_offset_free_tracking_removes_the_offset_of_a_constant_input_disturbance
     assert np.abs(e_free).max() < 1e-6                   # the observer removes it
     V = ctrl.V
     np.testing.assert_allclose(ctrl.estimates[-1], V.T @ d, atol=1e-8)
-    assert np.abs(free.u).max() <= 0.1 + 1e-9            # the true torque limit holds
+    assert input_violation(free) <= INPUT_LIMIT_TOL      # the MPC kept tau - margin before its clip ...
+    assert np.abs(free.u).max() <= 0.1 + 1e-9            # ... and the saturated correction the true limit
     assert not ctrl.saturated.any()
     rows = final_error_rows({"plain": plain, "observer": free})
     assert [r["controller"] for r in rows] == ["plain", "observer"]
@@ -314,7 +320,7 @@ def test_offset_free_study_runs_the_plain_controller_then_each_time_constant():
         res, ctrl = runs[name]
         assert isinstance(ctrl, OffsetFreeMPC) and len(ctrl.estimates) == res.n_samples
         assert res.settings["Ts"] == 0.01                  # the 10 ms loop of the prototype stand-in
-    assert np.abs(runs["plain MPC"][0].u).max() <= 0.1 + 1e-9
+    assert all(input_violation(res) <= INPUT_LIMIT_TOL for res, _ in runs.values())   # before the safety clip
     drawn = plot_offset_free(runs)
     assert len(drawn.artists["error"]) == 3 and len(drawn.artists["estimate"]) == 2   # the plain MPC has none
     plt.close("all")

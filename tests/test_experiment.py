@@ -30,7 +30,7 @@ from cmdlib.analysis.sweep import run_sweep
 from cmdlib.analysis.uncertainty import PROTOTYPE_NOISE_STD, TABLE_I_FIELDS, MeasurementNoise, ParameterMismatch
 from cmdlib.cli import main
 from cmdlib.closedloop import get_scenario, scenario_settings, simulate, step_reference
-from cmdlib.controller import DualModeMPC, StepResult
+from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, StepResult
 from cmdlib.model import CoulombFriction, FrictionForce
 from cmdlib.params import RobotParams
 from cmdlib.plots.experiment import FIGURE_PANELS, plot_beside, plot_figure_panels, plot_monte_carlo, plot_offset_zoom
@@ -260,7 +260,7 @@ def test_ten_ms_loop_of_the_35_ms_controller_tracks_the_y_step(design):
     res = run_experiment("step-y", st, design=design, duration=6.0)
     assert res.n_samples == 601 and math.isclose(res.settings["Ts"], 0.01)
     assert abs(res.x[-1, 1] - 1.0) < 5e-3
-    assert np.max(np.abs(res.u)) <= 0.1 + 1e-9 and np.all(res.success)
+    assert np.max(res.excess) <= INPUT_LIMIT_TOL and np.all(res.success)     # before the safety clip
     assert saturation_time(res)["longest_samples"] > 3
 
 
@@ -393,6 +393,8 @@ def test_comparison_rows_of_a_run_against_itself_and_against_a_shifted_one(desig
     assert all(r["simulation"] == r["experiment-like"] for r in rows)
     by = {r["quantity"]: r["simulation"] for r in rows}
     assert by["max |tau| (N m)"] == float(np.max(np.abs(res.u)))
+    assert by["steps that needed the clip"] == res.health.n_clipped
+    assert by["largest excess over the limit before the clip (N m)"] == float(np.max(res.excess))
     assert by["longest input saturation (s)"] == saturation_time(res)["longest_s"]
     assert math.isclose(by["theta_p violation (rad)"], np.max(np.abs(res.x[:, 3])) - 0.3, abs_tol=1e-12)
     assert [r["quantity"] for r in rows[-2:]] == ["y lag behind the reference (s)", "x lag behind the reference (s)"]

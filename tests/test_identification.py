@@ -73,7 +73,7 @@ def test_fit_needs_data():
 def _run(err):
     t = np.arange(len(err)) * 0.5
     return {"t": t, "error": np.asarray(err, dtype=float), "max_abs_u": np.full(len(err), 0.05),
-            "design_torque": 0.08, "torque_limit": 0.1, "step_time": 1.0}
+            "input_violation": -0.03, "design_torque": 0.08, "torque_limit": 0.1, "step_time": 1.0}
 
 
 def test_fig14_rows_read_offsets_and_settling_times():
@@ -88,6 +88,8 @@ def test_fig14_rows_read_offsets_and_settling_times():
     assert rows[0]["offset 0.5 s after the step (mm)"] == pytest.approx(10.0)
     assert rows[0]["offset 1 s after the step (mm)"] == pytest.approx(1.0)
     assert rows[0]["within the limit"] and rows[0]["design torque limit (N m)"] == 0.08
+    # an MPC whose own input exceeded its limit before the safety clip is not within it
+    assert not fig14.fig14_rows({"a": {**run, "input_violation": 0.01}}, after=())[0]["within the limit"]
 
 
 def test_fig14_run_checks_its_variant():

@@ -277,8 +277,10 @@ def test_cli_navigate_writes_plan_and_time_series(with_navigate, tmp_path, capsy
     assert cli.main(["navigate", str(MAPS / "doorway.json"), "--out", str(out)]) == 0
     with np.load(out / "timeseries.npz") as npz:
         assert {"t", "x", "u", "ref"} <= set(npz.files)
-        assert np.abs(npz["u"]).max() <= 0.1
+        excess = float(np.max(npz["excess"]))
     summary = json.loads((out / "summary.json").read_text())
+    assert summary["navigation"]["input_violation"] == excess <= INPUT_LIMIT_TOL     # exit 0: before the clip
+    assert summary["navigation"]["n_clipped"] == summary["n_clipped"] == 0
     assert summary["navigation"]["min_clearance"] > 0 and summary["plan_file"] == "plan.json"
     plan = json.loads((out / "plan.json").read_text())
     assert plan["plan"]["mode"] == "cmd" and len(plan["dwell"]) == len(plan["plan"]["steps"])

@@ -191,9 +191,10 @@ def test_cmd_moves_sideways_faster_than_the_twip(sideways):
     cmd, twip = sideways
     d = SIDEWAYS["distance"]
     for run in (cmd, twip):          # a leg that falls or does not settle raises
-        assert run.max_abs_input <= run.torque_limit + INPUT_LIMIT_TOL
-        assert np.hypot(*(run.final_pose[:2] - [d, 0])) <= SIDEWAYS["position_tol"]
-        assert abs(run.final_pose[2]) <= SIDEWAYS["heading_tol"]
+        assert run.input_violation <= INPUT_LIMIT_TOL     # the controller's input, before the safety clip
+        assert run.row()["excess before the clip (N m)"] == run.input_violation
+        assert np.hypot(*(run.pose[-1, :2] - [d, 0])) <= SIDEWAYS["position_tol"]
+        assert abs(run.pose[-1, 2]) <= SIDEWAYS["heading_tol"]
     assert len(cmd.leg_times) == 1 and len(twip.leg_times) == 3
     assert cmd.time < twip.time
     assert cmd.time < twip.leg_times[1]          # faster than the TWIP's drive leg alone

@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from cmdlib.closedloop import Reference, SimulationResult, final_tracking_error, get_scenario, scenario_settings, simulate
-from cmdlib.controller import (BlockedDesign, ControllerDesign, blocked_design, design_controller, make_blocks,
-                               make_controller, paper_settings)
+from cmdlib.closedloop import (Reference, SimulationResult, final_tracking_error, get_scenario, scenario_settings,
+                               simulate)
+from cmdlib.controller import (ControllerDesign, blocked_design, design_controller, make_blocks, make_controller,
+                               paper_settings)
+from cmdlib.controller.blocking import BlockedDesign
 from cmdlib.validate import check_count
 
 __all__ = [
@@ -35,7 +37,6 @@ __all__ = [
 ]
 
 
-# --------------------------------------------------------------------------- move blocking
 @dataclass(frozen=True)
 class BlockingRow:
     """Figures of one controller in :func:`blocking_study`.
@@ -73,11 +74,6 @@ class BlockingStudy:
     def by_label(self) -> dict:
         """The rows keyed by label."""
         return {r.label: r for r in self.rows}
-
-    @property
-    def max_abs_input(self) -> float:
-        """Peak |tau| over every controller, N m."""
-        return max(r.max_abs_input for r in self.rows)
 
     @property
     def n_safe_actions(self) -> int:
@@ -171,7 +167,6 @@ def blocking_findings(rows: Mapping[str, BlockingRow], *, short: str, long: str,
     return out
 
 
-# --------------------------------------------------------------------------- the observer's test case
 class InputDisturbancePlant:
     """Continuous linear plant (12) ``x' = A x + B (u + d)`` with a constant torque disturbance ``d`` (4,),
     N m; :func:`cmdlib.closedloop.simulate` integrates its ``rhs(t, x, u)``."""

@@ -1,16 +1,13 @@
 r"""Section V without the robot: the experiment-like plant and its measurement chain (Figs 12-15).
 
-Section V runs the controller on the prototype, where the state is a noisy estimate, the input
-is updated every 10 ms while the controller is designed at :math:`T_s = 35` ms, and roller
-friction leaves a steady x error (Fig. 14). Each of these effects is a field of
+On the prototype the state is a noisy estimate, the input is updated every 10 ms while the
+controller is designed at :math:`T_s = 35` ms (the preview still advances in 35 ms samples), and
+roller friction leaves a steady x error (Fig. 14). Each effect is a field of
 :class:`ExperimentSettings`, off by default (``ExperimentSettings()`` reproduces
 :func:`cmdlib.closedloop.run_scenario` exactly) and seeded when random; :func:`prototype_settings`
-is the stand-in used for Figs 12-15. The plant is (11) with a parameter mismatch and a
-:class:`cmdlib.model.CoulombFriction`; the controller sees the state through
-:class:`ExperimentController` (noise, delay). At a 10 ms update the preview still advances in
-35 ms reference samples (``simulate(..., Ts=0.01, reference_Ts=0.035)``). Mismatch and noise are
-in :mod:`cmdlib.analysis.uncertainty`, the Fig. 14 studies in :mod:`cmdlib.analysis.fig14`, the
-robustness study in :mod:`cmdlib.analysis.montecarlo`, the chapter is ``05_experiment``.
+is the stand-in for Figs 12-15. Mismatch and noise: :mod:`cmdlib.analysis.uncertainty`; the
+Fig. 14 studies: :mod:`cmdlib.analysis.fig14`; robustness: :mod:`cmdlib.analysis.montecarlo`;
+the chapter is ``05_experiment``.
 """
 
 from __future__ import annotations
@@ -22,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cmdlib.closedloop import get_scenario, longest_run, run_scenario, scenario_settings, simulate
+from cmdlib.closedloop import get_scenario, input_violation, run_scenario, scenario_settings, simulate
+from cmdlib.closedloop.metrics import longest_run
 from cmdlib.controller import DualModeMPC, design_controller
 from cmdlib.model import STATE_NAMES, CoulombFriction, FrictionForce, Plant
 from cmdlib.paper import SCENARIO
@@ -134,16 +132,15 @@ class ExperimentController:
     Parameters
     ----------
     controller : DualModeMPC
-        Or any object with ``.design``, ``.reset()`` and ``.step(x, r_preview)`` returning a
+        Or any object with ``design``, ``reset()`` and ``step(x, r_preview)`` returning a
         dataclass with a ``u`` field.
     noise : MeasurementNoise, optional
         Added to the state before every step (none by default).
     delay_samples : int
-        The input returned at instant k is the one computed at k - d (zero torque before the
+        The input applied at instant k is the one computed at k - d (zero torque before the
         first); the other fields of the returned step describe the computation made at k.
     fall_angle : float, optional
-        If given, a true ``|theta_p|`` above it raises :class:`RobotFell` (the model has no
-        floor, so a fallen robot's run means nothing and costs a lot to integrate).
+        A true ``|theta_p|`` above it raises :class:`RobotFell` (the model has no floor).
     """
 
     def __init__(self, controller, *, noise: MeasurementNoise | None = None, delay_samples: int = 0,
@@ -177,7 +174,7 @@ class ExperimentController:
 
     @property
     def measured(self) -> np.ndarray:
-        """(N, 8) ndarray: measured states since the last reset."""
+        """(N, 8) measured states since the last reset."""
         return np.array(self._measured).reshape(-1, 8)
 
     def history(self) -> dict:
@@ -316,8 +313,9 @@ def steady_state_offset(result, axis: str = "x", *, window: float = 0.5) -> floa
 def comparison_rows(nominal, experiment, *, lag_axis: str | tuple | None = None) -> list:
     """Measured figures of a nominal run and an experiment-like run, side by side.
 
-    Rows ``quantity``, ``simulation``, ``experiment-like``: max |tau| (N m), the longest input
-    saturation (s), ``max |x_i| - limit`` of theta_p, v_x, v_y, the x and y offsets over the
+    Rows ``quantity``, ``simulation``, ``experiment-like``: max |tau| (N m, applied), the steps whose
+    computed input needed the safety clip and its largest excess over the limit before the clip
+    (:func:`cmdlib.closedloop.input_violation`, N m), the longest input saturation (s), ``max |x_i| - limit`` of theta_p, v_x, v_y, the x and y offsets over the
     last 0.5 s and RMS errors (m), failed QP solves, and :func:`tracking_lag` (s) along
     ``lag_axis`` ("x", "y" or a tuple of them) if given.
     """
@@ -330,6 +328,8 @@ def comparison_rows(nominal, experiment, *, lag_axis: str | tuple | None = None)
 
     measures = [
         ("max |tau| (N m)", lambda r: float(np.max(np.abs(r.u)))),
+        ("steps that needed the clip", lambda r: float(r.health.n_clipped)),
+        ("largest excess over the limit before the clip (N m)", input_violation),
         ("longest input saturation (s)", lambda r: saturation_time(r)["longest_s"]),
         ("theta_p violation (rad)", violation("theta_p")),
         ("v_x violation (m/s)", violation("v_x")),

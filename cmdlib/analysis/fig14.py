@@ -20,8 +20,9 @@ import numpy as np
 
 from cmdlib import closedloop
 from cmdlib.cache import cached, code_version
-from cmdlib.closedloop import scenario_settings
-from cmdlib.controller import DualModeMPC, design_controller, offset_free_controller, offset_free_design
+from cmdlib.closedloop import input_violation, scenario_settings
+from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, design_controller, offset_free_design
+from cmdlib.controller.offset_free import offset_free_controller
 from cmdlib.model import TABLE_I_MODEL, CoulombFriction, Model, input_map
 from cmdlib.paper import SCENARIO
 from cmdlib.params import RobotParams
@@ -60,17 +61,10 @@ def friction_band(friction: CoulombFriction, design, params: RobotParams | None 
 
 def friction_scan(scales: Sequence[float], *, scenario: str = "step-x", friction: CoulombFriction | None = None,
                   duration: float | None = None) -> list[dict]:
-    """The x offset a scaled friction leaves, against its :func:`friction_band` (friction the only effect).
-
-    Each run has the friction ``friction.scaled(k)`` (default :class:`CoulombFriction`) and
-    nothing else (35 ms loop, no noise, no delay, Table I plant).
-
-    Returns
-    -------
-    list of dict
-        Per scale: ``friction scale``, ``x offset, last 0.5 s (mm)``, ``friction band (mm)`` and
-        ``RHS evaluations per interval`` (the integrator's cost of the friction law).
-    """
+    """The x offset that ``friction.scaled(k)`` (default :class:`CoulombFriction`) leaves alone (35 ms loop,
+    no noise or delay, Table I plant), per scale ``k``: ``friction scale``, ``x offset, last 0.5 s (mm)``,
+    ``friction band (mm)`` (:func:`friction_band`) and ``RHS evaluations per interval`` (the integrator's
+    cost of the friction law)."""
     base = CoulombFriction() if friction is None else friction
     design = design_for(scenario_settings(scenario))
     rows = []
@@ -111,8 +105,10 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
     Returns
     -------
     dict
-        ``t``, ``error`` (x - r_x, m), ``max_abs_u`` (per instant, N m), ``design_torque`` and
-        ``torque_limit`` (the design's and the plant's limit, N m), ``step_time`` (s), ``variant``.
+        ``t``, ``error`` (x - r_x, m), ``max_abs_u`` (applied, per instant, N m), ``input_violation``
+        (the MPC's largest excess over its design limit before the safety clip, N m),
+        ``design_torque`` and ``torque_limit`` (the design's and the plant's limit, N m),
+        ``step_time`` (s), ``variant``.
     """
     if variant not in FIG14_VARIANTS:
         raise ValueError(f"variant must be one of {FIG14_VARIANTS}, got {variant!r}")
@@ -125,7 +121,8 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
         ctrl = _controller(variant, model, es, cs, margin, time_constant)
         res = run_experiment("step-x", es, duration=duration, controller=ctrl)
         return {"variant": variant, "t": np.asarray(res.t), "error": res.x[:, 0] - res.ref[:, 0],
-                "max_abs_u": np.abs(res.u).max(axis=1), "design_torque": float(ctrl.design.settings.limits.torque),
+                "max_abs_u": np.abs(res.u).max(axis=1), "input_violation": input_violation(res),
+                "design_torque": float(ctrl.design.settings.limits.torque),
                 "torque_limit": float(cs.limits.torque), "step_time": float(SCENARIO["step_time"])}
 
     key = {"variant": variant, "model": model, "settings": es, "duration": duration, "margin": margin,
@@ -147,7 +144,8 @@ def fig14_rows(runs: Mapping[str, dict], *, after: Sequence[float] = (4.0, 8.0, 
     -------
     list of dict
         Keys ``controller``, ``offset <a> s after the step (mm)``, ``settling time (s, <band> mm
-        band)``, ``design torque limit (N m)``, ``max |tau| (N m)``, ``within the limit``.
+        band)``, ``design torque limit (N m)``, ``max |tau| (N m)``, ``within the limit`` (the MPC's
+        input needed no clip and the applied torque kept the plant's limit).
     """
     band = check_pos("band", band)
     rows = []
@@ -160,9 +158,10 @@ def fig14_rows(runs: Mapping[str, dict], *, after: Sequence[float] = (4.0, 8.0, 
         settled = settling_time(t, np.abs(e) <= band)
         row[f"settling time (s, {band * 1e3:g} mm band)"] = (None if settled is None
                                                               else max(settled - run["step_time"], 0.0))
-        peak = float(np.max(run["max_abs_u"]))
+        peak = float(np.max(run["max_abs_u"]))     # within: the MPC kept its limit before the clip, the plant's held
         row.update({"design torque limit (N m)": run["design_torque"], "max |tau| (N m)": peak,
-                    "within the limit": peak <= run["torque_limit"] + 1e-9})
+                    "within the limit": run["input_violation"] <= INPUT_LIMIT_TOL
+                    and peak <= run["torque_limit"] + INPUT_LIMIT_TOL})
         rows.append(row)
     return rows
 
@@ -204,6 +203,7 @@ def offset_free_rows(runs: Mapping[str, tuple], *, axis: str = "x", check_at: fl
         rows.append({"controller": name,
                      f"{axis} error at {check_at:g} s (mm)": 1e3 * e[np.searchsorted(res.t, check_at)],
                      f"{axis} error at the end (mm)": 1e3 * e[-1],
-                     f"mean abs({axis} error) from {settle_from:g} s (mm)": 1e3 * np.abs(e[res.t >= settle_from]).mean(),
+                     f"mean abs({axis} error) from {settle_from:g} s (mm)":
+                         1e3 * np.abs(e[res.t >= settle_from]).mean(),
                      "max abs(tau) (N m)": np.abs(res.u).max()})
     return rows

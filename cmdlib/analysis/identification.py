@@ -153,13 +153,8 @@ class DampingFit:
 
 
 def fit_damping(runs: Sequence[RunData], params=TABLE_I) -> DampingFit:
-    """NNLS fit of the three damping coefficients over the regressions of ``runs`` (a sequence of RunData).
-
-    Raises
-    ------
-    ValueError
-        For no run.
-    """
+    """NNLS fit of the three damping coefficients over the regressions of ``runs`` (RunData);
+    ValueError for none."""
     if not runs:
         raise ValueError("runs must hold at least one RunData")
     parts = [damping_regressors(r, params) for r in runs]

@@ -1,14 +1,13 @@
 r"""Navigation of a known map with the heading-aware MPC (Section VI), and the heading studies.
 
-The paper's conclusion proposes a high-level controller that hands the MPC a few waypoints
-"located at points where a change of direction is desired". :func:`navigate` plans them
+:func:`navigate` plans the waypoints the paper's conclusion asks for
 (:func:`cmdlib.analysis.planner.plan_path`), holds each as a piecewise-constant reference for the
 settling time of its primitive plus the preview (:func:`waypoint_schedule`), runs
-:class:`cmdlib.controller.HeadingAwareMPC` on the nonlinear plant and checks the run: the swept
-footprint against the obstacles (:func:`footprint_clearance`), the arrivals
-(:func:`waypoint_arrival_times`), the time to goal and the limits. The heading studies compare the
-paper's ``phi = 0`` controller with the heading-aware one (:func:`heading_step_study`,
-:func:`figure8_heading_study`). Maps: :mod:`cmdlib.analysis.maps`; chapters ``06_beyond``, ``07_navigation``.
+:class:`cmdlib.controller.HeadingAwareMPC` on the nonlinear plant and checks the swept footprint
+(:func:`footprint_clearance`), the arrivals (:func:`waypoint_arrival_times`), the time to goal and
+the limits. :func:`heading_step_study` and :func:`figure8_heading_study` compare the paper's
+``phi = 0`` controller with the heading-aware one. Maps: :mod:`cmdlib.analysis.maps`; chapters
+``06_beyond``, ``07_navigation``.
 """
 
 from __future__ import annotations
@@ -49,12 +48,6 @@ _END_PAD = 1.0
 
 
 # --------------------------------------------------------------------------- schedule
-def _primitive_target(kind: str, axis: str | None, amount: float) -> np.ndarray:
-    if kind == "turn":
-        return np.array([0.0, 0.0, amount])
-    return np.array([amount, 0.0, 0.0]) if axis == "sideways" else np.array([0.0, amount, 0.0])
-
-
 def _near(x: np.ndarray, target: Any, tol: float, heading_tol: float) -> np.ndarray:
     """Samples whose pose ``x[:, :3]`` is within ``tol`` (m) and ``heading_tol`` (rad) of ``target``."""
     e = x[:, :3] - target
@@ -73,7 +66,8 @@ def primitive_time(design: ControllerDesign, kind: str, axis: str | None, amount
     RuntimeError
         If the step has not settled at the end of its run.
     """
-    target = _primitive_target(kind, axis, amount)
+    target = np.zeros(3)
+    target[2 if kind == "turn" else 0 if axis == "sideways" else 1] = amount
     duration = 3.0 + 2.0 * abs(amount)
     res = simulate(DualModeMPC(design), np.zeros(N_X), target, duration, plant="linear")
     t = settling_time(res.t, _near(res.x, target, tol, heading_tol))
@@ -131,21 +125,9 @@ def footprint_clearance(nav: NavigationMap, result: SimulationResult) -> np.ndar
 
 def waypoint_arrival_times(result: SimulationResult, waypoints: Any, *, tol: float = ARRIVAL_TOL,
                            heading_tol: float = HEADING_TOL) -> list:
-    """First time (s) the pose is within tolerance of each waypoint while it is the reference.
-
-    Parameters
-    ----------
-    result : SimulationResult
-        A run with a :func:`cmdlib.closedloop.waypoint_reference` through ``waypoints``.
-    waypoints : (n, 3) array_like
-    tol, heading_tol : float
-        Position (m) and heading (rad) tolerances (``math.inf``: the heading is not tested).
-
-    Returns
-    -------
-    list of (float or None)
-        ``None`` for a waypoint not reached while it was the reference.
-    """
+    """First time (s) the pose is within ``tol`` (m) and ``heading_tol`` (rad; ``math.inf``: not tested)
+    of each waypoint (n, 3) while it is the reference of ``result`` (a
+    :func:`cmdlib.closedloop.waypoint_reference` through them); ``None`` for a waypoint not reached."""
     out = []
     for w in np.asarray(waypoints, dtype=float):
         active = np.all(np.abs(result.ref - w) < 1e-9, axis=1)
@@ -170,13 +152,17 @@ def waypoint_rows(waypoints: Any, dwell: float | Sequence[float], arrivals: Sequ
 
 
 def limit_rows(result: SimulationResult) -> list[dict]:
-    """A run's peak input and outputs beside their limits, its final error and safe actions.
+    """A run's peak applied input, the steps whose input needed the safety clip and the largest
+    excess before it, its peak outputs beside their limits, its final error and safe actions.
 
     Keys ``quantity``, ``value`` and ``limit`` (``None`` where there is none).
     """
     s = result.summary()
     return [
         {"quantity": "max abs(tau) (N m)", "value": s["max_abs_input"], "limit": s["torque_limit"]},
+        {"quantity": "steps whose input needed the clip", "value": s["n_clipped"], "limit": None},
+        {"quantity": "largest excess over the limit before the clip (N m)", "value": s["input_violation"],
+         "limit": 0.0},
         *({"quantity": f"max abs({k})", "value": v, "limit": v - s["output_violation"][k]}
           for k, v in s["max_abs_output"].items()),
         {"quantity": "final position error (m)", "value": s["final_position_error"], "limit": None},
@@ -222,7 +208,9 @@ class NavigationRun:
                 for i, (s, w, t0, a) in enumerate(zip(self.plan.steps, self.plan.waypoints[1:], starts, self.arrivals))]
 
     def summary(self) -> dict:
-        """The measured figures: clearance, time to goal, arrivals, torque and soft limits (JSON-able)."""
+        """The measured figures (JSON-able): clearance, time to goal, arrivals, the applied torque, the
+        largest excess of the controller's input before the safety clip and the steps that needed it
+        (``input_violation``, ``n_clipped``), the soft limits."""
         r = self.result
         return {
             "map": self.nav.name, "mode": self.plan.mode, "n_waypoints": int(len(self.plan.waypoints) - 1),
@@ -231,7 +219,8 @@ class NavigationRun:
             "collision": bool(self.min_clearance <= 0.0), "time_to_goal": self.time_to_goal,
             "waypoint_arrivals": list(self.arrivals), "n_missed_waypoints": sum(a is None for a in self.arrivals),
             "torque_limit": float(r.settings["torque_limit"]), "max_abs_input": max_abs_input(r),
-            "input_violation": input_violation(r), "output_violation": output_violation(r),
+            "input_violation": input_violation(r), "n_clipped": int(r.health.n_clipped),
+            "output_violation": output_violation(r),
             "fell": bool(r.health.fell), "n_qp_failures": int(r.health.n_qp_failures),
             "footprint": {"length": self.nav.footprint.length, "depth": self.nav.footprint.depth},
             "planning_clearance": self.nav.clearance,
@@ -253,7 +242,8 @@ class NavigationRun:
 
 def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign | None = None,
              plan: Plan | None = None, costs: PlannerCosts | None = None, backend: str = "daqp") -> NavigationRun:
-    """Plan the map, run the heading-aware MPC through the waypoints on the nonlinear plant (11) and check the run.
+    """Plan ``nav`` (or take ``plan``), run the heading-aware MPC through the waypoints on the nonlinear
+    plant (11) and check the run.
 
     Parameters
     ----------
@@ -261,13 +251,11 @@ def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign 
     mode : {"cmd", "twip"}
         Planner mode (:func:`cmdlib.analysis.planner.plan_path`); the robot is the CMD either way.
     design : ControllerDesign, optional
-        Default: :func:`cmdlib.controller.paper_settings` (``n_c = 10``).
+        Default :func:`cmdlib.controller.paper_settings`.
     plan : Plan, optional
-        A plan to run instead of planning.
     costs : PlannerCosts, optional
-        Planner costs (default :func:`calibrated_costs` of the design).
+        Default :func:`calibrated_costs` of the design.
     backend : str
-        QP backend.
 
     Returns
     -------

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from cmdlib.closedloop import constant_reference, simulate
-from cmdlib.controller import DualModeMPC, design_controller, paper_settings, rotation, twip_settings
+from cmdlib.controller import DualModeMPC, design_controller, paper_settings, twip_settings
+from cmdlib.controller.heading import rotation
 from cmdlib.model import N_X, TWIP_MODEL
 
 from .experiment import settling_time
@@ -43,6 +44,7 @@ class SidewaysRun:
     pose: np.ndarray           # (N, 3) world (x, y, phi) of the wheel-axle centre
     u: np.ndarray              # (N, n_u) applied wheel torques, N m
     torque_limit: float        # the controller's hard limit, N m
+    input_violation: float     # largest excess of the controller's input over it before the safety clip, N m
     leg_times: tuple           # settling time of each leg, s
 
     @property
@@ -65,16 +67,12 @@ class SidewaysRun:
         """Largest applied wheel torque, N m."""
         return float(np.max(np.abs(self.u)))
 
-    @property
-    def final_pose(self) -> np.ndarray:
-        """The pose at the end of the manoeuvre (the last leg's settling instant)."""
-        return self.pose[-1].copy()
-
     def row(self) -> dict:
         """The run as a table row (:func:`cmdlib.report.markdown_table`)."""
         return {"robot": self.robot, "manoeuvre": self.manoeuvre, "time (s)": self.time,
                 "path length (m)": self.path_length, "heading turned (rad)": self.heading_turned,
-                "max |tau| (N m)": self.max_abs_input, "legs": len(self.leg_times)}
+                "max |tau| (N m)": self.max_abs_input, "excess before the clip (N m)": self.input_violation,
+                "legs": len(self.leg_times)}
 
 
 def path_length(pose: Any) -> float:
@@ -102,7 +100,8 @@ def _to_world(pose: np.ndarray, origin: np.ndarray, psi: float) -> np.ndarray:
 def _leg(controller, x0_world: np.ndarray, target_world: np.ndarray, origin: np.ndarray, psi: float,
          duration: float, name: str):
     """Run one leg towards ``target_world`` in the frame ``(origin, psi)``, cut at its settling instant:
-    ``(settling time, world poses, inputs, world state at the cut)``; RuntimeError if it does not settle."""
+    ``(settling time, world poses, inputs, pre-clip excesses, world state at the cut)``; RuntimeError if
+    it does not settle."""
     target = _to_frame(np.concatenate([target_world, np.zeros(x0_world.size - 3)]), origin, psi)[:3]
     res = simulate(controller, _to_frame(x0_world, origin, psi), constant_reference(target), duration, name=name)
     pose_world = _to_world(np.asarray(res.x[:, :3]), origin, psi)
@@ -115,7 +114,7 @@ def _leg(controller, x0_world: np.ndarray, target_world: np.ndarray, origin: np.
     k = int(np.flatnonzero(np.isclose(res.t, t_s))[0])
     x_cut = np.array(res.x[k], dtype=float)
     x_cut[:3] = pose_world[k]
-    return t_s, pose_world[:k + 1], np.asarray(res.u[:k + 1]), x_cut
+    return t_s, pose_world[:k + 1], np.asarray(res.u[:k + 1]), np.asarray(res.excess[:k + 1]), x_cut
 
 
 def _manoeuvre(robot: str, manoeuvre: str, design, n_x: int, targets: list, frames: list,
@@ -123,16 +122,18 @@ def _manoeuvre(robot: str, manoeuvre: str, design, n_x: int, targets: list, fram
     """The legs to ``targets`` (world poses), each run in its frame ``(origin, psi)``, concatenated."""
     controller = DualModeMPC(design)
     x = np.zeros(n_x)
-    poses, inputs, times = [], [], []
+    poses, inputs, excess, times = [], [], [], []
     for i, (target, (origin, psi)) in enumerate(zip(targets, frames)):
-        t_s, pose, u, x = _leg(controller, x, target, origin, psi, duration, f"{robot} sideways leg {i + 1}")
+        t_s, pose, u, e, x = _leg(controller, x, target, origin, psi, duration, f"{robot} sideways leg {i + 1}")
         keep = slice(None) if i == len(targets) - 1 else slice(None, -1)   # the next leg starts at the cut
         poses.append(pose[keep])
         inputs.append(u[keep])
+        excess.append(e[keep])
         times.append(t_s)
     pose = np.vstack(poses)
     return SidewaysRun(robot, manoeuvre, np.round(np.arange(len(pose)) * design.settings.Ts, 12), pose,
-                       np.vstack(inputs), float(design.settings.limits.torque), tuple(times))
+                       np.vstack(inputs), float(design.settings.limits.torque),
+                       float(np.max(np.concatenate(excess))), tuple(times))
 
 
 def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=None, twip_design=None,

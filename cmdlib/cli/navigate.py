@@ -1,15 +1,10 @@
 """``navigate MAP --out DIR``: plan a known map and drive the plan with the heading-aware MPC (Section VI).
 
-``MAP`` is a JSON map (:mod:`cmdlib.analysis.maps`; examples in ``data/maps/``).  The planner
-(:func:`cmdlib.analysis.planner.plan_path`) returns a few waypoints ``(x, y, phi)``; they go to
-:class:`cmdlib.controller.heading.HeadingAwareMPC` as a piecewise-constant reference and the
-closed loop runs on the nonlinear plant (:func:`cmdlib.analysis.navigation.navigate`).
-
-Writes ``DIR/plan.json`` (the map, the plan's waypoints and primitives, the time each waypoint
-was the reference), ``DIR/timeseries.npz`` (``t``, ``x``, ``u``, ``ref``, ... as ``simulate``
-writes it), ``DIR/summary.json`` (the run's summary plus ``navigation``: minimum clearance of
-the swept footprint, time to goal, waypoint arrivals, torque and soft-limit violations) and,
-with ``--csv``, ``DIR/timeseries.csv``.
+``MAP`` is a JSON map (:mod:`cmdlib.analysis.maps`; examples in ``data/maps/``); the run is
+:func:`cmdlib.analysis.navigation.navigate`. Writes ``DIR/plan.json`` (the map, the plan, the
+time each waypoint was the reference), ``DIR/timeseries.npz`` and ``DIR/summary.json`` as
+``simulate`` does (plus ``navigation``: clearance, time to goal, arrivals, limits) and, with
+``--csv``, ``DIR/timeseries.csv``.
 """
 
 from __future__ import annotations
@@ -28,9 +23,11 @@ from cmdlib.qp import BACKENDS
 __all__ = ["add_parser", "run"]
 
 _EPILOG = f"""exit status:
-  {EXIT_OK}  the robot reached the goal, its swept footprint kept a positive clearance and the torque limit held
-  {EXIT_FAILED_CHECK}  the run finished but touched an obstacle, missed the goal or exceeded the torque limit by more
-     than {INPUT_LIMIT_TOL:g} N m (files written; summary.json "navigation" says which)
+  {EXIT_OK}  the robot reached the goal, its swept footprint kept a positive clearance and the controller's
+     input kept the torque limit before the safety clip
+  {EXIT_FAILED_CHECK}  the run finished but touched an obstacle, missed the goal or its controller's input exceeded the
+     torque limit before the clip by more than {INPUT_LIMIT_TOL:g} N m (files written; summary.json "navigation"
+     says which)
   2  bad arguments, a bad map (self-intersecting polygon, start or goal inside an obstacle, ...) or no
      path (one line on stderr, nothing written)
   {EXIT_FELL}  the robot fell (files written)
@@ -71,7 +68,8 @@ def run(args) -> int:
     status = EXIT_OK
     problems = []
     if s["input_violation"] > INPUT_LIMIT_TOL:
-        problems.append(f"torque limit exceeded by {s['input_violation']:.3g} N m")
+        problems.append(f"the controller's input exceeded the torque limit by {s['input_violation']:.3g} N m before "
+                        f"the safety clip ({s['n_clipped']} steps clipped)")
     if s["collision"]:
         problems.append("the swept footprint touches an obstacle")
     if s["time_to_goal"] is None:

@@ -89,18 +89,7 @@ class DisturbanceObserver:
         self._u_prev: np.ndarray | None = None
 
     def update(self, x: Any) -> np.ndarray:
-        """Correct the estimate with the measured state x_k.
-
-        Parameters
-        ----------
-        x : (8,) array_like
-            Measured state.
-
-        Returns
-        -------
-        d : (p,) ndarray
-            Updated estimate (a copy).
-        """
+        """Correct the estimate with the measured state ``x`` (8,); returns a copy of the estimate (p,)."""
         x = np.asarray(x, dtype=float)
         if self._x_prev is not None and self._u_prev is not None:
             e = x - self.A @ self._x_prev - self.B @ self._u_prev - self._BV @ self.d
@@ -109,12 +98,7 @@ class DisturbanceObserver:
         return self.d.copy()
 
     def record_input(self, u: Any) -> None:
-        """The input applied from the last measured instant to the next one.
-
-        Parameters
-        ----------
-        u : (4,) array_like
-        """
+        """The input (4,) applied from the last measured instant to the next one."""
         self._u_prev = np.array(u, dtype=float)
 
 
@@ -242,20 +226,8 @@ class OffsetFreeMPC:
 
 
 def observer_gain(time_constant: float, period: float) -> float:
-    """Observer gain alpha = 1 - exp(-period / time_constant) of an error time constant.
-
-    Parameters
-    ----------
-    time_constant : float
-        Time constant of the estimation error, s (> 0).
-    period : float
-        Loop period, s (> 0).
-
-    Returns
-    -------
-    float
-        alpha in (0, 1).
-    """
+    """Observer gain ``alpha = 1 - exp(-period / time_constant)`` in (0, 1) of an error time constant
+    (s, > 0) at the loop ``period`` (s, > 0)."""
     for name, v in (("time_constant", time_constant), ("period", period)):
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be > 0, got {v!r}")

@@ -1,8 +1,7 @@
 r"""Figures of the experiment-like plant (Section V, Figs 12-15) and of the Monte Carlo study.
 
-Each function takes results (and optionally axes) and draws; nothing is computed here but what
-is drawn.  The conventions are those of :mod:`cmdlib.plots`: trajectories solid, references
-dashed, constraints dot-dashed.
+Each function takes results (and optionally axes) and draws: trajectories solid, references
+dashed, constraints dot-dashed (the conventions of :mod:`cmdlib.plots`).
 """
 
 from __future__ import annotations
@@ -42,9 +41,6 @@ _PANEL_LABEL = {
 def plot_figure_panels(result, figure: int, *, axes=None):
     """One run in the panel layout of the paper's Fig 12, 13, 14 or 15 (:data:`FIGURE_PANELS`).
 
-    Trajectories solid, references dashed, constraints dot-dashed (the conventions of
-    :mod:`cmdlib.plots`); the four wheels differ in colour and line style.
-
     Parameters
     ----------
     result : SimulationResult
@@ -55,7 +51,7 @@ def plot_figure_panels(result, figure: int, *, axes=None):
     Returns
     -------
     cmdlib.plots.Drawn
-        ``axes``/``artists`` keyed by panel name.
+        ``axes``/``artists`` keyed by panel name; the four wheels differ in colour and line style.
     """
     import matplotlib.pyplot as plt
 
@@ -104,14 +100,12 @@ def plot_figure_panels(result, figure: int, *, axes=None):
 
 def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Section IV)", "experiment-like plant"),
                 stacked: bool = True):
-    """A nominal run and an experiment-like run in the layout of ``figure``, one above the other.
+    """A nominal run and an experiment-like run in the layout of ``figure``, one block each.
 
-    Two blocks of :func:`plot_figure_panels`, ``nominal`` first and ``experiment`` second, with
-    the y-limits of each panel shared between the blocks so they compare by eye (except the
-    wall-clock t_exec panel). Stacked (the default), each block is as wide as the book's
-    content column (:data:`cmdlib.plots.style.BOOK_CONTENT_WIDTH_PX`), so its axis labels
-    keep their size (:func:`cmdlib.plots.style.label_height_px`); ``stacked=False`` puts the
-    blocks side by side, for a wide screen.
+    The y-limits of each panel are shared between the blocks (except the wall-clock t_exec).
+    Stacked (the default), each block is as wide as the book's content column
+    (:data:`cmdlib.plots.style.BOOK_CONTENT_WIDTH_PX`), so its labels keep their size;
+    ``stacked=False`` puts the blocks side by side.
 
     Parameters
     ----------
@@ -120,7 +114,6 @@ def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Sectio
     labels : (str, str)
         Block headings.
     stacked : bool
-        Blocks one above the other (default) or side by side.
 
     Returns
     -------
@@ -157,24 +150,9 @@ def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Sectio
 
 def plot_offset_zoom(nominal, experiment, band: float, *, axis: str = "x", t_start: float = 3.0,
                      labels=("simulation", "experiment-like"), ax=None):
-    """The tracking error along ``axis`` after a step, zoomed to the friction band (Fig 14).
-
-    Parameters
-    ----------
-    nominal, experiment : SimulationResult
-    band : float
-        Half-width of the band shown, m (:func:`cmdlib.analysis.fig14.friction_band`).
-    axis : {"x", "y"}
-    t_start : float
-        Left end of the time axis, s.
-    labels : (str, str)
-    ax : Axes, optional
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panel ``"error"``, in mm.
-    """
+    """The tracking error (mm) along ``axis`` ("x" or "y") of two runs from ``t_start`` (s), zoomed to
+    ``+- band`` (m, :func:`cmdlib.analysis.fig14.friction_band`; Fig 14); returns a
+    :class:`cmdlib.plots.Drawn` with panel ``"error"``."""
     import matplotlib.pyplot as plt
 
     i = {"x": 0, "y": 1}.get(axis)
@@ -191,20 +169,13 @@ def plot_offset_zoom(nominal, experiment, band: float, *, axis: str = "x", t_sta
 
 
 def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
-    """Robustness against mismatch level: success fraction, worst input, worst violation,
-    tracking error; one line per noise scale.
-
-    Parameters
-    ----------
-    study : MonteCarloStudy
-    axes : sequence of 4 Axes, optional
+    """Robustness against mismatch level, one line per noise scale (``axes``: 4 Axes, optional).
 
     Returns
     -------
     cmdlib.plots.Drawn
-        Panels "fraction_ok", "worst_input" (with the torque limit dot-dashed),
-        "worst_output_violation", "mean_final_position_error" (mean over the upright runs of
-        the error over the last 0.5 s).
+        Panels "fraction_ok", "worst_input" (applied, with the torque limit dot-dashed),
+        "worst_output_violation", "mean_final_position_error" (over the upright runs, m).
     """
     import matplotlib.pyplot as plt
 

@@ -9,7 +9,6 @@ the heading studies (:func:`plot_heading_steps`, :func:`plot_figure8_heading`).
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping
 
 import numpy as np
@@ -74,19 +73,8 @@ def _footprint_outlines(ax, nav: NavigationMap, poses, **kw) -> list:
 
 
 def plot_plans(nav: NavigationMap, plans: Mapping, *, ax=None):
-    """The map with each plan's waypoints, path and footprint at every waypoint.
-
-    Parameters
-    ----------
-    nav : NavigationMap
-    plans : mapping label -> Plan
-    ax : Axes, optional
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panel ``"map"``.
-    """
+    """The map with each plan (label -> Plan) of ``plans``: waypoints, path and the footprint at every
+    waypoint; returns a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
     import matplotlib.pyplot as plt
 
     if ax is None:
@@ -135,17 +123,8 @@ def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
 
 
 def plot_clearance(runs: Mapping, *, ax=None):
-    """Clearance of the swept footprint over time, with the planning clearance and the arrivals.
-
-    Parameters
-    ----------
-    runs : mapping label -> NavigationRun
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panel ``"clearance"`` (cm).
-    """
+    """Clearance (cm) of the swept footprint over time of each run (label -> NavigationRun), with the
+    planning clearance and the arrivals; returns a :class:`cmdlib.plots.Drawn` with panel ``"clearance"``."""
     import matplotlib.pyplot as plt
 
     if ax is None:
@@ -218,18 +197,8 @@ def navigation_animation_html(run: NavigationRun, **kw) -> str:
 
 
 def plot_heading_steps(results: Mapping, *, axes=None):
-    """Position error of the heading-step runs, paper's controller against the heading-aware one.
-
-    Parameters
-    ----------
-    results : mapping (phi, label) -> SimulationResult
-        From :func:`cmdlib.analysis.navigation.heading_step_study`.
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panels ``"paper"`` and ``"heading-aware"``: ``|p - r_p|`` (m, log scale) against time.
-    """
+    """``|p - r_p|`` (m, log scale) of the runs of :func:`cmdlib.analysis.navigation.heading_step_study`
+    ((phi, label) -> result): panels ``"paper"`` and ``"heading-aware"`` of a :class:`cmdlib.plots.Drawn`."""
     import matplotlib.pyplot as plt
 
     if axes is None:
