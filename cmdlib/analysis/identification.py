@@ -203,13 +203,11 @@ class IdentificationStudy:
     """The fit on :data:`TRAINING_RUNS` and its validation on :data:`VALIDATION_RUNS`.
 
     ``validation`` has one dict per held-out run and horizon (``run``, ``horizon (intervals)``,
-    the weighted RMS of ``Table I`` and ``identified``, the per-velocity errors);
-    ``true_friction`` is the stand-in's friction the data came from (the fit never sees it).
+    the weighted RMS of ``Table I`` and ``identified``, the per-velocity errors).
     """
 
     fit: DampingFit
     validation: list
-    true_friction: CoulombFriction
 
     @property
     def model(self) -> Model:
@@ -242,7 +240,7 @@ def identification_study(training: Sequence = TRAINING_RUNS, validation: Sequenc
                              "identified": new["rms"],
                              **{f"{n} error, Table I / identified": (base[n], new[n])
                                 for n in ("v_x", "v_y", "phi_dot", "theta_p_dot")}})
-        return IdentificationStudy(fit, rows, prototype_settings().friction)
+        return IdentificationStudy(fit, rows)
 
     key = {"training": training, "validation": validation, "duration": duration, "horizons": horizons}
     return cached(f"{_NAMESPACE}-study", key, compute, version=_version())
