@@ -8,7 +8,8 @@ import pytest
 
 from cmdlib.analysis import attribution as at
 from cmdlib.analysis import attribution_factors as af
-from cmdlib.controller import design_controller, paper_settings, polygon_design, polygon_rows
+from cmdlib.controller import design_controller, paper_settings, polygon_design
+from cmdlib.controller.polygon import polygon_rows
 from cmdlib.paper import AUTHOR_VELOCITY_OCTAGON, CLAIMS, SIMULATION
 
 SQUARE = ((1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0))

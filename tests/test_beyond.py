@@ -26,19 +26,18 @@ from cmdlib.closedloop import simulate, step_reference, waypoint_reference
 from cmdlib.plots.beyond import plot_offset_free, plot_waypoint_run
 from cmdlib.controller import (
     BlockedMPC,
-    DisturbanceObserver,
     DualModeMPC,
     OffsetFreeMPC,
     blocked_design,
-    blocking_matrix,
     design_controller,
-    input_disturbance_basis,
     make_blocks,
     make_controller,
     observer_gain,
     offset_free_design,
     paper_settings,
 )
+from cmdlib.controller.blocking import blocking_matrix
+from cmdlib.controller.offset_free import DisturbanceObserver, input_disturbance_basis
 
 BLOCKS = (1, 1, 2, 2, 4)
 

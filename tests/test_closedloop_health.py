@@ -19,24 +19,11 @@ import pytest
 from cmdlib.cli import main
 from cmdlib.cli import simulate as cli_simulate
 from cmdlib.cli.common import EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK
-from cmdlib.closedloop import (
-    CSV_NAME,
-    FALL_THETA_P,
-    FELL_STATUS,
-    MAX_STEPS,
-    NPZ_NAME,
-    SUMMARY_NAME,
-    SimulationResult,
-    get_scenario,
-    input_violation,
-    longest_run,
-    max_abs_input,
-    scenario_summary,
-    simulate,
-    step_reference,
-    summary_rows,
-    waypoint_reference,
-)
+from cmdlib.closedloop import (CSV_NAME, FALL_THETA_P, FELL_STATUS, NPZ_NAME, SUMMARY_NAME, SimulationResult,
+                               get_scenario, input_violation, max_abs_input, scenario_summary, simulate, step_reference,
+                               summary_rows, waypoint_reference)
+from cmdlib.closedloop.loop import MAX_STEPS
+from cmdlib.closedloop.metrics import longest_run
 from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, Limits, StepResult, design_controller, paper_settings
 
 TS = 0.035

@@ -26,30 +26,12 @@ import pytest
 import scipy.linalg
 
 from cmdlib import paper
-from cmdlib.controller import (
-    MAS_CACHE_NAMESPACE,
-    ControllerSettings,
-    DualModeMPC,
-    ZLayout,
-    check_unconstrained_law,
-    closed_loop_cost,
-    constraint_rows,
-    cost_matrix,
-    deviation_coordinates,
-    design_controller,
-    fig5_settings,
-    fig6_settings,
-    lqr_gain,
-    mas_cache_key,
-    paper_settings,
-    prediction_model,
-    qp_data,
-    settings_rows,
-    stage_cost_rows,
-    stage_costs,
-    steady_state_maps,
-    terminal_set,
-)
+from cmdlib.controller import (ControllerSettings, DualModeMPC, check_unconstrained_law, closed_loop_cost,
+                               design_controller, fig5_settings, fig6_settings, paper_settings, settings_rows)
+from cmdlib.controller.constraints import MAS_CACHE_NAMESPACE, constraint_rows, qp_data, terminal_set
+from cmdlib.controller.cost import cost_matrix, deviation_coordinates, stage_cost_rows, stage_costs
+from cmdlib.controller.design import lqr_gain, mas_cache_key, prediction_model, steady_state_maps
+from cmdlib.controller.layout import ZLayout
 from cmdlib.controller import constraints as constraints_module
 from cmdlib.model import N_U, N_X, N_Y, OUTPUT_STATE_INDICES
 from cmdlib.params import RobotParams
@@ -307,7 +289,8 @@ def test_qp_data_without_slack_on_the_same_mas(design):
 # --------------------------------------------------------------------------- (38): cache key
 _KEY_SCRIPT = """
 import json, numpy as np
-from cmdlib.controller import mas_cache_key, paper_settings, design_controller
+from cmdlib.controller import paper_settings, design_controller
+from cmdlib.controller.design import mas_cache_key
 d = design_controller(paper_settings(), use_cache=False)
 import hashlib
 print(json.dumps({"key": mas_cache_key(paper_settings()).digest,

@@ -9,6 +9,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cmdlib import model
+from cmdlib.model.plant import coriolis_matrix, full_model_accelerations, mass_matrix, paper_christoffel_C
+from cmdlib.model.state import PURE_MOTIONS
 from cmdlib.model import codegen
 from cmdlib.params import RobotParams
 
@@ -23,7 +25,7 @@ def _random_zeta(rng):
 def test_mass_matrix_spd_at_random_configurations():
     rng = np.random.default_rng(RNG_SEED)
     for _ in range(100):
-        M = model.mass_matrix(_random_zeta(rng))
+        M = mass_matrix(_random_zeta(rng))
         np.testing.assert_allclose(M, M.T, atol=1e-15)
         assert np.linalg.eigvalsh(M).min() > 1e-4
 
@@ -35,11 +37,11 @@ def test_Mdot_minus_2C_skew_symmetric():
     for _ in range(50):
         z = _random_zeta(rng)
         zd = rng.normal(size=4)
-        Mdot = (model.mass_matrix(z + h * zd) - model.mass_matrix(z - h * zd)) / (2 * h)
-        N = Mdot - 2 * model.coriolis_matrix(z, zd)
+        Mdot = (mass_matrix(z + h * zd) - mass_matrix(z - h * zd)) / (2 * h)
+        N = Mdot - 2 * coriolis_matrix(z, zd)
         np.testing.assert_allclose(N, -N.T, atol=1e-8)
         # the paper's Christoffel form is skew too: energy cannot tell them apart
-        Np = Mdot - 2 * model.paper_christoffel_C(z, zd)
+        Np = Mdot - 2 * paper_christoffel_C(z, zd)
         np.testing.assert_allclose(Np, -Np.T, atol=1e-8)
 
 
@@ -83,7 +85,7 @@ def _reduced_with_wheels(f, params):
 def _full_rhs(params):
     def rhs(t, s, tau):
         q, qd = s[:8], s[8:]
-        qdd, _ = model.full_model_accelerations(q, qd, tau, params)
+        qdd, _ = full_model_accelerations(q, qd, tau, params)
         return np.concatenate([qd, qdd])
 
     return rhs
@@ -257,8 +259,8 @@ def test_split_generated_terms_match_the_plain_ones():
 
 def test_pure_motion_wheel_speeds_rows():
     rows = model.pure_motion_wheel_speeds(P)
-    assert [r["motion"] for r in rows] == list(model.PURE_MOTIONS)
-    for row, x in zip(rows, model.PURE_MOTIONS.values()):
+    assert [r["motion"] for r in rows] == list(PURE_MOTIONS)
+    for row, x in zip(rows, PURE_MOTIONS.values()):
         speeds = [row[f"wheel {i}"] for i in range(1, 5)]
         np.testing.assert_array_equal(speeds, model.inverse_kinematics(x, P))
     forward = rows[1]

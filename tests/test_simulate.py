@@ -19,28 +19,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cmdlib import model
-from cmdlib.closedloop import (
-    SCENARIOS,
-    Reference,
-    SimulationResult,
-    as_reference,
-    constant_reference,
-    cross_coupling_peak,
-    final_tracking_error,
-    get_scenario,
-    input_violation,
-    lemniscate_reference,
-    mas_entry_time,
-    max_abs_input,
-    output_violation,
-    overshoot,
-    run_scenario,
-    scenario_names,
-    scenario_settings,
-    simulate,
-    step_reference,
-    stopping_distance_and_time,
-)
+from cmdlib.closedloop import (SCENARIOS, Reference, SimulationResult, constant_reference, cross_coupling_peak,
+                               final_tracking_error, get_scenario, input_violation, lemniscate_reference,
+                               mas_entry_time, max_abs_input, output_violation, overshoot, run_scenario, scenario_names,
+                               scenario_settings, simulate, step_reference, stopping_distance_and_time)
+from cmdlib.closedloop.references import as_reference
 from cmdlib.controller import Limits, StepResult
 
 TS = 0.035

@@ -10,8 +10,8 @@ import pytest
 from cmdlib.analysis import start_tables
 from cmdlib.analysis.first_step import first_step_comparison
 from cmdlib.closedloop import get_scenario, scenario_settings
-from cmdlib.controller import (DualModeMPC, StartTable, coverage_radius, design_controller, pose_positions,
-                               qp_fingerprint, relative_point, start_table)
+from cmdlib.controller import DualModeMPC, StartTable, design_controller, start_table
+from cmdlib.controller.start_table import coverage_radius, pose_positions, qp_fingerprint, relative_point
 from cmdlib.qp import make_qp_solver
 
 

@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cmdlib import model
+from cmdlib.model.linear import uncontrollable_modes
 from cmdlib.model import twip
 from cmdlib.params import TABLE_I, TWIP_TABLE_I, TwipParams
 
@@ -139,7 +140,7 @@ def test_forward_pitch_subsystem_matches_the_cmd():
 
 def test_only_the_lateral_position_is_uncontrollable_at_rest():
     A, B = twip.twip_linearise()
-    modes = model.uncontrollable_modes(A, B)
+    modes = uncontrollable_modes(A, B)
     assert len(modes) == 1
     lam, W = modes[0]
     assert lam == 0 and W.shape == (7, 1)
@@ -147,8 +148,8 @@ def test_only_the_lateral_position_is_uncontrollable_at_rest():
     ctrb = np.hstack([np.linalg.matrix_power(A, k) @ B for k in range(7)])
     assert np.linalg.matrix_rank(ctrb) == 6
     # without x the pair is controllable; the CMD's pair is controllable as it is
-    assert model.uncontrollable_modes(A[1:, 1:], B[1:]) == []
-    assert model.uncontrollable_modes(*model.linearise()) == []
+    assert uncontrollable_modes(A[1:, 1:], B[1:]) == []
+    assert uncontrollable_modes(*model.linearise()) == []
     # so the references a linear controller can track are (y, phi)
     assert twip.TWIP_STATE_NAMES[0] == "x" and 0 not in twip.TWIP_REFERENCE_STATE_INDICES
 
@@ -156,7 +157,7 @@ def test_only_the_lateral_position_is_uncontrollable_at_rest():
 def test_pbh_finds_a_planted_uncontrollable_mode():
     A = np.diag([-1.0, 2.0, 3.0])
     B = np.array([[1.0], [0.0], [1.0]])
-    modes = model.uncontrollable_modes(A, B)
+    modes = uncontrollable_modes(A, B)
     assert [m[0] for m in modes] == [2.0]
     np.testing.assert_allclose(np.abs(modes[0][1][:, 0]), [0, 1, 0], atol=1e-12)
 

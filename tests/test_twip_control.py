@@ -14,9 +14,9 @@ import pytest
 
 from cmdlib.analysis.twip_compare import SIDEWAYS, path_length, settling_time, sideways_comparison
 from cmdlib.closedloop import SimulationResult, run_scenario, scenario_summary
-from cmdlib.controller import (CMD_LAYOUT, INPUT_LIMIT_TOL, TWIP_LAYOUT, ControllerSettings, DualModeMPC, Limits,
-                               TwipLimits, TwipSettings, design_controller, model_layout, paper_settings,
-                               twip_settings)
+from cmdlib.controller import (INPUT_LIMIT_TOL, ControllerSettings, DualModeMPC, Limits, TwipLimits, TwipSettings,
+                               design_controller, paper_settings, twip_settings)
+from cmdlib.controller.layout import CMD_LAYOUT, TWIP_LAYOUT, model_layout
 from cmdlib.model import TABLE_I_MODEL, TWIP_MODEL
 from cmdlib.model.twip import TWIP_STATE_NAMES
 

@@ -28,7 +28,8 @@ from cmdlib import closedloop
 from cmdlib.cache import cached, code_version
 from cmdlib.closedloop import (cross_coupling_peak, get_scenario, mas_entry_time, scenario_settings, simulate,
                                stopping_distance_and_time)
-from cmdlib.controller import (MAS_SETTING_FIELDS, ControllerSettings, DualModeMPC, design_controller, fig5_settings,
+from cmdlib.controller.design import MAS_SETTING_FIELDS
+from cmdlib.controller import (ControllerSettings, DualModeMPC, design_controller, fig5_settings,
                                paper_settings, polygon_design)
 from cmdlib.model import N_U, OUTPUT_NAMES, TABLE_I_MODEL, Model
 from cmdlib.paper import CLAIMS, EXPECTED_VIOLATION, FIGURE_N_C, PaperClaim
@@ -253,7 +254,7 @@ def affects(claim: str, variant: Variant) -> bool:
     """Whether ``variant`` can change ``claim`` at all (else its value is the baseline's by construction).
 
     A MAS claim depends only on the model, the velocity limits, the fields of
-    :data:`cmdlib.controller.MAS_SETTING_FIELDS` (with the torque limit and the preview) and,
+    :data:`cmdlib.controller.design.MAS_SETTING_FIELDS` (with the torque limit and the preview) and,
     for a counting claim, the counting convention; the slack weights and W enter only the QP's
     cost. The counting of :data:`COUNTING` applies only to its claims.
     """

@@ -27,7 +27,8 @@ import numpy as np
 
 from cmdlib.closedloop import (Reference, SimulationResult, final_tracking_error, get_scenario, scenario_settings,
                                simulate)
-from cmdlib.controller import (BlockedDesign, ControllerDesign, DualModeMPC, OffsetFreeMPC, blocked_design,
+from cmdlib.controller.blocking import BlockedDesign
+from cmdlib.controller import (ControllerDesign, DualModeMPC, OffsetFreeMPC, blocked_design,
                                design_controller, make_blocks, make_controller, observer_gain, offset_free_design,
                                paper_settings)
 from cmdlib.model import discretise, linearise

@@ -39,7 +39,8 @@ from typing import Any
 import numpy as np
 
 from cmdlib.closedloop import constant_reference, simulate
-from cmdlib.controller import DualModeMPC, design_controller, paper_settings, rotation, twip_settings
+from cmdlib.controller import DualModeMPC, design_controller, paper_settings, twip_settings
+from cmdlib.controller.heading import rotation
 from cmdlib.model import TWIP_MODEL
 
 __all__ = ["SIDEWAYS", "SidewaysRun", "settling_time", "path_length", "cmd_sideways", "twip_sideways",

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from cmdlib.analysis.certify import DEFAULT_BETA, certify, summary_rows
 from cmdlib.cli.common import EXIT_OK, bounded_int, check_output_file, finite_float, positive_int
-from cmdlib.controller import MAX_N_C
+from cmdlib.controller.settings import MAX_N_C
 from cmdlib.plots.certify import plot_worst_cases
 from cmdlib.report import markdown_table, round_floats, to_jsonable, write_json
 

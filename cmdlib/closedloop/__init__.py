@@ -11,58 +11,26 @@
 - :mod:`cmdlib.closedloop.scenarios`   the paper's named scenarios and :func:`run_scenario`.
 """
 
-from cmdlib.closedloop.loop import FALL_THETA_P, MAX_STEPS, METHODS, Controller, ControllerStep, simulate
-from cmdlib.closedloop.metrics import (
-    CONSTRAINED_STATES,
-    StoppingMeasure,
-    Trajectory,
-    cross_coupling_peak,
-    final_tracking_error,
-    input_violation,
-    longest_run,
-    mas_entry_time,
-    max_abs_input,
-    output_violation,
-    overshoot,
-    stopping_distance_and_time,
-    summary_rows,
-    tracking_error,
-)
-from cmdlib.closedloop.references import (
-    Reference,
-    as_reference,
-    constant_reference,
-    lemniscate_reference,
-    step_reference,
-    waypoint_reference,
-)
-from cmdlib.closedloop.result import CSV_NAME, FELL_STATUS, NPZ_NAME, SUMMARY_NAME, RunHealth, SimulationResult
-from cmdlib.closedloop.scenarios import (
-    HEADING_STEP,
-    SCENARIOS,
-    Scenario,
-    get_scenario,
-    heading_step_reference,
-    run_scenario,
-    scenario_names,
-    scenario_rows,
-    scenario_settings,
-    scenario_summary,
-)
+from cmdlib.closedloop.loop import FALL_THETA_P, Controller, simulate
+from cmdlib.closedloop.metrics import (cross_coupling_peak, final_tracking_error, input_violation, mas_entry_time,
+                                       max_abs_input, output_violation, overshoot, stopping_distance_and_time,
+                                       summary_rows, tracking_error)
+from cmdlib.closedloop.references import (Reference, constant_reference, lemniscate_reference, step_reference,
+                                          waypoint_reference)
+from cmdlib.closedloop.result import CSV_NAME, FELL_STATUS, NPZ_NAME, SUMMARY_NAME, SimulationResult
+from cmdlib.closedloop.scenarios import (SCENARIOS, get_scenario, run_scenario, scenario_names, scenario_rows,
+                                         scenario_settings, scenario_summary)
 
 __all__ = [
     # references
-    "Reference", "step_reference", "lemniscate_reference", "constant_reference", "as_reference",
-    "waypoint_reference",
-    # the loop
-    "Controller", "ControllerStep", "simulate", "FALL_THETA_P", "MAX_STEPS", "METHODS",
-    # the result
-    "SimulationResult", "RunHealth", "FELL_STATUS", "NPZ_NAME", "CSV_NAME", "SUMMARY_NAME",
+    "Reference", "step_reference", "lemniscate_reference", "constant_reference", "waypoint_reference",
+    # the loop and its result (the run directory's file names)
+    "Controller", "simulate", "FALL_THETA_P", "SimulationResult", "FELL_STATUS", "NPZ_NAME", "CSV_NAME",
+    "SUMMARY_NAME",
     # measurements
-    "Trajectory", "CONSTRAINED_STATES", "max_abs_input", "input_violation", "output_violation",
-    "StoppingMeasure", "stopping_distance_and_time", "mas_entry_time", "cross_coupling_peak",
-    "tracking_error", "final_tracking_error", "overshoot", "longest_run", "summary_rows",
+    "max_abs_input", "input_violation", "output_violation", "stopping_distance_and_time", "mas_entry_time",
+    "cross_coupling_peak", "tracking_error", "final_tracking_error", "overshoot", "summary_rows",
     # scenarios
-    "Scenario", "SCENARIOS", "scenario_names", "get_scenario", "scenario_settings", "run_scenario",
-    "scenario_summary", "scenario_rows", "HEADING_STEP", "heading_step_reference",
+    "SCENARIOS", "scenario_names", "get_scenario", "scenario_settings", "run_scenario", "scenario_summary",
+    "scenario_rows",
 ]

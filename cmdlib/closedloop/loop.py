@@ -494,7 +494,7 @@ def simulate(
         paper's :data:`cmdlib.model.STATE_NAMES` for the CMD, (7,)
         :data:`cmdlib.model.twip.TWIP_STATE_NAMES` for the TWIP.
     reference : Reference or (3,) or (M, 3) array_like
-        See :func:`cmdlib.closedloop.as_reference`.
+        See :func:`cmdlib.closedloop.references.as_reference`.
     duration : float
         Run length, s; the instants are ``t_k = k T_s <= duration`` (at most :data:`MAX_STEPS`).
     plant : {"nonlinear", "linear"} or object

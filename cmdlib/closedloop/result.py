@@ -393,7 +393,7 @@ class SimulationResult:
         ``mas_entry_time`` (s, see :func:`cmdlib.closedloop.mas_entry_time`);
         ``cross_coupling_peak`` (rad, max |phi - r_phi|); ``overshoot`` ({axis: m or rad}
         for each axis whose reference is a single step) and ``overshoot_relative``;
-        ``stopping`` (the fields of :class:`cmdlib.closedloop.StoppingMeasure` when the run
+        ``stopping`` (the fields of :class:`cmdlib.closedloop.metrics.StoppingMeasure` when the run
         starts with a non-zero v_y, else ``None``); ``solve_time_median/max``,
         ``step_time_median/max`` (s), ``step_time_peak_at`` (s), ``step_time_max_after_first``
         (s, without the first step after ``reset()``, which carries the solver's cold start);

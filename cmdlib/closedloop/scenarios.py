@@ -112,7 +112,7 @@ class Scenario:
     paper : tuple of (str, float) pairs
         Values the paper reports for this run, keyed like
         :meth:`cmdlib.closedloop.SimulationResult.summary` (``stopping.`` prefixes a field of
-        :class:`~cmdlib.closedloop.StoppingMeasure`); times are the paper's qpOASES timings
+        :class:`~cmdlib.closedloop.metrics.StoppingMeasure`); times are the paper's qpOASES timings
         on an i7-4720HQ, not comparable in absolute terms.
     options : tuple of (str, float) pairs
         Keyword options of ``reference`` with their defaults (see :meth:`make_reference`).

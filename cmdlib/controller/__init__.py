@@ -118,54 +118,25 @@ Departures from the printed equations (cited by the Section III notebook)
 The safe action applied when a QP solve fails is described in :mod:`cmdlib.controller.online`.
 """
 
-from cmdlib.controller.blocking import (BLOCK_SHAPES, BlockedDesign, BlockedMPC, blocked_design, blocking_matrix,
-                                        make_blocks, make_controller)
-from cmdlib.controller.checks import UnconstrainedLawCheck, check_unconstrained_law, closed_loop_cost
-from cmdlib.controller.constraints import (MAS_CACHE_NAMESPACE, MASKey, QPData, constraint_rows, qp_data,
-                                           slack_columns, terminal_set)
-from cmdlib.controller.cost import (c_inf_cost, cost_blocks, cost_matrix, deviation_coordinates, feedforward,
-                                    feedforward_model, stage_cost_rows, stage_costs)
-from cmdlib.controller.design import (MAS_SETTING_FIELDS, ControllerDesign, check_model, design_controller,
-                                      lqr_gain, mas_cache_key, output_matrix, prediction_model, steady_state_maps)
-from cmdlib.controller.layout import (CMD_LAYOUT, TWIP_LAYOUT, ModelLayout, ZLayout, block_selector, model_layout,
-                                      shift_matrix)
-from cmdlib.controller.heading import HeadingAwareMPC, body_frame_problem, heading_aware_controller, rotation
-from cmdlib.controller.offset_free import (DisturbanceObserver, OffsetFreeMPC, input_disturbance_basis,
-                                           observer_gain, offset_free_design)
-from cmdlib.controller.online import IN_MAS_TOL, INPUT_LIMIT_TOL, DualModeMPC, StepResult
-from cmdlib.controller.polygon import polygon_design, polygon_rows
-from cmdlib.controller.start_table import (FINGERPRINT_RTOL, RADIUS_BINS, SCALE_FLOOR, StartTable, coverage_radius,
-                                           pose_positions, qp_fingerprint, relative_point, start_table)
-from cmdlib.controller.settings import (MAX_N_C, R_MIN_RELATIVE_EIGENVALUE, SLACK_SCHEMES, TWIP_COUNTERPART,
-                                        ControllerSettings, Limits, TwipLimits, TwipSettings, fig5_settings,
+from cmdlib.controller.blocking import BlockedMPC, blocked_design, make_blocks, make_controller
+from cmdlib.controller.checks import check_unconstrained_law, closed_loop_cost
+from cmdlib.controller.design import ControllerDesign, design_controller
+from cmdlib.controller.heading import HeadingAwareMPC, heading_aware_controller
+from cmdlib.controller.offset_free import OffsetFreeMPC, observer_gain, offset_free_design
+from cmdlib.controller.online import INPUT_LIMIT_TOL, DualModeMPC, StepResult
+from cmdlib.controller.polygon import polygon_design
+from cmdlib.controller.settings import (ControllerSettings, Limits, TwipLimits, TwipSettings, fig5_settings,
                                         fig6_settings, paper_settings, settings_rows, twip_settings)
+from cmdlib.controller.start_table import StartTable, start_table
 
 __all__ = [
-    # settings
-    "SLACK_SCHEMES", "MAX_N_C", "R_MIN_RELATIVE_EIGENVALUE", "Limits", "ControllerSettings", "paper_settings",
-    "fig5_settings", "fig6_settings", "settings_rows",
-    # the two-wheeled pendulum's settings
-    "TWIP_COUNTERPART", "TwipLimits", "TwipSettings", "twip_settings",
-    # layout
-    "ModelLayout", "model_layout", "CMD_LAYOUT", "TWIP_LAYOUT", "ZLayout", "block_selector", "shift_matrix",
-    # design: one function per equation group
-    "ControllerDesign", "design_controller", "check_model", "output_matrix", "lqr_gain", "steady_state_maps",
-    "prediction_model", "deviation_coordinates", "stage_cost_rows", "stage_costs", "cost_matrix",
-    "cost_blocks", "feedforward", "feedforward_model", "c_inf_cost", "constraint_rows", "terminal_set",
-    "slack_columns", "qp_data", "QPData", "MASKey", "MAS_CACHE_NAMESPACE", "MAS_SETTING_FIELDS",
-    "mas_cache_key",
-    # online
-    "INPUT_LIMIT_TOL", "IN_MAS_TOL", "StepResult", "DualModeMPC",
-    "polygon_rows", "polygon_design",
-    "SCALE_FLOOR", "RADIUS_BINS", "FINGERPRINT_RTOL", "StartTable", "start_table", "coverage_radius", "relative_point",
-    "pose_positions", "qp_fingerprint",
-    # checks
-    "closed_loop_cost", "UnconstrainedLawCheck", "check_unconstrained_law",
-    # move blocking
-    "BLOCK_SHAPES", "make_blocks", "blocking_matrix", "BlockedDesign", "blocked_design", "BlockedMPC",
-    "make_controller",
-    # offset-free tracking
-    "input_disturbance_basis", "DisturbanceObserver", "offset_free_design", "OffsetFreeMPC", "observer_gain",
-    # heading-aware tracking
-    "HeadingAwareMPC", "heading_aware_controller", "body_frame_problem", "rotation",
+    # settings and the figures' presets
+    "Limits", "ControllerSettings", "paper_settings", "fig5_settings", "fig6_settings", "settings_rows",
+    "TwipLimits", "TwipSettings", "twip_settings",
+    # the design and the online controller
+    "ControllerDesign", "design_controller", "DualModeMPC", "StepResult", "INPUT_LIMIT_TOL",
+    "StartTable", "start_table", "check_unconstrained_law", "closed_loop_cost",
+    # variants: the authors' velocity octagon, move blocking, offset-free and heading-aware tracking
+    "polygon_design", "make_blocks", "blocked_design", "BlockedMPC", "make_controller",
+    "offset_free_design", "OffsetFreeMPC", "observer_gain", "HeadingAwareMPC", "heading_aware_controller",
 ]

@@ -77,7 +77,7 @@ def constraint_rows(K: np.ndarray, P: np.ndarray, Psi: np.ndarray, lay: ZLayout,
 
 @dataclass(frozen=True)
 class MASKey:
-    """Canonical cache key of a maximal admissible set (from :func:`cmdlib.controller.mas_cache_key`).
+    """Canonical cache key of a maximal admissible set (from :func:`cmdlib.controller.design.mas_cache_key`).
 
     Attributes
     ----------

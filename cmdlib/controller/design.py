@@ -90,7 +90,7 @@ def check_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, layout: ModelLayout
     Q : (8, 8) ndarray
         State weight of (21).
     layout : ModelLayout
-        The model's sizes (:data:`cmdlib.controller.CMD_LAYOUT` by default).
+        The model's sizes (:data:`cmdlib.controller.layout.CMD_LAYOUT` by default).
 
     Raises
     ------
@@ -120,7 +120,7 @@ def output_matrix(layout: ModelLayout = CMD_LAYOUT) -> np.ndarray:
     Parameters
     ----------
     layout : ModelLayout
-        The model (:data:`cmdlib.controller.CMD_LAYOUT` by default); C selects its
+        The model (:data:`cmdlib.controller.layout.CMD_LAYOUT` by default); C selects its
         reference states (``(y, phi)`` for the TWIP's subsystem).
 
     Returns
@@ -284,7 +284,7 @@ class ControllerDesign:
     All arrays are read-only.  ``n_z = 8 + 4 n_c + 4 + 3 (n_r + 1)`` (no c_inf
     block when ``use_c_inf`` is False), ``m`` = number of MAS rows,
     ``n_w = 4 n_c + 4 + n_s``.  The sizes below are the CMD's; a design for another model has
-    those of ``layout.model`` (:class:`cmdlib.controller.ModelLayout`; the TWIP's subsystem:
+    those of ``layout.model`` (:class:`cmdlib.controller.layout.ModelLayout`; the TWIP's subsystem:
     ``n_x = 6``, ``n_u = 2``, ``n_y = 2``).
 
     Attributes
@@ -556,7 +556,7 @@ def _discrete_model(settings: ControllerSettings, params: Any, A: Any, B: Any) -
     """(A, B) of (12) at ``settings.Ts``: as given, or the linearised robot discretised by ZOH.
 
     A model whose controller predicts only some of its states (the TWIP's controllable
-    subsystem, :attr:`cmdlib.controller.ModelLayout.state_indices`) is reduced to them; the
+    subsystem, :attr:`cmdlib.controller.layout.ModelLayout.state_indices`) is reduced to them; the
     model must be the one ``settings`` are sized for (``settings.model_layout``).
     """
     if (A is None) != (B is None):
@@ -593,7 +593,7 @@ def design_controller(settings: ControllerSettings | None = None, params: Any = 
     ----------
     settings : ControllerSettings, optional
         Defaults to :func:`paper_settings`.  Its ``model_layout`` sizes the design
-        (:class:`cmdlib.controller.ModelLayout`: ``n_x``, ``n_u``, the reference and output
+        (:class:`cmdlib.controller.layout.ModelLayout`: ``n_x``, ``n_u``, the reference and output
         indices); :class:`cmdlib.controller.TwipSettings` for the two-wheeled pendulum.
     params : RobotParams or cmdlib.model.Model, optional
         Robot parameters for :func:`cmdlib.model.linearise` (Table I by default), or a

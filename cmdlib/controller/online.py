@@ -117,7 +117,7 @@ class DualModeMPC:
     keeps running.
 
     :meth:`step` takes the model's full state and the pose preview ``[r_x, r_y, r_phi]``; for a
-    design on a subsystem (the TWIP's, :attr:`cmdlib.controller.ModelLayout.state_indices`) it
+    design on a subsystem (the TWIP's, :attr:`cmdlib.controller.layout.ModelLayout.state_indices`) it
     reads the predicted states and the tracked reference columns from them.
     """
 

@@ -7,7 +7,7 @@ builds that controller from the box design of the same settings: the two box row
 repeated row changes no set), the MAS (38) is recomputed on those rows (cached like every MAS)
 and the QP (36) rebuilt.  The slacks of III-G stay per output: an edge whose normal is closer to
 the ``v_x`` axis shares the ``v_x`` slacks, the others the ``v_y`` slacks.  (The row layout keeps
-``(row - 8) mod 4`` equal to the output index, which is what :func:`cmdlib.controller.slack_columns`
+``(row - 8) mod 4`` equal to the output index, which is what :func:`cmdlib.controller.constraints.slack_columns`
 reads; unused slots hold a repeated ``theta_p`` or ``phi_dot`` row, which the MAS drops.)
 
 :func:`polygon_design` is what :mod:`cmdlib.analysis.attribution_factors` uses for its

@@ -166,7 +166,7 @@ class ControllerSettings:
 
     Make variants with :func:`dataclasses.replace`.  Defaults are the settings
     of the simulation figures (:data:`cmdlib.paper.SIMULATION`).  The sizes below are those of
-    the CMD (:attr:`model_layout`, :data:`cmdlib.controller.CMD_LAYOUT`); :class:`TwipSettings`
+    the CMD (:attr:`model_layout`, :data:`cmdlib.controller.layout.CMD_LAYOUT`); :class:`TwipSettings`
     sizes them for the two-wheeled pendulum.
 
     Parameters
@@ -419,7 +419,7 @@ class TwipLimits:
 
 @dataclass(frozen=True)
 class TwipSettings(ControllerSettings):
-    """:class:`ControllerSettings` of the TWIP's controllable subsystem (:data:`cmdlib.controller.TWIP_LAYOUT`).
+    """:class:`ControllerSettings` of the TWIP's controllable subsystem (:data:`cmdlib.controller.layout.TWIP_LAYOUT`).
 
     The fields and their meaning are those of :class:`ControllerSettings`, sized for the
     subsystem: ``Q`` has six entries (``y, phi, theta_p, v, phi_dot, theta_p_dot``), ``R`` is

@@ -27,112 +27,26 @@ The derivation takes a few seconds; its generated numeric functions are cached o
 
 from cmdlib.model.codegen import numeric_functions
 from cmdlib.model.friction import FrictionForce, ViscousFriction, damping_matrix
-from cmdlib.model.linear import discretise, linearise, separation_index, uncontrollable_modes
-from cmdlib.model.models import (
-    MODELS,
-    PROTOTYPE_MODEL,
-    TABLE_I_MODEL,
-    TWIP_MODEL,
-    Model,
-    RobotModel,
-    TwipModel,
-    as_model,
-    get_model,
-)
-from cmdlib.model.plant import (
-    CORIOLIS_FORMS,
-    Plant,
-    coriolis_matrix,
-    energy,
-    full_model_accelerations,
-    gravity_vector,
-    input_map,
-    mass_matrix,
-    paper_christoffel_C,
-    plant,
-    simulate_open_loop,
-)
-from cmdlib.model.state import (
-    INPUT_NAMES,
-    N_U,
-    N_X,
-    N_Y,
-    OUTPUT_NAMES,
-    OUTPUT_STATE_INDICES,
-    PURE_MOTIONS,
-    REFERENCE_NAMES,
-    STATE_NAMES,
-    inverse_kinematics,
-    pure_motion_wheel_speeds,
-    state_to_zeta,
-    zeta_to_state,
-)
-from cmdlib.model.prototype import PROTOTYPE_FRICTION, PROTOTYPE_PARAMS, reference_linearisation
-from cmdlib.model.symbolic import SymbolicModel, derive_symbolic, reduced_model_expressions
-from cmdlib.model.twip import (
-    TWIP_INPUT_NAMES,
-    TWIP_STATE_NAMES,
-    TwipPlant,
-    derive_twip_symbolic,
-    twip_energy,
-    twip_full_model_accelerations,
-    twip_linearise,
-    twip_plant,
-)
+from cmdlib.model.linear import discretise, linearise
+from cmdlib.model.models import (MODELS, PROTOTYPE_MODEL, TABLE_I_MODEL, TWIP_MODEL, Model, TwipModel, as_model,
+                                 get_model)
+from cmdlib.model.plant import Plant, energy, input_map, plant, simulate_open_loop
+from cmdlib.model.prototype import PROTOTYPE_PARAMS
+from cmdlib.model.state import (INPUT_NAMES, N_U, N_X, N_Y, OUTPUT_NAMES, OUTPUT_STATE_INDICES, REFERENCE_NAMES,
+                                STATE_NAMES, inverse_kinematics, pure_motion_wheel_speeds, state_to_zeta,
+                                zeta_to_state)
+from cmdlib.model.symbolic import derive_symbolic, reduced_model_expressions
 
 __all__ = [
-    "STATE_NAMES",
-    "INPUT_NAMES",
-    "OUTPUT_NAMES",
-    "OUTPUT_STATE_INDICES",
-    "REFERENCE_NAMES",
-    "N_X",
-    "N_U",
-    "N_Y",
-    "PURE_MOTIONS",
-    "CORIOLIS_FORMS",
-    "SymbolicModel",
-    "derive_symbolic",
-    "numeric_functions",
-    "Plant",
-    "plant",
-    "linearise",
-    "discretise",
-    "inverse_kinematics",
-    "pure_motion_wheel_speeds",
-    "mass_matrix",
-    "coriolis_matrix",
-    "paper_christoffel_C",
-    "gravity_vector",
-    "input_map",
-    "energy",
-    "state_to_zeta",
-    "zeta_to_state",
-    "full_model_accelerations",
-    "simulate_open_loop",
-    "reduced_model_expressions",
-    "uncontrollable_modes", "separation_index",
-    "ViscousFriction",
-    "FrictionForce",
-    "damping_matrix",
-    "PROTOTYPE_PARAMS",
-    "PROTOTYPE_FRICTION",
-    "reference_linearisation",
-    "RobotModel",
-    "Model",
-    "TwipModel",
-    "TABLE_I_MODEL",
-    "PROTOTYPE_MODEL",
-    "TWIP_MODEL",
-    "MODELS",
-    "as_model",
+    # names and sizes
+    "STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES", "OUTPUT_STATE_INDICES", "REFERENCE_NAMES", "N_X", "N_U", "N_Y",
+    "state_to_zeta", "zeta_to_state", "inverse_kinematics", "pure_motion_wheel_speeds",
+    # the derivation, its numeric code, the plant and the linear model
+    "derive_symbolic", "reduced_model_expressions", "numeric_functions", "Plant", "plant", "energy", "input_map",
+    "simulate_open_loop", "linearise", "discretise",
+    # friction of the prototype model
+    "ViscousFriction", "FrictionForce", "damping_matrix",
+    # the models as values
+    "Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "PROTOTYPE_PARAMS", "TWIP_MODEL", "MODELS", "as_model",
     "get_model",
-    "TWIP_STATE_NAMES",
-    "TWIP_INPUT_NAMES",
-    "TwipPlant",
-    "twip_plant",
-    "twip_linearise",
-    "twip_energy",
-    "twip_full_model_accelerations",
-    "derive_twip_symbolic",
 ]

@@ -29,7 +29,7 @@ State and input: ``x = [x, y, phi, theta_p, v, phi_dot, theta_p_dot]`` (:data:`T
 *Linearisation at rest, phi = 0* (:func:`twip_linearise`). ``x' = -sin(phi) v`` has a zero
 Jacobian at rest, so in the linear model nothing moves ``x`` and ``x`` moves nothing: the
 eigenvalue 0 with left direction ``e_x`` is uncontrollable (PBH,
-:func:`cmdlib.model.uncontrollable_modes`), and it is the only uncontrollable direction
+:func:`cmdlib.model.linear.uncontrollable_modes`), and it is the only uncontrollable direction
 (``rank [A - lambda I, B] = 7`` at every other eigenvalue). In this frame ``x`` is the
 *lateral* position (drive is along ``b_y = e_y`` at ``phi = 0``). The nonlinear system does
 reach ``x`` (turn, drive, turn back: the nonholonomic constraint), but no linear controller
