@@ -655,7 +655,7 @@ def _read_entry(path: Path, expected: Mapping[str, Any]) -> Any:
             raise _Invalid("payload is not an npz archive")
         with np.load(io.BytesIO(payload), allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
-    return _Decoder(arrays).decode(entry.get("value"))
+    return decode_value(entry.get("value"), arrays)
 
 
 def _load(path: Path, expected: Mapping[str, Any]) -> tuple[bool, Any]:

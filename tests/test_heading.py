@@ -20,7 +20,7 @@ from cmdlib import cli
 from cmdlib.closedloop import get_scenario, input_violation, run_scenario, scenario_settings, simulate, tracking_error
 from cmdlib.closedloop.scenarios import HEADING_STEP
 from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, design_controller
-from cmdlib.controller.heading import HeadingAwareMPC, body_frame_problem, heading_aware_controller, rotation
+from cmdlib.controller.heading import HeadingAwareMPC, body_frame_problem, rotation
 
 HEADINGS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.1)
 
@@ -99,8 +99,8 @@ def test_heading_aware_input_is_equivariant_under_rotation_of_the_world(design):
         rr = r.copy()
         rr[:, :2] = r[:, :2] @ rotation(psi).T
         rr[:, 2] += psi
-        a = heading_aware_controller(design).step(x, r)
-        b = heading_aware_controller(design).step(xr, rr)
+        a = HeadingAwareMPC(DualModeMPC(design)).step(x, r)
+        b = HeadingAwareMPC(DualModeMPC(design)).step(xr, rr)
         np.testing.assert_allclose(b.u, a.u, atol=1e-9)
 
 

@@ -205,17 +205,14 @@ def test_model_values_and_cache_identity():
     np.testing.assert_array_equal(m.linearise()[0], model.linearise(variant)[0])
     Ad, Bd = model.PROTOTYPE_MODEL.discretise(0.02)
     np.testing.assert_array_equal(Ad, model.discretise(*model.PROTOTYPE_MODEL.linearise(), 0.02)[0])
-    assert model.get_model("prototype") is model.PROTOTYPE_MODEL
-    assert set(model.MODELS) == {"table_i", "prototype", "twip"}
-    with pytest.raises(ValueError, match="model must be one of"):
-        model.get_model("segway")
     with pytest.raises(TypeError, match="model must be None, a RobotParams"):
         model.as_model("prototype")
     with pytest.raises(TypeError, match="params must be a RobotParams"):
         model.Model("x", params=model.TWIP_MODEL.params)
     # hashable, and the cache key tells the models apart and is stable
-    keys = {json.dumps(canonical_settings(v), sort_keys=True) for v in model.MODELS.values()}
-    assert len(keys) == 3 and len({hash(v) for v in model.MODELS.values()}) == 3
+    models = (model.TABLE_I_MODEL, model.PROTOTYPE_MODEL, model.TWIP_MODEL)
+    keys = {json.dumps(canonical_settings(v), sort_keys=True) for v in models}
+    assert len(keys) == 3 and len({hash(v) for v in models}) == 3
     assert canonical_settings(model.Model("prototype", pt.PROTOTYPE_PARAMS, pt.PROTOTYPE_FRICTION)) == \
         canonical_settings(model.PROTOTYPE_MODEL)
 

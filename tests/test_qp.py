@@ -12,7 +12,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cmdlib import qp
 from cmdlib.qp import BACKENDS, STATUSES, make_qp_solver
 from cmdlib.qp.clarabel import _CLARABEL_STATUSES, _CVXPY_STATUSES
 from cmdlib.qp.daqp import _DAQP_EXITFLAGS
@@ -485,16 +484,9 @@ def test_solution_is_frozen_and_statuses_normalised():
             assert status in STATUSES
 
 
-def test_benchmark_backends_returns_sane_keys():
-    H, A, draw_b, _ = mpc_like_qp(4, n=20, m=50)
-    bs = np.array([draw_b(t) for t in np.linspace(0, 1, 5)])
-    res = qp.benchmark_backends(H, A, bs, ("daqp", "daqp-cold", "clarabel"),
-                                daqp={"primal_tol": 1e-9})
-    assert set(res) == {"daqp", "daqp-cold", "clarabel"}
-    for stats in res.values():
-        assert {"median_s", "p99_s", "max_s", "mean_iterations", "max_iterations",
-                "n_solves", "n_failed", "n_fallback"} <= set(stats)
-        assert 0.0 < stats["median_s"] <= stats["p99_s"] <= stats["max_s"]
-        assert stats["n_solves"] == 5 and stats["n_failed"] == 0
-    with pytest.raises(ValueError, match="unknown QP backend"):
-        qp.benchmark_backends(H, A, bs, ("nope",))
+def test_unknown_backend_or_option_is_one_value_error():
+    H, A, _, _ = mpc_like_qp(4, n=20, m=50)
+    with pytest.raises(ValueError, match="unknown QP backend 'nope'; valid backends: daqp"):
+        make_qp_solver(H, A, backend="nope")
+    with pytest.raises(ValueError, match="unknown option.*primal_tol.*clarabel"):
+        make_qp_solver(H, A, backend="clarabel", primal_tol=1e-9)

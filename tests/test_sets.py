@@ -543,7 +543,7 @@ def test_section_polygon_unbounded_empty_and_degenerate():
         sets.section_polygon(A, b)
     clipped = sets.section_polygon(A, b, box=((-2.0, 3.0), (-5.0, 5.0)))
     assert not clipped.bounded and clipped.area == pytest.approx(3.0 * 2.0)
-    assert sets.polygon_covers_box(clipped.vertices, ((-2.0, 1.0), (-1.0, 1.0)))
+    np.testing.assert_allclose([clipped.vertices.min(0), clipped.vertices.max(0)], [[-2.0, -1.0], [1.0, 1.0]])
     empty = sets.section_polygon(np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0]))
     assert empty.empty and empty.vertices.shape == (0, 2) and empty.area == 0.0
     # a segment: p2 = 0 exactly
@@ -563,19 +563,8 @@ def test_polygon_helpers():
     assert sets.polygon_area(square) == pytest.approx(1.0)
     assert sets.polygon_area(square[::-1]) == pytest.approx(1.0)
     assert sets.polygon_area(square[:2]) == 0.0
-    pts = np.array([[0.5, 0.5], [1.0, 0.5], [1.0 + 1e-12, 0.5], [1.1, 0.5], [-0.1, 0.2]])
-    np.testing.assert_array_equal(sets.polygon_contains(square, pts),
-                                  [True, True, True, False, False])
-    assert sets.polygon_contains(square, [0.2, 0.9]) is True
-    assert sets.polygon_covers_box(square, ((0.1, 0.9), (0.0, 1.0)))
-    assert not sets.polygon_covers_box(square, ((0.1, 1.2), (0.0, 1.0)))
-    assert sets.polygon_contains(square[:2], [0.5, 0.0])
-    assert not sets.polygon_contains(square[:2], [0.5, 0.1])
-    assert not sets.polygon_contains(np.zeros((0, 2)), [0.0, 0.0])
     with pytest.raises(ValueError, match="shape"):
         sets.polygon_area(np.ones((3, 3)))
-    with pytest.raises(ValueError, match="shape"):
-        sets.polygon_contains(square, np.ones((2, 3)))
 
 
 def test_section_of_axis_parallel_box_keeps_every_corner():

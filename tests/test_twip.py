@@ -56,7 +56,7 @@ def test_basis_spans_the_constraint_null_space():
 
 
 def test_reduced_model_matches_the_full_constrained_model():
-    f = twip.twip_plant()
+    f = twip.TwipPlant()
     x0 = np.array([0.1, -0.2, 0.3, 0.05, 0.4, 2.0, 0.2])  # driving, yawing and leaning
     tau = np.array([0.05, -0.03])
     t_eval = np.linspace(0, 1.0, 21)
@@ -81,7 +81,7 @@ def test_reduced_model_matches_the_full_constrained_model():
 
 def test_full_model_differs_with_other_torques():
     # the comparison above can fail: other torques give another trajectory
-    f = twip.twip_plant()
+    f = twip.TwipPlant()
     x0 = np.array([0.1, -0.2, 0.3, 0.05, 0.4, 2.0, 0.2])
     a = _integrate(lambda t, x: f(x, np.array([0.05, -0.03])), x0, 0.5).y[:, -1]
     b = _integrate(lambda t, x: f(x, np.array([0.05, -0.02])), x0, 0.5).y[:, -1]
@@ -90,7 +90,7 @@ def test_full_model_differs_with_other_torques():
 
 def test_energy_is_conserved_without_torque_and_changes_with_it():
     rng = np.random.default_rng(RNG_SEED + 1)
-    f = twip.twip_plant()
+    f = twip.TwipPlant()
     for _ in range(3):
         x0 = _random_state(rng)
         sol = _integrate(lambda t, x: f(x, np.zeros(2)), x0, 3.0, t_eval=np.linspace(0, 3, 31))
@@ -119,7 +119,7 @@ def test_mass_matrix_and_skew_symmetry():
 
 def test_linearisation_matches_finite_differences():
     A, B = twip.twip_linearise()
-    f = twip.twip_plant()
+    f = twip.TwipPlant()
     x0, u0, h = np.zeros(7), np.zeros(2), 1e-6
     Afd = np.column_stack([(f(x0 + h * e, u0) - f(x0 - h * e, u0)) / (2 * h) for e in np.eye(7)])
     Bfd = np.column_stack([(f(x0, u0 + h * e) - f(x0, u0 - h * e)) / (2 * h) for e in np.eye(2)])
@@ -163,7 +163,7 @@ def test_pbh_finds_a_planted_uncontrollable_mode():
 
 
 def test_plant_interface_and_force_hook():
-    f = twip.twip_plant()
+    f = twip.TwipPlant()
     rng = np.random.default_rng(RNG_SEED + 3)
     x, u = _random_state(rng), rng.normal(scale=0.05, size=2)
     np.testing.assert_array_equal(f.rhs(0.0, x, u), f(x, u))

@@ -121,7 +121,7 @@ The safe action applied when a QP solve fails is described in :mod:`cmdlib.contr
 from cmdlib.controller.blocking import BlockedMPC, blocked_design, make_blocks, make_controller
 from cmdlib.controller.checks import check_unconstrained_law, closed_loop_cost
 from cmdlib.controller.design import ControllerDesign, design_controller
-from cmdlib.controller.heading import HeadingAwareMPC, heading_aware_controller
+from cmdlib.controller.heading import HeadingAwareMPC
 from cmdlib.controller.offset_free import OffsetFreeMPC, observer_gain, offset_free_design
 from cmdlib.controller.online import INPUT_LIMIT_TOL, DualModeMPC, StepResult
 from cmdlib.controller.polygon import polygon_design
@@ -138,5 +138,5 @@ __all__ = [
     "StartTable", "start_table", "check_unconstrained_law", "closed_loop_cost",
     # variants: the authors' velocity octagon, move blocking, offset-free and heading-aware tracking
     "polygon_design", "make_blocks", "blocked_design", "BlockedMPC", "make_controller",
-    "offset_free_design", "OffsetFreeMPC", "observer_gain", "HeadingAwareMPC", "heading_aware_controller",
+    "offset_free_design", "OffsetFreeMPC", "observer_gain", "HeadingAwareMPC",
 ]

@@ -387,35 +387,11 @@ class ControllerDesign:
     dof: int
     design_time_s: float
 
-    # blocks of S (28) on [x; c; r]
-    @property
-    def _s_slices(self) -> tuple[slice, slice, slice]:
-        n_x, n_c4 = self.layout.model.n_x, self.layout.model.n_u * self.settings.n_c
-        return slice(0, n_x), slice(n_x, n_x + n_c4), slice(n_x + n_c4, self.S.shape[0])
-
-    @property
-    def S_x(self) -> np.ndarray:
-        """(8, 8) ndarray: x-block of S (28)."""
-        sx, _, _ = self._s_slices
-        return self.S[sx, sx]
-
     @property
     def S_xc(self) -> np.ndarray:
-        """(8, 4 n_c) ndarray: x-c block of S (28); zero up to rounding."""
-        sx, sc, _ = self._s_slices
-        return self.S[sx, sc]
-
-    @property
-    def S_xr(self) -> np.ndarray:
-        """(8, 3 (n_r + 1)) ndarray: x-r block of S (28)."""
-        sx, _, sr = self._s_slices
-        return self.S[sx, sr]
-
-    @property
-    def S_r(self) -> np.ndarray:
-        """(3 (n_r + 1), 3 (n_r + 1)) ndarray: r-block of S (28)."""
-        _, _, sr = self._s_slices
-        return self.S[sr, sr]
+        """(8, 4 n_c) ndarray: the x-c block of S (28), zero up to rounding (the paper's S_xc = 0)."""
+        n_x, n_c4 = self.layout.model.n_x, self.layout.model.n_u * self.settings.n_c
+        return self.S[:n_x, n_x:n_x + n_c4]
 
     @property
     def n_c(self) -> int:

@@ -80,7 +80,7 @@ from cmdlib.controller.design import ControllerDesign
 from cmdlib.controller.online import DualModeMPC, StepResult
 from cmdlib.model import N_X, N_Y, STATE_NAMES
 
-__all__ = ["HeadingAwareMPC", "heading_aware_controller", "body_frame_problem", "rotation"]
+__all__ = ["HeadingAwareMPC", "body_frame_problem", "rotation"]
 
 _X, _Y, _PHI = (STATE_NAMES.index(n) for n in ("x", "y", "phi"))
 
@@ -205,21 +205,3 @@ class HeadingAwareMPC:
         """
         x_hat, r_hat = body_frame_problem(x, r_preview, self._n_blocks)
         return self.controller.step(x_hat, r_hat)
-
-
-def heading_aware_controller(design: ControllerDesign, **options: Any) -> HeadingAwareMPC:
-    """:class:`HeadingAwareMPC` around a new :class:`~cmdlib.controller.DualModeMPC` of ``design``.
-
-    Parameters
-    ----------
-    design : ControllerDesign
-        From :func:`cmdlib.controller.design_controller`.
-    **options
-        Passed to :class:`~cmdlib.controller.DualModeMPC` (``backend``, ``solver_options``,
-        ``skip_qp_in_mas``).
-
-    Returns
-    -------
-    HeadingAwareMPC
-    """
-    return HeadingAwareMPC(DualModeMPC(design, **options))

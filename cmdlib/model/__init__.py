@@ -19,7 +19,7 @@
 - :mod:`cmdlib.model.twip`      the two-wheeled inverted pendulum: the same derivation with
   the constraints (1) redefined and zeta's velocity reduced (the paper's conclusion);
 - :mod:`cmdlib.model.models`    the model family as values (:class:`Model`,
-  :class:`TwipModel`, :data:`MODELS`): ``linearise()``, ``plant()``, names, cache identity.
+  :class:`TwipModel`): ``linearise()``, ``plant()``, names, cache identity.
 
 The derivation takes a few seconds; its generated numeric functions are cached on disk
 (see :mod:`cmdlib.model.codegen`).
@@ -28,8 +28,7 @@ The derivation takes a few seconds; its generated numeric functions are cached o
 from cmdlib.model.codegen import numeric_functions
 from cmdlib.model.friction import FrictionForce, ViscousFriction, damping_matrix
 from cmdlib.model.linear import discretise, linearise
-from cmdlib.model.models import (MODELS, PROTOTYPE_MODEL, TABLE_I_MODEL, TWIP_MODEL, Model, TwipModel, as_model,
-                                 get_model)
+from cmdlib.model.models import PROTOTYPE_MODEL, TABLE_I_MODEL, TWIP_MODEL, Model, TwipModel, as_model
 from cmdlib.model.plant import Plant, energy, input_map, plant, simulate_open_loop
 from cmdlib.model.prototype import PROTOTYPE_PARAMS
 from cmdlib.model.state import (INPUT_NAMES, N_U, N_X, N_Y, OUTPUT_NAMES, OUTPUT_STATE_INDICES, REFERENCE_NAMES,
@@ -47,6 +46,5 @@ __all__ = [
     # friction of the prototype model
     "ViscousFriction", "FrictionForce", "damping_matrix",
     # the models as values
-    "Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "PROTOTYPE_PARAMS", "TWIP_MODEL", "MODELS", "as_model",
-    "get_model",
+    "Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "PROTOTYPE_PARAMS", "TWIP_MODEL", "as_model",
 ]

@@ -21,7 +21,7 @@ linearisation: ``as_model(params).linearise()`` is ``linearise(params)`` bit for
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import ClassVar
 
 import numpy as np
 
@@ -32,30 +32,7 @@ from cmdlib.model.plant import Plant, plant
 from cmdlib.model.prototype import PROTOTYPE_FRICTION, PROTOTYPE_PARAMS
 from cmdlib.params import TABLE_I, TWIP_TABLE_I, RobotParams, TwipParams
 
-__all__ = ["RobotModel", "Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "TWIP_MODEL",
-           "MODELS", "as_model", "get_model"]
-
-
-class RobotModel(Protocol):
-    """What a model value offers (:class:`Model`, :class:`TwipModel`)."""
-
-    name: str
-    state_names: tuple
-    input_names: tuple
-    output_names: tuple
-    output_state_indices: tuple
-    reference_names: tuple
-    reference_state_indices: tuple
-    controller_state_indices: tuple
-
-    def linearise(self) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous-time ``(A, B)`` at upright rest with ``phi = 0``."""
-
-    def discretise(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-        """Zero-order-hold ``(A_d, B_d)`` at the sample period ``Ts`` (the prediction model (12))."""
-
-    def plant(self):
-        """The nonlinear plant ``f(x, u)`` with ``rhs(t, x, u)``."""
+__all__ = ["Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "TWIP_MODEL", "as_model"]
 
 
 @dataclass(frozen=True)
@@ -165,15 +142,6 @@ TABLE_I_MODEL = Model("table_i")
 PROTOTYPE_MODEL = Model("prototype", PROTOTYPE_PARAMS, PROTOTYPE_FRICTION)
 #: The two-wheeled pendulum with the Table I pendulum and wheels.
 TWIP_MODEL = TwipModel()
-#: The named models, by name.
-MODELS = {m.name: m for m in (TABLE_I_MODEL, PROTOTYPE_MODEL, TWIP_MODEL)}
-
-
-def get_model(name: str):
-    """The named model of :data:`MODELS` (``ValueError`` listing the names otherwise)."""
-    if name not in MODELS:
-        raise ValueError(f"model must be one of {sorted(MODELS)}, got {name!r}")
-    return MODELS[name]
 
 
 def as_model(value: Model | TwipModel | RobotParams | None = None):

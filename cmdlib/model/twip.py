@@ -61,7 +61,7 @@ __all__ = [
     "twip_coordinates", "twip_constraint_matrix", "twip_null_space_basis", "derive_twip_symbolic",
     "generate_twip_source", "twip_generated_source", "twip_cache_path", "twip_numeric_functions",
     "twip_configuration_rates", "twip_wheel_rates", "twip_mass_matrix", "twip_energy",
-    "TwipPlant", "twip_plant", "twip_full_model_accelerations", "twip_linearise",
+    "TwipPlant", "twip_full_model_accelerations", "twip_linearise",
 ]
 
 #: State of the TWIP: configuration ``zeta`` and the quasi-velocities ``nu`` (``v`` along ``b_y``).
@@ -335,11 +335,6 @@ class TwipPlant:
     def rhs(self, t, x, u):
         """``f(x, u)`` with an unused time argument, for ``scipy.integrate.solve_ivp``."""
         return self(x, u)
-
-
-def twip_plant(params: TwipParams | None = None) -> TwipPlant:
-    """The nonlinear TWIP plant as a callable ``f(x, u)`` (:class:`TwipPlant`)."""
-    return TwipPlant(params)
 
 
 def twip_full_model_accelerations(q, qd, tau, params: TwipParams | None = None):

@@ -41,8 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from cmdlib.qp.base import STATUSES, QPSolution, QPSolver
 from cmdlib.qp.clarabel import ClarabelSettings, ClarabelSolver, CvxpyClarabelSolver
 from cmdlib.qp.daqp import DAQPColdSolver, DAQPSettings, DAQPWarmSolver
@@ -54,7 +52,6 @@ __all__ = [
     "DAQPSettings",
     "QPSolution",
     "QPSolver",
-    "benchmark_backends",
     "make_qp_solver",
 ]
 
@@ -109,56 +106,3 @@ def make_qp_solver(H, A, *, backend: str, **options) -> QPSolver:
             f"valid options: {', '.join(valid)}"
         )
     return cls(H, A, settings_cls(**options))
-
-
-def benchmark_backends(H, A, bs, backends=BACKENDS, **options_by_backend) -> dict:
-    """Time each backend on a sequence of right-hand sides (like an MPC run).
-
-    Parameters
-    ----------
-    H : (n, n) array_like
-        Hessian, as for :func:`make_qp_solver`.
-    A : (m, n) array_like
-        Constraint matrix.
-    bs : (N, m) array_like
-        Right-hand sides, solved in order (warm starts carry over).
-    backends : sequence of str
-        Backend names.
-    **options_by_backend
-        Optional per-backend option dicts keyed by the backend name with "-"
-        replaced by "_", e.g. ``daqp={"primal_tol": 1e-9}``.
-
-    Returns
-    -------
-    dict
-        ``{backend: {"median_s", "p99_s", "max_s", "mean_iterations",
-        "max_iterations", "n_solves", "n_failed", "n_fallback"}}`` with
-        per-solve wall-clock times from :attr:`QPSolution.solve_time_s`.
-    """
-    bs = np.asarray(bs, dtype=float)
-    if bs.ndim != 2 or bs.shape[0] < 1:
-        raise ValueError(f"bs must have shape (N, m) with N >= 1, got {bs.shape}")
-    out = {}
-    for name in backends:
-        opts = options_by_backend.get(name.replace("-", "_"), {})
-        solver = make_qp_solver(H, A, backend=name, **opts)
-        times = np.empty(bs.shape[0])
-        iters = np.empty(bs.shape[0])
-        failed = fallback = 0
-        for k, b in enumerate(bs):
-            sol = solver.solve(b)
-            times[k] = sol.solve_time_s
-            iters[k] = sol.iterations
-            failed += not sol.success
-            fallback += bool(sol.fallback)
-        out[name] = {
-            "median_s": float(np.median(times)),
-            "p99_s": float(np.percentile(times, 99)),
-            "max_s": float(times.max()),
-            "mean_iterations": float(iters.mean()),
-            "max_iterations": int(iters.max()),
-            "n_solves": int(bs.shape[0]),
-            "n_failed": int(failed),
-            "n_fallback": int(fallback),
-        }
-    return out

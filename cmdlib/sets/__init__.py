@@ -15,8 +15,7 @@ Generic tools on polyhedra ``{z : A z <= b}``, independent of the robot:
 - :func:`section_polygon`, :func:`grid_section`: exact 2-D cross-sections of a projected
   polyhedron (the MCAS sections of Figs 5-6), and the paper's grid method to check them
   -- :mod:`cmdlib.sets.sections`.
-- :func:`polygon_area`, :func:`polygon_contains`, :func:`polygon_covers_box`
-  -- :mod:`cmdlib.sets.polygon`.
+- :func:`polygon_area` -- :mod:`cmdlib.sets.polygon`.
 - :class:`Polytope`: one immutable H-representation with membership, projection, volume,
   Chebyshev centre and redundancy removal -- :mod:`cmdlib.sets.polytope`;
   :attr:`MASResult.polytope` is the MAS in this form.
@@ -32,7 +31,7 @@ paper's controller 1.5-3 times faster under load.
 
 from .lp import LPResult, maximise_linear
 from .mas import DEFAULT_EPS, MASNotConverged, MASResult, limit_projector, maximal_admissible_set
-from .polygon import polygon_area, polygon_contains, polygon_covers_box
+from .polygon import polygon_area
 from .polytope import MAX_VOLUME_DIM, Polytope
 from .redundancy import remove_redundant_rows
 from .sections import GridSection, Section, grid_section, section_polygon
@@ -53,6 +52,4 @@ __all__ = [
     "section_polygon",
     "grid_section",
     "polygon_area",
-    "polygon_contains",
-    "polygon_covers_box",
 ]
