@@ -1,63 +1,34 @@
-"""Keyed, verified, atomic on-disk cache for expensive computations.
-
-Heavy computations (invariant-set iterations, parameter sweeps, long simulations) are
-wrapped in :func:`cached`::
+"""Keyed, verified, atomic on-disk cache for expensive computations: :func:`cached`.
 
     result = cached("controller-mas", settings, lambda: compute(settings), version=source_version(mod))
 
-How it works
-------------
-*Key.*  ``key`` is the first 128 bits of the SHA-256 of the canonical JSON of
-``(namespace, version, canonical_settings(settings))``.  Settings are hashed by value
-(floats exactly by their ``repr``, arrays by dtype, shape and bytes, dataclasses field by
-field), so changing any setting, down to the last bit of a float, gives a new key.  Key by
-the *settings* that determine a result, not by float intermediates computed from them
-(a matrix built by BLAS can differ in its last bit between machines or library versions,
-and every such difference is a new key and a recomputation).  ``version`` (for instance
-:func:`source_version` of the modules doing the work) invalidates results after a code change.
+*Key*: the first 128 bits of the SHA-256 of the canonical JSON of ``(namespace, version,
+canonical_settings(settings))``; settings are hashed by value (floats by ``repr``, arrays by
+dtype, shape and bytes, dataclasses field by field).  Key by the settings that determine a
+result, never by float intermediates (their last bits depend on the BLAS build); ``version``
+(e.g. :func:`source_version` of the modules doing the work) invalidates results after a code change.
 
-*Entry.*  A result is one file ``<root>/<namespace>/<key>.cache``::
-
-    cmdlib-cache\\n         magic line
-    <64 hex digits>\\n      SHA-256 of the exact bytes of the entry line
-    {"created": ...}\\n     entry: one line of canonical, strict JSON
-    <npz archive>          payload: the arrays of the result
-
-The entry records the format version (:data:`FORMAT_VERSION`), namespace, key, version,
-canonical settings, creation time, the structure of the value (the schema codec of
-:func:`encode_value`, with references ``"a0"``, ``"a1"``, ... into the payload) and the
-SHA-256 and length of the payload (empty when the value holds no array).  Read it with
-``sed -n 3p FILE | python -m json.tool``.  Entry and payload live in one file so that the
-pair is replaced by one rename: there is no moment at which an entry describes another payload.
+*Entry*: one file ``<root>/<namespace>/<key>.cache``: the magic line ``cmdlib-cache``, the
+SHA-256 of the next line, one line of strict canonical JSON (format :data:`FORMAT_VERSION`,
+namespace, key, version, settings, creation time, the value's structure with references
+``"a0"``, ``"a1"``, ... into the payload, the payload's SHA-256 and length; read it with
+``sed -n 3p FILE | python -m json.tool``), then the payload, an npz archive.  One file, so
+one rename replaces entry and payload together.
 
 *Codec* (:func:`encode_value`, :func:`decode_value`): ``None``, ``bool``, ``int``, ``float``,
 ``complex``, ``str``, ``list``, ``tuple``, ``dict`` with ``str`` keys, numpy arrays and scalars of
-non-object dtype, and enum members and dataclass instances of ``cmdlib.*`` classes, nested freely
-and matched by exact type; anything else raises :class:`TypeError` at store time (never pickled).
-Dataclasses are rebuilt field by field with ``object.__setattr__``: ``__post_init__`` does not
-run (the fields were validated when the result was computed and the hashes prove them).
+non-object dtype, enums and dataclasses of ``cmdlib.*``, matched by exact type; anything else
+is a :class:`TypeError` at store time.  Dataclasses are rebuilt field by field without running
+``__post_init__`` (the hashes prove the validated fields).
 
-Guarantees
-----------
-- Nothing executable is ever loaded: no pickle anywhere (the payload is read with
-  ``numpy.load(..., allow_pickle=False)``, the entry with a strict JSON parser), and the
-  only classes looked up are dataclasses and enums of ``cmdlib.*`` modules.
-- Every entry is verified on load: magic line, entry checksum (any changed byte of the
-  first three lines is caught), format version, namespace, key, version, canonical settings,
-  payload length and SHA-256, array dtypes and shapes, and a clean decode.  Any mismatch or error (bit flips, a truncated file, another key's entry copied
-  over this one, a payload spliced from another entry) is a miss: one warning line is
-  logged (logger ``cmdlib.cache``), the value is recomputed and the entry overwritten.
-  The hashes detect accidents and misplaced files; they are not a signature (whoever can
-  write the cache directory can forge a consistent entry with wrong numbers, but not run code).
-- Writes are atomic (:func:`cmdlib.report.atomic_write`: temporary file, fsync, rename): a
-  reader racing a writer sees the old entry or the new one, complete; two writers leave one
-  complete entry; a computation that raises writes nothing.
-- A cache that cannot be written (read-only directory, disk full, a file in the way) logs one
-  warning per directory; the computed value is returned and the run goes on.  A cache root that is not a
-  directory raises :class:`CacheDirError` (a :class:`ValueError`) with a one-line message.
-
-The root is ``$CMDLIB_CACHE_DIR`` when that variable is set and non-empty, otherwise
-``<repository>/data/cache`` (``cmdlib/../data/cache``).
+Guarantees: nothing executable is loaded (no pickle, a strict JSON parser, only ``cmdlib.*``
+dataclasses and enums looked up); every entry is verified on load (checksums, format,
+namespace, key, version, settings, payload, dtypes and shapes, a clean decode), and any
+mismatch is a miss with one warning (logger ``cmdlib.cache``): recomputed and overwritten (the
+hashes catch accidents, they are not a signature); writes are atomic
+(:func:`cmdlib.report.atomic_write`); an unwritable cache logs one warning per directory and
+the run goes on; a root that is not a directory raises :class:`CacheDirError`.  The root is
+``$CMDLIB_CACHE_DIR`` when set and non-empty, else ``<repository>/data/cache``.
 """
 
 from __future__ import annotations
@@ -133,27 +104,20 @@ class _Invalid(Exception):
 
 
 def canonical_settings(settings: Any) -> Any:
-    """Convert settings to a JSON-serialisable canonical form.
+    """Convert settings to a JSON-serialisable canonical form, injective on the supported types.
 
-    The canonical form is injective on the supported types: two settings
-    values map to the same form only if they are equal and of the same
-    kind.  Every value except ``None``, ``bool``, ``int``, ``str`` and lists
-    is wrapped in a one-key tagged dict, so user dicts can never be confused
-    with encoded values.  Floats are encoded by value (their shortest
-    round-trip ``repr``): key a computation by the settings that determine it,
-    not by float intermediates derived from them.
+    Everything but ``None``, ``bool``, ``int``, ``str`` and lists is wrapped in a one-key tagged
+    dict, so user dicts cannot be confused with encoded values.  Floats are encoded exactly by
+    their shortest round-trip ``repr``; numpy ``float64``/``complex128``/integer/bool scalars
+    like the builtins, other widths like 0-d arrays; arrays by dtype, shape and the SHA-256 of
+    their C-ordered bytes; enums and dataclasses by class name and value (every field).
 
     Parameters
     ----------
     settings : object
-        ``None``, ``bool``, ``int``, ``float`` (encoded exactly by its
-        shortest round-trip ``repr``), ``complex``, ``str``, ``list``,
-        ``tuple``, ``dict`` with ``str`` keys (key order is irrelevant),
-        numpy scalars (``float64``, ``complex128``, integer and bool
-        scalars encode like the Python builtins, other widths like 0-d
-        arrays), numpy arrays (dtype, shape and a SHA-256 of the
-        C-ordered bytes), :class:`enum.Enum` members and dataclass instances
-        (class name plus every field, recursively), in any nesting.
+        ``None``, ``bool``, ``int``, ``float``, ``complex``, ``str``, ``list``, ``tuple``, ``dict``
+        with ``str`` keys (order irrelevant), numpy scalars and arrays, enum members and
+        dataclass instances, nested freely.
 
     Returns
     -------
@@ -163,8 +127,7 @@ def canonical_settings(settings: Any) -> Any:
     Raises
     ------
     TypeError
-        For any other type (functions, sets, object arrays, ...), naming the
-        type, so that an unhashable setting is never silently ignored.
+        For any other type (functions, sets, object arrays, ...), naming it.
     """
     if settings is None or isinstance(settings, (bool, str)):
         return settings
@@ -251,20 +214,16 @@ def cache_key(namespace: str, settings: Any, *, version: str = "1") -> str:
     Parameters
     ----------
     namespace : str
-        Name of the kind of computation, e.g. ``"mcas"``; letters, digits,
-        ``_``, ``-`` and ``.``.
+        Kind of computation, e.g. ``"mcas"``: letters, digits, ``_``, ``-`` and ``.``.
     settings : object
-        Everything the result depends on; see :func:`canonical_settings`
-        for the supported types.
+        Everything the result depends on (:func:`canonical_settings`).
     version : str, optional
-        Code-version string; change it when the computation changes.
+        Code-version string.
 
     Returns
     -------
     str
-        32 lowercase hex digits (the first 128 bits of the SHA-256 of the
-        canonical JSON of ``(namespace, version, settings)``).  Stable across
-        processes, platforms and Python hash seeds.
+        32 hex digits, stable across processes, platforms and hash seeds (module docstring).
 
     Raises
     ------

@@ -130,34 +130,16 @@ AUTHOR_VELOCITY_OCTAGON = tuple((math.cos(k * math.pi / 4), math.sin(k * math.pi
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PaperClaim:
-    """One number (or statement) the paper reports.
+    """One number (or statement) the paper reports."""
 
-    Attributes
-    ----------
-    key : str
-        Stable identifier (the scoreboard's row key).
-    text : str
-        The claim in words, with its section or figure.
-    value : float or None
-        The printed number, in SI units (None for a statement).
-    shown : str
-        The value as the paper prints it, e.g. ``"0.53 m"``.
-    section : str
-        Section or figure of the paper.
-    unit : str
-        SI unit of :attr:`value` (``""`` for counts and statements).
-    tolerance : str
-        How a measured value is compared: ``"rel:0.2"`` (within 20 %), ``"exact"``,
-        ``"factor:2"`` (within a factor 2), ``"abs:5e-3"`` (at most 5e-3 away),
-        ``"below"`` (smaller is an improvement) or ``"statement"``.
-    """
-
-    key: str
-    text: str
-    value: float | None
-    shown: str
-    section: str
-    unit: str
+    key: str  # stable identifier (the scoreboard's row key)
+    text: str  # the claim in words, with its section or figure
+    value: float | None  # the printed number, in SI units (None for a statement)
+    shown: str  # the value as the paper prints it, e.g. "0.53 m"
+    section: str  # section or figure of the paper
+    unit: str  # SI unit of :attr:`value` ("" for counts and statements)
+    # how a measured value is compared: "rel:0.2" (within 20 %), "exact", "factor:2" (within a factor 2), "abs:5e-3" (at
+    # most 5e-3 away), "below" (smaller is an improvement) or "statement"
     tolerance: str
 
     def describe_tolerance(self) -> str:

@@ -138,26 +138,13 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
 
 @dataclass(frozen=True, eq=False)
 class NiRun:
-    """One run of the Fig 4 comparison.
+    """One run of the Fig 4 comparison."""
 
-    Attributes
-    ----------
-    n_i : int
-        Individual-slack horizon of theta_p and v_y.
-    result : cmdlib.closedloop.SimulationResult
-    recovery_time : float or None
-        :func:`constraint_recovery_time` (s): end of the initial violation.
-    final_recovery_time : float or None
-        The same with ``final=True``: constraints hold from then on.
-    peak : dict
-        Largest |theta_p| (rad) and |v_y| (m/s) of the run.
-    """
-
-    n_i: int
+    n_i: int  # individual-slack horizon of theta_p and v_y
     result: Any
-    recovery_time: float | None
-    final_recovery_time: float | None
-    peak: dict = field(default_factory=dict)
+    recovery_time: float | None  # :func:`constraint_recovery_time` (s): end of the initial violation
+    final_recovery_time: float | None  # the same with final=True: constraints hold from then on
+    peak: dict = field(default_factory=dict)  # largest |theta_p| (rad) and |v_y| (m/s) of the run
 
 
 def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=None,

@@ -1,71 +1,28 @@
 """The sample-and-hold closed loop of Section IV: :func:`simulate`.
 
-At every instant ``t_k = k T_s`` the controller receives the measured state ``x_k`` and the
-preview, returns ``u_k``, and ``u_k`` is held constant while the continuous nonlinear plant of
-Section II (equation (11), :func:`cmdlib.model.plant`) is integrated over ``[t_k, t_k + T_s]``.
-The linear discrete model ``x_{k+1} = A x_k + B u_k`` (12) of the controller is the
-alternative plant.  The result is a :class:`cmdlib.closedloop.SimulationResult`.
+At ``t_k = k T_s`` the controller gets the measured ``x_k`` and the preview, returns ``u_k``, and
+``u_k`` is held while the continuous nonlinear plant (11) (:func:`cmdlib.model.plant`) or the
+linear model (12) moves to ``x_{k+1}``; the result is a :class:`cmdlib.closedloop.SimulationResult`.
 
-Time convention
----------------
-Row ``k`` of every time series belongs to the instant ``t_k = k T_s``: ``x[k]`` is the state
-measured at ``t_k``, ``u[k]`` the input the controller computed from it and applied over
-``[t_k, t_{k+1})``, ``ref[k] = r_k`` the reference *at* ``t_k``. The control law (13)+(16)
-targets ``r_{k+1}``, so the preview passed at step ``k`` is the ``(n_r + 1, 3)`` array
-``[r_{k+1}; r_{k+2}; ...; r_{k+n_r+1}]`` (the held last block of (18)). A run of
-``duration`` seconds has ``N = floor(duration / T_s) + 1`` instants ``t_0 .. t_{N-1} <=
-duration``; the state after the last input is kept as ``SimulationResult.x_end``.
+Time convention: row ``k`` of every series belongs to ``t_k``: ``x[k]`` measured there,
+``u[k]`` applied over ``[t_k, t_{k+1})``, ``ref[k] = r_k``.  The law (13)+(16) targets
+``r_{k+1}``, so the preview at step ``k`` is ``[r_{k+1}; ...; r_{k+n_r+1}]`` (18); without
+preview it is ``r_{k+1}`` repeated (the feedforward of (30)-(32) inactive).  ``duration`` gives
+``N = floor(duration / T_s) + 1`` instants; the state after the last input is ``x_end``.  A loop
+faster than its reference (``reference_Ts``, Section V's 10 ms updates of the 35 ms design)
+holds the reference: row ``k`` carries ``r_{j_k}``, ``j_k = floor(t_k / reference_Ts)``.
 
-A loop that runs faster than the reference is sampled (``simulate(..., Ts=0.01,
-reference_Ts=0.035)``, Section V's 10 ms updates of the 35 ms controller) holds the
-reference between its samples: row ``k`` then carries ``r_{j_k}`` with
-``j_k = floor(t_k / reference_Ts)`` and the preview advances in reference samples.
+Falls: the model has no floor, so the loop stops when ``|theta_p|`` reaches ``fall_angle``
+(:data:`FALL_THETA_P`, the body on the ground: a body as deep as the wheels touches at pi/2, a
+deeper one earlier) and says so in ``SimulationResult.health``; the fallen instant is the last
+row (``u = 0``, status ``"fell"``).  A non-finite state or an interval the integrator cannot
+cross ends the run the same way.  The controller's per-step log messages are held back and one
+warning with the counts is logged at the end of a failing run.
 
-Without preview (``preview=False``) the controller is given the constant window
-``[r_{k+1}; ...; r_{k+1}]``: it knows the reference that applies at the next sample but
-assumes it stays there (so the feedforward of (30)-(32) is inactive and the reference
-change is seen one sample ahead, as by a plain tracking controller).
-
-Falls
------
-The model has no floor: integrated on, a fallen robot's pendulum swings through the ground.
-The loop therefore stops when the robot falls, and says so in the result
-(``SimulationResult.health``) instead of raising: when the measured ``|theta_p|`` reaches
-``fall_angle`` (default :data:`FALL_THETA_P`) the fallen instant is the last row (no input is
-computed for it: ``u = 0``, status ``"fell"``); when the state becomes non-finite, or the
-integrator cannot cross a hold interval (on this smooth model it fails only where the state
-diverges), the run ends with a non-finite ``x_end`` at the end of that interval.
-
-:data:`FALL_THETA_P` is where the body lies on the ground.  The wheel axle is ``r_w = 30 mm``
-(Table I) above the ground; a body reaching a horizontal distance ``d`` from the axle at axle
-height touches the ground when ``d sin|theta_p| = r_w``.  Table I gives no body depth: a body as
-deep as the wheels (``d = r_w``) touches at ``pi/2``, a deeper one earlier, so the limit is
-``pi/2 - 0.1`` rad (84.3 deg), reached by a body of half-depth ``r_w / cos(0.1) = 30.2 mm``.
-The soft limit of (37) is 0.3 rad and the expected violation set of Section III-H reaches
-0.4 rad, far below.
-
-A failing run is reported once: the controller's per-step log messages (a failed solve, a
-clipped input) are held back during the run and one warning with the counts is logged at its
-end; the per-step details are in the result (``status``, ``success``, ``safe_action``,
-``clipped``).
-
-Integrator
-----------
-Between samples the plant is integrated with scipy's explicit ``DOP853`` (8th-order
-Dormand-Prince) stepped directly, proposing the whole 35 ms hold interval as its first step
-(``solve_ivp`` would re-run its initial step-size selection, two extra evaluations and a
-conservative first step, on every interval). Measured on 60 random states with clipped-LQR
-inputs (Table I model, ``rtol = 1e-8``, ``atol = 1e-10``): DOP853 this way takes 13.4
-right-hand-side evaluations per interval (one step, rarely two) with a largest error of
-2e-9 against DOP853 at ``rtol = 1e-13``; DOP853 from its own first step 23.4 (4e-9);
-RK45 28-31 (7e-9); RK23 ~145; LSODA about twice DOP853's evaluations and far less accurate
-at the same tolerances; fixed-step RK4 needs 32 evaluations for 8e-8. On the real closed loop
-(10 s figure-8, n_c = 10, 286 intervals) DOP853 this way takes exactly 13 evaluations per
-interval (3718 in all) and differs from a run at ``rtol = 1e-12`` by 1.2e-11 at most; through
-``solve_ivp`` DOP853 takes 4556 evaluations, RK45 6398 (2e-9) and LSODA 10982 (3e-8). The cost
-of the integration is almost entirely the evaluations of :class:`cmdlib.model.Plant`, about
-0.36 s for the 10 s lap against 0.04 s for the controller. ``method=`` and ``solve_ivp=True``
-select the alternatives for comparison.
+Integrator: scipy's ``DOP853`` stepped directly with the whole hold interval as its first step
+(``solve_ivp`` would re-run its step-size selection on every interval); ``method=`` and
+``solve_ivp=True`` select the alternatives (``tests/test_simulate.py`` checks the default
+against a tight ``solve_ivp`` run).
 """
 
 from __future__ import annotations
@@ -102,7 +59,7 @@ METHODS = ("DOP853", "RK45", "RK23", "Radau", "BDF", "LSODA")
 
 @runtime_checkable
 class ControllerStep(Protocol):
-    """What a controller step returns (:class:`cmdlib.controller.StepResult` has these fields)."""
+    """What a controller step returns (the fields of :class:`cmdlib.controller.StepResult`)."""
 
     u: Any
     c0: Any
@@ -477,62 +434,46 @@ def simulate(
     name: str | None = None,
     fall_angle: float = FALL_THETA_P,
 ) -> SimulationResult:
-    """Run the sample-and-hold closed loop of Section IV.
-
-    At ``t_k = k T_s`` the controller gets ``x_k`` and the preview window
-    ``[r_{k+1}; ...; r_{k+n_r+1}]`` and returns ``u_k`` (eqs. (32)-(36)); ``u_k`` is held
-    while the plant moves to ``x_{k+1}``.
+    """Run the sample-and-hold closed loop of Section IV (module docstring).
 
     Parameters
     ----------
     controller : Controller
-        A :class:`cmdlib.controller.DualModeMPC` or any object offering :class:`Controller`:
-        ``.design``, ``.backend``, ``.reset()`` and ``.step(x, r_preview)`` returning a
-        :class:`ControllerStep`. ``reset()`` is called first, so runs do not share warm starts.
+        A :class:`cmdlib.controller.DualModeMPC` or any object with ``.design``, ``.backend``,
+        ``.reset()`` (called first) and ``.step(x, r_preview)`` returning a :class:`ControllerStep`.
     x0 : (8,) array_like
-        Initial state, real and finite, in the order of the plant model's ``state_names``: the
-        paper's :data:`cmdlib.model.STATE_NAMES` for the CMD, (7,)
-        :data:`cmdlib.model.twip.TWIP_STATE_NAMES` for the TWIP.
+        Initial state, real and finite, in the plant model's ``state_names`` order ((7,) for
+        the TWIP).
     reference : Reference or (3,) or (M, 3) array_like
         See :func:`cmdlib.closedloop.references.as_reference`.
     duration : float
-        Run length, s; the instants are ``t_k = k T_s <= duration`` (at most :data:`MAX_STEPS`).
+        Run length, s (at most :data:`MAX_STEPS` instants).
     plant : {"nonlinear", "linear"} or object
-        ``"nonlinear"``: the continuous model (11) of :func:`cmdlib.model.plant` integrated
-        between samples; ``"linear"``: ``x_{k+1} = A x_k + B u_k`` (12) with the
-        controller's own discrete ``(A, B)`` (re-discretised at ``Ts`` if ``Ts`` differs
-        from the design's); an object with ``.rhs(t, x, u)`` is integrated like the
-        nonlinear plant.
+        The continuous model (11) integrated between samples; or ``x_{k+1} = A x_k + B u_k``
+        (12) with the controller's ``(A, B)`` (re-discretised at another ``Ts``); or an object
+        with ``.rhs(t, x, u)``, integrated like (11).
     params : RobotParams or model value, optional
-        Parameters of the plant, or its model (:func:`cmdlib.model.as_model`; default: the
-        design's ``params``; ``None`` there is Table I). A value different from the design's is a model-mismatch experiment.
+        The plant's parameters or model (default the design's): another value is a
+        model-mismatch experiment.
     Ts : float, optional
-        Loop sample time (default: the controller's ``T_s``).
+        Loop sample time (default the design's ``T_s``).
     reference_Ts : float, optional
-        Sample period of the reference and of the preview window (default: the loop's
-        ``Ts``, one reference sample per loop instant). Set it to the design's ``T_s`` to
-        run a controller more often than it was designed for (Section V: a 35 ms design
-        updated every 10 ms): at loop instant ``t_k`` the reference is held at its sample
-        ``j_k = floor(t_k / reference_Ts)`` (the one whose interval contains ``t_k``),
-        ``ref[k] = r_{j_k}``, and the preview is ``[r_{j_k+1}; ...; r_{j_k+n_r+1}]``, i.e.
-        the held reference read at ``t_k + i reference_Ts``, so it still advances in
-        ``reference_Ts`` steps. With ``reference_Ts = Ts``, ``j_k = k`` exactly.
+        Sample period of the reference and the preview (default ``Ts``); the design's ``T_s``
+        runs a controller faster than it was designed for (module docstring).
     preview : bool
-        ``False`` gives the controller the constant window ``r_{k+1}`` (module docstring).
+        ``False`` gives the controller the constant window ``r_{k+1}``.
     progress : bool
         Show a tqdm progress bar.
     rtol, atol : float
         Integrator tolerances, > 0.
     method : str
-        scipy integrator, one of :data:`METHODS` (default ``"DOP853"``).
+        scipy integrator, one of :data:`METHODS`.
     solve_ivp : bool
-        Integrate every interval through ``solve_ivp`` instead of stepping the solver class
-        directly (same accuracy; slower because of its per-call start-up).
+        Integrate each interval through ``solve_ivp`` (same accuracy, slower).
     name : str, optional
         Scenario name recorded in ``settings["scenario"]``.
     fall_angle : float
-        ``|theta_p|`` at which the robot counts as fallen and the run stops, rad (default
-        :data:`FALL_THETA_P`; ``math.inf`` never by angle).
+        ``|theta_p|`` at which the run stops as a fall, rad (``math.inf``: never by angle).
 
     Returns
     -------
@@ -542,14 +483,24 @@ def simulate(
     Raises
     ------
     ValueError
-        Naming the argument: a bad shape or a complex or non-finite ``x0``, a negative or
-        too long duration, a non-positive ``Ts``, ``reference_Ts``, ``rtol``, ``atol`` or
+        Naming the argument: a bad, complex or non-finite ``x0``, a negative or too long
+        duration, a non-positive ``Ts``, ``reference_Ts``, ``rtol``, ``atol`` or
         ``fall_angle``, an unknown plant or method.
     TypeError
         If ``controller`` does not offer :class:`Controller`.
     RuntimeError
-        If the controller returns a non-finite input (a controller failure must be handled
-        by its safe action).
+        If the controller returns a non-finite input.
+
+    Examples
+    --------
+    >>> from cmdlib.closedloop import simulate, step_reference
+    >>> from cmdlib.controller import DualModeMPC, design_controller, paper_settings
+    >>> mpc = DualModeMPC(design_controller(paper_settings()))
+    >>> result = simulate(mpc, [0] * 8, step_reference("y", 0.5, 0.5), 3.0)
+    >>> result.n_samples, result.health.ok, result.health.n_clipped
+    (86, True, 0)
+    >>> round(float(result.x[-1, 1]), 2)                      # y reached the 0.5 m step
+    0.5
     """
     if not isinstance(controller, Controller):
         raise TypeError(f"controller must offer design, backend, reset() and step(x, r_preview), "

@@ -120,36 +120,19 @@ def output_violation(result: Trajectory, limits: Mapping[str, float] | None = No
 
 @dataclass(frozen=True)
 class StoppingMeasure:
-    """Stopping figures of a regulation run from an initial velocity (paper Section IV-C).
+    """Stopping figures of a regulation run from an initial velocity (paper Section IV-C)."""
 
-    Attributes
-    ----------
-    axis : str
-        Axis of motion ("y" for an initial v_y).
-    v0 : float
-        Initial velocity along it, m/s.
-    stopping_distance : float
-        Displacement ``(p - p_0) sign(v0)`` at the instant the velocity first falls to zero,
-        m (see :func:`stopping_distance_and_time`). ``None`` if the velocity never returns
-        to zero.
-    stopping_time : float
-        That instant, s. ``None`` if it never happens.
-    max_excursion : float
-        ``max_k |p_k - p_0|`` over the whole run, m.
-    return_overshoot : float
-        How far the position later crosses the reference on the other side,
-        ``max(0, -min_k (p_k - r_k) sign(v0))`` after the stop, m ("no overshoot" in Fig 9).
-    mas_entry_time : float
-        :func:`mas_entry_time`, s (paper: 0.56 s from v_y = 1 m/s). ``None`` if never.
-    """
-
-    axis: str
-    v0: float
+    axis: str  # axis of motion ("y" for an initial v_y)
+    v0: float  # initial velocity along it, m/s
+    # displacement (p - p_0) sign(v0) at the instant the velocity first falls to zero, m (see
+    # :func:`stopping_distance_and_time`). None if the velocity never returns to zero
     stopping_distance: float | None
-    stopping_time: float | None
-    max_excursion: float
+    stopping_time: float | None  # that instant, s. None if it never happens
+    max_excursion: float  # max_k |p_k - p_0| over the whole run, m
+    # how far the position later crosses the reference on the other side, max(0, -min_k (p_k - r_k) sign(v0)) after the
+    # stop, m ("no overshoot" in Fig 9)
     return_overshoot: float | None
-    mas_entry_time: float | None
+    mas_entry_time: float | None  # :func:`mas_entry_time`, s (paper: 0.56 s from v_y = 1 m/s). None if never
 
 
 def stopping_distance_and_time(result: Trajectory, *, axis: str = "y") -> StoppingMeasure:

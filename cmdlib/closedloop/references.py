@@ -78,33 +78,11 @@ class Reference:
         return self.values.shape[0]
 
     def at(self, k: int) -> np.ndarray:
-        """Reference ``r_k`` (held at the last sample for ``k >= M``).
-
-        Parameters
-        ----------
-        k : int
-            Sample index, ``k >= 0``.
-
-        Returns
-        -------
-        r : (3,) ndarray
-        """
+        """Reference ``r_k`` (3,), held at the last sample for ``k >= M``."""
         return self.window(k, 1)[0]
 
     def window(self, k: int, n: int) -> np.ndarray:
-        """``n`` consecutive samples ``[r_k; ...; r_{k+n-1}]`` (held past the end).
-
-        Parameters
-        ----------
-        k : int
-            First sample index, ``k >= 0``.
-        n : int
-            Number of samples, ``n >= 1``.
-
-        Returns
-        -------
-        R : (n, 3) ndarray
-        """
+        """``n >= 1`` consecutive samples ``[r_k; ...; r_{k+n-1}]`` (n, 3), held past the end (``k >= 0``)."""
         if k < 0:
             raise ValueError(f"k must be >= 0, got {k}")
         if n < 1:
@@ -113,50 +91,15 @@ class Reference:
         return self.values[idx].copy()
 
     def preview(self, k: int, n_r: int) -> np.ndarray:
-        """Preview window at step ``k``: ``[r_{k+1}; ...; r_{k+n_r+1}]``, equation (18) of the paper.
-
-        Parameters
-        ----------
-        k : int
-            Current sample index.
-        n_r : int
-            Preview length of the controller; the window has ``n_r + 1`` blocks, the
-            last of which the controller holds for ever.
-
-        Returns
-        -------
-        R : (n_r + 1, 3) ndarray
-        """
+        """Preview window (18) at step ``k``: ``[r_{k+1}; ...; r_{k+n_r+1}]`` (n_r + 1, 3)."""
         return self.window(k + 1, n_r + 1)
 
     def constant_preview(self, k: int, n_r: int) -> np.ndarray:
-        """Window without preview: ``r_{k+1}`` repeated ``n_r + 1`` times.
-
-        Parameters
-        ----------
-        k : int
-            Current sample index.
-        n_r : int
-            Preview length of the controller.
-
-        Returns
-        -------
-        R : (n_r + 1, 3) ndarray
-        """
+        """Window without preview: ``r_{k+1}`` repeated ``n_r + 1`` times, (n_r + 1, 3)."""
         return np.tile(self.at(k + 1), (n_r + 1, 1))
 
     def sampled(self, N: int) -> np.ndarray:
-        """``[r_0; ...; r_{N-1}]``.
-
-        Parameters
-        ----------
-        N : int
-            Number of samples.
-
-        Returns
-        -------
-        R : (N, 3) ndarray
-        """
+        """``[r_0; ...; r_{N-1}]`` (N, 3)."""
         return self.window(0, N)
 
 

@@ -31,21 +31,12 @@ heading``
 
 The TWIP scenarios run :class:`~cmdlib.controller.DualModeMPC` of
 :class:`cmdlib.controller.TwipSettings` on :data:`cmdlib.model.TWIP_MODEL` (its controllable
-subsystem, the lateral position ``x`` dropped) and the TWIP's nonlinear plant; their state has
-seven entries (:data:`cmdlib.model.twip.TWIP_STATE_NAMES`), their input two, the reference is
-the pose ``[r_x, r_y, r_phi]`` with ``r_x = 0`` (the TWIP cannot be steered sideways by a
-linear controller about ``phi = 0``).
-
-A scenario may take *options* (:attr:`Scenario.options`, name -> default), passed to its
-reference factory: ``run_scenario("heading-step", options={"phi": 2.0})``.  A scenario with
-``heading_aware=True`` runs :class:`cmdlib.controller.heading.HeadingAwareMPC` around the
-paper's :class:`~cmdlib.controller.DualModeMPC`; the paper's scenarios run the paper's
-controller.
-
-A horizon override ``n_c`` sets ``n_c = n_r = n_c`` (the paper increases both to 28) and
-clips the individual-slack horizons ``n_i`` to ``n_c``. For ``n_c = 28`` the paper also says R
-"was reduced" without a value: R stays 0.2 I_4 here (the authors' figure scripts use 0.2 I_4,
-:data:`cmdlib.paper.SETTING_SOURCES`).
+subsystem) and the TWIP's nonlinear plant; their state has seven entries and the reference is
+the pose with ``r_x = 0``.  A scenario may take options passed to its reference factory
+(``run_scenario("heading-step", options={"phi": 2.0})``); ``heading_aware`` runs
+:class:`cmdlib.controller.heading.HeadingAwareMPC` around the paper's controller.  A horizon
+override ``n_c`` sets ``n_c = n_r`` and clips the slack horizons ``n_i`` (for ``n_c = 28`` the
+paper's R "was reduced" without a value: it stays 0.2 I_4, as in the authors' scripts).
 """
 
 from __future__ import annotations
@@ -89,56 +80,26 @@ def _x0(names: tuple = STATE_NAMES, **states) -> tuple:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One named closed-loop experiment of Section IV.
+    """One named closed-loop experiment of Section IV (an immutable value, validated).
 
-    Parameters
-    ----------
-    name : str
-        Identifier used by :func:`run_scenario` and ``python -m cmdlib simulate``.
-    description : str
-        One line for listings (without the horizon; :meth:`describe` adds it).
-    x0 : (8,) tuple of float
-        Initial state in the paper's order ``[x, y, phi, theta_p, v_x, v_y, phi_dot,
-        theta_p_dot]``.
-    reference : callable
-        ``reference(Ts=Ts) -> Reference``: the reference sampled at the loop's ``T_s``.
-    duration : float
-        Run length, s.
-    settings_overrides : tuple of (str, object) pairs
-        Fields of :class:`cmdlib.controller.ControllerSettings` to replace; ``n_c`` is
-        expanded as in :func:`scenario_settings`.
-    figure : str
-        The paper's figure (or text passage) it reproduces.
-    paper : tuple of (str, float) pairs
-        Values the paper reports for this run, keyed like
-        :meth:`cmdlib.closedloop.SimulationResult.summary` (``stopping.`` prefixes a field of
-        :class:`~cmdlib.closedloop.metrics.StoppingMeasure`); times are the paper's qpOASES timings
-        on an i7-4720HQ, not comparable in absolute terms.
-    options : tuple of (str, float) pairs
-        Keyword options of ``reference`` with their defaults (see :meth:`make_reference`).
-    heading_aware : bool
-        Run :class:`cmdlib.controller.heading.HeadingAwareMPC` instead of the paper's
-        :class:`~cmdlib.controller.DualModeMPC`.
-    model : model value, optional
-        The robot (:data:`cmdlib.model.TWIP_MODEL` for the TWIP scenarios); ``None`` is the
-        paper's CMD with the ``params`` of :func:`run_scenario`.  ``x0`` has its state size.
-    base_settings : callable
-        ``base_settings() -> ControllerSettings`` sized for the model
-        (:func:`cmdlib.controller.paper_settings`, :func:`cmdlib.controller.twip_settings`).
+    ``paper`` holds the values the paper reports for the run, keyed like
+    :meth:`cmdlib.closedloop.SimulationResult.summary` (``stopping.`` prefixes a field of
+    :class:`~cmdlib.closedloop.metrics.StoppingMeasure`; the paper's times are qpOASES on an
+    i7-4720HQ, not comparable in absolute terms).
     """
 
-    name: str
-    description: str
-    x0: tuple
-    reference: Callable[[float], Reference]
-    duration: float
-    settings_overrides: tuple = ()
-    figure: str = ""
-    paper: tuple = ()
-    options: tuple = ()
-    heading_aware: bool = False
-    model: object = None
-    base_settings: Callable = paper_settings
+    name: str                                   # for run_scenario and ``python -m cmdlib simulate``
+    description: str                            # one line, without the horizon (describe adds it)
+    x0: tuple                                   # initial state in the model's state order
+    reference: Callable[[float], Reference]     # reference(Ts=Ts, **options) -> Reference
+    duration: float                             # s
+    settings_overrides: tuple = ()              # (field, value) of ControllerSettings; n_c as scenario_settings
+    figure: str = ""                            # the figure or text passage it reproduces
+    paper: tuple = ()                           # (summary key, value) pairs
+    options: tuple = ()                         # (name, default) keyword options of reference
+    heading_aware: bool = False                 # run HeadingAwareMPC around the paper's controller
+    model: object = None                        # TWIP_MODEL for the TWIP scenarios; None: the CMD
+    base_settings: Callable = paper_settings    # settings sized for the model
 
     def __post_init__(self):
         x0 = tuple(float(v) for v in self.x0)
@@ -156,23 +117,8 @@ class Scenario:
         object.__setattr__(self, "options", tuple((str(k), float(v)) for k, v in self.options))
 
     def initial_state(self, overrides=None) -> np.ndarray:
-        """Initial state, with some states replaced.
-
-        Parameters
-        ----------
-        overrides : mapping, optional
-            ``{state name: value}`` replacing entries of the scenario's initial state.
-
-        Returns
-        -------
-        x0 : (8,) ndarray
-            (7,) for a TWIP scenario.
-
-        Raises
-        ------
-        ValueError
-            For a state name the scenario's model does not have, or a non-finite value.
-        """
+        """Initial state (8,) ((7,) for the TWIP) with ``overrides`` ``{state name: value}`` applied;
+        ValueError for a name the model does not have or a non-finite value."""
         x0 = np.array(self.x0, dtype=float)
         names = STATE_NAMES if self.model is None else self.model.state_names
         for name, value in dict(overrides or {}).items():
@@ -184,24 +130,8 @@ class Scenario:
         return x0
 
     def make_reference(self, Ts: float, options=None) -> Reference:
-        """The reference sampled at ``Ts``.
-
-        Parameters
-        ----------
-        Ts : float
-            Loop sample time, s.
-        options : mapping, optional
-            Values of the scenario's :attr:`options` (the others keep their defaults).
-
-        Returns
-        -------
-        Reference
-
-        Raises
-        ------
-        ValueError
-            For an option the scenario does not have (the message lists those it has).
-        """
+        """The reference sampled at ``Ts`` with ``options`` (values of :attr:`options`, the others
+        at their defaults); ValueError for an option the scenario does not have."""
         opts = dict(self.options)
         unknown = sorted(set(options or {}) - set(opts))
         if unknown:
@@ -212,19 +142,8 @@ class Scenario:
         return self.reference(Ts=Ts, **opts)
 
     def describe(self, n_c: int | None = None, n_r: int | None = None) -> str:
-        """The description with the horizon of the run (``n_c = n_r`` unless both are given).
-
-        Parameters
-        ----------
-        n_c, n_r : int, optional
-            Horizons of the run (default: the scenario's own, from :func:`scenario_settings`).
-
-        Returns
-        -------
-        str
-            ``description``, then the horizon when it is a setting of the scenario or
-            differs from the scenario's, then the scenario's own horizon when it differs.
-        """
+        """The description with the horizon ``n_c, n_r`` of the run when it is a setting of the
+        scenario or differs from its own (default: the scenario's, ``n_r = n_c`` unless given)."""
         own_h = _own_horizon(self.name)
         ran = own_h if n_c is None else (int(n_c), int(n_c if n_r is None else n_r))
         text = self.description
@@ -260,7 +179,6 @@ def heading_step_reference(phi: float = HEADING_STEP["phi"], *, Ts: float = SIMU
     Returns
     -------
     Reference
-        Held at ``(1, 1, phi)`` past its end.
     """
     h = HEADING_STEP
     phi = float(phi)
@@ -352,22 +270,19 @@ SCENARIOS = MappingProxyType({s.name: s for s in _ALL})
 
 
 def scenario_names() -> tuple:
-    """Names of the scenarios, in the paper's order.
-
-    Returns
-    -------
-    tuple of str
-    """
+    """Names of the scenarios (tuple of str), in the paper's order."""
     return tuple(SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
-    """Look a scenario up by name.
+    """Look a scenario up by name (ValueError listing the valid names otherwise).
 
-    Raises
-    ------
-    ValueError
-        For an unknown name; the message lists the valid names.
+    Examples
+    --------
+    >>> from cmdlib.closedloop import get_scenario
+    >>> sc = get_scenario("disturbance-vy")
+    >>> sc.figure, sc.x0[5], sc.duration
+    ('Fig. 9', 2.0, 6.0)
     """
     try:
         return SCENARIOS[name]
@@ -462,6 +377,13 @@ def run_scenario(
     ValueError
         Unknown scenario (the message lists the valid names), an option the scenario does not
         have, the linear plant for a heading-aware scenario, or mismatched ``design``.
+
+    Examples
+    --------
+    >>> from cmdlib.closedloop import run_scenario
+    >>> result = run_scenario("step-y")                       # Fig 7, from the cached design
+    >>> result.n_samples, result.health.ok, result.summary()["input_violation"] <= 1e-9
+    (172, True, True)
     """
     sc = get_scenario(name)
     if sc.heading_aware and plant == "linear":

@@ -137,29 +137,15 @@ def blocking_matrix(blocks: Sequence[int], size: int = N_U) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class BlockedDesign:
-    """A dual-mode MPC design with a move-blocked perturbation sequence (Section VI).
+    """A dual-mode MPC design with a move-blocked perturbation sequence (Section VI)."""
 
-    Attributes
-    ----------
-    base : ControllerDesign
-        The full-horizon design (its MAS, cost and feedforward are reused unchanged).
-    blocks : tuple of int
-        Block lengths, summing to ``n_c``.
-    E : (4 n_c, 4 n_b) ndarray
-        Expansion c_hat = E v (:func:`blocking_matrix`).
-    T : (n_w, n_w') ndarray
-        Expansion of the whole decision vector, w = T w' with w' = [v; c_inf; s].
-    reduced : ControllerDesign
-        ``base`` with the QP data replaced: H' = T' H T, F_w' = F_w T, slices ``w_c_hat``
-        (now of v, 4 n_b entries), ``w_c_inf``, ``w_s`` and ``dof`` = n_w'.  Everything
-        else (K, P, L_r, F_x, F_r, t, MAS) is the base design's; ``reduced.settings.n_c``
-        is still the full horizon.
-    """
-
-    base: ControllerDesign
-    blocks: tuple[int, ...]
-    E: np.ndarray
-    T: np.ndarray
+    base: ControllerDesign  # the full-horizon design (its MAS, cost and feedforward are reused unchanged)
+    blocks: tuple[int, ...]  # block lengths, summing to n_c
+    E: np.ndarray  # (4 n_c, 4 n_b) expansion c_hat = E v (:func:`blocking_matrix`)
+    T: np.ndarray  # (n_w, n_w') expansion of the whole decision vector, w = T w' with w' = [v; c_inf; s]
+    # base with the QP data replaced: H' = T' H T, F_w' = F_w T, slices w_c_hat (now of v, 4 n_b entries), w_c_inf, w_s
+    # and dof = n_w'.  Everything else (K, P, L_r, F_x, F_r, t, MAS) is the base design's; reduced.settings.n_c is still
+    # the full horizon
     reduced: ControllerDesign
 
     @property

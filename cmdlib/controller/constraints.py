@@ -77,19 +77,12 @@ def constraint_rows(K: np.ndarray, P: np.ndarray, Psi: np.ndarray, lay: ZLayout,
 
 @dataclass(frozen=True)
 class MASKey:
-    """Canonical cache key of a maximal admissible set (from :func:`cmdlib.controller.design.mas_cache_key`).
+    """Canonical cache key of a maximal admissible set (from :func:`cmdlib.controller.design.mas_cache_key`)."""
 
-    Attributes
-    ----------
-    settings : dict
-        What defines the set: the settings fields that enter Psi, G, f and the set computation,
-        and the model's identity (robot parameters, or the matrices given).
-    version : str
-        :func:`cmdlib.cache.source_version` of the code that computes the set.
-    """
-
+    # what defines the set: the settings fields that enter Psi, G, f and the set computation, and the model's identity
+    # (robot parameters, or the matrices given)
     settings: dict
-    version: str
+    version: str  # :func:`cmdlib.cache.source_version` of the code that computes the set
 
     @property
     def digest(self) -> str:
@@ -225,41 +218,21 @@ def slack_columns(mas: MASResult, settings: ControllerSettings,
 
 @dataclass(frozen=True, eq=False)
 class QPData:
-    """The QP (36) with the constraints (37)-(38): min w' H w s.t. F_w w <= t - F_x x - F_r r.
+    """The QP (36) with the constraints (37)-(38): min w' H w s.t. F_w w <= t - F_x x - F_r r."""
 
-    Attributes
-    ----------
-    slack_map : (m, n_s) ndarray
-        0/1 matrix: row q of the MAS is softened by slack column j (F_w has -slack_map).
-    slack_labels : tuple of str
-        Label of each slack column, e.g. ``"theta_p[1]"``, ``"v_y[inf]"``.
-    slack_weights : (n_s,) ndarray
-        Diagonal of S_s (36).
-    H : (n_w, n_w) ndarray
-        Hessian blkdiag(S_c, W S_cinf, S_s) (36), positive definite.
-    F_w, F_x, F_r : (m, n_w), (m, 8), (m, 3 (n_r + 1)) ndarray
-        Constraint matrices.
-    t : (m,) ndarray
-        Right-hand side of the MAS.
-    w_c_hat, w_c_inf, w_s : slice
-        Slices of the decision vector w = [c_hat; c_inf; s].
-    n_s, dof : int
-        Number of slacks and of decision variables n_w.
-    """
-
-    slack_map: np.ndarray
-    slack_labels: tuple[str, ...]
-    slack_weights: np.ndarray
-    H: np.ndarray
-    F_w: np.ndarray
-    F_x: np.ndarray
-    F_r: np.ndarray
-    t: np.ndarray
-    w_c_hat: slice
-    w_c_inf: slice
-    w_s: slice
-    n_s: int
-    dof: int
+    slack_map: np.ndarray  # (m, n_s) 0/1 matrix: row q of the MAS is softened by slack column j (F_w has -slack_map)
+    slack_labels: tuple[str, ...]  # label of each slack column, e.g. "theta_p[1]", "v_y[inf]"
+    slack_weights: np.ndarray  # (n_s,) diagonal of S_s (36)
+    H: np.ndarray  # (n_w, n_w) hessian blkdiag(S_c, W S_cinf, S_s) (36), positive definite
+    F_w: np.ndarray  # (m, n_w) constraint matrices
+    F_x: np.ndarray  # (m, n_w) constraint matrices
+    F_r: np.ndarray  # (m, n_w) constraint matrices
+    t: np.ndarray  # (m,) right-hand side of the MAS
+    w_c_hat: slice  # slices of the decision vector w = [c_hat; c_inf; s]
+    w_c_inf: slice  # slices of the decision vector w = [c_hat; c_inf; s]
+    w_s: slice  # slices of the decision vector w = [c_hat; c_inf; s]
+    n_s: int  # number of slacks and of decision variables n_w
+    dof: int  # number of slacks and of decision variables n_w
 
 
 def qp_data(S_c: np.ndarray, S_cinf: np.ndarray, mas: MASResult, lay: ZLayout,

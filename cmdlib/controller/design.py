@@ -90,13 +90,11 @@ def check_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, layout: ModelLayout
     Q : (8, 8) ndarray
         State weight of (21).
     layout : ModelLayout
-        The model's sizes (:data:`cmdlib.controller.layout.CMD_LAYOUT` by default).
 
     Raises
     ------
     ValueError
-        Wrong shapes, non-finite entries, or a mode with :math:`|\\lambda| \\ge 1` that
-        fails the PBH rank test (listed in the message).
+        Wrong shapes, non-finite entries, or a mode with |lambda| >= 1 failing the PBH test.
     """
     n_x, n_u = layout.n_x, layout.n_u
     if A.shape != (n_x, n_x) or B.shape != (n_x, n_u):
@@ -115,19 +113,8 @@ def check_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, layout: ModelLayout
 
 
 def output_matrix(layout: ModelLayout = CMD_LAYOUT) -> np.ndarray:
-    """Output matrix C of (12): y = C x selects the tracked pose (x, y, phi).
-
-    Parameters
-    ----------
-    layout : ModelLayout
-        The model (:data:`cmdlib.controller.layout.CMD_LAYOUT` by default); C selects its
-        reference states (``(y, phi)`` for the TWIP's subsystem).
-
-    Returns
-    -------
-    C : (3, 8) ndarray
-        :math:`[I_3\\ 0]` (``(n_y, n_x)`` in general).
-    """
+    """Output matrix C (3, 8) of (12): y = C x selects the reference states of ``layout``
+    (x, y, phi: :math:`[I_3\\ 0]`; ``(y, phi)`` for the TWIP's subsystem)."""
     C = np.zeros((layout.n_y, layout.n_x))
     C[np.arange(layout.n_y), list(layout.reference_indices)] = 1.0
     return C
@@ -170,9 +157,7 @@ def steady_state_maps(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.n
     Parameters
     ----------
     A, B : (n, n), (n, m) ndarray
-        Discrete model (12).
     C : (p, n) ndarray
-        Output matrix (12).
 
     Returns
     -------
@@ -182,8 +167,7 @@ def steady_state_maps(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.n
     Raises
     ------
     ValueError
-        If the residual of the steady-state equations exceeds 1e-9: some output
-        :math:`C x = r` is not a reachable steady state.
+        If the residual exceeds 1e-9: some output C x = r is not a reachable steady state.
     """
     n_x, n_u = B.shape
     n_y = C.shape[0]
@@ -211,19 +195,14 @@ def prediction_model(Phi: np.ndarray, B: np.ndarray, M_x: np.ndarray, lay: ZLayo
 
     Parameters
     ----------
-    Phi : (8, 8) ndarray
-        Closed loop of (16).
-    B : (8, 4) ndarray
-        Input matrix (12).
-    M_x : (8, 3) ndarray
-        Steady-state map (15).
+    Phi, B, M_x : (8, 8), (8, 4), (8, 3) ndarray
+        Closed loop (16), input matrix (12), steady-state map (15).
     lay : ZLayout
         Horizons and whether the c_inf block is present.
 
     Returns
     -------
-    Psi0 : (n_z, n_z) ndarray
-        ``n_z = lay.n_z``.
+    Psi0 : (lay.n_z, lay.n_z) ndarray
     """
     n_c, n_r = lay.n_c, lay.n_r
     n_x, n_u, n_y = lay.model.n_x, lay.model.n_u, lay.model.n_y
@@ -260,11 +239,9 @@ def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = 
     Returns
     -------
     MASKey
-        ``settings``: the MAS fields and the model (``params``, or ``A``, ``B`` as given);
-        ``version``: :func:`cmdlib.cache.source_version` of the design modules of
-        :mod:`cmdlib.controller` (design, cost, constraints, layout, settings) and of the
-        :mod:`cmdlib.sets` package (and of the :mod:`cmdlib.model` package and
-        :mod:`cmdlib.params` for a linearised model).
+        The MAS fields and the model; ``version`` the :func:`cmdlib.cache.source_version` of
+        the design modules, :mod:`cmdlib.sets` (and :mod:`cmdlib.model`, :mod:`cmdlib.params`
+        for a linearised model).
     """
     fields = {name: getattr(settings, name) for name in MAS_SETTING_FIELDS}
     modules = [sys.modules[__name__], constraints, cost, layout, settings_module, sets]
@@ -279,113 +256,50 @@ def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = 
 
 @dataclass(frozen=True, eq=False)
 class ControllerDesign:
-    """Everything the dual-mode MPC needs, computed once by :func:`design_controller`.
+    """Everything the dual-mode MPC needs, computed once by :func:`design_controller`; read-only.
 
-    All arrays are read-only.  ``n_z = 8 + 4 n_c + 4 + 3 (n_r + 1)`` (no c_inf
-    block when ``use_c_inf`` is False), ``m`` = number of MAS rows,
-    ``n_w = 4 n_c + 4 + n_s``.  The sizes below are the CMD's; a design for another model has
-    those of ``layout.model`` (:class:`cmdlib.controller.layout.ModelLayout`; the TWIP's subsystem:
-    ``n_x = 6``, ``n_u = 2``, ``n_y = 2``).
-
-    Attributes
-    ----------
-    settings : ControllerSettings
-    params : object or None
-        Robot parameters used (None when (A, B) were given directly).
-    A, B : (8, 8), (8, 4) ndarray
-        Discrete model (12).
-    C : (3, 8) ndarray
-        Output matrix selecting (x, y, phi).
-    K : (4, 8) ndarray
-        dlqr gain (13).
-    Phi : (8, 8) ndarray
-        A - B K.
-    M_x, M_u : (8, 3), (4, 3) ndarray
-        Steady-state maps (14).
-    layout : ZLayout
-        Slices of Z and Zh.
-    Psi0 : (n_z, n_z) ndarray
-        Autonomous model (35) without slack, before the change of variables.
-    Psi : (n_z, n_z) ndarray
-        Exact autonomous model in the feedforward coordinates Zh = [x; c_hat; c_inf; r].
-    T_ff : (n_z, n_z) ndarray
-        Change of variables Zh = T_ff Z (c_hat = c - L_r r).
-    S : (n, n) ndarray
-        Cost matrix (28) on [x; c; r] (the c_inf = 0 subspace), n = 8 + 4 n_c + 3 (n_r + 1).
-    S_c, S_cr : (4 n_c, 4 n_c), (4 n_c, 3 (n_r + 1)) ndarray
-        Blocks of S (28).
-    S_cinf : (4, 4) ndarray
-        Per-step steady-state cost of c_inf (36).
-    L_r : (4 n_c, 3 (n_r + 1)) ndarray
-        Feedforward -S_c^{-1} S_cr (30).
-    P : (4, 3 (n_r + 1)) ndarray
-        Feedforward matrix of Fig. 3 / (32).
-    Gamma : (8, 3 (n_r + 1)) ndarray
-        Reference block of the x-row of (34).
-    G : (16, n_z) ndarray
-        Per-step constraint rows (37) on Zh: [u; -u; y; -y] with y the outputs of
-        x_{k + output_start}.
-    f : (16,) ndarray
-        Right-hand side of G (37).
-    mas : MASResult
-        Maximal admissible set {Zh : F Zh <= t} from :mod:`cmdlib.sets`.
-    slack_map : (m, n_s) ndarray
-        0/1 matrix: row q of F is softened by slack column j (F_w has -slack_map).
-    slack_labels : tuple of str
-        Label of each slack column, e.g. ``"theta_p[1]"``, ``"v_y[inf]"``.
-    slack_weights : (n_s,) ndarray
-        Diagonal of S_s (36).
-    H : (n_w, n_w) ndarray
-        QP Hessian blkdiag(S_c, W S_cinf, S_s) (36); the QP objective is w' H w.
-    F_w, F_x, F_r : (m, n_w), (m, 8), (m, 3 (n_r + 1)) ndarray
-        Constraint matrices: F_w w <= t - F_x x - F_r r.
-    t : (m,) ndarray
-        Constraint right-hand side.
-    w_c_hat, w_c_inf, w_s : slice
-        Slices of the decision vector w.
-    n_s, dof : int
-        Number of slacks and QP degrees of freedom n_w.
-    design_time_s : float
-        Wall-clock time of the design (including the MAS, or its cache load).
+    Shapes are the CMD's (``n_x, n_u, n_y = 8, 4, 3``; another model has those of
+    ``layout.model``, the TWIP's subsystem 6, 2, 2): ``n_z = 8 + 4 n_c + 4 + 3 (n_r + 1)``
+    (no c_inf block without ``use_c_inf``), ``m`` MAS rows, ``n_w = 4 n_c + 4 + n_s``.
     """
 
     settings: ControllerSettings
-    params: Any
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    K: np.ndarray
-    Phi: np.ndarray
-    M_x: np.ndarray
-    M_u: np.ndarray
-    layout: ZLayout
-    Psi0: np.ndarray
-    Psi: np.ndarray
-    T_ff: np.ndarray
-    S: np.ndarray
-    S_c: np.ndarray
-    S_cr: np.ndarray
-    S_cinf: np.ndarray
-    L_r: np.ndarray
-    P: np.ndarray
-    Gamma: np.ndarray
-    G: np.ndarray
-    f: np.ndarray
-    mas: MASResult
-    slack_map: np.ndarray
-    slack_labels: tuple[str, ...]
-    slack_weights: np.ndarray
-    H: np.ndarray
-    F_w: np.ndarray
-    F_x: np.ndarray
-    F_r: np.ndarray
-    t: np.ndarray
-    w_c_hat: slice
+    params: Any                  # robot parameters or model (None when (A, B) were given)
+    A: np.ndarray                # (8, 8) discrete model (12)
+    B: np.ndarray                # (8, 4)
+    C: np.ndarray                # (3, 8) output matrix selecting (x, y, phi)
+    K: np.ndarray                # (4, 8) dlqr gain (13)
+    Phi: np.ndarray              # (8, 8) A - B K
+    M_x: np.ndarray              # (8, 3) steady-state maps (14)
+    M_u: np.ndarray              # (4, 3)
+    layout: ZLayout              # slices of Z and Zh
+    Psi0: np.ndarray             # (n_z, n_z) autonomous model (35) without slack, before the change of variables
+    Psi: np.ndarray              # (n_z, n_z) the same in feedforward coordinates Zh = [x; c_hat; c_inf; r]
+    T_ff: np.ndarray             # (n_z, n_z) Zh = T_ff Z (c_hat = c - L_r r)
+    S: np.ndarray                # cost matrix (28) on [x; c; r] (the c_inf = 0 subspace)
+    S_c: np.ndarray              # (4 n_c, 4 n_c) block of S
+    S_cr: np.ndarray             # (4 n_c, 3 (n_r + 1)) block of S
+    S_cinf: np.ndarray           # (4, 4) per-step steady-state cost of c_inf (36)
+    L_r: np.ndarray              # (4 n_c, 3 (n_r + 1)) feedforward -S_c^-1 S_cr (30)
+    P: np.ndarray                # (4, 3 (n_r + 1)) feedforward matrix of Fig. 3 / (32)
+    Gamma: np.ndarray            # (8, 3 (n_r + 1)) reference block of the x-row of (34)
+    G: np.ndarray                # (16, n_z) per-step rows (37) on Zh: [u; -u; y; -y], y of x_{k + output_start}
+    f: np.ndarray                # (16,) right-hand side of G
+    mas: MASResult               # {Zh : F Zh <= t}
+    slack_map: np.ndarray        # (m, n_s) 0/1: MAS row q is softened by slack j (F_w has -slack_map)
+    slack_labels: tuple[str, ...]  # e.g. "theta_p[1]", "v_y[inf]"
+    slack_weights: np.ndarray    # (n_s,) diagonal of S_s (36)
+    H: np.ndarray                # (n_w, n_w) QP Hessian blkdiag(S_c, W S_cinf, S_s); objective w' H w
+    F_w: np.ndarray              # (m, n_w): F_w w <= t - F_x x - F_r r
+    F_x: np.ndarray              # (m, 8)
+    F_r: np.ndarray              # (m, 3 (n_r + 1))
+    t: np.ndarray                # (m,)
+    w_c_hat: slice               # slices of w
     w_c_inf: slice
     w_s: slice
     n_s: int
-    dof: int
-    design_time_s: float
+    dof: int                     # QP degrees of freedom n_w
+    design_time_s: float         # wall-clock time of the design (with the MAS or its cache load)
 
     @property
     def S_xc(self) -> np.ndarray:
@@ -414,15 +328,8 @@ class ControllerDesign:
         return int(np.count_nonzero(np.asarray(self.mas.row) >= 2 * self.layout.model.n_u))
 
     def dof_by_scheme(self) -> dict[str, int]:
-        """QP degrees of freedom for each slack scheme on this MAS (Section III-G).
-
-        Returns
-        -------
-        dict
-            ``{"none": 4 n_c + 4, "shared": ..., "individual": 4 n_c + 4 + n_output_rows}``;
-            "shared" is the trimmed count of this design if its scheme is "shared",
-            otherwise recomputed from the MAS rows.
-        """
+        """QP degrees of freedom of each slack scheme on this MAS (III-G):
+        ``{"none": 4 n_c + 4, "shared": ..., "individual": 4 n_c + 4 + n_output_rows}``."""
         base = self.layout.model.n_u * self.settings.n_c + self.layout.n_cinf
         shared = base + len(slack_columns(self.mas, self.settings, "shared")[1])
         return {"none": base, "shared": shared, "individual": base + self.n_output_rows}
@@ -433,12 +340,10 @@ class ControllerDesign:
         Parameters
         ----------
         x : (8,) array_like
-            State x_k.
         r_preview : (n_r + 1, 3) or (3 (n_r + 1),) array_like
             Preview vector (18).
         c : (4 n_c,) array_like, optional
-            Perturbation sequence; default the unconstrained optimum
-            :math:`\\underline c = L_r \\underline r` (30).
+            Perturbations; default the unconstrained optimum L_r r (30).
 
         Returns
         -------
@@ -455,13 +360,7 @@ class ControllerDesign:
         return float(z @ self.S @ z)
 
     def slack_table(self) -> list[dict[str, Any]]:
-        """The slack columns of III-G: label, weight (S_s of (36)) and MAS rows each softens.
-
-        Returns
-        -------
-        list of dict
-            ``{"slack", "weight", "MAS rows softened"}`` per column.
-        """
+        """The slack columns of III-G as rows ``{"slack", "weight", "MAS rows softened"}``."""
         counts = self.slack_map.sum(axis=0)
         return [{"slack": label, "weight": float(w), "MAS rows softened": int(n)}
                 for label, w, n in zip(self.slack_labels, self.slack_weights, counts)]
@@ -469,13 +368,9 @@ class ControllerDesign:
     def mas_rows_by_output(self) -> list[dict[str, Any]]:
         """The output rows of the MAS (38) per constrained output (the paper's "about 90", III-G).
 
-        Returns
-        -------
-        list of dict
-            Per output: ``"rows (upper + lower)"``, ``"predicted steps"`` (distinct steps >= 0
-            with a row), ``"steady-state rows"``, ``"last predicted step"`` (-1 if only
-            steady-state rows) and ``"(state, step) pairs"`` (distinct steps, the steady state
-            counted as one).
+        One row per output: ``"rows (upper + lower)"``, ``"predicted steps"`` (distinct steps >= 0),
+        ``"steady-state rows"``, ``"last predicted step"`` (-1 if none) and ``"(state, step)
+        pairs"`` (the steady state counted as one step).
         """
         row, step = np.asarray(self.mas.row), np.asarray(self.mas.step)
         n_u, output_names = self.layout.model.n_u, self.layout.model.output_names
@@ -492,15 +387,8 @@ class ControllerDesign:
         return table
 
     def summary(self) -> dict[str, Any]:
-        """Sizes and MAS statistics (Section III notebook).
-
-        Returns
-        -------
-        dict
-            Shapes of Psi, S, F (m x n_z), F_w; MAS rows (total/input/output), the
-            determinedness index, converged flag, LP count, eps and build time;
-            n_s, DoF and the DoF for each slack scheme.
-        """
+        """Sizes and MAS statistics as a dict (shapes of Psi, S, F, F_w; MAS rows by kind, the
+        determinedness index, convergence, LP count, eps, build time; n_s and the DoF by scheme)."""
         mas = self.mas
         row = np.asarray(mas.row)
         return {
@@ -558,39 +446,29 @@ def design_controller(settings: ControllerSettings | None = None, params: Any = 
                       use_cache: bool = True, accept_outer_mas: bool = False) -> ControllerDesign:
     """Design the dual-mode MPC of Section III (a pure function of its inputs).
 
-    Computes K (13), M_x, M_u (14), the autonomous models Psi0 (35) and Psi
-    (34)-(35) in feedforward coordinates, the exact cost S (27)-(28), the
-    feedforward L_r, P (30)-(32), S_cinf (36), the constraint rows G, f (37),
-    the maximal admissible set (38) and the QP data (36) with the slack scheme of
-    III-G, each by its function (module docstring).  See the docstring of
-    :mod:`cmdlib.controller` for the conventions and departures.
+    K (13), M_x, M_u (14), Psi0 and Psi (34)-(35), the exact cost S (27)-(28), the feedforward
+    L_r, P (30)-(32), S_cinf (36), the rows G, f (37), the MAS (38) and the QP data (36) with
+    the slack scheme of III-G, each by its function (module docstring).  Runs under one BLAS
+    thread (:class:`cmdlib.blas.single_blas_thread`), so a design is the same bits in any process.
 
     Parameters
     ----------
     settings : ControllerSettings, optional
-        Defaults to :func:`paper_settings`.  Its ``model_layout`` sizes the design
-        (:class:`cmdlib.controller.layout.ModelLayout`: ``n_x``, ``n_u``, the reference and output
-        indices); :class:`cmdlib.controller.TwipSettings` for the two-wheeled pendulum.
+        Default :func:`paper_settings`; its ``model_layout`` sizes the design
+        (:class:`~cmdlib.controller.TwipSettings` for the two-wheeled pendulum).
     params : RobotParams or cmdlib.model.Model, optional
-        Robot parameters for :func:`cmdlib.model.linearise` (Table I by default), or a
-        model value with parameters and friction (e.g. :data:`cmdlib.model.PROTOTYPE_MODEL`),
-        or :data:`cmdlib.model.TWIP_MODEL` (with :class:`~cmdlib.controller.TwipSettings`:
-        the design is then on its controllable subsystem, states ``1..6``).  The model must be
-        the one the settings are sized for.
+        Robot parameters (Table I by default) or a model value (e.g.
+        :data:`cmdlib.model.PROTOTYPE_MODEL`; :data:`cmdlib.model.TWIP_MODEL` with TWIP settings
+        designs on its controllable subsystem); it must be the model the settings are sized for.
     A, B : (8, 8), (8, 4) ndarray, optional
-        Discrete-time model at ``settings.Ts`` to use instead of linearising the
-        robot (for tests and stand-in models).  Give both or neither; ``params``
-        must then be None.
+        A discrete model at ``settings.Ts`` instead of the linearised robot (both or neither;
+        ``params`` must then be None).
     use_cache : bool
-        Cache the maximal admissible set (the only expensive stage, seconds to
-        minutes) on disk with :func:`cmdlib.cache.cached`, keyed canonically by
-        :func:`mas_cache_key` (the settings that define the set, the model and the
-        source of the code that computes it).  A set that did not converge is never
-        cached.  Everything else is recomputed (well under a second).
+        Cache the MAS (the only expensive stage) on disk with :func:`cmdlib.cache.cached`,
+        keyed by :func:`mas_cache_key`; a set that did not converge is never cached.
     accept_outer_mas : bool
         Design with the outer approximation when the MAS iteration does not converge
-        (``design.mas.converged`` is then False; never cached).  By default a
-        non-converged MAS is an error.
+        (``design.mas.converged`` False) instead of raising.
 
     Returns
     -------
@@ -599,16 +477,17 @@ def design_controller(settings: ControllerSettings | None = None, params: Any = 
     Raises
     ------
     ValueError
-        Unstabilisable (A, B), Q not detecting the unstable modes, an unreachable
-        steady state, a non positive definite QP Hessian, or settings sized for another model.
+        Unstabilisable (A, B), Q not detecting the unstable modes, an unreachable steady
+        state, a non positive definite QP Hessian, or settings sized for another model.
     cmdlib.sets.MASNotConverged
         The MAS did not converge and ``accept_outer_mas`` is false.
 
-    Notes
-    -----
-    Runs with every loaded OpenBLAS pinned to one thread (:class:`cmdlib.blas.single_blas_thread`):
-    with two threads the QP rows differed by up to 5e-16, so a design would depend on the
-    thread settings of the process that computed it.
+    Examples
+    --------
+    >>> from cmdlib.controller import design_controller, paper_settings
+    >>> design = design_controller(paper_settings())          # the MAS comes from the cache
+    >>> design.K.shape, design.mas.converged, design.dof
+    ((4, 8), True, 56)
     """
     settings = paper_settings() if settings is None else settings
     if not isinstance(settings, ControllerSettings):

@@ -31,32 +31,18 @@ _POSE_STATES = 3
 
 @dataclass(frozen=True)
 class ModelLayout:
-    """Sizes and indices of the model a design controls (made by :func:`model_layout`).
+    """Sizes and indices of the model a design controls (made by :func:`model_layout`)."""
 
-    Attributes
-    ----------
-    state_names : tuple of str
-        The model's full state (what the plant integrates and the loop measures).
-    input_names : tuple of str
-        The inputs (``n_u = len(input_names)``).
-    state_indices : tuple of int
-        The model states the controller predicts, in model coordinates (all of them for the
-        CMD; the controllable subsystem ``1..6`` for the TWIP).
-    reference_state_indices : tuple of int
-        Model states the references track; they are pose states (``< 3``), so they are also the
-        columns of the loop's pose reference ``[r_x, r_y, r_phi]`` the controller reads.
-    output_state_indices : tuple of int
-        Model states with soft limits (37).
-    output_names : tuple of str
-        Their names, the fields of the limits value.
-    """
-
-    state_names: tuple
-    input_names: tuple
+    state_names: tuple  # the model's full state (what the plant integrates and the loop measures)
+    input_names: tuple  # the inputs (n_u = len(input_names))
+    # the model states the controller predicts, in model coordinates (all of them for the CMD; the controllable
+    # subsystem 1..6 for the TWIP)
     state_indices: tuple
+    # model states the references track; they are pose states (< 3), so they are also the columns of the loop's pose
+    # reference [r_x, r_y, r_phi] the controller reads
     reference_state_indices: tuple
-    output_state_indices: tuple
-    output_names: tuple
+    output_state_indices: tuple  # model states with soft limits (37)
+    output_names: tuple  # their names, the fields of the limits value
 
     def __post_init__(self):
         n = len(self.state_names)

@@ -102,35 +102,18 @@ def pose_positions(design: ControllerDesign) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class StartTable:
-    """Optimal working sets at stored points, for a QP without a previous one (module docstring).
+    """Optimal working sets at stored points, for a QP without a previous one (module docstring)."""
 
-    Attributes
-    ----------
-    points : (T, n_z) ndarray
-        Stored relative points (:func:`relative_point`) divided by ``scale``.
-    scale : (n_z,) ndarray
-        Per-coordinate scale of the distance.
-    active : (T, m) bool ndarray
-        The optimal working set (rows with a positive multiplier) of the QP at each point.
-    pose_states : (n_y,) int ndarray
-        Positions in the state part of z of the tracked pose states (:func:`pose_positions`).
-    n_state : int
-        Length of the state part of z.
-    radius : float
-        Coverage radius (module docstring): farther than this from every stored point, no hint.
-    source : str
-        Where the points came from.
-    fingerprint : ndarray
-        :func:`qp_fingerprint` of the design the working sets belong to (checked by :meth:`check`).
-    """
-
-    points: np.ndarray
-    scale: np.ndarray
-    active: np.ndarray
+    points: np.ndarray  # (T, n_z) stored relative points (:func:`relative_point`) divided by scale
+    scale: np.ndarray  # (n_z,) per-coordinate scale of the distance
+    active: np.ndarray  # (T, m) the optimal working set (rows with a positive multiplier) of the QP at each point
+    # (n_y,) positions in the state part of z of the tracked pose states (:func:`pose_positions`)
     pose_states: np.ndarray
-    n_state: int
+    n_state: int  # length of the state part of z
+    # coverage radius (module docstring): farther than this from every stored point, no hint
     radius: float = float("inf")
-    source: str = ""
+    source: str = ""  # where the points came from
+    # :func:`qp_fingerprint` of the design the working sets belong to (checked by :meth:`check`)
     fingerprint: np.ndarray | None = None
 
     def __post_init__(self):

@@ -102,53 +102,27 @@ class Coordinates:
 
 @dataclass(frozen=True)
 class SymbolicModel:
-    """Result of the symbolic derivation (sympy objects).
+    """Result of the symbolic derivation (sympy objects)."""
 
-    Attributes
-    ----------
-    q, qd : (8,) sympy Matrix
-        Generalised coordinates and velocities of (3).
-    zeta, zeta_dot : (4,) sympy Matrix
-        Reduced coordinates ``[x, y, phi, theta_p]`` and velocities.
-    tau : (4,) sympy Matrix
-        Wheel torques.
-    p : tuple of sympy Symbol
-        Parameter symbols in the order of :data:`cmdlib.params.PARAM_NAMES`.
-    K, U : sympy Expr
-        Kinetic energy (5)+(7) and potential energy (9) in ``(q, qd)``.
-    M_q, C_q : (8, 8) sympy Matrix
-        Full inertia matrix and Christoffel Coriolis matrix.
-    g_q : (8,) sympy Matrix
-        Full gravity vector ``dU/dq``.
-    E : (8, 4) sympy Matrix
-        Generalised force map (10): ``Q = E tau``.
-    A_c : (4, 8) sympy Matrix
-        Pfaffian constraint matrix over all eight coordinates (the paper's (4)
-        with the wheel columns ``r_w I_4``).
-    Lam : (8, 4) sympy Matrix
-        Null-space basis of ``A_c``: ``q' = Lam zeta'``.
-    M, C, G, H : sympy Matrix
-        Reduced model (11): (4, 4), (4, 4), (4,), (4, 4).
-    """
-
-    q: object
-    qd: object
-    zeta: object
-    zeta_dot: object
-    tau: object
-    p: tuple
-    K: object
-    U: object
-    M_q: object
-    C_q: object
-    g_q: object
-    E: object
+    q: object  # (8,) generalised coordinates and velocities of (3)
+    qd: object  # (8,) generalised coordinates and velocities of (3)
+    zeta: object  # (4,) reduced coordinates [x, y, phi, theta_p] and velocities
+    zeta_dot: object  # (4,) reduced coordinates [x, y, phi, theta_p] and velocities
+    tau: object  # (4,) wheel torques
+    p: tuple  # parameter symbols in the order of :data:`cmdlib.params.PARAM_NAMES`
+    K: object  # kinetic energy (5)+(7) and potential energy (9) in (q, qd)
+    U: object  # kinetic energy (5)+(7) and potential energy (9) in (q, qd)
+    M_q: object  # (8, 8) full inertia matrix and Christoffel Coriolis matrix
+    C_q: object  # (8, 8) full inertia matrix and Christoffel Coriolis matrix
+    g_q: object  # (8,) full gravity vector dU/dq
+    E: object  # (8, 4) generalised force map (10): Q = E tau
+    # (4, 8) pfaffian constraint matrix over all eight coordinates (the paper's (4) with the wheel columns r_w I_4)
     A_c: object
-    Lam: object
-    M: object
-    C: object
-    G: object
-    H: object
+    Lam: object  # (8, 4) null-space basis of A_c: q' = Lam zeta'
+    M: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
+    C: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
+    G: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
+    H: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
 
 
 def coordinates() -> Coordinates:

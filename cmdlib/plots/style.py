@@ -76,20 +76,11 @@ STATE_LABELS = (
 
 @dataclass(frozen=True, eq=False)
 class Drawn:
-    """What a plot function drew.
-
-    Attributes
-    ----------
-    figure : matplotlib.figure.Figure
-    axes : dict
-        Panel name -> ``Axes``.
-    artists : dict
-        Panel name -> list of artists (lines) drawn on it.
-    """
+    """What a plot function drew."""
 
     figure: object
-    axes: dict = field(default_factory=dict)
-    artists: dict = field(default_factory=dict)
+    axes: dict = field(default_factory=dict)  # panel name -> Axes
+    artists: dict = field(default_factory=dict)  # panel name -> list of artists (lines) drawn on it
 
 
 def apply_style() -> None:

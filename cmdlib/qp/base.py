@@ -55,44 +55,21 @@ def check_count(name, value) -> None:
 
 @dataclass(frozen=True, slots=True)
 class QPSolution:
-    """Result of one :meth:`QPSolver.solve` call.
+    """Result of one :meth:`QPSolver.solve` call."""
 
-    Attributes
-    ----------
-    w : (n,) ndarray
-        Minimiser of ``w' H w + f' w`` s.t. ``A w <= b``.  A read-only NaN array
-        when the backend returned no usable point (infeasible, unbounded,
-        error); the approximate point for ``"optimal_inaccurate"``.  Use it
-        only when ``success`` is true.
-    objective : float
-        ``w' H w + f' w`` at ``w`` (NaN when ``w`` is).
-    status : str
-        Normalised status, one of :data:`STATUSES`.
-    raw_status : str
-        The backend's own status text (DAQP exit flag, clarabel
-        ``SolverStatus``, cvxpy status).
-    success : bool
-        True iff ``status == "optimal"``.
-    iterations : int
-        Solver iterations (summed over both attempts after a fallback).
-    solve_time_s : float
-        Wall-clock time of the whole ``solve`` call (``time.perf_counter``),
-        including checks and any fallback.
-    backend : str
-        Name of the backend that produced the solution.
-    fallback : str
-        Empty if the first attempt was accepted; otherwise why the warm result
-        was rejected and the problem re-solved cold from a rebuilt workspace.
-    """
-
+    # (n,) minimiser of w' H w + f' w s.t. A w <= b.  A read-only NaN array when the backend returned no usable point
+    # (infeasible, unbounded, error); the approximate point for "optimal_inaccurate".  Use it only when success is true
     w: np.ndarray
-    objective: float
-    status: str
-    raw_status: str
-    success: bool
-    iterations: int
+    objective: float  # w' H w + f' w at w (NaN when w is)
+    status: str  # normalised status, one of :data:`STATUSES`
+    raw_status: str  # the backend's own status text (DAQP exit flag, clarabel SolverStatus, cvxpy status)
+    success: bool  # true iff status == "optimal"
+    iterations: int  # solver iterations (summed over both attempts after a fallback)
+    # wall-clock time of the whole solve call (time.perf_counter), including checks and any fallback
     solve_time_s: float
-    backend: str
+    backend: str  # name of the backend that produced the solution
+    # empty if the first attempt was accepted; otherwise why the warm result was rejected and the problem re-solved cold
+    # from a rebuilt workspace
     fallback: str = ""
 
 

@@ -40,27 +40,13 @@ _FALLBACK_SOLVERS = (("simplex_strategy", 4, 1), ("solver", "ipm", "simplex"))
 
 @dataclass(frozen=True, eq=False)
 class LPResult:
-    """Result of :func:`maximise_linear`.
+    """Result of :func:`maximise_linear`."""
 
-    Attributes
-    ----------
-    value : float
-        Optimal value; ``+inf`` if unbounded, ``-inf`` if infeasible (max over the empty set).
-    argmax : (n,) ndarray or None
-        A maximiser; ``None`` unless ``status == "optimal"``.
-    status : str
-        ``"optimal"``, ``"infeasible"``, ``"unbounded"`` or HiGHS's description of another outcome.
-    success : bool
-        True iff ``status == "optimal"``.
-    unbounded : bool
-        True iff the objective is unbounded above on a non-empty feasible set.
-    """
-
-    value: float
-    argmax: np.ndarray | None
-    status: str
-    success: bool
-    unbounded: bool
+    value: float  # optimal value; +inf if unbounded, -inf if infeasible (max over the empty set)
+    argmax: np.ndarray | None  # (n,) A maximiser; None unless status == "optimal"
+    status: str  # "optimal", "infeasible", "unbounded" or HiGHS's description of another outcome
+    success: bool  # true iff status == "optimal"
+    unbounded: bool  # true iff the objective is unbounded above on a non-empty feasible set
 
 
 # ----------------------------------------------------------------------------------------

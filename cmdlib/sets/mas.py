@@ -60,48 +60,25 @@ class MASNotConverged(RuntimeError):
 
 @dataclass(frozen=True, eq=False)
 class MASResult:
-    """Maximal admissible set ``{Z : F Z <= t}`` from :func:`maximal_admissible_set`.
+    """Maximal admissible set ``{Z : F Z <= t}`` from :func:`maximal_admissible_set`."""
 
-    Attributes
-    ----------
-    F : (m, nz) ndarray
-        Rows ``G[row] Psi^step`` (not normalised; in the units of ``G``), and ``G[row] Pi``
-        for the steady-state rows.
-    t : (m,) ndarray
-        Right-hand sides: ``f[row]``, or ``(1 - eps) f[row]`` for the steady-state rows.
-    step : (m,) ndarray of int
-        Predicted step ``j`` of each row (``G Psi^j Z_k <= f`` constrains step ``k + j``);
-        ``-1`` for the epsilon-tightened steady-state rows. Rows are sorted by step, the
-        steady-state rows last.
-    row : (m,) ndarray of int
-        Index of the row of ``G`` each row of ``F`` derives from.
-    determinedness : int
-        Smallest ``j*`` with ``O_{j*} = O_{j* + 1}`` (Gilbert-Tan's determinedness index): the rows
-        of steps ``0..j*`` (plus the steady-state rows) define the set. If not converged, the
-        last step examined.
-    converged : bool
-        False if ``max_steps`` was reached before a whole block of rows was implied (only
-        possible with ``accept_outer=True``; the set is then an outer approximation).
-    n_lps : int
-        Number of LPs solved (construction and redundancy removal).
-    eps : float
-        Relative tightening of the steady-state rows.
-    build_time_s : float
-        Wall-clock time of the whole computation.
-    n_rows_before_removal : int
-        Rows kept by the incremental construction, before the final redundancy removal.
-    """
-
+    # (m, nz) rows G[row] Psi^step (not normalised; in the units of G), and G[row] Pi for the steady-state rows
     F: np.ndarray
-    t: np.ndarray
+    t: np.ndarray  # (m,) right-hand sides: f[row], or (1 - eps) f[row] for the steady-state rows
+    # (m,) predicted step j of each row (G Psi^j Z_k <= f constrains step k + j); -1 for the epsilon-tightened steady-
+    # state rows. Rows are sorted by step, the steady-state rows last
     step: np.ndarray
-    row: np.ndarray
+    row: np.ndarray  # (m,) index of the row of G each row of F derives from
+    # smallest j* with O_{j*} = O_{j* + 1} (Gilbert-Tan's determinedness index): the rows of steps 0..j* (plus the
+    # steady-state rows) define the set. If not converged, the last step examined
     determinedness: int
+    # false if max_steps was reached before a whole block of rows was implied (only possible with accept_outer=True; the
+    # set is then an outer approximation)
     converged: bool
-    n_lps: int
-    eps: float
-    build_time_s: float
-    n_rows_before_removal: int
+    n_lps: int  # number of LPs solved (construction and redundancy removal)
+    eps: float  # relative tightening of the steady-state rows
+    build_time_s: float  # wall-clock time of the whole computation
+    n_rows_before_removal: int  # rows kept by the incremental construction, before the final redundancy removal
 
     @property
     def n_rows(self) -> int:

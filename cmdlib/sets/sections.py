@@ -23,63 +23,35 @@ _AXES = tuple(np.array(d, dtype=float) for d in ((1, 0), (0, 1), (-1, 0), (0, -1
 
 @dataclass(frozen=True, eq=False)
 class Section:
-    """2-D projection polygon from :func:`section_polygon`.
+    """2-D projection polygon from :func:`section_polygon`."""
 
-    Attributes
-    ----------
-    vertices : (k, 2) ndarray
-        Vertices in counter-clockwise order (k = 0 if empty; k = 1 or 2 for a degenerate
-        section). The polygon is an inner approximation: every vertex is an exact support point.
-    n_lps : int
-        LPs solved.
-    tol : float
-        Requested tolerance: every accepted edge's outward support value exceeds the edge line by
-        less than ``tol`` (a distance in the section coordinates).
-    converged : bool
-        False if ``max_lps`` stopped the refinement first.
-    empty : bool
-        True if the polyhedron (and so its section) is empty.
-    area : float
-        Area of the polygon.
-    bounded : bool
-        False if the section is unbounded; it was then clipped with the ``box`` passed in.
-    max_gap : float
-        Largest observed gap between an accepted edge and the true support value (``inf`` for
-        edges left unrefined when not converged; 0 for an empty section).
-    """
-
+    # (k, 2) vertices in counter-clockwise order (k = 0 if empty; k = 1 or 2 for a degenerate section). The polygon is
+    # an inner approximation: every vertex is an exact support point
     vertices: np.ndarray
-    n_lps: int
+    n_lps: int  # LPs solved
+    # requested tolerance: every accepted edge's outward support value exceeds the edge line by less than tol (a
+    # distance in the section coordinates)
     tol: float
-    converged: bool
-    empty: bool
-    area: float
-    bounded: bool
+    converged: bool  # false if max_lps stopped the refinement first
+    empty: bool  # true if the polyhedron (and so its section) is empty
+    area: float  # area of the polygon
+    bounded: bool  # false if the section is unbounded; it was then clipped with the box passed in
+    # largest observed gap between an accepted edge and the true support value (inf for edges left unrefined when not
+    # converged; 0 for an empty section)
     max_gap: float
 
 
 @dataclass(frozen=True, eq=False)
 class GridSection:
-    """The paper's grid method (:func:`grid_section`): the p2-range at each fixed p1.
+    """The paper's grid method (:func:`grid_section`): the p2-range at each fixed p1."""
 
-    Attributes
-    ----------
-    p1 : (N,) ndarray
-        Grid values of the first section coordinate.
-    lo, hi : (N,) ndarray
-        Min and max of the second coordinate at each p1 (``-inf``/``+inf`` if unbounded);
-        NaN exactly where ``feasible`` is False.
-    feasible : (N,) ndarray of bool
-        Whether the slice at p1 is non-empty.
-    n_lps : int
-        LPs solved.
-    """
-
-    p1: np.ndarray
+    p1: np.ndarray  # (N,) grid values of the first section coordinate
+    # (N,) min and max of the second coordinate at each p1 (-inf/+inf if unbounded); NaN exactly where feasible is False
     lo: np.ndarray
+    # (N,) min and max of the second coordinate at each p1 (-inf/+inf if unbounded); NaN exactly where feasible is False
     hi: np.ndarray
-    feasible: np.ndarray
-    n_lps: int
+    feasible: np.ndarray  # (N,) whether the slice at p1 is non-empty
+    n_lps: int  # LPs solved
 
 
 def _section_data(A, b):
