@@ -106,6 +106,20 @@ class RobotParams:
         Naming the field and value, for a value that is not a real number (``True``, a
         string), a non-positive mass, radius, height or inertia, an inertia tensor that is
         not positive definite, an alpha with ``sin(alpha) = 0`` or a non-finite entry.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from cmdlib.params import RobotParams
+    >>> p = RobotParams()                                     # Table I
+    >>> p.r_w, p.h_p
+    (0.03, 0.055)
+    >>> dataclasses.replace(p, h_p=0.08).h_p                  # a variant, validated again
+    0.08
+    >>> RobotParams(m_p=-1.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: m_p must be > 0, got -1.0
     """
 
     alpha: tuple = paper.TABLE_I["alpha"]

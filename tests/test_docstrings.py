@@ -114,3 +114,27 @@ def test_checker_sees_missing_docstrings():
         "cmdlib_probe.WithMethod.value",
         "cmdlib_probe.undocumented",
     ]
+
+
+# --------------------------------------------------------------------------- examples in the front door
+#: The front-door objects whose numpydoc ``Examples`` the suite runs (each example is fast: the
+#: designs come from the cache).
+FRONT_DOOR = {
+    "cmdlib.params": ["RobotParams"],
+    "cmdlib.controller.settings": ["paper_settings"],
+    "cmdlib.controller.design": ["design_controller"],
+    "cmdlib.controller.online": ["DualModeMPC"],
+    "cmdlib.closedloop.loop": ["simulate"],
+    "cmdlib.closedloop.scenarios": ["run_scenario", "get_scenario"],
+}
+
+
+@pytest.mark.parametrize("module_name", sorted(FRONT_DOOR))
+def test_front_door_examples_run(module_name):
+    import doctest
+
+    module = importlib.import_module(module_name)
+    for name in FRONT_DOOR[module_name]:
+        assert "Examples\n" in inspect.getdoc(getattr(module, name)), f"{module_name}.{name} has no Examples"
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE, report=True)
+    assert result.attempted >= 2 * len(FRONT_DOOR[module_name]) and result.failed == 0, result

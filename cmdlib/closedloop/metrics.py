@@ -31,36 +31,17 @@ _VELOCITY_OF_AXIS = {"x": STATE_NAMES.index("v_x"), "y": STATE_NAMES.index("v_y"
 class Trajectory(Protocol):
     """What the measurements read from a run (the arrays of a SimulationResult)."""
 
-    @property
-    def t(self) -> np.ndarray:
-        """(N,) sample times, s."""
-    @property
-    def x(self) -> np.ndarray:
-        """(N, 8) states at the samples."""
-    @property
-    def u(self) -> np.ndarray:
-        """(N, 4) applied wheel torques, N m."""
-    @property
-    def ref(self) -> np.ndarray:
-        """(N, 3) references (r_x, r_y, r_phi)."""
-    @property
-    def in_mas(self) -> np.ndarray:
-        """(N,) whether the state was in the MAS."""
-    @property
-    def excess(self) -> np.ndarray:
-        """(N,) max |u| - torque limit of the controller's input before its safety clip, N m."""
-    @property
-    def settings(self) -> Mapping[str, Any]:
-        """The run's settings (limits, T_s, ...)."""
+    t: np.ndarray                  # (N,) s
+    x: np.ndarray                  # (N, 8) states
+    u: np.ndarray                  # (N, 4) applied torques, N m
+    ref: np.ndarray                # (N, 3) references (r_x, r_y, r_phi)
+    in_mas: np.ndarray             # (N,) bool
+    excess: np.ndarray             # (N,) max |u| - torque limit before the safety clip, N m
+    settings: Mapping[str, Any]    # the run's settings (limits, T_s, ...)
 
 
 def max_abs_input(result: Trajectory) -> float:
-    """Largest applied wheel torque ``max_k max_i |tau_i,k|``, N m (after the controller's safety clip).
-
-    Returns
-    -------
-    float
-    """
+    """Largest applied wheel torque ``max_k max_i |tau_i,k|``, N m (after the controller's safety clip)."""
     return float(np.max(np.abs(result.u)))
 
 
@@ -195,14 +176,8 @@ def stopping_distance_and_time(result: Trajectory, *, axis: str = "y") -> Stoppi
 
 
 def mas_entry_time(result: Trajectory) -> float | None:
-    """Time the state enters the MAS for good: ``t_k`` of the first ``k`` with ``in_mas``
-    true at ``k`` and every later instant.
-
-    Returns
-    -------
-    float or None
-        ``None`` if the run ends outside the MAS.
-    """
+    """Time the state enters the MAS for good: ``t_k`` of the first ``k`` with ``in_mas`` true
+    from ``k`` on (``None`` if the run ends outside the MAS)."""
     m = np.asarray(result.in_mas, dtype=bool)
     if m.size == 0 or not m[-1]:
         return None
@@ -212,35 +187,18 @@ def mas_entry_time(result: Trajectory) -> float | None:
 
 
 def cross_coupling_peak(result: Trajectory) -> float:
-    """``max_k |phi_k - r_phi,k|``, rad: the v_x-phi cross-coupling of Fig 11 (paper 2e-2).
-
-    Returns
-    -------
-    float
-    """
+    """``max_k |phi_k - r_phi,k|``, rad: the v_x-phi cross-coupling of Fig 11."""
     i = AXES["phi"]
     return float(np.max(np.abs(result.x[:, i] - result.ref[:, i])))
 
 
 def tracking_error(result: Trajectory) -> np.ndarray:
-    """Tracking error ``C x_k - r_k`` at every instant (C of (12) selects x, y, phi).
-
-    Returns
-    -------
-    (N, 3) ndarray
-        Columns x (m), y (m), phi (rad).
-    """
+    """Tracking error ``C x_k - r_k`` (N, 3) at every instant: x (m), y (m), phi (rad)."""
     return result.x[:, :len(AXES)] - result.ref
 
 
 def final_tracking_error(result: Trajectory) -> np.ndarray:
-    """Tracking error ``C x - r`` at the last instant.
-
-    Returns
-    -------
-    (3,) ndarray
-        x (m), y (m), phi (rad).
-    """
+    """Tracking error ``C x - r`` (3,) at the last instant."""
     return tracking_error(result)[-1].copy()
 
 
@@ -277,17 +235,7 @@ def overshoot(result: Trajectory, axis: str) -> float:
 
 
 def longest_run(flags: Any) -> int:
-    """Length of the longest run of consecutive true entries (e.g. safe actions in a row).
-
-    Parameters
-    ----------
-    flags : (N,) array_like of bool
-
-    Returns
-    -------
-    int
-        0 when no entry is true.
-    """
+    """Length of the longest run of consecutive true entries of ``flags`` (N,) (0 if none)."""
     f = np.concatenate(([False], np.asarray(flags, dtype=bool).reshape(-1), [False]))
     edges = np.flatnonzero(np.diff(f.astype(np.int8)))
     return int(np.max(edges[1::2] - edges[::2])) if edges.size else 0

@@ -108,7 +108,7 @@ def step_reference(axis: str, t_step: float = SCENARIO["step_time"], amplitude: 
     """Step of one reference component from 0 to ``amplitude`` at ``t_step`` (Figs 7, 8).
 
     ``r_k = amplitude e_axis`` for ``k T_s >= t_step`` (the first sample at or after the
-    step time: ``k_step = ceil(t_step / T_s)``, 58 for 2 s at 35 ms), else 0.
+    step time: ``k_step = ceil(t_step / T_s)``), else 0.
 
     Parameters
     ----------

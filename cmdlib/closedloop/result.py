@@ -1,11 +1,8 @@
 """The record of one closed-loop run: :class:`SimulationResult`, its health, summary and files.
 
-Row ``k`` of every time series belongs to the instant ``t_k = k T_s`` (the time convention of
-:mod:`cmdlib.closedloop.loop`).  :attr:`SimulationResult.health` says whether the run can be
-trusted (:class:`RunHealth`: did the robot fall, did the QP fail, did the run end in the MAS);
-:meth:`SimulationResult.summary` collects the measurements of :mod:`cmdlib.closedloop.metrics`;
-:meth:`SimulationResult.save` writes a run directory (``timeseries.npz``, ``summary.json``,
-optionally ``timeseries.csv``) through the atomic writers of :mod:`cmdlib.report`.
+Row ``k`` belongs to ``t_k = k T_s`` (:mod:`cmdlib.closedloop.loop`); :attr:`SimulationResult.health`
+says whether the run can be trusted, :meth:`~SimulationResult.summary` collects the measurements
+of :mod:`cmdlib.closedloop.metrics`, :meth:`~SimulationResult.save` writes a run directory.
 """
 
 from __future__ import annotations
@@ -201,24 +198,15 @@ class SimulationResult:
         return dict(zip(names["output_names"], names["output_state_indices"]))
 
     def state(self, name: str) -> np.ndarray:
-        """One state trace by its name in :attr:`state_names` (:data:`cmdlib.model.STATE_NAMES` for the CMD).
-
-        Returns
-        -------
-        (N,) ndarray
-        """
+        """One state trace (N,) by its name in :attr:`state_names`."""
         names = self.state_names
         if name not in names:
             raise ValueError(f"name must be one of {names}, got {name!r}")
         return self.x[:, names.index(name)]
 
     def with_timings(self, step_time: Any, solve_time: Any) -> SimulationResult:
-        """The same run with other per-step times (e.g. the minimum over replays of its steps).
-
-        A single run's in-loop times on a shared machine mostly measure the other processes;
-        replaying the recorded states and previews through a fresh controller several times
-        (:mod:`cmdlib.analysis.timing`) gives better ones for exactly the same QPs.  This
-        puts them in the result, so trajectories and times belong together.
+        """The same run with other per-step times (e.g. the minimum over replays of its steps,
+        :mod:`cmdlib.analysis.timing`), so trajectories and times belong together.
 
         Parameters
         ----------
@@ -247,19 +235,10 @@ class SimulationResult:
 
     # -- export ------------------------------------------------------------
     def to_npz(self, path) -> Path:
-        """Write every series (same names as the attributes) to a compressed ``.npz``, atomically.
+        """Write every series (named as the fields) to a compressed ``.npz``, atomically; returns the path.
 
-        ``settings``, ``timing`` and :attr:`health` are stored as JSON strings
-        (``settings_json``, ``timing_json``, ``health_json``) so the file loads without
-        pickle; :meth:`from_npz` reads it back.
-
-        Parameters
-        ----------
-        path : str or Path
-
-        Returns
-        -------
-        Path
+        ``settings``, ``timing`` and :attr:`health` go in as JSON strings (``settings_json``,
+        ``timing_json``, ``health_json``), so the file loads without pickle (:meth:`from_npz`).
         """
         arrays = {name: getattr(self, name) for name in _SERIES + ("x_end",)}
         arrays["status"] = np.asarray(self.status, dtype=str)
@@ -270,16 +249,8 @@ class SimulationResult:
 
     @classmethod
     def from_npz(cls, path) -> SimulationResult:
-        """Read a result written by :meth:`to_npz`.
-
-        Parameters
-        ----------
-        path : str or Path
-
-        Returns
-        -------
-        SimulationResult
-        """
+        """Read a result written by :meth:`to_npz` (ValueError for a file without ``clipped`` and
+        ``excess``, written before the input was measured before the clip)."""
         with np.load(Path(path), allow_pickle=False) as data:
             missing = [name for name in ("clipped", "excess") if name not in data.files]
             if missing:
@@ -294,17 +265,9 @@ class SimulationResult:
         return cls(**kwargs)
 
     def csv_text(self) -> str:
-        """The time series as one CSV table, a row per instant (what :meth:`to_csv` writes).
-
-        Columns: ``t``, the states by :data:`cmdlib.model.STATE_NAMES`, ``tau_1..tau_4``,
-        ``r_x, r_y, r_phi``, ``c0_1..4``, ``c_inf_1..4``, ``slack_1..n_s``, ``J``,
-        ``solve_time``, ``step_time``, ``iterations``, ``status``, ``success``, ``in_mas``,
-        ``safe_action``, ``clipped``, ``excess``.
-
-        Returns
-        -------
-        str
-        """
+        """The time series as one CSV table, a row per instant: ``t``, the states, the inputs, ``r_x,
+        r_y, r_phi``, ``c0_i``, ``c_inf_i``, ``slack_i``, ``J``, ``solve_time``, ``step_time``,
+        ``iterations``, ``status``, ``success``, ``in_mas``, ``safe_action``, ``clipped``, ``excess``."""
         n_s, n_u = self.slack.shape[1], self.u.shape[1]
         header = (
             ["t", *self.state_names, *self.input_names, *REFERENCE_NAMES]
@@ -326,26 +289,16 @@ class SimulationResult:
         return buf.getvalue()
 
     def to_csv(self, path) -> Path:
-        """Write :meth:`csv_text` to ``path``, atomically.
-
-        Parameters
-        ----------
-        path : str or Path
-
-        Returns
-        -------
-        Path
-        """
+        """Write :meth:`csv_text` to ``path``, atomically; returns the path."""
         return write_text(path, self.csv_text())
 
     def save(self, directory, *, csv: bool = False, summary: Mapping[str, Any] | None = None) -> dict:
         """Write the run directory: ``timeseries.npz``, optionally ``timeseries.csv``, ``summary.json``.
 
-        The directory never mixes two runs: ``summary.json`` of an earlier run is removed
-        first and written last (a directory without it holds an interrupted write), a
-        ``timeseries.csv`` of an earlier run is removed when this run writes none, and every
-        file is written atomically.  ``summary.json`` lists the files of this run under
-        ``"files"``.
+        The directory never mixes two runs: an earlier ``summary.json`` is removed first and
+        written last (without it the directory holds an interrupted write), an earlier
+        ``timeseries.csv`` is removed when this run writes none; ``summary.json`` lists the
+        files under ``"files"``.
 
         Parameters
         ----------
@@ -379,30 +332,15 @@ class SimulationResult:
     def summary(self) -> dict:
         """Measured figures of the run, JSON-able (``None`` where a figure does not apply).
 
-        Keys
-        ----
-        ``scenario, n_samples, duration, Ts, n_c, n_r, backend, plant, preview``;
-        ``health`` (the fields of :class:`RunHealth`: fell, fall time and reason, truncated,
-        QP failures, the longest run of safe actions, ended in the MAS or in the safe action);
-        ``max_abs_input`` (the applied input), ``input_violation`` (largest excess over the
-        torque limit before the safety clip, :func:`cmdlib.closedloop.input_violation`) and
-        ``n_clipped`` (steps that needed the clip); ``torque_limit``; ``max_abs_output`` and ``output_violation`` (per constrained state,
-        max |x_i| - limit, positive = violated); ``final_tracking_error`` ([x, y, phi] of
-        C x - r at the last instant), ``final_position_error`` (m), ``final_heading_error``
-        (rad); ``rms_tracking_error`` and ``max_tracking_error`` ([x, y, phi]);
-        ``mas_entry_time`` (s, see :func:`cmdlib.closedloop.mas_entry_time`);
-        ``cross_coupling_peak`` (rad, max |phi - r_phi|); ``overshoot`` ({axis: m or rad}
-        for each axis whose reference is a single step) and ``overshoot_relative``;
-        ``stopping`` (the fields of :class:`cmdlib.closedloop.metrics.StoppingMeasure` when the run
-        starts with a non-zero v_y, else ``None``); ``solve_time_median/max``,
-        ``step_time_median/max`` (s), ``step_time_peak_at`` (s), ``step_time_max_after_first``
-        (s, without the first step after ``reset()``, which carries the solver's cold start);
-        ``iterations_max``, ``n_failed_solves``, ``n_safe_actions``,
-        ``max_slack``, ``n_steps_in_mas``; ``timing`` (wall-clock totals).
-
-        Returns
-        -------
-        dict
+        The run's settings (scenario, horizons, backend, plant, preview), ``health``
+        (:class:`RunHealth`), ``max_abs_input`` (applied), ``input_violation`` (largest excess
+        before the safety clip) and ``torque_limit``; per constrained state ``max_abs_output``
+        and ``output_violation`` (positive = violated); the tracking figures of
+        :mod:`cmdlib.closedloop.metrics` (final, RMS and largest error, MAS entry,
+        cross-coupling, overshoot of single steps, ``stopping`` for a start with v_y != 0); the
+        solver's times (``step_time_max_after_first`` leaves out the cold first step),
+        iterations, failures, ``n_safe_actions``, ``n_clipped``, ``max_slack``,
+        ``n_steps_in_mas``; ``timing``.
         """
         s = self.settings
         health = self.health

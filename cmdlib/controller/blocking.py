@@ -1,36 +1,16 @@
 r"""Move blocking of the dual-mode MPC (Sections III-H and VI).
 
-The QP (36) of :mod:`cmdlib.controller` has the decision vector
-:math:`w = [\hat{\underline c}; c_\infty; \underline s]` with :math:`4 n_c` perturbation
-entries.  Move blocking holds the perturbation constant over blocks of consecutive steps:
-with block lengths :math:`(l_1, \dots, l_{n_b})`, :math:`\sum_j l_j = n_c`,
-
-.. math::  \hat{\underline c} = E v, \qquad E = E_0 \otimes I_4 \in \{0, 1\}^{4 n_c \times 4 n_b},
-
-where row :math:`i` of :math:`E_0` has its single one in the column of the block that
-contains step :math:`i`.  With :math:`T = \mathrm{blkdiag}(E, I)` acting on
-:math:`w' = [v; c_\infty; \underline s]` the QP data transform exactly:
-:math:`H' = T^T H T` (so the perturbation block is :math:`E^T S_c E`), :math:`F_w' = F_w T`
-(the perturbation columns become :math:`F_w[:, c] E`, the others are unchanged), while
-:math:`t, F_x, F_r` and the control law (32) stay as they are.  Because the first block
-row of :math:`E` is the identity, :math:`\hat c_0 = v_0` and the law needs no change.
-
-What is blocked is the correction :math:`\hat{\underline c}` in the feedforward coordinates
-:math:`\underline c = \hat{\underline c} + L_r \underline r` of (30)-(34); the feedforward
-:math:`L_r \underline r` keeps all :math:`n_c` steps.  So :math:`v = 0` is still the
-unconstrained optimum of the full horizon, the controller reproduces the preview LQR law
-of (32) exactly inside the MAS, and the limitation the paper names in III-H ("this method
-does not allow the embedding of the reference previewing feedforward term into the
-unconstrained control law") does not arise: only the constrained correction loses degrees
-of freedom.  The MAS (38) is that of the full horizon, built and cached once by
-:func:`cmdlib.controller.design_controller`.
-
-The price is the one move blocking always pays: the shifted previous solution is in general
-not block-constant, so recursive feasibility of the nominal loop is no longer guaranteed.
-The safe action of :class:`BlockedMPC` (a failed solve) therefore applies the block means of
-the shifted previous perturbations (the least-squares point of the blocked space), with
-slacks set to make the softened rows hold; with the torque rows hard this may still clip
-(the step is then flagged, as in :class:`cmdlib.controller.DualModeMPC`).
+The correction is held constant over blocks of steps of lengths :math:`(l_1, \dots, l_{n_b})`,
+:math:`\sum_j l_j = n_c`: :math:`\hat{\underline c} = E v` with
+:math:`E = E_0 \otimes I_4` (row :math:`i` of :math:`E_0` selects the block of step
+:math:`i`).  With :math:`T = \mathrm{blkdiag}(E, I)` on :math:`[v; c_\infty; \underline s]` the
+QP (36) transforms exactly, :math:`H' = T^T H T`, :math:`F_w' = F_w T`, while :math:`t, F_x, F_r`
+and the law (32) are unchanged (:math:`\hat c_0 = v_0`).  Only the correction is blocked, not
+the feedforward :math:`L_r \underline r` (30)-(34): :math:`v = 0` stays the unconstrained
+optimum, so the preview law is reproduced inside the MAS (38) of the full horizon, and the
+limitation named in III-H does not arise.  The price: the shifted previous solution is not
+block-constant, so recursive feasibility is not guaranteed; the safe action of
+:class:`BlockedMPC` applies the block means of the shifted perturbations.
 """
 
 from __future__ import annotations

@@ -1,73 +1,18 @@
 r"""Heading-aware tracking: the dual-mode MPC linearised about the current heading.
 
-Why the paper's controller needs it
------------------------------------
-The prediction model (12) is the linearisation of (11) about the upright equilibrium at
-:math:`\phi = 0` with the *world* position :math:`p = (x, y)` in the state.  The velocities
-:math:`v = (v_x, v_y)` of the state are body-frame velocities, and the exact position
-kinematics are
+The model (12) linearises the position kinematics :math:`\dot p = R(\phi) v` about
+:math:`\phi = 0`; at another heading its error :math:`(R(\phi) - I) v` is first order in
+:math:`v` and the paper's loop degrades from 1 rad on.  :class:`HeadingAwareMPC` gives the
+designed controller (same K, MAS (38), QP (36)) the state and preview in the body frame of the
+measured heading :math:`\psi`, centred on the robot (:func:`body_frame_problem`):
 
-.. math::  \dot p = R(\phi)\, v, \qquad R(\phi) = \begin{bmatrix} \cos\phi & -\sin\phi \\
-           \sin\phi & \cos\phi \end{bmatrix},
+.. math::  \hat x_k = (0, 0, 0, \theta_{p,k}, v_k, \dot\phi_k, \dot\theta_{p,k}), \qquad
+           \hat r_{k+i} = \bigl(R(\psi)^T (p^r_{k+i} - p_k),\ \phi^r_{k+i} - \psi\bigr).
 
-whose linearisation about :math:`(\phi, v) = (0, 0)` is :math:`\dot p = v`.  At any other
-heading the model integrates body-frame velocities as world displacements: its error
-:math:`(R(\phi) - I)\, v` is *first order* in :math:`v`, with a coefficient
-:math:`|R(\phi) - I| = 2 |\sin(\phi/2)|` that reaches 1 at :math:`\phi = \pi/3` and 2 at
-:math:`\phi = \pi` (where the model believes a push forward moves the robot backward).  The
-feedback then acts in the wrong direction: the loop degrades from 1 rad on and diverges
-beyond about :math:`\pi/2`, while the QP stays feasible and nothing warns.
-
-Everything else in (11) is invariant to the heading: the lean, the body velocities, the yaw
-rate and the wheel torques do not depend on :math:`\phi`, and neither do the constraints (37)
-(on :math:`\theta_p`, :math:`v_x`, :math:`v_y`, :math:`\dot\phi` and the torques).
-
-The formulation
----------------
-At every sample :math:`k`, with the measured heading :math:`\psi = \phi_k` and position
-:math:`p_k`, the controller is given the state and the preview in the body frame of the
-current heading, centred on the robot:
-
-.. math::  \hat x_k = \bigl(0,\ 0,\ 0,\ \theta_{p,k},\ v_k,\ \dot\phi_k,\ \dot\theta_{p,k}\bigr),
-           \qquad
-           \hat r_{k+i} = \bigl(R(\psi)^T (p^r_{k+i} - p_k),\ \phi^r_{k+i} - \psi\bigr),
-           \quad i = 1 .. n_r + 1,
-
-and the designed :class:`~cmdlib.controller.DualModeMPC` (the same K, MAS (38) and QP (36))
-is run on :math:`(\hat x_k, \hat{\underline r}_k)`.  In the coordinates
-:math:`\xi = R(\psi)^T (p - p_k)` the exact kinematics are :math:`\dot \xi = R(\phi - \psi)\, v`,
-whose linearisation about :math:`(\phi, v) = (\psi, 0)` is :math:`\dot \xi = v`: the paper's
-model (12) *is* the linearisation about the current heading in these coordinates.
-
-* **Exact.**  The translation by :math:`p_k` and the shift of :math:`\phi` by :math:`\psi` are
-  exact symmetries of (11) and of the linear model (12): the position and the heading enter
-  (12) only through the position and heading errors (their columns of :math:`A` are those of
-  the identity, no other state depends on them, :math:`M_x` maps a reference to a rest state
-  at that pose, and no constraint row involves them), so the shifted problem has the same QP
-  solution up to rounding.  The rotation by :math:`R(\psi)^T` makes the current sample's kinematics exact:
-  at :math:`t_k`, :math:`\phi = \psi` and :math:`\dot \xi = v` holds exactly, not only to
-  first order.  The applied torque satisfies the hard limit exactly (the QP constrains the
-  applied input itself, in any frame), and the output constraints are on heading-invariant
-  quantities, so the constrained part of the prediction is the paper's.  At
-  :math:`\psi = 0` and :math:`p_k = 0` the transformation is the identity.
-* **Approximate.**  Along the prediction the heading changes while the frame stays at
-  :math:`\psi`: the predicted displacement of step :math:`j` is off by
-  :math:`(R(\phi_j - \psi) - I)\, v_j \approx (\phi_j - \psi) J v_j`, a *second-order* term
-  (the product of the heading change since :math:`t_k` and the speed; zero when the heading
-  preview is constant or the robot turns on the spot).  Since the frame is re-taken at every
-  sample (receding horizon), the error of one prediction never accumulates over the run.  A
-  reference whose heading turns while the position moves (a figure-of-8 with the heading along
-  the path tangent) is tracked with this second-order error; the preview of :math:`\phi` itself
-  stays as given (only shifted by :math:`\psi`).
-
-The safe action of a failed solve (:mod:`cmdlib.controller.online`) shifts the previous
-perturbations :math:`\underline c = \hat{\underline c} + L_r \underline r` with the previous
-step's (transformed) preview: these are wheel torques, frame-free, so the shift remains the
-dual-mode candidate in the new frame to the same second order.
-
-The paper's :math:`\phi = 0` formulation stays :class:`~cmdlib.controller.DualModeMPC`,
-unchanged (the paper's figures are reproduced with it); :class:`HeadingAwareMPC` wraps it (or
-the move-blocked :class:`~cmdlib.controller.BlockedMPC`, or anything with its ``step``).
+The translation and the heading shift are exact symmetries of (11) and (12), and the rotation
+makes the current sample's kinematics exact; along the prediction the error is second order
+(heading change times speed), re-taken at every sample.  The derivation and the runs are in the
+navigation chapter (``notebooks/07_navigation.md``).
 """
 
 from __future__ import annotations
@@ -86,19 +31,8 @@ _X, _Y, _PHI = (STATE_NAMES.index(n) for n in ("x", "y", "phi"))
 
 
 def rotation(phi: float) -> np.ndarray:
-    r"""The rotation :math:`R(\phi)` from the body frame to the world frame.
-
-    Parameters
-    ----------
-    phi : float
-        Heading, rad.
-
-    Returns
-    -------
-    (2, 2) ndarray
-        :math:`[[\cos\phi, -\sin\phi], [\sin\phi, \cos\phi]]`, so that
-        :math:`\dot p = R(\phi) (v_x, v_y)`.
-    """
+    r"""The rotation :math:`R(\phi)` (2, 2) from the body frame to the world frame:
+    :math:`\dot p = R(\phi) (v_x, v_y)`."""
     c, s = np.cos(phi), np.sin(phi)
     return np.array([[c, -s], [s, c]])
 
@@ -149,22 +83,12 @@ def body_frame_problem(x: Any, r_preview: Any, n_blocks: int) -> tuple[np.ndarra
 class HeadingAwareMPC:
     """A dual-mode MPC that tracks at any heading (module docstring).
 
-    Wraps a controller with the :class:`~cmdlib.controller.DualModeMPC` interface
-    (``design``, ``backend``, ``reset()``, ``step(x, r_preview)``) and hands it, at every step,
-    the state and the preview in the body frame of the measured heading
-    (:func:`body_frame_problem`).  The wrapped controller, its MAS and its QP are unchanged.
-
     Parameters
     ----------
     controller : DualModeMPC
-        The controller to wrap (a :class:`~cmdlib.controller.BlockedMPC` works too).  A
-        controller with its own state estimate of the position (an observer) must not be
-        wrapped: it would see the frame change at every step.
-
-    Attributes
-    ----------
-    controller : DualModeMPC
-        The wrapped controller.
+        Wrapped unchanged (a :class:`~cmdlib.controller.BlockedMPC` works too; not a controller
+        with its own position estimate, which would see the frame change at every step); each
+        step it gets the body-frame problem of :func:`body_frame_problem`.
     """
 
     def __init__(self, controller: DualModeMPC) -> None:
@@ -200,8 +124,7 @@ class HeadingAwareMPC:
         Returns
         -------
         StepResult
-            Of the wrapped controller on the body-frame problem; ``u`` is frame-free (wheel
-            torques) and ``c_hat`` is in the feedforward coordinates of the body-frame preview.
+            Of the wrapped controller on the body-frame problem (``u`` is frame-free).
         """
         x_hat, r_hat = body_frame_problem(x, r_preview, self._n_blocks)
         return self.controller.step(x_hat, r_hat)

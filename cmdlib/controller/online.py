@@ -1,23 +1,16 @@
 r"""Online dual-mode MPC of Section III: one QP (36) per sample and the control law (32).
 
-Per step only the right-hand side of the QP constraints is formed (two matrix-vector
-products), the QP is solved and the control law (32) is evaluated; everything else was
-computed by :func:`cmdlib.controller.design_controller`.
+Per step only the right-hand side of the QP is formed (two matrix-vector products), the QP is
+solved and the law (32) evaluated; everything else was computed by
+:func:`cmdlib.controller.design_controller`.  The input before the safety clip is measured
+(``StepResult.excess``), so a bad solution shows there and not only in the clipped ``u``.
 
-Safe action (a solve that fails)
---------------------------------
-The previous step's perturbation sequence, shifted one step with :math:`c_\infty`
-appended, is feasible for the nominal model (dual-mode recursive feasibility).
-The shift is made on the *actual* perturbations :math:`\underline c = \hat{\underline c}
-+ L_r \underline r` (shifting :math:`\hat{\underline c}` itself would be wrong by
-:math:`(D_c L_r - L_r D_r)\underline r`), then mapped back to :math:`\hat{\underline c}`
-with the current preview.  Slacks are set to the smallest non-negative values
-that make the softened rows hold for that perturbation.  Without a previous
-solution the unconstrained law (:math:`w = 0`) is used.  If the resulting input
-exceeds the torque limit it is clipped and the step is flagged.  A backend that
-raises counts as a failed solve (logged with its traceback).  Repeated failures
-keep shifting, so after :math:`n_c` of them the plan is the terminal law with
-:math:`c_\infty`.
+Safe action (a solve that fails, or a backend that raises): the previous step's actual
+perturbations :math:`\underline c = \hat{\underline c} + L_r \underline r`, shifted one step
+with :math:`c_\infty` appended (feasible for the nominal model: dual-mode recursive
+feasibility), mapped back with the current preview, slacks the smallest that make the softened
+rows hold; without a previous solution the unconstrained law (:math:`w = 0`).  After
+:math:`n_c` failures in a row the plan is the terminal law with :math:`c_\infty`.
 """
 
 from __future__ import annotations
@@ -89,36 +82,39 @@ class _FailedSolve:
 
 
 class DualModeMPC:
-    """Online dual-mode MPC: one QP (36) per sample, control law (32).
+    """Online dual-mode MPC: one QP (36) per sample, control law (32) (module docstring).
 
     Parameters
     ----------
     design : ControllerDesign
         From :func:`design_controller`.
     backend : str
-        QP backend of :func:`cmdlib.qp.make_qp_solver` ("daqp", "daqp-cold",
-        "clarabel", "cvxpy-clarabel").
+        QP backend of :func:`cmdlib.qp.make_qp_solver` (:data:`cmdlib.qp.BACKENDS`).
     solver_options : dict, optional
         Backend settings passed to :func:`cmdlib.qp.make_qp_solver`.
     skip_qp_in_mas : bool
-        Return ``w = 0`` without a solve when it is feasible (it is then the exact
-        optimum). False always calls the solver (for benchmarks of the solver itself).
+        Return ``w = 0`` without a solve where it is feasible (it is then the exact optimum);
+        False always solves (for benchmarks of the solver itself).
     start_table : StartTable, optional
-        Stored working sets (:mod:`cmdlib.controller.start_table`): a QP with no previous QP
-        to warm-start from (the first step after :meth:`reset`, or the first step after steps in
-        the MAS, where no QP was solved) starts from the working set stored nearest its point
-        (within the table's radius).  It changes the iterations, not the solution.
+        Working sets for a QP with no previous QP to warm-start from (:mod:`~cmdlib.controller.start_table`).
 
     Notes
     -----
-    Per step only b = t - F_x x - F_r r is formed (preallocated buffers), the QP
-    min w' H w s.t. F_w w <= b is solved, and u = -K x + P r + c_hat_0.  A failed
-    solve applies the safe action of the module docstring, logs a warning and
-    keeps running.
+    :meth:`step` takes the model's full state and the pose preview ``[r_x, r_y, r_phi]``; a
+    design on a subsystem (the TWIP's) reads its states and reference columns from them.
 
-    :meth:`step` takes the model's full state and the pose preview ``[r_x, r_y, r_phi]``; for a
-    design on a subsystem (the TWIP's, :attr:`cmdlib.controller.layout.ModelLayout.state_indices`) it
-    reads the predicted states and the tracked reference columns from them.
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cmdlib.controller import DualModeMPC, design_controller, paper_settings
+    >>> mpc = DualModeMPC(design_controller(paper_settings()))
+    >>> at_rest = mpc.step(np.zeros(8), np.zeros(3))          # in the MAS: no QP, w = 0
+    >>> at_rest.in_mas, at_rest.iterations, float(np.abs(at_rest.u).max())
+    (True, 0, 0.0)
+    >>> x = np.zeros(8); x[5] = 2.0                            # 2 m/s sideways (Fig 9)
+    >>> res = mpc.step(x, np.zeros(3))
+    >>> res.success, res.in_mas, res.excess <= 1e-9           # the QP kept the torque limit
+    (True, False, True)
     """
 
     def __init__(self, design: ControllerDesign, *, backend: str = "daqp",

@@ -164,10 +164,9 @@ def _output_limits(limits, names: tuple) -> np.ndarray:
 class ControllerSettings:
     """Immutable, validated settings of the dual-mode MPC (Section III).
 
-    Make variants with :func:`dataclasses.replace`.  Defaults are the settings
-    of the simulation figures (:data:`cmdlib.paper.SIMULATION`).  The sizes below are those of
-    the CMD (:attr:`model_layout`, :data:`cmdlib.controller.layout.CMD_LAYOUT`); :class:`TwipSettings`
-    sizes them for the two-wheeled pendulum.
+    Make variants with :func:`dataclasses.replace`.  Defaults are the settings of the
+    simulation figures (:data:`cmdlib.paper.SIMULATION`), sized for the CMD
+    (:attr:`model_layout`); :class:`TwipSettings` sizes them for the two-wheeled pendulum.
 
     Parameters
     ----------
@@ -183,47 +182,36 @@ class ControllerSettings:
     Q : sequence of 8 floats
         Diagonal of the state weight of (21), >= 0.
     R : float, 4 floats or 4x4 nested sequence
-        Input weight of (21): a scalar times :math:`I_4`, a diagonal, or a full
-        symmetric positive definite matrix.  Stored as a 4x4 nested tuple.  Its
-        smallest eigenvalue must be at least :data:`R_MIN_RELATIVE_EIGENVALUE` times
-        max(largest eigenvalue of R, largest Q), else the LQR gain (13) is not computable.
+        Input weight of (21): a scalar times :math:`I_4`, a diagonal or a symmetric positive
+        definite matrix (stored 4x4), smallest eigenvalue at least
+        :data:`R_MIN_RELATIVE_EIGENVALUE` times max(largest of R, largest Q).
     limits : Limits
         Constraint limits (37).
     slack : {"shared", "individual", "none"}
-        Slack scheme of III-G: individual slacks for the first ``n_i`` predicted
-        steps of each output and one shared slack for the rest ("shared"), one
-        slack per output constraint row ("individual"), or hard output
-        constraints ("none").
+        Slack scheme of III-G: individual slacks for the first ``n_i`` steps of each output
+        and one shared slack for the rest; one slack per output row; or hard output rows.
     n_i : 4 ints
         Individual-slack horizon per output (theta_p, v_x, v_y, phi_dot),
         ``0 <= n_i <= n_c``.
     slack_weights_initial, slack_weights_shared : 4 floats
-        Diagonal of :math:`S_s` (36) for the individual slacks of the first
-        ``n_i`` steps and for the shared infinite-horizon slack, per output in
-        the order (theta_p, v_x, v_y, phi_dot).  In the "individual" scheme a row
-        of a step ``<= n_i`` gets the initial weight, any later row the shared one.
+        Diagonal of :math:`S_s` (36) for the individual slacks of the first ``n_i`` steps and
+        for the shared slack, per output (in the "individual" scheme: rows of steps ``<= n_i``
+        and later rows).
     c_inf_weight : float
-        :math:`W` of (36), > 0; :math:`S_{c_\\infty}` is a per-step cost (see
-        :func:`cmdlib.controller.design.c_inf_cost`), so 500 reproduces the author's 1e-12.
+        :math:`W` of (36), > 0 (:math:`S_{c_\\infty}` is a per-step cost, so 500 reproduces the
+        author's 1e-12).
     use_c_inf : bool
         Include the constant perturbation :math:`c_\\infty` (III-D).
     mas_tol : float
         Tolerance of the MAS LPs (redundancy and termination tests).
     mas_eps : float
-        Gilbert-Tan tightening of the steady-state rows of the MAS:
-        steady states must satisfy :math:`G \\Psi_\\infty Z \\le (1 - \\epsilon) f`.
-        Guarantees finite determination with the marginally stable model;
-        ``0 < mas_eps < 1``.  Default :data:`cmdlib.sets.DEFAULT_EPS` (1e-3); for the
-        paper settings any eps <= 1e-3 gives the identical set, i.e. the
-        tightening never binds there.
+        Gilbert-Tan tightening of the MAS's steady-state rows,
+        :math:`G \\Psi_\\infty Z \\le (1 - \\epsilon) f` (finite determination with the
+        marginally stable model), ``0 < mas_eps < 1``.
     output_start : {0, 1}
-        First predicted step that carries the soft output rows of (37).  0 (default)
-        applies them to the current state as (37) does (``G Z_k``): the first
-        individual slack then only absorbs a violation that already exists, and
-        ``n_i = 1`` means "no cheap slack on any future step".  1 starts at
-        :math:`x_{k+1}`; with the near-zero initial slack weights the controller
-        then violates v_x and phi_dot at every step by planning to violate only at
-        the next one (see the Section III notebook).
+        First predicted step with the soft output rows of (37): 0 applies them to the current
+        state as (37) does (the first individual slack only absorbs an existing violation); 1
+        starts at :math:`x_{k+1}` (compared in the Section III chapter).
     """
 
     #: The model the settings are sized for (Q has ``n_x`` entries, R is ``n_u x n_u``, ``n_i`` and
@@ -332,8 +320,22 @@ def paper_settings() -> ControllerSettings:
     Returns
     -------
     ControllerSettings
-        T_s = 0.035 s, n_c = n_r = 10, Q = diag(1, 1, 1, 0, 0, 0, 0, 0.01),
-        R = 0.2 I_4, shared slacks with n_i = (3, 1, 3, 1), W = 500.
+        T_s = 0.035 s, n_c = n_r = 10, Q = diag(1, 1, 1, 0, 0, 0, 0, 0.01), R = 0.2 I_4,
+        shared slacks with n_i = (3, 1, 3, 1), W = 500.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from cmdlib.controller import paper_settings
+    >>> s = paper_settings()
+    >>> s.Ts, s.n_c, s.n_preview, s.limits.torque
+    (0.035, 10, 10, 0.1)
+    >>> dataclasses.replace(s, n_c=28).n_preview              # n_r = None follows n_c
+    28
+    >>> dataclasses.replace(s, n_c=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: n_c must be >= 1, got 0
     """
     return ControllerSettings()
 
@@ -355,8 +357,7 @@ def fig5_settings(n_c: int) -> ControllerSettings:
     Returns
     -------
     ControllerSettings
-        Q and R from :data:`cmdlib.paper.FIG5`, other fields at their defaults, with
-        ``n_i`` capped at ``n_c``.
+        Q and R of :data:`cmdlib.paper.FIG5`, ``n_i`` capped at ``n_c``, the rest default.
     """
     return _figure_settings(n_c, FIG5)
 
@@ -372,8 +373,7 @@ def fig6_settings(n_c: int) -> ControllerSettings:
     Returns
     -------
     ControllerSettings
-        Q and R from :data:`cmdlib.paper.FIG6`, other fields at their defaults, with
-        ``n_i`` capped at ``n_c``.
+        Q and R of :data:`cmdlib.paper.FIG6`, ``n_i`` capped at ``n_c``, the rest default.
     """
     return _figure_settings(n_c, FIG6)
 
@@ -447,16 +447,8 @@ def twip_settings() -> TwipSettings:
 def settings_rows(settings: ControllerSettings) -> list[dict[str, Any]]:
     """One row per field of ``settings``, for a table (:func:`cmdlib.report.markdown_table`).
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-
-    Returns
-    -------
-    list of dict
-        ``{"setting": name, "value": value}`` in field order; ``R`` is shown by its diagonal
-        when it is diagonal (as ``"R (diagonal)"``), ``n_r`` with the preview horizon in force,
-        ``limits`` as a dict.
+    ``{"setting": name, "value": value}`` in field order; a diagonal ``R`` as ``"R (diagonal)"``,
+    ``n_r`` with the horizon in force, ``limits`` as a dict.
     """
     if not isinstance(settings, ControllerSettings):
         raise TypeError(f"settings must be a ControllerSettings, got {type(settings).__name__}")

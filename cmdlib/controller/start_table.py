@@ -1,49 +1,24 @@
 r"""Stored working sets for a QP without a previous one: a table built at design time, looked up by nearest point.
 
-The QP (36) of a step depends on the measured state and the preview only through its
-right-hand side :math:`b = t - F_x x - F_r \underline r`.  From one step to the next the
-active-set backend starts from the previous step's working set, which is close to the new
-optimum.  Two kinds of step have no useful previous working set: the first step of a run, and
-the first QP after steps inside the MAS (no QP was solved there, e.g. a robot at rest when a
-set-point change enters its preview).  DAQP then starts from the empty set and adds rows one
-at a time (209 iterations, 4 ms, on the first step of the v_y = 2 m/s disturbance at n_c = 28;
-83 iterations when the x step enters the preview at n_c = 10).  A :class:`StartTable` stores
-the optimal working sets of the QPs at sampled points :math:`z = (x, \underline r)` and hands
-such a step the working set of the stored point nearest its own :math:`z`
-(:class:`cmdlib.controller.DualModeMPC`, ``start_table=``).  The hint changes only where the active-set
-method starts: the solution is the same to round-off, and a poor hint costs iterations, never
-correctness (an overdetermined or wrong hint is repaired by DAQP's own iterations).
+The active-set backend warm-starts each QP (36) from the previous step's working set.  The
+first step of a run, and the first QP after steps inside the MAS, have none: DAQP then starts
+from the empty set.  A :class:`StartTable` stores the optimal working sets at sampled points
+:math:`z = (x, \underline r)` and hands such a step the working set of the stored point nearest
+its own (``DualModeMPC(..., start_table=)``).  The hint changes where the method starts, not
+the solution (a poor hint costs iterations, never correctness).
 
-Distance
---------
-:math:`b` depends on the pose states and the preview only through the tracking errors
-(the design is in deviation coordinates, :mod:`cmdlib.controller.cost`): translating the pose
-and the whole preview by the same amount leaves every row unchanged.  The table therefore works
-on the *relative* point, with the current pose subtracted from the pose states (which become 0)
-and from every preview block, and measures distance coordinate by coordinate in units of the
-table's own spread (standard deviation, floored at :data:`SCALE_FLOOR`).  The nearest point is one
-matrix-vector product over the table (in float32; 0.04 ms for 2,000 points at n_c = 28 with the
-table in cache, about 0.12 ms from a cold cache, which is what a first QP meets: a lookup that
-finds no point within the radius is a net loss of that much).
+Distance: :math:`b = t - F_x x - F_r \underline r` depends on the pose and the preview only
+through the tracking errors, so the table works on the relative point (the current pose
+subtracted from the pose states and every preview block), scaled coordinate by coordinate by
+the table's spread (floored at :data:`SCALE_FLOOR`).
 
-Coverage radius
----------------
-A stored working set helps only near its point: far from every stored point the nearest one's
-working set can be worse than the empty set (67 iterations against 15 on the first step of the
-figure-of-8 at n_c = 28 with the campaign's table, whose points have step references only).
-:func:`start_table` therefore measures the hint on the table itself: for every stored point it
-solves the QP from the working set of its nearest *other* stored point and from the empty set,
-groups the points by that nearest-neighbour distance into :data:`RADIUS_BINS` bins of equal count,
-and sets :attr:`StartTable.radius` to the upper edge of the last bin, counting up from the nearest,
-in which the hint lowered both the mean and the largest number of iterations (a real-time
-controller cares about the worst case: at n_c = 10 the farthest tenth of the campaign's table
-still saves iterations on average, 96 against 100, but its worst grows from 201 to 226, so the
-radius stops before it).  A point farther than the radius from
-every stored point starts from the empty set as before.
-
-Which points to store is the caller's choice (the module builds a table from any points,
-:func:`start_table`); :func:`cmdlib.analysis.start_tables.campaign_start_table` stores the first
-steps of the reliability campaign's distribution and set-point changes from rest.
+Coverage radius: far from every stored point a hint can be worse than the empty set, so
+:func:`start_table` measures the hint on the table itself (each point solved from its nearest
+other point's working set and from the empty set, grouped by that distance into
+:data:`RADIUS_BINS` bins) and sets :attr:`StartTable.radius` to the last bin, counting from the
+nearest, in which the hint lowered both the mean and the largest iteration count.  The
+measured effect is in the timing chapter; :func:`cmdlib.analysis.start_tables.campaign_start_table`
+builds the campaign's table.
 """
 
 from __future__ import annotations

@@ -1,43 +1,18 @@
 """Numeric code generated from the symbolic derivation, and its verified on-disk cache.
 
-:func:`generate_source` prints the expressions of :mod:`cmdlib.model.symbolic` as scalar
-Python (``math``) functions after common-subexpression elimination. Generating takes a
-few seconds, so :func:`numeric_functions` keeps the text in
-``<cache root>/model/cmd_model_<digest>.py`` (the cache root is that of
-:func:`cmdlib.cache.cache_root`: ``$CMDLIB_CACHE_DIR`` or ``data/cache``).
+:func:`generate_source` prints the expressions of :mod:`cmdlib.model.symbolic` as scalar Python
+(``math``) functions after common-subexpression elimination; :func:`numeric_functions` keeps
+the text in ``<cache root>/model/cmd_model_<digest>.py`` (:func:`cmdlib.cache.cache_root`).
 
-Integrity of the cache
-----------------------
-A file in the cache directory is never trusted as code. Before the cached text is
-compiled, its SHA-256 is compared with :data:`GENERATED_SHA256`, a digest written in this
-module's source, and the text that was hashed (held in memory, so it cannot change between
-check and use) is what is executed. A file whose digest differs -- modified, truncated, or
-placed there by someone else -- is never run: the source is regenerated from the symbolic
-derivation and the file is replaced.
-
-Why a digest in the package source rather than the other options:
-
-* a digest stored next to the file (a sidecar) can be rewritten by whoever can rewrite the
-  file, so it detects accidents but not a planted file;
-* regenerating the text on every use, to compare it or to keep it only in memory, costs
-  the derivation (about three seconds) in every process -- every command-line call, test
-  worker and notebook kernel -- which is what the cache is there to save;
-* the package source is as trusted as the code that executes the file, and the generated
-  text is deterministic (the same for every hash seed), so its digest is a fixed property
-  of this version of the derivation. ``tests/test_model_cache.py`` regenerates the text and
-  checks it against :data:`GENERATED_SHA256`; a change to the derivation or to the printer
-  that changes the text must update the digest (the failing test prints the new one).
-
-The two-wheeled pendulum of :mod:`cmdlib.model.twip` prints its model with the same
-functions (:func:`function_source`, :func:`split_function_source`) and loads it through the
-same :func:`verified_module`, with its own digest in its own source.
-
-If the regenerated text does not match the recorded digest (the derivation was edited, or
-another sympy version prints differently), the code is used from memory, a warning is
-logged (logger ``cmdlib.model.codegen``) and nothing is written. A cache directory that
-cannot be written (read only, disk full) logs a warning and the model is kept in memory;
-a cache root that is not a directory raises :class:`cmdlib.cache.CacheDirError`, as
-everywhere else in the package.
+A cached file is never trusted as code: before it is compiled its SHA-256 is compared with
+:data:`GENERATED_SHA256`, written in this module's source, and the text that was hashed (held
+in memory) is what runs; a file that differs is regenerated and replaced.  A digest in the
+package source, unlike a sidecar, cannot be rewritten with the file, and it avoids re-deriving
+the model in every process; ``tests/test_model_cache.py`` regenerates the text and checks the
+digest (a change to the derivation must update it; the failing test prints the new one).  If
+the regenerated text does not match (an edited derivation, another sympy), the code is used
+from memory with a warning and nothing is written.  The TWIP (:mod:`cmdlib.model.twip`) uses
+the same printer and :func:`verified_module` with its own digest.
 """
 
 from __future__ import annotations

@@ -1,40 +1,15 @@
-"""QP backends behind one call: the per-step problem of the dual-mode MPC.
+"""QP backends behind one call: the per-step problem (33)/(36) of the dual-mode MPC.
 
-At every control step the controller of Section III solves the QP (33)/(36)
-
-    minimise_w   w' H w + f' w     subject to   A w <= b,
-
-where the Hessian ``H = blkdiag(S_c, W S_cinf, S_s)`` of (36) and the stacked
-constraint matrix ``A = F_w`` of (37)-(38) are constant, and only the right-hand
-side ``b = t - F_x x - F_r r`` changes from step to step (``f`` is zero for the
-controller; it is supported for completeness).  This module builds the solver
-data once and re-solves for a new ``b``:
-
-``make_qp_solver(H, A, backend=...)`` returns a :class:`QPSolver` whose
-``solve(b)`` returns a :class:`QPSolution`.  Backends (:data:`BACKENDS`):
-
-``"daqp"``
-    Persistent ``daqp.Model`` workspace (Cholesky of ``H`` and ``A R^-1`` computed
-    once), warm-started: each solve updates only the upper bounds and re-solves
-    from the previous working set (the controller's default).
-``"daqp-cold"``
-    ``daqp.solve`` one-shot each call (no warm start, full setup per call).
-``"clarabel"``
-    Clarabel's Python API directly; data in CSC built once, per step only
-    ``solver.update(b=...)`` (supported in the installed clarabel 0.11.1; presolve
-    is disabled so that updates are always allowed) and an interior-point solve.
-``"cvxpy-clarabel"``
-    A cvxpy ``Problem`` built once with ``Parameter`` s for ``b`` and ``f``
-    (DPP, so re-solves skip canonicalisation), solved by CLARABEL; the
-    baseline of the timing benchmark.
-
-Modules: :mod:`cmdlib.qp.base` (the solution, the solver interface, statuses, input
-checks), :mod:`cmdlib.qp.daqp` (the two DAQP backends and the guards against DAQP's
-silent failures), :mod:`cmdlib.qp.clarabel` (clarabel and the cvxpy baseline; cvxpy is
-imported only when that backend is built).
-
-Infeasible problems come back with ``success=False``, ``status="infeasible"``
-and ``w`` filled with NaN, on every backend.
+``minimise_w w' H w + f' w  subject to  A w <= b`` with ``H = blkdiag(S_c, W S_cinf, S_s)`` (36)
+and ``A = F_w`` (37)-(38) fixed and only ``b = t - F_x x - F_r r`` changing (``f`` is zero for
+the controller).  :func:`make_qp_solver` builds the solver once; ``solve(b)`` returns a
+:class:`QPSolution`.  Backends (:data:`BACKENDS`): ``"daqp"`` (a persistent, warm-started DAQP
+workspace, the controller's default), ``"daqp-cold"`` (``daqp.solve`` per call),
+``"clarabel"`` (clarabel's API with in-place ``update(b=...)``, presolve off) and
+``"cvxpy-clarabel"`` (a DPP cvxpy problem, the timing benchmark's baseline; cvxpy is imported
+only then).  Infeasible problems return ``success=False``, ``status="infeasible"`` and a NaN
+``w`` on every backend.  Modules: :mod:`~cmdlib.qp.base`, :mod:`~cmdlib.qp.daqp` (with the
+guards against DAQP's silent failures), :mod:`~cmdlib.qp.clarabel`.
 """
 
 from __future__ import annotations

@@ -1,39 +1,17 @@
 """The DAQP backends: ``"daqp"`` (persistent, warm-started workspace) and ``"daqp-cold"``.
 
-Guards against DAQP's silent failures (found on the installed daqp 0.11.0)
---------------------------------------------------------------------------
-``daqp.Model.update`` fails silently or leaves the workspace corrupt in ways
-that the next ``solve`` does not report:
-
-* an array of the wrong length is *ignored* (the bit of the update mask is not
-  set) and ``update`` still returns 0; the next ``solve`` returns exitflag 1 on
-  the previous bounds;
-* a NaN bound is accepted (returns 0) and ``solve`` reports exitflag 1 with a NaN
-  solution;
-* a bound below ``-1e30`` (DAQP's infinity, so "upper < lower") makes ``update``
-  return -1, and from then on the workspace is corrupt: later updates return 0,
-  ``solve`` returns exitflag 1 with ``w = 0`` violating the constraints, even
-  after a working-set reset; only a new ``setup`` repairs it;
-* the model keeps pointers to the caller's arrays, so changing the array in place
-  without calling ``update`` silently solves the old (or a mixed) problem;
-* ``fval`` is returned as 0 whenever the workspace was set up without ``f``.
-
-Hence the ``"daqp"`` backend: checks ``b`` (shape, finiteness; a bad ``b``
-raises ``ValueError``) before every call and copies it into an owned buffer
-that is the only array ever handed to the workspace; checks the return code of
-``update`` and the exit flag of ``solve``; recomputes the objective; and then
-verifies the warm solution *for the new b* with one mat-vec:
-primal feasibility ``A w - b <= tol_i`` row by row and a zero duality gap
-``|lam'(b - A w)| <= gap_rtol (1 + |J|)``.  Together with stationarity
-(``2 H w + f + A' lam = 0``, exact by construction of DAQP's solve on the
-workspace's constant ``H``, ``A``; checked explicitly when ``f`` is passed)
-these are the KKT conditions, so a stale or corrupt result cannot pass.  On any
-failure the workspace is rebuilt by a fresh ``setup`` and the problem is solved
-cold; the solution then says so in ``fallback``.  The row tolerance is
-``tol_i = verify_factor * primal_tol * ||A_i R^-1||_2 + 1e-9``: DAQP accepts
-a point when each *normalised* row ``A_i R^-1 / ||A_i R^-1||`` is violated by
-at most ``primal_tol`` (``R' R = 2 H``), which in the units of ``b`` is
-``primal_tol * ||A_i R^-1||``.
+``daqp.Model.update`` can fail silently: an array of the wrong length is ignored, a NaN bound
+is accepted, a bound below ``-1e30`` corrupts the workspace for good (later solves return
+exitflag 1 with an infeasible ``w`` until a new ``setup``), the model keeps pointers to the
+caller's arrays, and ``fval`` is 0 without ``f``.  So the ``"daqp"`` backend checks ``b``
+(shape, finiteness: ``ValueError``) and copies it into an owned buffer, the only array the
+workspace ever sees; checks the return code of ``update`` and the exit flag; recomputes the
+objective; and verifies the warm solution for the new ``b`` with one mat-vec, row by row
+``A w - b <= tol_i`` and a zero duality gap ``|lam'(b - A w)| <= gap_rtol (1 + |J|)``
+(stationarity is exact by construction; checked when ``f`` is passed): the KKT conditions, so
+a stale or corrupt result cannot pass.  On any failure the workspace is rebuilt and the problem
+solved cold (``fallback`` says so).  ``tol_i = verify_factor * primal_tol * ||A_i R^-1||_2 +
+1e-9`` is DAQP's own acceptance of a normalised row (``R' R = 2 H``) in the units of ``b``.
 """
 
 from __future__ import annotations
@@ -200,7 +178,7 @@ class _DAQPBase(QPSolver):
 
         The objective is recomputed as ``x' H x + f' x``: ``daqp.Model.solve``
         returns ``fval = 0`` whenever the workspace was set up without a linear
-        term (measured on daqp 0.11.0).
+        term.
         """
         raw, status = _daqp_text(exitflag)
         self._lam = None
@@ -254,7 +232,7 @@ class DAQPWarmSolver(_DAQPBase):
         """Forget the warm start: the next solve starts from an empty working set.
 
         The factorised workspace is kept and only its working set is cleared
-        (``update(sense=0)``, about 10 us); the next solve then equals a cold
+        (``update(sense=0)``); the next solve then equals a cold
         ``daqp.solve``.  A workspace that a failed update corrupted (see the module
         docstring) is never kept: every failure path rebuilds it with ``setup``, and
         if clearing the working set itself fails the workspace is rebuilt too.

@@ -1,32 +1,14 @@
-"""Polyhedral set computations for Sections III-F and III-H of the paper.
+"""Polyhedral set computations for Sections III-F and III-H, on ``{z : A z <= b}``, robot-free.
 
-Generic tools on polyhedra ``{z : A z <= b}``, independent of the robot:
-
-- :func:`maximise_linear`: one LP, ``max c'z s.t. A z <= b`` (the implied-constraint LP (39))
-  -- :mod:`cmdlib.sets.lp`, the HiGHS backend.
-- :func:`remove_redundant_rows`: the minimal row subset describing the same polyhedron
-  -- :mod:`cmdlib.sets.redundancy`.
-- :func:`maximal_admissible_set`: the maximal admissible set (MAS) of ``Z+ = Psi Z`` under
-  ``G Psi^j Z <= f`` for all ``j >= 0`` (Gilbert & Tan 1991, the paper's ref. [17]), i.e. the
-  constraint stack (38) truncated at its determinedness index and made minimal; it raises
-  :class:`MASNotConverged` when the iteration stops at its step budget, unless asked for the
-  outer approximation; :func:`limit_projector`: ``Pi = lim_j Psi^j`` -- :mod:`cmdlib.sets.mas`
-  (the iteration itself: :mod:`cmdlib.sets.gilbert_tan`).
-- :func:`section_polygon`, :func:`grid_section`: exact 2-D cross-sections of a projected
-  polyhedron (the MCAS sections of Figs 5-6), and the paper's grid method to check them
-  -- :mod:`cmdlib.sets.sections`.
-- :func:`polygon_area` -- :mod:`cmdlib.sets.polygon`.
-- :class:`Polytope`: one immutable H-representation with membership, projection, volume,
-  Chebyshev centre and redundancy removal -- :mod:`cmdlib.sets.polytope`;
-  :attr:`MASResult.polytope` is the MAS in this form.
-
-Tolerances: rows are normalised to unit Euclidean norm before any test, so a tolerance is a
-distance in the space of ``z`` (see :mod:`cmdlib.sets.redundancy`).
-
-Performance note: these routines do many small matrix products. With OpenBLAS's default
-threading on a busy 2-core machine (pytest-xdist workers, notebook kernels) each small product
-can cost milliseconds; ``OPENBLAS_NUM_THREADS=1`` in the environment makes the MAS of the
-paper's controller 1.5-3 times faster under load.
+:func:`maximise_linear` (one LP, (39), :mod:`~cmdlib.sets.lp`); :func:`remove_redundant_rows`
+(:mod:`~cmdlib.sets.redundancy`); :func:`maximal_admissible_set`, the MAS of ``Z+ = Psi Z`` under
+``G Psi^j Z <= f`` (Gilbert & Tan, ref. [17]: the stack (38) truncated at its determinedness
+index, :class:`MASNotConverged` at the step budget unless the outer approximation is asked for)
+and :func:`limit_projector` (:mod:`~cmdlib.sets.mas`, the iteration in
+:mod:`~cmdlib.sets.gilbert_tan`); :func:`section_polygon` and :func:`grid_section`, exact 2-D
+sections of a projection and the paper's grid method (Figs 5-6, :mod:`~cmdlib.sets.sections`);
+:class:`Polytope`, the one H-representation value (:attr:`MASResult.polytope` is the MAS so).
+Rows are normalised to unit norm before any test, so a tolerance is a distance in ``z``.
 """
 
 from .lp import LPResult, maximise_linear

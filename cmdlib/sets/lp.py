@@ -5,10 +5,7 @@ redundancy removal, section polygons) keep one persistent HiGHS model of the *du
 ``min b'y s.t. A'y = c, y >= 0`` (:class:`SupportLP`): a new objective ``c`` only changes the
 equality right-hand sides, a new row of ``A`` is a new column, and dropping a row fixes its
 column at zero, so every solve is a warm-started dual simplex (its basis is ``n`` x ``n``, not
-``m`` x ``m``). Measured on the controller's MAS polytope (436 rows, 50 variables, random
-objectives, busy machine): about 8 ms per LP against 17 ms for a persistent primal model and
-40 ms for ``scipy.optimize.linprog``; with the similar consecutive objectives of the algorithms
-of this package a warm solve takes about 1 ms, most of it HiGHS's fixed per-solve cost.
+``m`` x ``m``).
 
 LPs are solved in an orthonormal basis of the row space, which drops directions the
 constraints never see (a common translation of positions and references, free decision

@@ -242,12 +242,10 @@ def maximal_admissible_set(
     f : (p,) array_like
         Right-hand sides, all > 0 (the origin must be interior, as Gilbert & Tan assume).
     eps : float
-        Relative tightening of the steady-state rows, 0 <= eps < 1 (``eps = 0`` is the plain
-        algorithm, which may not terminate). Default 1e-3: the steady state is kept 0.1 % inside
-        each limit (0.1 mN m on a 0.1 N m torque limit), a negligible loss, while the guaranteed
-        determinedness index grows only like log(1 / eps) / log(1 / rho), rho the spectral
-        radius of ``Psi - Pi``. Relative rather than absolute so that it means the same for
-        rows in different units. Unused if ``Psi`` is Schur stable.
+        Relative tightening of the steady-state rows, 0 <= eps < 1 (0: the plain algorithm,
+        which may not terminate; unused for a Schur stable ``Psi``).  The default keeps the
+        steady state 0.1 % inside each limit; the determinedness index grows like
+        log(1 / eps) / log(1 / rho), rho the spectral radius of ``Psi - Pi``.
     tol : float
         Implication tolerance in normalised units (a distance in ``Z``, see
         :mod:`cmdlib.sets.redundancy`).
@@ -282,11 +280,8 @@ def maximal_admissible_set(
     certificate, shifted one step by ``Psi``, bounds it; only the others get a warm-started LP
     (from the last basis of the same row of ``G``) on one persistent HiGHS model. In the final
     pass, rays from the origin certify most rows as non-redundant; the rest get one LP each.
-
-    For the paper's controller (n_c = 10: nz = 85, 16 rows in G, observable subspace of
-    dimension 50) the set has 436 rows (determinedness 54; the same with eps = 0) and takes
-    about 200 LPs, 0.6 s of CPU (1-2 s wall-clock on a busy 2-core machine). Before the
-    certificates it took about 1,300 LPs. The rows of ``F`` are returned unnormalised.
+    The rows of ``F`` are returned unnormalised; ``n_lps`` and ``build_time_s`` of the result
+    say what a set cost (the Section III chapter shows the paper controller's).
     """
     t_start = time.perf_counter()
     Psi, G, f, eps, tol, max_steps = _check_inputs(Psi, G, f, eps, tol, max_steps)
