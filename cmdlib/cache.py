@@ -663,25 +663,21 @@ def cached(
     namespace : str
         Kind of computation; the sub-directory of the cache root.
     settings : object
-        Everything the result depends on (see :func:`canonical_settings`).
-        ``compute`` must be a function of these settings only; key by settings,
-        not by float intermediates computed from them.
+        Everything the result depends on (:func:`canonical_settings`); ``compute`` must be a
+        function of these only.
     compute : callable
-        Called with no arguments on a cache miss.
+        Called with no arguments on a miss (an entry that fails a check is one, with a warning).
     root : path-like, optional
         Cache root; default :func:`cache_root`.
     version : str, optional
-        Code-version string, part of the key (see :func:`source_version`).
+        Code-version string, part of the key (:func:`source_version`).
     refresh : bool, optional
         Recompute and overwrite even if a result is stored.
 
     Returns
     -------
     object
-        The value, as computed or as loaded (identical types, dtypes, shapes and bits; see
-        the module docstring for the supported types).  A stored entry that fails any check
-        is a miss: one warning is logged and the value is recomputed and stored again.  A
-        cache directory that cannot be written logs one warning; the value is still returned.
+        The value, as computed or loaded (identical types, dtypes, shapes and bits).
 
     Raises
     ------

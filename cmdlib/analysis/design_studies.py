@@ -55,26 +55,10 @@ def _eps_label(eps: float) -> str:
 def cinf_weight_runs(settings: ControllerSettings, weights: Sequence[float] = (50.0, 500.0, 5000.0), *,
                      scenario: str = "step-y", progress: bool = False,
                      run: Callable[..., SimulationResult] = run_scenario) -> dict[float, SimulationResult]:
-    r"""Run one scenario at several weights :math:`W` of :math:`c_\infty` (D7).
+    """Run ``scenario`` at each weight :math:`W` of :math:`c_\\infty` (D7): ``{W: SimulationResult}``.
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-        Base settings; only ``c_inf_weight`` is replaced.
-    weights : sequence of float
-        The weights :math:`W`.
-    scenario : str
-        Scenario name of :func:`cmdlib.closedloop.run_scenario`.
-    progress : bool
-        Show a progress bar per run.
-    run : callable
-        ``run(scenario, settings=..., progress=...) -> SimulationResult`` (default
-        :func:`cmdlib.closedloop.run_scenario`; a shorter runner for tests).
-
-    Returns
-    -------
-    dict of float to SimulationResult
-        The closed loop at each weight.
+    Only ``settings.c_inf_weight`` is replaced; ``run(scenario, settings=..., progress=...)`` is
+    the runner (default :func:`cmdlib.closedloop.run_scenario`; a shorter one for tests).
     """
     return {float(W): run(scenario, settings=dataclasses.replace(settings, c_inf_weight=float(W)), progress=progress)
             for W in weights}
@@ -82,22 +66,10 @@ def cinf_weight_runs(settings: ControllerSettings, weights: Sequence[float] = (5
 
 def cinf_weight_rows(runs: Mapping[float, SimulationResult], reference: float = 500.0,
                      axis: str = "y") -> list[dict[str, Any]]:
-    r"""Rows comparing the runs of :func:`cinf_weight_runs` with the run at ``reference``.
+    """Rows comparing the runs of :func:`cinf_weight_runs` (all of one length) with that at ``reference``.
 
-    Parameters
-    ----------
-    runs : mapping of float to SimulationResult
-        Closed loops by weight :math:`W`, all of the same length.
-    reference : float
-        The weight compared against (a key of ``runs``).
-    axis : {"x", "y", "phi"}
-        The stepped reference axis.
-
-    Returns
-    -------
-    list of dict
-        Per weight: the largest differences of the position, :math:`\theta_p` and the input
-        from the reference run, the peak :math:`|c_\infty|`, the overshoot and the final error.
+    Per weight: the largest differences of the position along ``axis``, :math:`\\theta_p` and the
+    input from the reference run, the peak :math:`|c_\\infty|`, the overshoot and the final error.
     """
     ref, i = runs[reference], _AXES[axis]
     unit = "rad" if axis == "phi" else "m"
@@ -114,46 +86,16 @@ def cinf_weight_rows(runs: Mapping[float, SimulationResult], reference: float = 
 def output_start_runs(settings: ControllerSettings, cases: Sequence[tuple[str, str]] = D8_CASES, *,
                       progress: bool = False, run: Callable[..., SimulationResult] = run_scenario
                       ) -> dict[tuple[str, str], SimulationResult]:
-    """Run each scenario with the output rows from the current state and from the next (D8).
-
-    Parameters
-    ----------
-    settings : ControllerSettings
-        Base settings (its ``output_start`` is the default variant, labelled "0 (default)").
-    cases : sequence of (str, str)
-        (scenario, output state) pairs.
-    progress : bool
-        Show a progress bar per run.
-    run : callable
-        Runner as in :func:`cinf_weight_runs`.
-
-    Returns
-    -------
-    dict of (str, str) to SimulationResult
-        Keyed by (scenario, output_start label).
-    """
+    """Run each (scenario, output state) of ``cases`` with the output rows from the current state
+    (``settings.output_start``, "0 (default)") and from the next (D8): keyed (scenario, label)."""
     variants = {"0 (default)": settings, "1": dataclasses.replace(settings, output_start=1)}
     return {(name, label): run(name, settings=s, progress=progress) for name, _ in cases for label, s in variants.items()}
 
 
 def output_start_rows(runs: Mapping[tuple[str, str], SimulationResult], settings: ControllerSettings,
                       cases: Sequence[tuple[str, str]] = D8_CASES) -> list[dict[str, Any]]:
-    """Rows of the D8 comparison: the largest excursion of each case's state, per variant.
-
-    Parameters
-    ----------
-    runs : mapping
-        The runs of :func:`output_start_runs`.
-    settings : ControllerSettings
-        Settings whose limits are shown.
-    cases : sequence of (str, str)
-        (scenario, output state) pairs, as given to :func:`output_start_runs`.
-
-    Returns
-    -------
-    list of dict
-        Per (scenario, variant): the state, its limit and its largest absolute value.
-    """
+    """Rows of the D8 comparison: per (scenario, variant) of :func:`output_start_runs`, the case's
+    state, its limit in ``settings`` and its largest absolute value."""
     labels = list(dict.fromkeys(label for _, label in runs))
     limits = settings.limits.output_vector
     return [{"scenario": name, "output_start": label, "state": state,
@@ -164,22 +106,10 @@ def output_start_rows(runs: Mapping[tuple[str, str], SimulationResult], settings
 
 def mas_eps_rows(settings: ControllerSettings, eps: Sequence[float] = (1e-2, 1e-3, 1e-6), *,
                  reference: ControllerDesign | None = None) -> list[dict[str, Any]]:
-    r"""The MAS at several tightenings :math:`\epsilon` against that of ``reference`` (D9).
+    """The MAS at each tightening :math:`\\epsilon` of ``eps`` against that of ``reference`` (D9).
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-        Base settings; only ``mas_eps`` is replaced.
-    eps : sequence of float
-        The tightenings.
-    reference : ControllerDesign, optional
-        The design compared against (default: the design of ``settings``).
-
-    Returns
-    -------
-    list of dict
-        Per :math:`\epsilon`: row count, determinedness, convergence and whether the set is
-        identical (same ``F``) to the reference's.
+    Per :math:`\\epsilon`: row count, determinedness, convergence and whether ``F`` is identical to
+    the reference's (default: the design of ``settings``).
     """
     ref = (reference if reference is not None else design_controller(settings)).mas
     rows = []
@@ -193,22 +123,11 @@ def mas_eps_rows(settings: ControllerSettings, eps: Sequence[float] = (1e-2, 1e-
 
 def dof_rows(settings: ControllerSettings, *, design: ControllerDesign | None = None,
              schemes: Sequence[str] = ("none", "shared", "individual")) -> list[dict[str, Any]]:
-    """Degrees of freedom for each slack scheme, built and counted (Section III-G).
+    """Degrees of freedom of each slack scheme, built and counted (III-G).
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-        Base settings; only ``slack`` is replaced.
-    design : ControllerDesign, optional
-        Design whose :meth:`ControllerDesign.dof_by_scheme` is shown (default: that of ``settings``).
-    schemes : sequence of str
-        Slack schemes.
-
-    Returns
-    -------
-    list of dict
-        Per scheme: perturbation, :math:`c_\\infty` and slack columns, the DoF of the built
-        design, the count of ``dof_by_scheme()`` and the paper's statement.
+    Per scheme: perturbation, :math:`c_\\infty` and slack columns, the DoF of the built design,
+    the count of ``design.dof_by_scheme()`` (default: the design of ``settings``) and the paper's
+    statement.
     """
     counts = (design if design is not None else design_controller(settings)).dof_by_scheme()
     rows = []
@@ -222,24 +141,8 @@ def dof_rows(settings: ControllerSettings, *, design: ControllerDesign | None = 
 def slack_ordering_rows(orderings: Mapping[str, ControllerSettings],
                         scenarios: Sequence[str] = ("step-y", "step-x"), *, progress: bool = False,
                         run: Callable[..., SimulationResult] = run_scenario) -> list[dict[str, Any]]:
-    """Largest velocities and lean per scenario for several slack-weight settings (III-G).
-
-    Parameters
-    ----------
-    orderings : mapping of str to ControllerSettings
-        Settings by label (e.g. the authors' shared weights and a swapped pair).
-    scenarios : sequence of str
-        Scenarios run for each setting.
-    progress : bool
-        Show a progress bar per run.
-    run : callable
-        Runner as in :func:`cinf_weight_runs`.
-
-    Returns
-    -------
-    list of dict
-        Per (label, scenario): max ``|v_x|``, ``|v_y|`` and ``|theta_p|``.
-    """
+    """Largest ``|v_x|``, ``|v_y|`` and ``|theta_p|`` per (label, scenario) for each slack-weight
+    setting of ``orderings`` (III-G); ``run`` as in :func:`cinf_weight_runs`."""
     rows = []
     for label, s in orderings.items():
         for name in scenarios:
@@ -251,21 +154,8 @@ def slack_ordering_rows(orderings: Mapping[str, ControllerSettings],
 
 
 def plant_summaries(nonlinear: Mapping[str, Mapping], linear: Mapping[str, Mapping]) -> dict[str, Mapping]:
-    """Interleave run summaries of the nonlinear and the linear plant, keyed "name, plant".
-
-    Parameters
-    ----------
-    nonlinear : mapping of str to dict
-        Summaries (:meth:`SimulationResult.summary`) on the nonlinear plant, by run name.
-    linear : mapping of str to dict
-        Summaries on the linear plant; its names (a subset of ``nonlinear``) set the order.
-
-    Returns
-    -------
-    dict of str to dict
-        ``{"name, nonlinear": ..., "name, linear": ...}`` per name of ``linear``, ready for
-        :func:`cmdlib.closedloop.summary_rows`.
-    """
+    """Interleave the run summaries of the nonlinear and the linear plant as ``{"name, nonlinear": ...,
+    "name, linear": ...}`` in the order of ``linear`` (for :func:`cmdlib.closedloop.summary_rows`)."""
     missing = set(linear) - set(nonlinear)
     if missing:
         raise KeyError(f"no nonlinear summary for {sorted(missing)}")

@@ -46,25 +46,12 @@ def _version() -> str:
 
 @dataclass(frozen=True)
 class NiRunSpec:
-    """One regulation run of Fig 4.
+    """One regulation run of Fig 4 (validated)."""
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-        Controller settings (n_i already set).
-    v_y_factor : float
-        Initial v_y as a multiple of the v_y limit (Fig 4: 2).
-    duration : float
-        Run length, s.
-    plant : {"nonlinear", "linear"}
-    backend : str
-        QP backend.
-    """
-
-    settings: Any
-    v_y_factor: float = FIG4_V_Y_FACTOR
-    duration: float = 4.0
-    plant: str = "nonlinear"
+    settings: Any                           # ControllerSettings, n_i already set
+    v_y_factor: float = FIG4_V_Y_FACTOR     # initial v_y as a multiple of its limit
+    duration: float = 4.0                   # s
+    plant: str = "nonlinear"                # or "linear"
     backend: str = "daqp"
 
     def __post_init__(self) -> None:
@@ -81,16 +68,7 @@ class NiRunSpec:
 
 
 def simulate_ni_run(spec: NiRunSpec):
-    """Regulation from v_y = factor x limit at the origin reference (a pure function).
-
-    Parameters
-    ----------
-    spec : NiRunSpec
-
-    Returns
-    -------
-    cmdlib.closedloop.SimulationResult
-    """
+    """Regulation from v_y = factor x limit at the origin reference: the SimulationResult of ``spec``."""
     design = design_controller(spec.settings)
     x0 = np.zeros(_N_X)
     x0[STATE_NAMES.index("v_y")] = spec.v_y_factor * spec.settings.limits.v_y

@@ -36,11 +36,9 @@ def deviation_coordinates(M_x: np.ndarray, n_c: int, n_r: int, n_u: int = N_U) -
     Parameters
     ----------
     M_x : (8, 3) ndarray
-        Steady-state map (15) (``(n_x, n_y)`` for another model).
-    n_c, n_r : int
-        Control and preview horizons.
-    n_u : int
-        Number of inputs (4 for the CMD).
+        Steady-state map (15).
+    n_c, n_r, n_u : int
+        Control and preview horizons, number of inputs.
 
     Returns
     -------
@@ -157,8 +155,8 @@ def cost_matrix(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, M_x: np.ndarray, 
 
     Returns
     -------
-    S : (8 + 4 n_c + 3 (n_r + 1), 8 + 4 n_c + 3 (n_r + 1)) ndarray
-        Symmetric, blocks ``[[S_x, S_xc, S_xr], [., S_c, S_cr], [., ., S_r]]`` of (28).
+    S : (n, n) ndarray
+        Symmetric, ``n = 8 + 4 n_c + 3 (n_r + 1)``, blocks ``[[S_x, S_xc, S_xr], [., S_c, S_cr], [., ., S_r]]``.
 
     Raises
     ------
@@ -179,23 +177,8 @@ def cost_matrix(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, M_x: np.ndarray, 
 
 
 def cost_blocks(S: np.ndarray, n_c: int, n_x: int = N_X, n_u: int = N_U) -> tuple[np.ndarray, np.ndarray]:
-    """Blocks S_c and S_cr of the cost matrix (28).
-
-    Parameters
-    ----------
-    S : (n, n) ndarray
-        From :func:`cost_matrix`.
-    n_c : int
-        Control horizon.
-    n_x, n_u : int
-        State and input sizes (the CMD's by default).
-
-    Returns
-    -------
-    S_c : (4 n_c, 4 n_c) ndarray
-    S_cr : (4 n_c, 3 (n_r + 1)) ndarray
-        Copies.
-    """
+    """Copies of the blocks S_c (4 n_c, 4 n_c) and S_cr (4 n_c, 3 (n_r + 1)) of the cost matrix (28)
+    of :func:`cost_matrix` (``n_x``, ``n_u``: the model's sizes)."""
     sc = slice(n_x, n_x + n_u * n_c)
     sr = slice(n_x + n_u * n_c, S.shape[0])
     return S[sc, sc].copy(), S[sc, sr].copy()
@@ -240,10 +223,8 @@ def feedforward_model(Psi0: np.ndarray, L_r: np.ndarray, Phi: np.ndarray, B: np.
 
     Parameters
     ----------
-    Psi0 : (n_z, n_z) ndarray
-        From :func:`prediction_model`.
-    L_r : (4 n_c, 3 (n_r + 1)) ndarray
-        From :func:`feedforward`.
+    Psi0, L_r : ndarray
+        From :func:`cmdlib.controller.design.prediction_model` and :func:`feedforward`.
     Phi, B, M_x : ndarray
         Closed loop (16), input matrix (12), steady-state map (15).
     lay : ZLayout
@@ -283,7 +264,6 @@ def c_inf_cost(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, Q: np.ndarray, R: 
     Returns
     -------
     S_cinf : (4, 4) ndarray
-        Symmetric.
     """
     N = np.linalg.solve(np.eye(B.shape[0]) - Phi, B)
     IKN = np.eye(B.shape[1]) - K @ N

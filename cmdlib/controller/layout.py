@@ -1,17 +1,11 @@
-r"""Index layout of the autonomous state of Section III-B and its block matrices (18)-(19).
+r"""Index layouts of Section III-B: the autonomous state, its block matrices (18)-(19), the model's sizes.
 
-:class:`ZLayout` gives the slices of :math:`Z = [x; \underline c; c_\infty; \underline r]`
-(35, without the slack block); :func:`block_selector` and :func:`shift_matrix` build the
-selectors :math:`D_{c1}`, :math:`D_{r1}`, :math:`E_c` and the shifts :math:`D_c` (19),
-:math:`D_r` (18) that the design assembles.
-
-:class:`ModelLayout` is what the design needs to know of the model it controls (Section II, or
-the two-wheeled pendulum of :mod:`cmdlib.model.twip`): the sizes ``n_x``, ``n_u``, ``n_y``, the
-model states the controller predicts, the tracked references and the constrained outputs.
-:func:`model_layout` reads it from a model value's name tuples; :data:`CMD_LAYOUT` is the
-Collinear Mecanum Drive's (``n_x = 8``, ``n_u = 4``, ``n_y = 3``, outputs ``(3, 4, 5, 6)``),
-the default of every function here, and :data:`TWIP_LAYOUT` the pendulum's controllable
-subsystem (its six states ``y .. theta_p_dot``, the lateral position ``x`` dropped).
+:class:`ZLayout` slices :math:`Z = [x; \underline c; c_\infty; \underline r]` (35 without the
+slack block); :func:`block_selector` and :func:`shift_matrix` build :math:`D_{c1}`,
+:math:`D_{r1}`, :math:`E_c` and the shifts :math:`D_c` (19), :math:`D_r` (18).
+:class:`ModelLayout` is what the design knows of its model (sizes, predicted states, tracked
+references, constrained outputs), read by :func:`model_layout` from a model value:
+:data:`CMD_LAYOUT` (the default) and :data:`TWIP_LAYOUT` (the TWIP's controllable subsystem).
 """
 
 from __future__ import annotations

@@ -1,17 +1,11 @@
-r"""The authors' velocity polygon in place of the paper's box: a design variant of Section III-F.
+"""The authors' velocity octagon in place of the paper's box: a design variant of Section III-F.
 
-The authors' code bounds ``(v_x, v_y)`` by the octagon :data:`cmdlib.paper.AUTHOR_VELOCITY_OCTAGON`
-(16 rows in their ``x_A``, each side twice) instead of the paper's box.  :func:`polygon_design`
-builds that controller from the box design of the same settings: the two box rows of ``v_x`` and
-``v_y`` in (37) are replaced by the polygon's edges ``n . (v_x, v_y) <= h`` (each side once: a
-repeated row changes no set), the MAS (38) is recomputed on those rows (cached like every MAS)
-and the QP (36) rebuilt.  The slacks of III-G stay per output: an edge whose normal is closer to
-the ``v_x`` axis shares the ``v_x`` slacks, the others the ``v_y`` slacks.  (The row layout keeps
-``(row - 8) mod 4`` equal to the output index, which is what :func:`cmdlib.controller.constraints.slack_columns`
-reads; unused slots hold a repeated ``theta_p`` or ``phi_dot`` row, which the MAS drops.)
-
-:func:`polygon_design` is what :mod:`cmdlib.analysis.attribution_factors` uses for its
-``velocity = "octagon"`` variants.
+The authors' code bounds ``(v_x, v_y)`` by :data:`cmdlib.paper.AUTHOR_VELOCITY_OCTAGON`.
+:func:`polygon_design` replaces the box rows of ``v_x`` and ``v_y`` in (37) by the octagon's
+edges (each once), recomputes the MAS (38) (cached like every MAS) and the QP (36); an edge
+shares the slacks of the axis its normal is closer to (the rows keep ``(row - 8) mod 4`` equal
+to the output index that :func:`cmdlib.controller.constraints.slack_columns` reads; unused
+slots repeat a ``theta_p`` or ``phi_dot`` row, which the MAS drops).
 """
 
 from __future__ import annotations

@@ -1,28 +1,13 @@
 """Section II: the Collinear Mecanum Drive model, derived symbolically.
 
-- :mod:`cmdlib.model.state`     the names and sizes of state, input, output and reference
-  (the single home of :data:`STATE_NAMES`, :data:`INPUT_NAMES`, :data:`OUTPUT_NAMES`,
-  :data:`OUTPUT_STATE_INDICES`, :data:`REFERENCE_NAMES`, :data:`N_X`, :data:`N_U`,
-  :data:`N_Y`), state conversions and the inverse kinematics (2);
-- :mod:`cmdlib.model.symbolic`  the derivation (1)-(11), one function per equation, every
-  parameter symbolic;
-- :mod:`cmdlib.model.codegen`   numeric code generated from it and its verified cache
-  (a cached file runs only if its SHA-256 is the digest recorded in the package);
-- :mod:`cmdlib.model.plant`     the model evaluated: ``M``, ``C``, ``G``, ``H``, energy,
-  the plant ``f(x, u)``, the full eight-coordinate model (3), open-loop simulation;
-- :mod:`cmdlib.model.linear`    linearisation about upright rest and the discrete-time
-  prediction model (12), the PBH test;
-- :mod:`cmdlib.model.friction`  viscous friction of the authors' prototype model as a
-  generalised force of (11) (plant hook and linearisation);
-- :mod:`cmdlib.model.prototype` the authors' committed prototype values and their
-  reference linearisation;
-- :mod:`cmdlib.model.twip`      the two-wheeled inverted pendulum: the same derivation with
-  the constraints (1) redefined and zeta's velocity reduced (the paper's conclusion);
-- :mod:`cmdlib.model.models`    the model family as values (:class:`Model`,
-  :class:`TwipModel`): ``linearise()``, ``plant()``, names, cache identity.
-
-The derivation takes a few seconds; its generated numeric functions are cached on disk
-(see :mod:`cmdlib.model.codegen`).
+:mod:`~cmdlib.model.state` (names and sizes of state, input, output, reference; conversions,
+the inverse kinematics (2)), :mod:`~cmdlib.model.symbolic` (the derivation (1)-(11)),
+:mod:`~cmdlib.model.codegen` (numeric code generated from it, cached and verified by digest),
+:mod:`~cmdlib.model.plant` (M, C, G, H, energy, the plant ``f(x, u)``, the full model (3),
+open-loop simulation), :mod:`~cmdlib.model.linear` (linearisation and the discrete model (12)),
+:mod:`~cmdlib.model.friction` and :mod:`~cmdlib.model.prototype` (the authors' prototype),
+:mod:`~cmdlib.model.twip` (the two-wheeled pendulum) and :mod:`~cmdlib.model.models` (the model
+family as values: :class:`Model`, :class:`TwipModel`).
 """
 
 from cmdlib.model.codegen import numeric_functions

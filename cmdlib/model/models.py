@@ -1,21 +1,12 @@
 """The model family as values: which robot, which parameters, which friction.
 
-A model value is what the controller, the sets and the closed loop need from Section II:
-its ``linearise()`` (continuous-time ``(A, B)`` at upright rest), its ``plant()`` (the
-nonlinear ``f(x, u)`` with ``rhs(t, x, u)``) and the names of its state, input, constrained
-outputs and references. It is a frozen dataclass, so it is hashable and
-:func:`cmdlib.cache.canonical_settings` keys a cache by it (class name and every field).
-
-* :class:`Model`: the Collinear Mecanum Drive of Section II, with :class:`~cmdlib.params.RobotParams`
-  and an optional :class:`~cmdlib.model.friction.ViscousFriction`;
-  :data:`TABLE_I_MODEL` is the paper's, :data:`PROTOTYPE_MODEL` the authors' committed
-  prototype (:mod:`cmdlib.model.prototype`);
-* :class:`TwipModel`: the two-wheeled inverted pendulum of the conclusion
-  (:mod:`cmdlib.model.twip`), :data:`TWIP_MODEL`.
-
-:func:`as_model` turns what ``design_controller(settings, params)`` accepts today (``None``
-or a :class:`~cmdlib.params.RobotParams`) into a :class:`Model` without changing its
-linearisation: ``as_model(params).linearise()`` is ``linearise(params)`` bit for bit.
+A model value gives what the controller, the sets and the loop need of Section II:
+``linearise()``, ``discretise(Ts)``, ``plant()`` and the names of its states, inputs, outputs and
+references.  Frozen dataclasses, so :func:`cmdlib.cache.canonical_settings` keys a cache by them.
+:class:`Model` is the CMD (:data:`TABLE_I_MODEL`, the authors' :data:`PROTOTYPE_MODEL`),
+:class:`TwipModel` the two-wheeled pendulum (:data:`TWIP_MODEL`); :func:`as_model` turns
+``None`` or a :class:`~cmdlib.params.RobotParams` into a :class:`Model` with the same
+linearisation, bit for bit.
 """
 
 from __future__ import annotations

@@ -1,39 +1,24 @@
 """Section II of the paper, symbolically: one function per equation, every parameter a symbol.
 
-The derivation follows the paper's Section II step by step, with every robot parameter
-kept symbolic so that one derivation serves every parameter value:
+The steps of Section II: coordinates ``q = [x, y, phi, theta_p, theta_1..theta_4]`` (8)
+(:func:`coordinates`); the Mecanum no-slip constraints (1) as a Pfaffian matrix over all eight
+coordinates, ``A_c(q) = [M_4(phi), r_w I_4]`` (the paper's (4) prints only the four columns of
+(2)) (:func:`constraint_matrix`) and its null-space basis, the inverse kinematics (2)
+(:func:`null_space_basis`); angular (6) and linear (8) velocities, energies (5), (7), (9),
+forces (10); the Lagrange equations (3) ``M_q q'' + C_q q' + g_q = E tau + A_c^T lambda``
+(:func:`lagrange_equations`); and the projection by ``q' = Lambda zeta'`` to the reduced model
+(11) ``M zeta'' + C zeta' + G = H tau`` with ``M = Lambda^T M_q Lambda``,
+``C = Lambda^T (M_q Lambda' + C_q Lambda)``, ``G = Lambda^T g_q``, ``H = Lambda^T E``
+(:func:`reduced_model`).
 
-1. generalised coordinates ``q = [x, y, phi, theta_p, theta_1..theta_4]`` (8)
-   (:func:`coordinates`);
-2. the Mecanum no-slip constraints (1) as a Pfaffian matrix over **all eight**
-   coordinates, ``A_c(q) = [M_4(phi), r_w I_4]`` (the paper's (4) prints only the four
-   columns of (2): the wheel columns ``r_w I_4`` are needed too) (:func:`constraint_matrix`),
-   and its null-space basis, the inverse kinematics (2) (:func:`null_space_basis`);
-3. angular velocities (6), linear velocities (8), kinetic energy (5) + (7), potential (9),
-   generalised forces (10) with the motor counter-torque on the pendulum;
-4. the full eight-coordinate Lagrange equations (3)
-   ``M_q(q) q'' + C_q(q, q') q' + g_q(q) = E tau + A_c^T lambda`` with ``C_q`` from the
-   Christoffel symbols of ``M_q`` (:func:`lagrange_equations`);
-5. elimination of ``lambda`` by the null-space basis ``Lambda(zeta)`` of ``A_c``
-   (``q' = Lambda zeta'``, ``A_c Lambda = 0``), giving the reduced model (11)
-   ``M(zeta) zeta'' + C(zeta, zeta') zeta' + G(zeta) = H(zeta) tau`` with
-   ``M = Lambda^T M_q Lambda``, ``C = Lambda^T (M_q Lambda' + C_q Lambda)``,
-   ``G = Lambda^T g_q``, ``H = Lambda^T E`` (:func:`reduced_model`).
-
-Departure from the paper's text: (11) says C is "chosen using the Christoffel symbols of
-M(zeta)". Because the constraints (1) are nonholonomic that C is not the reduced dynamics:
-the projection above differs from it by a gyroscopic term proportional to ``phi'`` (both
-make ``M' - 2C`` skew-symmetric, so energy and the linearisation cannot tell them apart; a
-trajectory with yaw can). The projected form is used; the paper's form is
-:func:`paper_coriolis_matrix`, kept for comparison.
-
-Sign conventions: ``b_x`` is the wheel axle (the wheels sit at ``l_i b_x``); ``theta_p``
-is a rotation of the pendulum about ``b_x``, so a positive lean moves the centre of mass
-towards ``-b_y``; wheel 1 is at ``l_1 = +0.105 m``; positive ``tau_i`` accelerates wheel
-``i`` positively about ``b_x`` and pushes the pendulum the other way.
-
-sympy is imported inside the functions: importing :mod:`cmdlib.model` stays fast when the
-generated numeric code (:mod:`cmdlib.model.codegen`) is already cached.
+Departure: (11) takes C "using the Christoffel symbols of M(zeta)"; with nonholonomic
+constraints that is not the reduced dynamics (it differs by a gyroscopic term in ``phi'``; both
+make ``M' - 2C`` skew-symmetric, so only a trajectory with yaw tells them apart).  The
+projection is used; the paper's form is :func:`paper_coriolis_matrix` (compared in the model
+chapter).  Signs: ``b_x`` is the wheel axle (wheels at ``l_i b_x``, wheel 1 at +0.105 m); a
+positive lean ``theta_p`` about ``b_x`` moves the centre of mass towards ``-b_y``; a positive
+``tau_i`` accelerates wheel ``i`` about ``b_x`` and pushes the pendulum the other way.  sympy is
+imported inside the functions, so importing :mod:`cmdlib.model` stays fast.
 """
 
 from __future__ import annotations

@@ -1,45 +1,21 @@
-r"""The two-wheeled inverted pendulum (TWIP): Section II with the constraints (1) redefined.
+"""The two-wheeled inverted pendulum (TWIP): Section II with the constraints (1) redefined.
 
-The conclusion of the paper: "through a redefinition of the nonholonomic constraints (1) and
-reduction of zeta this method can be adapted to the more common two-wheeled inverted
-pendulum". This module does exactly that with the functions of
-:mod:`cmdlib.model.symbolic` (energies (5)-(9), forces (10), Lagrange equations (3),
-projection (11)); only the constraints and their null space are new.
+The conclusion's adaptation, with the functions of :mod:`cmdlib.model.symbolic` (energies
+(5)-(9), forces (10), Lagrange (3), projection (11)); only the constraints and their null space
+are new.  Frames are the CMD's (the wheel axle ``b_x``, the TWIP drives along ``b_y``);
+``q = [x, y, phi, theta_p, theta_1, theta_2]``.  Each wheel rolls without slip,
+``-sin(phi) x' + cos(phi) y' + l_i phi' + r_w theta_i' = 0`` ((1) with ``alpha_i = pi/2``), and
+does not slip sideways, ``cos(phi) x' + sin(phi) y' = 0`` (:func:`twip_constraint_matrix`);
+the velocity reduces to ``nu = [v, phi', theta_p']`` (:func:`twip_null_space_basis`), so the
+state is ``[x, y, phi, theta_p, v, phi_dot, theta_p_dot]`` (:data:`TWIP_STATE_NAMES`) and the
+input ``[tau_1, tau_2]``.
 
-Frames and coordinates are the CMD's (Fig. 2): ``b_x`` is the wheel axle, wheel ``i`` sits at
-``l_i b_x``, the pendulum leans by ``theta_p`` about ``b_x``, so a TWIP drives along
-``b_y``. Generalised coordinates ``q = [x, y, phi, theta_p, theta_1, theta_2]``.
-
-*Constraints (the redefinition of (1))*, :func:`twip_constraint_matrix`. A conventional wheel
-rolls without slip, ``-sin(phi) x' + cos(phi) y' + l_i phi' + r_w theta_i' = 0`` (this is (1)
-with ``alpha_i = pi/2``), and does not slip sideways, ``cos(phi) x' + sin(phi) y' = 0``; the
-sideways condition is the same for both wheels (their centres have the same ``b_x``
-velocity), so there are three independent constraints and three degrees of freedom.
-
-*Reduction of zeta*, :func:`twip_null_space_basis`. The configuration is still
-``zeta = [x, y, phi, theta_p]``, but its velocity reduces to three quasi-velocities
-``nu = [v, phi', theta_p']`` with ``v`` the forward speed along ``b_y``:
-``q' = Lambda(phi) nu`` with ``x' = -sin(phi) v``, ``y' = cos(phi) v`` and
-``theta_i' = -(v + l_i phi') / r_w``. The projection of (3) gives the reduced model (11),
-``M(zeta) nu' + C(zeta, nu) nu + G(zeta) = H(zeta) tau``, three equations.
-
-State and input: ``x = [x, y, phi, theta_p, v, phi_dot, theta_p_dot]`` (:data:`TWIP_STATE_NAMES`),
-``u = [tau_1, tau_2]``. There is no lateral velocity: the sideways constraint removes it.
-
-*Linearisation at rest, phi = 0* (:func:`twip_linearise`). ``x' = -sin(phi) v`` has a zero
-Jacobian at rest, so in the linear model nothing moves ``x`` and ``x`` moves nothing: the
-eigenvalue 0 with left direction ``e_x`` is uncontrollable (PBH,
-:func:`cmdlib.model.linear.uncontrollable_modes`), and it is the only uncontrollable direction
-(``rank [A - lambda I, B] = 7`` at every other eigenvalue). In this frame ``x`` is the
-*lateral* position (drive is along ``b_y = e_y`` at ``phi = 0``). The nonlinear system does
-reach ``x`` (turn, drive, turn back: the nonholonomic constraint), but no linear controller
-designed about ``phi = 0`` can, so a linear MPC of the TWIP predicts ``[y, phi, theta_p, v,
-phi_dot, theta_p_dot]`` (drop state 0) and tracks ``(y, phi)``.
-
-Default parameters (:class:`cmdlib.params.TwipParams`): the Table I pendulum on two of the
-CMD's wheels at its outer offsets ``l = (0.105, -0.105)`` m. The generated numeric code is
-cached and verified like the CMD's (:func:`cmdlib.model.codegen.verified_module`, digest
-:data:`TWIP_GENERATED_SHA256`).
+At rest with ``phi = 0`` (:func:`twip_linearise`) ``x' = -sin(phi) v`` has a zero Jacobian: the
+lateral position ``x`` is the one uncontrollable mode (PBH,
+:func:`cmdlib.model.linear.uncontrollable_modes`), so a linear MPC of the TWIP predicts the other
+six states and tracks ``(y, phi)``.  Default parameters (:class:`cmdlib.params.TwipParams`): the
+Table I pendulum on the CMD's outer wheels; the generated code is verified like the CMD's
+(digest :data:`TWIP_GENERATED_SHA256`).
 """
 
 from __future__ import annotations
@@ -343,18 +319,8 @@ def twip_full_model_accelerations(q, qd, tau, params: TwipParams | None = None):
     Solves ``[[M_q, -A_c^T], [A_c, 0]] [q''; lambda] = [E tau - C_q q' - g_q; -A_c' q']``
     with the redefined constraints: an independent route to the reduced model.
 
-    Parameters
-    ----------
-    q, qd : (6,) array_like
-        ``[x, y, phi, theta_p, theta_1, theta_2]`` and their rates.
-    tau : (2,) array_like
-    params : TwipParams, optional
-
-    Returns
-    -------
-    qdd : (6,) ndarray
-    lam : (3,) ndarray
-        Constraint forces (two rolling, one sideways).
+    ``q, qd`` (6,) are ``[x, y, phi, theta_p, theta_1, theta_2]`` and their rates, ``tau`` (2,);
+    returns ``qdd`` (6,) and the constraint forces ``lam`` (3,) (two rolling, one sideways).
     """
     Mq, cq, gq, E, Ac, Adq = twip_numeric_functions().full_terms(
         np.asarray(q, float), np.asarray(qd, float), _pvec(params))
@@ -373,16 +339,10 @@ def twip_linearise(params: TwipParams | None = None):
     the configuration rates ``x' = -sin(phi) v``, ``y' = cos(phi) v`` linearise to
     ``x' = 0``, ``y' = v``.
 
-    Parameters
-    ----------
-    params : TwipParams, optional
-
     Returns
     -------
-    A : (7, 7) ndarray
-        State order :data:`TWIP_STATE_NAMES`; row and column 0 (``x``) are zero: ``x`` is
-        uncontrollable at rest (module docstring).
-    B : (7, 2) ndarray
+    A, B : (7, 7), (7, 2) ndarray
+        State order :data:`TWIP_STATE_NAMES`; row and column 0 (``x``, uncontrollable) are zero.
     """
     M0, Jz, Jnu, Jt = twip_numeric_functions().linear_terms(_pvec(params))
     Minv = np.linalg.inv(M0)

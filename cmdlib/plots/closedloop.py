@@ -61,24 +61,11 @@ def _response(result, axis, axes):
 def plot_step_response(result, *, axis: str | None = None, axes=None) -> Drawn:
     """Step response in the layout of Fig 7 (y step) / Fig 8 (x step).
 
-    Panels: wheel torques with the torque limits (dot-dashed); c_0 (first perturbation
-    block); c_inf; QP cost J; the stepped position with its reference (dashed); theta_p with
-    its limits; the velocity along the step (v_y, v_x or phi_dot) with its limits; t_exec.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    axis : {"x", "y", "phi"}, optional
-        The stepped component; by default the one whose reference is not constant
-        ("y" if none is).
-    axes : sequence of 8 Axes, optional
-        Panels in the order tau, c0, c_inf, J, position, theta_p, velocity, t_exec;
-        a new 4 x 2 figure if omitted.
-
-    Returns
-    -------
-    Drawn
-        ``axes``/``artists`` keyed by the panel names above.
+    Panels ``tau`` (with the limits, dot-dashed), ``c0``, ``c_inf``, ``J``, ``position`` (with its
+    dashed reference), ``theta_p`` and the ``velocity`` along the step (with limits), ``t_exec``:
+    the caller's 8 ``axes`` in that order or a new 4 x 2 figure.  ``axis`` is the stepped
+    component (default the one whose reference changes, "y" if none).  Returns the
+    :class:`Drawn` keyed by those panel names.
     """
     if axis is None:
         moving = [a for a, i in _AXIS_INDEX.items() if np.ptp(result.ref[:, i]) > 0]
@@ -89,40 +76,16 @@ def plot_step_response(result, *, axis: str | None = None, axes=None) -> Drawn:
 
 
 def plot_regulation(result, *, axes=None) -> Drawn:
-    """Regulation after a v_y disturbance in the layout of Fig 9.
-
-    The panels of :func:`plot_step_response` with the y position (reference at the origin,
-    dashed), theta_p and v_y with their limits.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    axes : sequence of 8 Axes, optional
-
-    Returns
-    -------
-    Drawn
-    """
+    """Regulation after a v_y disturbance in the layout of Fig 9: the panels of
+    :func:`plot_step_response` with the y position (reference at the origin), theta_p and v_y."""
     return _response(result, "y", axes)
 
 
 def plot_xy_trajectory(results, labels=None, *, ax=None) -> Drawn:
-    """Path in the plane against the figure-of-8 reference (Fig 10).
+    """Path in the plane against the figure-of-8 reference (Fig 10) on ``ax``.
 
-    The reference of the first result is drawn yellow and dashed; the results follow
-    :data:`SERIES` (blue solid for the first, n_c = 10; red dotted for the second, n_c = 28).
-
-    Parameters
-    ----------
-    results : SimulationResult or sequence of SimulationResult
-    labels : sequence of str, optional
-        Legend entries (default ``"n_c = <n_c>"``).
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        ``artists["reference"]`` and ``artists[label]`` per result.
+    The first result's reference is yellow and dashed, the results follow :data:`SERIES`
+    (``labels`` default ``"n_c = <n_c>"``); ``artists["reference"]`` and ``artists[label]``.
     """
     import matplotlib.pyplot as plt
 
@@ -147,20 +110,8 @@ def plot_xy_trajectory(results, labels=None, *, ax=None) -> Drawn:
 
 
 def plot_state_traces(result, *, axes=None) -> Drawn:
-    """All eight states against time (Fig 11): references dashed, limits dot-dashed.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    axes : sequence of 8 Axes, optional
-        One per state in the paper's order (x, y, phi, theta_p, v_x, v_y, phi_dot,
-        theta_p_dot); a new 4 x 2 figure if omitted.
-
-    Returns
-    -------
-    Drawn
-        Keyed by the state names.
-    """
+    """All eight states against time (Fig 11), references dashed, limits dot-dashed; one of the 8
+    ``axes`` per state in the paper's order (a new 4 x 2 figure if omitted), keyed by state name."""
     fig, ax = axes_grid(axes, STATE_NAMES, 4, 2, (7.2, 7.0))
     limits = result.settings.get("output_limits") or {}
     art = {}
@@ -178,20 +129,8 @@ def plot_state_traces(result, *, axes=None) -> Drawn:
 
 
 def plot_exec_time(result, ax=None) -> Drawn:
-    """Controller execution time per step (the t_exec panel of Fig 7), in ms.
-
-    The whole step time (solid) and the QP solve time alone (dotted).
-
-    Parameters
-    ----------
-    result : SimulationResult
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        ``artists["t_exec"] = [step line, solve line]``.
-    """
+    """Controller execution time per step in ms (the t_exec panel of Fig 7): the whole step (solid)
+    and the QP solve (dotted), ``artists["t_exec"] = [step line, solve line]``."""
     import matplotlib.pyplot as plt
 
     if ax is None:
@@ -207,23 +146,8 @@ def plot_exec_time(result, ax=None) -> Drawn:
 
 
 def plot_state_comparison(t, trajectories, states=("theta_p", "v_y"), *, axes=None) -> Drawn:
-    """Chosen states of several trajectories of the same time grid against time (Section II).
-
-    Parameters
-    ----------
-    t : (n,) array_like
-    trajectories : mapping of str to (n, 8) array_like
-        Label -> states in the order of :data:`cmdlib.model.STATE_NAMES`; the first solid, the
-        others in the next :data:`SERIES` styles.
-    states : sequence of str
-        One panel per state name, side by side.
-    axes : sequence of Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels keyed by state name; ``artists[state]`` one line per trajectory.
-    """
+    """Chosen ``states`` (one panel each) of several ``trajectories`` ``{label: (n, 8)}`` on the time
+    grid ``t`` (Section II): the first solid, the others in the next :data:`SERIES` styles."""
     import matplotlib.pyplot as plt
 
     states = list(states)
@@ -246,22 +170,9 @@ def plot_state_comparison(t, trajectories, states=("theta_p", "v_y"), *, axes=No
 
 
 def plot_path_difference(t, x_a, x_b, labels=("a", "b"), *, axes=None) -> Drawn:
-    """Two state trajectories: their paths in the plane and their largest state difference.
-
-    Parameters
-    ----------
-    t : (n,) array_like
-    x_a, x_b : (n, 8) array_like
-        States in the order of :data:`cmdlib.model.STATE_NAMES`.
-    labels : (str, str)
-    axes : (2,) sequence of Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels ``"path"`` (y against x, ``x_a`` solid, ``x_b`` dotted) and ``"difference"``
-        (``max_i |x_a,i - x_b,i|`` on a logarithmic axis, from the second sample on).
-    """
+    """Two state trajectories ``x_a``, ``x_b`` (n, 8) on ``t``: panel ``"path"`` (y against x, ``x_a``
+    solid, ``x_b`` dotted) and ``"difference"`` (``max_i |x_a,i - x_b,i|``, logarithmic, from the
+    second sample on)."""
     import matplotlib.pyplot as plt
 
     if axes is None:
@@ -278,23 +189,8 @@ def plot_path_difference(t, x_a, x_b, labels=("a", "b"), *, axes=None) -> Drawn:
 
 
 def plot_preview_gains(design, *, wheel: int = 0, ax=None) -> Drawn:
-    """The preview feedforward gains P of (32) from each previewed reference block to one wheel.
-
-    Parameters
-    ----------
-    design : cmdlib.controller.ControllerDesign
-        ``design.P`` has one row per wheel and the columns of the preview
-        ``[r_{k+1}; ...; r_{k+n_r+1}]``, three per block (r_x, r_y, r_phi).
-    wheel : int
-        Row of P (0 for wheel 1).
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panel ``"P"``; ``artists["P"]`` one line per reference component, against the block
-        index j = 1 .. n_r + 1.
-    """
+    """The preview feedforward gains P of (32) from each previewed block to wheel ``wheel`` (row of
+    ``design.P``): panel ``"P"``, one line per reference component against j = 1 .. n_r + 1."""
     import matplotlib.pyplot as plt
 
     P = np.asarray(design.P, dtype=float)
@@ -314,22 +210,9 @@ def plot_preview_gains(design, *, wheel: int = 0, ax=None) -> Drawn:
 
 
 def plot_run_comparison(runs, *, axis: str = "y", xlim=None, axes=None) -> Drawn:
-    """Several closed loops of one scenario: the stepped position and the first c_inf entry.
-
-    Parameters
-    ----------
-    runs : mapping of str to SimulationResult
-        Label -> run; the reference of the first run is drawn dashed.
-    axis : {"x", "y", "phi"}
-    xlim : (float, float), optional
-        Time window.
-    axes : (2,) sequence of Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels ``"position"`` and ``"c_inf"``.
-    """
+    """Several closed loops ``{label: SimulationResult}`` of one scenario: panels ``"position"``
+    (along ``axis``, the first run's reference dashed) and ``"c_inf"`` (its first entry), in the
+    time window ``xlim``."""
     import matplotlib.pyplot as plt
 
     if axis not in _AXIS_INDEX:

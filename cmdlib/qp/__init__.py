@@ -44,21 +44,18 @@ _SOLVER_CLASSES = {
 def make_qp_solver(H, A, *, backend: str, **options) -> QPSolver:
     """Build a solver for ``min w' H w + f' w  s.t.  A w <= b`` (QP (33)/(36)).
 
-    ``H`` and ``A`` are fixed here (validated and factorised once); each
-    :meth:`QPSolver.solve` call passes only the new ``b`` of (38).
+    ``H`` and ``A`` are validated and factorised once; :meth:`QPSolver.solve` takes the new ``b``.
 
     Parameters
     ----------
     H : (n, n) array_like
-        Symmetric positive definite Hessian (the objective is ``w' H w``, no
-        factor 1/2).  Asymmetry up to 1e-10 relative is symmetrised away.
+        Symmetric positive definite Hessian of ``w' H w`` (no factor 1/2; asymmetry up to 1e-10
+        relative is symmetrised away).
     A : (m, n) array_like
-        Constraint matrix.
     backend : {"daqp", "daqp-cold", "clarabel", "cvxpy-clarabel"}
-        Backend name, see :data:`BACKENDS` and the module docstring.
+        See :data:`BACKENDS`.
     **options
-        Backend settings: fields of :class:`DAQPSettings` for the DAQP backends,
-        of :class:`ClarabelSettings` for the clarabel ones.
+        Fields of :class:`DAQPSettings` or :class:`ClarabelSettings`.
 
     Returns
     -------

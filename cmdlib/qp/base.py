@@ -81,19 +81,9 @@ Outcome = tuple
 class QPSolver(abc.ABC):
     """Solver of ``min w' H w + f' w  s.t.  A w <= b`` for a varying ``b``.
 
-    Build with :func:`make_qp_solver`; ``H`` and ``A`` are fixed at construction.
-    Subclasses implement one backend each.
-
-    Attributes
-    ----------
-    backend : str
-        Backend name (one of :data:`BACKENDS`).
-    n : int
-        Number of decision variables.
-    m : int
-        Number of constraint rows (including identically zero rows).
-    settings : DAQPSettings or ClarabelSettings
-        The validated backend settings.
+    Build with :func:`make_qp_solver`; ``H`` and ``A`` are fixed at construction; one subclass
+    per backend.  ``backend`` names it, ``n`` and ``m`` are the numbers of variables and of rows
+    (zero rows included), ``settings`` the validated backend settings.
     """
 
     backend = ""

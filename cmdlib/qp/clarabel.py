@@ -50,24 +50,16 @@ _CVXPY_STATUSES = {
 class ClarabelSettings:
     """Settings of the ``"clarabel"`` and ``"cvxpy-clarabel"`` backends.
 
-    Defaults are clarabel's own except the gap/feasibility tolerances, tightened
-    from 1e-8 to 1e-9 so that the well-conditioned part of ``w`` agrees with
-    DAQP to 1e-6 on the controller's QPs.  Directions of ``w`` with tiny weight
-    (slacks weighted 1e-5) are resolved only to ~tol / weight by an
-    interior-point method; compare those through the objective.
-
-    Parameters
-    ----------
-    tol_gap_abs, tol_gap_rel, tol_feas : float
-        Clarabel's termination tolerances.
-    max_iter : int
-        Maximum number of interior-point iterations.
+    Clarabel's defaults except the termination tolerances, tightened from 1e-8 so that the
+    well-conditioned part of ``w`` agrees with DAQP; directions of ``w`` with tiny weight (slacks
+    weighted 1e-5) are resolved only to ~tol / weight by an interior-point method: compare those
+    through the objective.
     """
 
     tol_gap_abs: float = 1e-9
     tol_gap_rel: float = 1e-9
     tol_feas: float = 1e-9
-    max_iter: int = 200
+    max_iter: int = 200                # interior-point iterations
 
     def __post_init__(self):
         check_positive(self, ("tol_gap_abs", "tol_gap_rel", "tol_feas"))

@@ -46,39 +46,17 @@ _DAQP_EXITFLAGS = {
 
 @dataclass(frozen=True)
 class DAQPSettings:
-    """Settings of the ``"daqp"`` and ``"daqp-cold"`` backends.
+    """Settings of the ``"daqp"`` and ``"daqp-cold"`` backends (DAQP's defaults in parentheses)."""
 
-    Parameters
-    ----------
-    primal_tol : float
-        DAQP primal feasibility tolerance on the normalised rows of ``A R^-1``.
-        1e-8 (DAQP's default is 1e-6) so that, for the ill-conditioned Hessians
-        of (36) (slack weights 1e-5 .. 1e5), the solution matches an exact KKT
-        solve to ~1e-12 and clarabel to 1e-6.
-    dual_tol : float
-        DAQP dual feasibility tolerance (DAQP default 1e-12).
-    iter_limit : int
-        Maximum number of active-set iterations (DAQP default 10000).
-    eps_prox : float
-        Proximal regularisation; 0 disables it (``H`` is checked to be positive
-        definite when the solver is built), negative selects DAQP's automatic
-        mode, positive forces proximal iterations.
-    verify : bool
-        Verify every DAQP solution for the current ``b`` (see the module
-        docstring); costs one (m, n) mat-vec per solve.
-    verify_factor : float
-        Multiple of DAQP's own acceptance tolerance allowed on each row.
-    verify_gap_rtol : float
-        Allowed duality gap ``|lam'(b - A w)|`` relative to ``1 + |J|``.
-    """
-
+    # primal feasibility on the normalised rows of A R^-1 (1e-6): tighter for the ill-conditioned
+    # Hessians of (36), slack weights 1e-5 .. 1e5
     primal_tol: float = 1e-8
     dual_tol: float = 1e-12
-    iter_limit: int = 10000
-    eps_prox: float = 0.0
-    verify: bool = True
-    verify_factor: float = 10.0
-    verify_gap_rtol: float = 1e-7
+    iter_limit: int = 10000            # active-set iterations
+    eps_prox: float = 0.0              # 0: off (H is checked positive definite); < 0 automatic; > 0 proximal
+    verify: bool = True                # verify every solution for the current b (module docstring): one mat-vec
+    verify_factor: float = 10.0        # multiple of DAQP's own row tolerance allowed
+    verify_gap_rtol: float = 1e-7      # duality gap |lam'(b - A w)| allowed, relative to 1 + |J|
 
     def __post_init__(self):
         check_positive(self, ("primal_tol", "dual_tol", "verify_factor", "verify_gap_rtol"))

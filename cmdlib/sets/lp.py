@@ -295,14 +295,12 @@ def maximise_linear(c, A, b, *, bounds=None) -> LPResult:
     Parameters
     ----------
     c : (n,) array_like
-        Objective.
     A : (m, n) array_like
-        Constraint matrix (``m`` may be 0).
+        ``m`` may be 0.
     b : (m,) array_like
-        Right-hand side.
     bounds : (n, 2) array_like, optional
-        Per-variable ``(lower, upper)``; ``None`` or infinite entries mean no bound. The default
-        leaves every variable free (unlike ``scipy.optimize.linprog``, whose default is z >= 0).
+        Per-variable ``(lower, upper)``, ``None`` or infinite for none; default every variable
+        free (unlike ``scipy.optimize.linprog``, whose default is z >= 0).
 
     Returns
     -------

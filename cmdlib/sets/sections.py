@@ -166,12 +166,11 @@ def _refine(first, supports: _Supports, tol: float, max_lps: int):
 def section_polygon(A, b, *, tol: float = 1e-6, box=None, max_lps: int = 2000) -> Section:
     """Exact 2-D section ``{p : exists z, A [p; z] <= b}`` of a projected polyhedron.
 
-    Replaces the paper's grid method for the MCAS cross-sections of Figs 5-6 (two LPs per grid
-    point, about 2,000 LPs per curve): support-function LPs ``max d'p`` in adaptively refined
-    directions. Starting from the four axis directions, each polygon edge between consecutive
-    support points is tested with its outward normal; the edge is accepted when the new support
-    value exceeds the edge line by less than ``tol``, otherwise the new support point splits it.
-    A polygon with k vertices takes about 2 k + 4 LPs.
+    Replaces the paper's grid method for the MCAS sections of Figs 5-6 (two LPs per grid point)
+    by support-function LPs ``max d'p`` in adaptively refined directions: from the four axis
+    directions, each edge between consecutive support points is tested with its outward normal
+    and accepted when the new support value exceeds the edge line by less than ``tol``, else
+    split (about 2 k + 4 LPs for k vertices).
 
     Parameters
     ----------
