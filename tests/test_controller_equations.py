@@ -492,3 +492,17 @@ def test_layout_blocks_tile_Z(use_c_inf):
     assert sum(r["size"] for r in rows) == lay.n_z == 8 + 16 + 4 * use_c_inf + 9
     assert [r["block of Z"].split()[0] for r in rows] == ["x", "c"] + ["c_inf"] * use_c_inf + ["r"]
     assert rows[0]["indices"] == "0..7" and rows[-1]["indices"] == f"{lay.n_z - 9}..{lay.n_z - 1}"
+
+
+def test_equation_checks_see_the_printed_equations_and_a_wrong_gain(design):
+    """The chapter's figures of D3, D5, D6 and the LQR law; each can fail (a wrong K, the long preview)."""
+    from cmdlib.controller import equation_checks
+
+    c = equation_checks(design)
+    assert c["K_minus_dare"] < 1e-8 and c["steady_state_34"] < 1e-12 and c["steady_state_20"] > 0.05
+    assert c["unit_eigenvalues"] == 7 and c["S_xc_relative"] < 1e-10 and c["feedforward_term"] < 1e-10
+    assert c["constant_preview_feedforward"] < 1e-10 and c["constant_preview_lqr"] < 1e-10
+    wrong = equation_checks(dataclasses.replace(design, K=design.K * 1.01))
+    assert wrong["K_minus_dare"] > 1e-3 and wrong["constant_preview_lqr"] > 1e-4
+    long_preview = design_controller(ControllerSettings(n_c=3, n_r=6))
+    assert equation_checks(long_preview)["feedforward_term"] > 1e-3          # (34) omits a non-zero term

@@ -84,19 +84,18 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
     ----------
     result : cmdlib.closedloop.SimulationResult
     tol : float
-        Allowed excess in the units of each state (default 1e-3: 1 mrad, 1 mm/s, well above
-        the QP tolerances and below what the figures resolve).
+        Allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP tolerances,
+        below what the figures resolve).
     states : sequence of str, optional
-        Which softly constrained states to check (default all of theta_p, v_x, v_y, phi_dot).
+        The softly constrained states checked (default all four).
     final : bool
-        False: the first instant at which every checked state is within its limit (the end of
-        the initial violation). True: the first instant from which they stay within their
-        limits until the end of the run.
+        False: the first instant with every state within its limit; True: the first instant
+        from which they stay there to the end.
 
     Returns
     -------
     float or None
-        None if that never happens within the run.
+        None if that never happens.
     """
     limits = result.settings.get("output_limits") or {}
     names = tuple(limits) if states is None else tuple(states)
@@ -169,13 +168,7 @@ def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=No
 def ni_table(runs: Sequence[NiRun]) -> list[dict]:
     """The Fig 4 comparison as table rows: recovery time, peaks, slacks, failed solves.
 
-    Parameters
-    ----------
-    runs : sequence of NiRun
-
-    Returns
-    -------
-    list of dict
+    One row per :class:`NiRun` of ``runs``.
     """
     return [{"n_i": r.n_i, "constraints re-established at (s)": r.recovery_time,
              "and kept from (s)": r.final_recovery_time,

@@ -144,19 +144,9 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def executor_from_args(args: argparse.Namespace):
-    """The executor of ``--scheduler`` / ``--workers``, as a context manager (checked now).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed with the options of :func:`add_executor_arguments`.
-
-    Returns
-    -------
-    context manager
-        :func:`cmdlib.analysis.executors.make_executor`: yields the executor, shuts it down on
-        exit; a scheduler that cannot be reached raises a one-line
-        :class:`cmdlib.analysis.executors.SchedulerError` (a ValueError) on entering.
+    """The executor of ``--scheduler`` / ``--workers`` (options of :func:`add_executor_arguments`),
+    as the context manager of :func:`cmdlib.analysis.executors.make_executor` (an unreachable
+    scheduler raises its one-line ``SchedulerError`` on entering).
 
     Raises
     ------
@@ -172,13 +162,7 @@ def executor_from_args(args: argparse.Namespace):
 def parse_assignments(items, option: str, names) -> dict:
     """Parse repeated ``NAME=VALUE`` options (``--through``, ``--x0``) into ``{name: value}``.
 
-    Parameters
-    ----------
-    items : sequence of str
-    option : str
-        The option's name for the messages, e.g. ``"--x0"``.
-    names : sequence of str
-        The accepted names (state names).
+    ``option`` names the option in the messages (``"--x0"``), ``names`` are the accepted names.
 
     Raises
     ------

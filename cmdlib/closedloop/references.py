@@ -113,13 +113,12 @@ def step_reference(axis: str, t_step: float = SCENARIO["step_time"], amplitude: 
     Parameters
     ----------
     axis : {"x", "y", "phi"}
-        Component that steps.
     t_step : float
-        Step time, s, ``>= 0`` (default :data:`cmdlib.paper.SCENARIO` ``["step_time"]``).
+        Step time, s, ``>= 0``.
     amplitude : float
-        Step size, m (x, y) or rad (phi), finite.
+        Step size, m (x, y) or rad (phi).
     Ts : float
-        Sample time, s (default the paper's ``T_s``).
+        Sample time, s.
 
     Returns
     -------
@@ -159,12 +158,8 @@ def lemniscate_reference(a: float = SCENARIO["figure8_a"], lap_time: float = SCE
 
     Parameters
     ----------
-    a : float
-        Size parameter, m (default :data:`cmdlib.paper.SCENARIO` ``["figure8_a"]``).
-    lap_time : float
-        Duration of one lap, s (default ``SCENARIO["figure8_lap_time"]``).
-    Ts : float
-        Sample time, s.
+    a, lap_time, Ts : float
+        Size parameter (m), duration of one lap and sample time (s).
     laps : int
         Number of laps, ``>= 1``.
 
@@ -189,17 +184,7 @@ def lemniscate_reference(a: float = SCENARIO["figure8_a"], lap_time: float = SCE
 
 
 def constant_reference(r=(0.0, 0.0, 0.0)) -> Reference:
-    """Constant reference (regulation, Fig 9).
-
-    Parameters
-    ----------
-    r : (3,) array_like
-        ``[r_x, r_y, r_phi]``.
-
-    Returns
-    -------
-    Reference
-    """
+    """Constant reference ``r = [r_x, r_y, r_phi]`` (3,) (regulation, Fig 9)."""
     r = np.asarray(r, dtype=float)
     if r.shape != (N_Y,):
         raise ValueError(f"r must have shape (3,), got {r.shape}")
@@ -207,19 +192,8 @@ def constant_reference(r=(0.0, 0.0, 0.0)) -> Reference:
 
 
 def as_reference(reference, Ts: float) -> Reference:
-    """Coerce a reference argument of :func:`cmdlib.closedloop.simulate`.
-
-    Parameters
-    ----------
-    reference : Reference or (3,) or (M, 3) array_like
-        A :class:`Reference`, a constant, or samples ``r_0 .. r_{M-1}`` at ``Ts``.
-    Ts : float
-        The loop's sample time; a :class:`Reference` made for another ``Ts`` is refused.
-
-    Returns
-    -------
-    Reference
-    """
+    """The reference argument of :func:`cmdlib.closedloop.simulate` as a :class:`Reference`: a
+    Reference (refused if made for another ``Ts``), a (3,) constant or samples (M, 3) at ``Ts``."""
     if isinstance(reference, Reference):
         if reference.Ts is not None and not math.isclose(reference.Ts, Ts, rel_tol=1e-12):
             raise ValueError(f"reference was sampled at Ts={reference.Ts!r} but the loop runs at Ts={Ts!r}")

@@ -44,7 +44,7 @@ MAS (37)-(38); D9 the MAS with :math:`\epsilon`-tightened steady-state rows (III
 """
 
 from cmdlib.controller.blocking import BlockedMPC, blocked_design, make_blocks, make_controller
-from cmdlib.controller.checks import check_unconstrained_law, closed_loop_cost
+from cmdlib.controller.checks import check_unconstrained_law, closed_loop_cost, equation_checks
 from cmdlib.controller.design import ControllerDesign, design_controller
 from cmdlib.controller.heading import HeadingAwareMPC
 from cmdlib.controller.offset_free import OffsetFreeMPC, observer_gain, offset_free_design
@@ -60,7 +60,7 @@ __all__ = [
     "TwipLimits", "TwipSettings", "twip_settings",
     # the design and the online controller
     "ControllerDesign", "design_controller", "DualModeMPC", "StepResult", "INPUT_LIMIT_TOL",
-    "StartTable", "start_table", "check_unconstrained_law", "closed_loop_cost",
+    "StartTable", "start_table", "check_unconstrained_law", "closed_loop_cost", "equation_checks",
     # variants: the authors' velocity octagon, move blocking, offset-free and heading-aware tracking
     "polygon_design", "make_blocks", "blocked_design", "BlockedMPC", "make_controller",
     "offset_free_design", "OffsetFreeMPC", "observer_gain", "HeadingAwareMPC",

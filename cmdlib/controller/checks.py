@@ -7,6 +7,8 @@
   unconstrained law :math:`u = -K x + P \\underline r` of (32) (Section III-C: "for the
   unconstrained case the optimal trajectory should be fully captured by the underlying
   control law").
+* :func:`equation_checks`: a design against independent routes and the printed equations
+  (the figures the Section III chapter shows for departures D3, D5, D6 and the LQR law).
 """
 
 from __future__ import annotations
@@ -16,13 +18,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 
 from cmdlib.controller.cost import stage_costs
 from cmdlib.controller.design import ControllerDesign
 from cmdlib.controller.online import DualModeMPC
 from cmdlib.model import N_X, N_Y
 
-__all__ = ["closed_loop_cost", "UnconstrainedLawCheck", "check_unconstrained_law"]
+__all__ = ["closed_loop_cost", "UnconstrainedLawCheck", "check_unconstrained_law", "equation_checks"]
 
 
 def closed_loop_cost(design: ControllerDesign, x: Any, u: Any, r_next: Any, x_end: Any) -> float:
@@ -110,3 +113,46 @@ def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_s
     return UnconstrainedLawCheck(n_samples=int(n_samples), n_in_mas=n_in,
                                  max_input_error=max(err_u) if err_u else math.nan,
                                  max_decision=max(err_w) if err_w else math.nan)
+
+
+def equation_checks(design: ControllerDesign, r: Any = (0.3, -0.2, 0.5), *, seed: int = 0) -> dict[str, float]:
+    """A design against independent routes and the printed equations (Section III chapter).
+
+    Parameters
+    ----------
+    design : ControllerDesign
+    r : (3,) array_like
+        Reference of the held steady state and of the constant preview.
+    seed : int
+        Seed of the random state of the constant-preview check.
+
+    Returns
+    -------
+    dict
+        ``K_minus_dare``: max |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and
+        ``steady_state_20``: max |Psi0 Z - Z| at the held steady state ``Z = [M_x r; 0; 0; r ...]``
+        with the reference term's sign of (34) (used, D3) and as printed in (20);
+        ``unit_eigenvalues``: eigenvalues of Psi0 on the unit circle; ``S_xc_relative``: max
+        |S_xc| / max |S| (D5, the paper's S_xc = 0); ``feedforward_term``: max |D_c L_r - L_r D_r|,
+        the block of Psi that (34) omits (D6); ``constant_preview_feedforward``: max |L_r r| and
+        ``constant_preview_lqr``: max |(-K x + P r) - LQR tracking law| for a constant preview.
+    """
+    d, s, lay = design, design.settings, design.layout
+    r = np.asarray(r, dtype=float)
+    X = scipy.linalg.solve_discrete_are(d.A, d.B, s.Q_matrix, s.R_matrix)
+    K_dare = np.linalg.solve(s.R_matrix + d.B.T @ X @ d.B, d.B.T @ X @ d.A)
+    Z = np.zeros(lay.n_z)
+    Z[lay.x], Z[lay.r] = d.M_x @ r, np.tile(r, d.n_r + 1)
+    printed = d.Psi0.copy()
+    printed[lay.x, lay.r] *= -1                           # (20) prints (Phi - I) M_x D_r1
+    r_vec = np.tile(r, d.n_r + 1)
+    x = np.random.default_rng(seed).uniform(-0.1, 0.1, lay.model.n_x)
+    lqr = -d.K @ (x - d.M_x @ r) + d.M_u @ r
+    return {"K_minus_dare": float(np.abs(d.K - K_dare).max()),
+            "steady_state_34": float(np.abs(d.Psi0 @ Z - Z).max()),
+            "steady_state_20": float(np.abs(printed @ Z - Z).max()),
+            "unit_eigenvalues": int(np.count_nonzero(np.isclose(np.abs(np.linalg.eigvals(d.Psi0)), 1.0))),
+            "S_xc_relative": float(np.abs(d.S_xc).max() / np.abs(d.S).max()),
+            "feedforward_term": float(np.abs(d.Psi[lay.c, lay.r]).max()),
+            "constant_preview_feedforward": float(np.abs(d.L_r @ r_vec).max()),
+            "constant_preview_lqr": float(np.abs(-d.K @ x + d.P @ r_vec - lqr).max())}
