@@ -26,30 +26,12 @@ import pytest
 import scipy.linalg
 
 from cmdlib import paper
-from cmdlib.controller import (
-    MAS_CACHE_NAMESPACE,
-    ControllerSettings,
-    DualModeMPC,
-    ZLayout,
-    check_unconstrained_law,
-    closed_loop_cost,
-    constraint_rows,
-    cost_matrix,
-    deviation_coordinates,
-    design_controller,
-    fig5_settings,
-    fig6_settings,
-    lqr_gain,
-    mas_cache_key,
-    paper_settings,
-    prediction_model,
-    qp_data,
-    settings_rows,
-    stage_cost_rows,
-    stage_costs,
-    steady_state_maps,
-    terminal_set,
-)
+from cmdlib.controller import (ControllerSettings, DualModeMPC, check_unconstrained_law, closed_loop_cost,
+                               design_controller, fig5_settings, fig6_settings, paper_settings, settings_rows)
+from cmdlib.controller.constraints import MAS_CACHE_NAMESPACE, constraint_rows, qp_data, terminal_set
+from cmdlib.controller.cost import cost_matrix, deviation_coordinates, stage_cost_rows, stage_costs
+from cmdlib.controller.design import lqr_gain, mas_cache_key, prediction_model, steady_state_maps
+from cmdlib.controller.layout import ZLayout
 from cmdlib.controller import constraints as constraints_module
 from cmdlib.model import N_U, N_X, N_Y, OUTPUT_STATE_INDICES
 from cmdlib.params import RobotParams
@@ -307,7 +289,8 @@ def test_qp_data_without_slack_on_the_same_mas(design):
 # --------------------------------------------------------------------------- (38): cache key
 _KEY_SCRIPT = """
 import json, numpy as np
-from cmdlib.controller import mas_cache_key, paper_settings, design_controller
+from cmdlib.controller import paper_settings, design_controller
+from cmdlib.controller.design import mas_cache_key
 d = design_controller(paper_settings(), use_cache=False)
 import hashlib
 print(json.dumps({"key": mas_cache_key(paper_settings()).digest,
@@ -509,3 +492,17 @@ def test_layout_blocks_tile_Z(use_c_inf):
     assert sum(r["size"] for r in rows) == lay.n_z == 8 + 16 + 4 * use_c_inf + 9
     assert [r["block of Z"].split()[0] for r in rows] == ["x", "c"] + ["c_inf"] * use_c_inf + ["r"]
     assert rows[0]["indices"] == "0..7" and rows[-1]["indices"] == f"{lay.n_z - 9}..{lay.n_z - 1}"
+
+
+def test_equation_checks_see_the_printed_equations_and_a_wrong_gain(design):
+    """The chapter's figures of D3, D5, D6 and the LQR law; each can fail (a wrong K, the long preview)."""
+    from cmdlib.controller import equation_checks
+
+    c = equation_checks(design)
+    assert c["K_minus_dare"] < 1e-8 and c["steady_state_34"] < 1e-12 and c["steady_state_20"] > 0.05
+    assert c["unit_eigenvalues"] == 7 and c["S_xc_relative"] < 1e-10 and c["feedforward_term"] < 1e-10
+    assert c["constant_preview_feedforward"] < 1e-10 and c["constant_preview_lqr"] < 1e-10
+    wrong = equation_checks(dataclasses.replace(design, K=design.K * 1.01))
+    assert wrong["K_minus_dare"] > 1e-3 and wrong["constant_preview_lqr"] > 1e-4
+    long_preview = design_controller(ControllerSettings(n_c=3, n_r=6))
+    assert equation_checks(long_preview)["feedforward_term"] > 1e-3          # (34) omits a non-zero term

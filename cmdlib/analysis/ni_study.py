@@ -46,25 +46,12 @@ def _version() -> str:
 
 @dataclass(frozen=True)
 class NiRunSpec:
-    """One regulation run of Fig 4.
+    """One regulation run of Fig 4 (validated)."""
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-        Controller settings (n_i already set).
-    v_y_factor : float
-        Initial v_y as a multiple of the v_y limit (Fig 4: 2).
-    duration : float
-        Run length, s.
-    plant : {"nonlinear", "linear"}
-    backend : str
-        QP backend.
-    """
-
-    settings: Any
-    v_y_factor: float = FIG4_V_Y_FACTOR
-    duration: float = 4.0
-    plant: str = "nonlinear"
+    settings: Any                           # ControllerSettings, n_i already set
+    v_y_factor: float = FIG4_V_Y_FACTOR     # initial v_y as a multiple of its limit
+    duration: float = 4.0                   # s
+    plant: str = "nonlinear"                # or "linear"
     backend: str = "daqp"
 
     def __post_init__(self) -> None:
@@ -81,16 +68,7 @@ class NiRunSpec:
 
 
 def simulate_ni_run(spec: NiRunSpec):
-    """Regulation from v_y = factor x limit at the origin reference (a pure function).
-
-    Parameters
-    ----------
-    spec : NiRunSpec
-
-    Returns
-    -------
-    cmdlib.closedloop.SimulationResult
-    """
+    """Regulation from v_y = factor x limit at the origin reference: the SimulationResult of ``spec``."""
     design = design_controller(spec.settings)
     x0 = np.zeros(_N_X)
     x0[STATE_NAMES.index("v_y")] = spec.v_y_factor * spec.settings.limits.v_y
@@ -106,19 +84,18 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
     ----------
     result : cmdlib.closedloop.SimulationResult
     tol : float
-        Allowed excess in the units of each state (default 1e-3: 1 mrad, 1 mm/s, well above
-        the QP tolerances and below what the figures resolve).
+        Allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP tolerances,
+        below what the figures resolve).
     states : sequence of str, optional
-        Which softly constrained states to check (default all of theta_p, v_x, v_y, phi_dot).
+        The softly constrained states checked (default all four).
     final : bool
-        False: the first instant at which every checked state is within its limit (the end of
-        the initial violation). True: the first instant from which they stay within their
-        limits until the end of the run.
+        False: the first instant with every state within its limit; True: the first instant
+        from which they stay there to the end.
 
     Returns
     -------
     float or None
-        None if that never happens within the run.
+        None if that never happens.
     """
     limits = result.settings.get("output_limits") or {}
     names = tuple(limits) if states is None else tuple(states)
@@ -138,26 +115,13 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
 
 @dataclass(frozen=True, eq=False)
 class NiRun:
-    """One run of the Fig 4 comparison.
+    """One run of the Fig 4 comparison."""
 
-    Attributes
-    ----------
-    n_i : int
-        Individual-slack horizon of theta_p and v_y.
-    result : cmdlib.closedloop.SimulationResult
-    recovery_time : float or None
-        :func:`constraint_recovery_time` (s): end of the initial violation.
-    final_recovery_time : float or None
-        The same with ``final=True``: constraints hold from then on.
-    peak : dict
-        Largest |theta_p| (rad) and |v_y| (m/s) of the run.
-    """
-
-    n_i: int
+    n_i: int  # individual-slack horizon of theta_p and v_y
     result: Any
-    recovery_time: float | None
-    final_recovery_time: float | None
-    peak: dict = field(default_factory=dict)
+    recovery_time: float | None  # :func:`constraint_recovery_time` (s): end of the initial violation
+    final_recovery_time: float | None  # the same with final=True: constraints hold from then on
+    peak: dict = field(default_factory=dict)  # largest |theta_p| (rad) and |v_y| (m/s) of the run
 
 
 def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=None,
@@ -204,13 +168,7 @@ def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=No
 def ni_table(runs: Sequence[NiRun]) -> list[dict]:
     """The Fig 4 comparison as table rows: recovery time, peaks, slacks, failed solves.
 
-    Parameters
-    ----------
-    runs : sequence of NiRun
-
-    Returns
-    -------
-    list of dict
+    One row per :class:`NiRun` of ``runs``.
     """
     return [{"n_i": r.n_i, "constraints re-established at (s)": r.recovery_time,
              "and kept from (s)": r.final_recovery_time,
