@@ -78,33 +78,11 @@ class Reference:
         return self.values.shape[0]
 
     def at(self, k: int) -> np.ndarray:
-        """Reference ``r_k`` (held at the last sample for ``k >= M``).
-
-        Parameters
-        ----------
-        k : int
-            Sample index, ``k >= 0``.
-
-        Returns
-        -------
-        r : (3,) ndarray
-        """
+        """Reference ``r_k`` (3,), held at the last sample for ``k >= M``."""
         return self.window(k, 1)[0]
 
     def window(self, k: int, n: int) -> np.ndarray:
-        """``n`` consecutive samples ``[r_k; ...; r_{k+n-1}]`` (held past the end).
-
-        Parameters
-        ----------
-        k : int
-            First sample index, ``k >= 0``.
-        n : int
-            Number of samples, ``n >= 1``.
-
-        Returns
-        -------
-        R : (n, 3) ndarray
-        """
+        """``n >= 1`` consecutive samples ``[r_k; ...; r_{k+n-1}]`` (n, 3), held past the end (``k >= 0``)."""
         if k < 0:
             raise ValueError(f"k must be >= 0, got {k}")
         if n < 1:
@@ -113,50 +91,15 @@ class Reference:
         return self.values[idx].copy()
 
     def preview(self, k: int, n_r: int) -> np.ndarray:
-        """Preview window at step ``k``: ``[r_{k+1}; ...; r_{k+n_r+1}]``, equation (18) of the paper.
-
-        Parameters
-        ----------
-        k : int
-            Current sample index.
-        n_r : int
-            Preview length of the controller; the window has ``n_r + 1`` blocks, the
-            last of which the controller holds for ever.
-
-        Returns
-        -------
-        R : (n_r + 1, 3) ndarray
-        """
+        """Preview window (18) at step ``k``: ``[r_{k+1}; ...; r_{k+n_r+1}]`` (n_r + 1, 3)."""
         return self.window(k + 1, n_r + 1)
 
     def constant_preview(self, k: int, n_r: int) -> np.ndarray:
-        """Window without preview: ``r_{k+1}`` repeated ``n_r + 1`` times.
-
-        Parameters
-        ----------
-        k : int
-            Current sample index.
-        n_r : int
-            Preview length of the controller.
-
-        Returns
-        -------
-        R : (n_r + 1, 3) ndarray
-        """
+        """Window without preview: ``r_{k+1}`` repeated ``n_r + 1`` times, (n_r + 1, 3)."""
         return np.tile(self.at(k + 1), (n_r + 1, 1))
 
     def sampled(self, N: int) -> np.ndarray:
-        """``[r_0; ...; r_{N-1}]``.
-
-        Parameters
-        ----------
-        N : int
-            Number of samples.
-
-        Returns
-        -------
-        R : (N, 3) ndarray
-        """
+        """``[r_0; ...; r_{N-1}]`` (N, 3)."""
         return self.window(0, N)
 
 
@@ -165,18 +108,17 @@ def step_reference(axis: str, t_step: float = SCENARIO["step_time"], amplitude: 
     """Step of one reference component from 0 to ``amplitude`` at ``t_step`` (Figs 7, 8).
 
     ``r_k = amplitude e_axis`` for ``k T_s >= t_step`` (the first sample at or after the
-    step time: ``k_step = ceil(t_step / T_s)``, 58 for 2 s at 35 ms), else 0.
+    step time: ``k_step = ceil(t_step / T_s)``), else 0.
 
     Parameters
     ----------
     axis : {"x", "y", "phi"}
-        Component that steps.
     t_step : float
-        Step time, s, ``>= 0`` (default :data:`cmdlib.paper.SCENARIO` ``["step_time"]``).
+        Step time, s, ``>= 0``.
     amplitude : float
-        Step size, m (x, y) or rad (phi), finite.
+        Step size, m (x, y) or rad (phi).
     Ts : float
-        Sample time, s (default the paper's ``T_s``).
+        Sample time, s.
 
     Returns
     -------
@@ -216,12 +158,8 @@ def lemniscate_reference(a: float = SCENARIO["figure8_a"], lap_time: float = SCE
 
     Parameters
     ----------
-    a : float
-        Size parameter, m (default :data:`cmdlib.paper.SCENARIO` ``["figure8_a"]``).
-    lap_time : float
-        Duration of one lap, s (default ``SCENARIO["figure8_lap_time"]``).
-    Ts : float
-        Sample time, s.
+    a, lap_time, Ts : float
+        Size parameter (m), duration of one lap and sample time (s).
     laps : int
         Number of laps, ``>= 1``.
 
@@ -246,17 +184,7 @@ def lemniscate_reference(a: float = SCENARIO["figure8_a"], lap_time: float = SCE
 
 
 def constant_reference(r=(0.0, 0.0, 0.0)) -> Reference:
-    """Constant reference (regulation, Fig 9).
-
-    Parameters
-    ----------
-    r : (3,) array_like
-        ``[r_x, r_y, r_phi]``.
-
-    Returns
-    -------
-    Reference
-    """
+    """Constant reference ``r = [r_x, r_y, r_phi]`` (3,) (regulation, Fig 9)."""
     r = np.asarray(r, dtype=float)
     if r.shape != (N_Y,):
         raise ValueError(f"r must have shape (3,), got {r.shape}")
@@ -264,19 +192,8 @@ def constant_reference(r=(0.0, 0.0, 0.0)) -> Reference:
 
 
 def as_reference(reference, Ts: float) -> Reference:
-    """Coerce a reference argument of :func:`cmdlib.closedloop.simulate`.
-
-    Parameters
-    ----------
-    reference : Reference or (3,) or (M, 3) array_like
-        A :class:`Reference`, a constant, or samples ``r_0 .. r_{M-1}`` at ``Ts``.
-    Ts : float
-        The loop's sample time; a :class:`Reference` made for another ``Ts`` is refused.
-
-    Returns
-    -------
-    Reference
-    """
+    """The reference argument of :func:`cmdlib.closedloop.simulate` as a :class:`Reference`: a
+    Reference (refused if made for another ``Ts``), a (3,) constant or samples (M, 3) at ``Ts``."""
     if isinstance(reference, Reference):
         if reference.Ts is not None and not math.isclose(reference.Ts, Ts, rel_tol=1e-12):
             raise ValueError(f"reference was sampled at Ts={reference.Ts!r} but the loop runs at Ts={Ts!r}")
