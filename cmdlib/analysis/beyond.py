@@ -25,6 +25,8 @@ from cmdlib.controller import (ControllerDesign, blocked_design, design_controll
 from cmdlib.controller.blocking import BlockedDesign
 from cmdlib.validate import check_count
 
+from .timing import replay
+
 __all__ = [
     "BlockingRow",
     "BlockingStudy",
@@ -83,17 +85,12 @@ class BlockingStudy:
 
 def replay_step_times(design: ControllerDesign | BlockedDesign, result: SimulationResult, reference: Reference,
                       *, repeats: int = 3, backend: str = "daqp") -> np.ndarray:
-    """Per-step controller time (N,) of ``result``, the run of ``design`` on ``reference``: its states
-    and previews replayed ``repeats`` (>= 1) times through a fresh controller, minimum per step, s."""
+    """Per-step controller time (N,) of ``result``, the run of ``design`` on ``reference``, in s: its
+    states and previews replayed ``repeats`` (>= 1) times by :func:`cmdlib.analysis.timing.replay`."""
     repeats = check_count("repeats", repeats, 1)
     n_r = (design.base if isinstance(design, BlockedDesign) else design).n_r
     previews = [reference.preview(k, n_r) for k in range(result.n_samples)]
-    best = np.full(result.n_samples, np.inf)
-    for _ in range(repeats):
-        ctrl = make_controller(design, backend=backend)
-        times = np.array([ctrl.step(x, r).step_time_s for x, r in zip(result.x, previews)])
-        best = np.minimum(best, times)
-    return best
+    return replay(design, result.x, previews, backend=backend, repeats=repeats).per_step
 
 
 def blocking_study(designs: Mapping[str, ControllerDesign | BlockedDesign], *, scenario: str = "figure8",

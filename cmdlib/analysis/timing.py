@@ -22,6 +22,7 @@ import numpy as np
 
 from cmdlib.closedloop import get_scenario, run_scenario, scenario_names, scenario_settings, tracking_error
 from cmdlib.controller import DualModeMPC, design_controller
+from cmdlib.controller.blocking import BlockedDesign, BlockedMPC
 from cmdlib.paper import TIMING
 from cmdlib.qp import BACKENDS
 from cmdlib.report import to_jsonable
@@ -51,10 +52,14 @@ INPUT_AGREEMENT = 1e-9
 
 
 def _python_controller(design, backend: str, *, skip_qp_in_mas: bool, start_table) -> DualModeMPC:
-    """A :class:`DualModeMPC` of a :mod:`cmdlib.qp` backend, its solver called once (untimed: cvxpy compiles)."""
-    mpc = DualModeMPC(design, backend=backend, skip_qp_in_mas=skip_qp_in_mas,
-                      start_table=start_table if backend in START_TABLE_BACKENDS else None)
-    mpc.solver.solve(np.asarray(design.t))
+    """A :class:`DualModeMPC` of a :mod:`cmdlib.qp` backend (a :class:`BlockedMPC` for a move-blocked
+    design, which takes neither option), its solver called once (untimed: cvxpy compiles)."""
+    if isinstance(design, BlockedDesign):
+        mpc = BlockedMPC(design, backend=backend)
+    else:
+        mpc = DualModeMPC(design, backend=backend, skip_qp_in_mas=skip_qp_in_mas,
+                          start_table=start_table if backend in START_TABLE_BACKENDS else None)
+    mpc.solver.solve(np.asarray(mpc.design.t))
     return mpc
 
 
@@ -180,7 +185,7 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
 
     Parameters
     ----------
-    design : ControllerDesign
+    design : ControllerDesign or BlockedDesign
     X, previews : (N, 8) ndarray, sequence of N (n_r + 1, 3) ndarray
         Recorded states and preview windows.
     backend : str
