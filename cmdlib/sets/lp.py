@@ -5,10 +5,7 @@ redundancy removal, section polygons) keep one persistent HiGHS model of the *du
 ``min b'y s.t. A'y = c, y >= 0`` (:class:`SupportLP`): a new objective ``c`` only changes the
 equality right-hand sides, a new row of ``A`` is a new column, and dropping a row fixes its
 column at zero, so every solve is a warm-started dual simplex (its basis is ``n`` x ``n``, not
-``m`` x ``m``). Measured on the controller's MAS polytope (436 rows, 50 variables, random
-objectives, busy machine): about 8 ms per LP against 17 ms for a persistent primal model and
-40 ms for ``scipy.optimize.linprog``; with the similar consecutive objectives of the algorithms
-of this package a warm solve takes about 1 ms, most of it HiGHS's fixed per-solve cost.
+``m`` x ``m``).
 
 LPs are solved in an orthonormal basis of the row space, which drops directions the
 constraints never see (a common translation of positions and references, free decision
@@ -40,27 +37,13 @@ _FALLBACK_SOLVERS = (("simplex_strategy", 4, 1), ("solver", "ipm", "simplex"))
 
 @dataclass(frozen=True, eq=False)
 class LPResult:
-    """Result of :func:`maximise_linear`.
+    """Result of :func:`maximise_linear`."""
 
-    Attributes
-    ----------
-    value : float
-        Optimal value; ``+inf`` if unbounded, ``-inf`` if infeasible (max over the empty set).
-    argmax : (n,) ndarray or None
-        A maximiser; ``None`` unless ``status == "optimal"``.
-    status : str
-        ``"optimal"``, ``"infeasible"``, ``"unbounded"`` or HiGHS's description of another outcome.
-    success : bool
-        True iff ``status == "optimal"``.
-    unbounded : bool
-        True iff the objective is unbounded above on a non-empty feasible set.
-    """
-
-    value: float
-    argmax: np.ndarray | None
-    status: str
-    success: bool
-    unbounded: bool
+    value: float  # optimal value; +inf if unbounded, -inf if infeasible (max over the empty set)
+    argmax: np.ndarray | None  # (n,) A maximiser; None unless status == "optimal"
+    status: str  # "optimal", "infeasible", "unbounded" or HiGHS's description of another outcome
+    success: bool  # true iff status == "optimal"
+    unbounded: bool  # true iff the objective is unbounded above on a non-empty feasible set
 
 
 # ----------------------------------------------------------------------------------------
@@ -312,14 +295,12 @@ def maximise_linear(c, A, b, *, bounds=None) -> LPResult:
     Parameters
     ----------
     c : (n,) array_like
-        Objective.
     A : (m, n) array_like
-        Constraint matrix (``m`` may be 0).
+        ``m`` may be 0.
     b : (m,) array_like
-        Right-hand side.
     bounds : (n, 2) array_like, optional
-        Per-variable ``(lower, upper)``; ``None`` or infinite entries mean no bound. The default
-        leaves every variable free (unlike ``scipy.optimize.linprog``, whose default is z >= 0).
+        Per-variable ``(lower, upper)``, ``None`` or infinite for none; default every variable
+        free (unlike ``scipy.optimize.linprog``, whose default is z >= 0).
 
     Returns
     -------
