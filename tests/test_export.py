@@ -28,9 +28,9 @@ from cmdlib.cli import build_parser, main
 from cmdlib.cli.bench import config_from_args
 from cmdlib.closedloop import get_scenario, simulate
 from cmdlib.controller import DualModeMPC, design_controller
-from cmdlib.export import (TORQUE_TOL, CompiledMPC, compare_campaign, compare_closed_loops, compare_scenarios,
-                           compiled_controller, daqp_sources, equality_summary, export_controller, footprint,
-                           named_design, replay_trace)
+from cmdlib.export import (TORQUE_TOL, CompiledMPC, compare_campaign, compare_scenarios, compiled_controller,
+                           daqp_sources, export_controller, footprint, named_design, replay_trace)
+from cmdlib.export.equality import compare_closed_loops, equality_summary
 from cmdlib.export.writer import daqp_version
 
 REPORT = Path(__file__).resolve().parent.parent / "data" / "export" / "report.json"

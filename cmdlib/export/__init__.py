@@ -7,18 +7,18 @@
   controller protocol (ctypes); :func:`replay_trace` (the C step timed by its driver),
   :func:`footprint` (section sizes of the build), :func:`compiled_controller` (a cached build).
 * :mod:`~cmdlib.export.equality`: closed loops with the Python and the C step compared step by
-  step (:func:`compare_scenarios`, :func:`compare_campaign`) and :func:`deployment_report`.
+  step (:func:`compare_scenarios`, :func:`compare_campaign`), :func:`deployment_report` and the
+  chapter's tables.
 """
 
-from cmdlib.export.compiled import (PARAMS, SETTINGS_NAMES, CompiledMPC, ReplayResult, compiled_controller,
-                                    footprint, named_design, replay_trace)
-from cmdlib.export.equality import (C_TARGETS, EMBEDDED_TARGET, EQUALITY_SCENARIOS, TORQUE_TOL, RunComparison, compare_campaign,
-                                    compare_closed_loops, compare_scenarios, comparison_rows, deployment_report,
-                                    equality_rows, equality_summary, footprint_rows, load_report, timing_rows)
+from cmdlib.export.compiled import (PARAMS, SETTINGS_NAMES, CompiledMPC, compiled_controller, footprint,
+                                    named_design, replay_trace)
+from cmdlib.export.equality import (EMBEDDED_TARGET, TORQUE_TOL, compare_campaign, compare_scenarios,
+                                    comparison_rows, deployment_report, equality_rows, footprint_rows, load_report,
+                                    timing_rows)
 from cmdlib.export.writer import PRECISIONS, daqp_sources, export_controller
 
-__all__ = ["PRECISIONS", "SETTINGS_NAMES", "PARAMS", "export_controller", "daqp_sources", "named_design",
-           "CompiledMPC", "compiled_controller", "replay_trace", "ReplayResult", "footprint", "EQUALITY_SCENARIOS",
-           "TORQUE_TOL", "RunComparison", "compare_closed_loops", "compare_scenarios", "compare_campaign",
-           "equality_summary", "deployment_report", "EMBEDDED_TARGET", "load_report", "comparison_rows",
-           "equality_rows", "footprint_rows", "C_TARGETS", "timing_rows"]
+__all__ = ["PRECISIONS", "SETTINGS_NAMES", "PARAMS", "TORQUE_TOL", "EMBEDDED_TARGET", "export_controller",
+           "daqp_sources", "named_design", "CompiledMPC", "compiled_controller", "replay_trace", "footprint",
+           "compare_scenarios", "compare_campaign", "deployment_report", "load_report", "comparison_rows",
+           "equality_rows", "footprint_rows", "timing_rows"]

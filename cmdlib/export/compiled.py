@@ -33,15 +33,15 @@ import numpy as np
 
 from cmdlib.cache import cache_root, source_version
 from cmdlib.analysis.campaign import CampaignSettings
-from cmdlib.controller import (FINGERPRINT_RTOL, ControllerDesign, StepResult, design_controller, fig5_settings,
-                               fig6_settings, qp_fingerprint)
+from cmdlib.controller import ControllerDesign, StepResult, design_controller, fig5_settings, fig6_settings
+from cmdlib.controller.start_table import FINGERPRINT_RTOL, qp_fingerprint
 from cmdlib.model import PROTOTYPE_MODEL, REFERENCE_NAMES
 
 from . import writer
 from .writer import daqp_version, export_controller, read_manifest
 
-__all__ = ["SETTINGS", "SETTINGS_NAMES", "PARAMS", "STATUS_NAMES", "named_design", "build", "CompiledMPC", "ReplayResult",
-           "replay_trace", "footprint", "compiled_controller"]
+__all__ = ["SETTINGS", "SETTINGS_NAMES", "PARAMS", "STATUS_NAMES", "named_design", "build", "CompiledMPC",
+           "ReplayResult", "replay_trace", "footprint", "compiled_controller"]
 
 #: Robot parameters of an export by name (``--params``): Table I, or the authors' prototype.
 PARAMS = {"table1": None, "prototype": PROTOTYPE_MODEL}

@@ -39,7 +39,10 @@ from typing import Any
 import numpy as np
 
 from cmdlib.cache import cache_root, canonical_settings
-from cmdlib.controller import INPUT_LIMIT_TOL, IN_MAS_TOL, ControllerDesign, qp_fingerprint
+from cmdlib.controller import INPUT_LIMIT_TOL, ControllerDesign
+from cmdlib.controller.blocking import BlockedDesign
+from cmdlib.controller.online import IN_MAS_TOL
+from cmdlib.controller.start_table import qp_fingerprint
 from cmdlib.qp import DAQPSettings, make_qp_solver
 
 __all__ = ["PRECISIONS", "SINGLE_SETTINGS", "SINGLE_ROW_FLOOR", "daqp_version", "daqp_sources",
@@ -192,6 +195,8 @@ def _scalar(v: float, single: bool) -> str:
 # --------------------------------------------------------------------------- the design's data
 def _check_design(design: ControllerDesign) -> None:
     """What the exported step assumes of a design (else ValueError, one line)."""
+    if isinstance(design, BlockedDesign):
+        raise ValueError("design: a move-blocked design is not exported (the C step is DualModeMPC's)")
     if not isinstance(design, ControllerDesign):
         raise ValueError(f"design must be a ControllerDesign, got {type(design).__name__}")
     if not design.mas.converged:
