@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cmdlib.analysis import attribution as at
-from cmdlib.analysis import attribution_factors as af
+from cmdlib.analysis import scoreboard as sb
 from cmdlib.controller import design_controller, paper_settings, polygon_design, polygon_rows
 from cmdlib.paper import AUTHOR_VELOCITY_OCTAGON, CLAIMS, SIMULATION
 
@@ -16,27 +16,29 @@ SQUARE = ((1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0))
 
 def test_variant_applies_its_changes():
     base = paper_settings()
-    v = af.Variant("x", "weights", changes=(("torque", 0.2), ("R", 0.1), ("preview", "authors"),
+    v = sb.Variant("x", "weights", changes=(("torque", 0.2), ("R", 0.1), ("preview", "authors"),
                                              ("slack_order", (1, 0, 2, 3))))
     s = v.apply(base)
     assert s.limits.torque == 0.2 and s.R_matrix[0, 0] == 0.1 and s.n_preview == base.n_c - 1
     assert s.slack_weights_initial == tuple(base.slack_weights_initial[i] for i in (1, 0, 2, 3))
     assert v.with_torque(0.05).apply(base).limits.torque == 0.05          # the last change wins
     with pytest.raises(ValueError, match="velocity"):
-        af.Variant("x", "limits", velocity="circle")
+        sb.Variant("x", "limits", velocity="circle")
     with pytest.raises(TypeError, match="Model"):
-        af.Variant("x", "model", model="prototype")
+        sb.Variant("x", "model", model="prototype")
 
 
 def test_affects_follows_the_mas_fields():
-    slack = af.Variant("s", "weights", changes=(("slack_order", (1, 0, 2, 3)),))
-    w = af.Variant("w", "weights", changes=(("c_inf_weight", 5.0),))
-    r = af.Variant("r", "weights", changes=(("R", 0.1),))
-    for claim in af.MAS_CLAIMS:
-        assert not af.affects(claim, slack) and not af.affects(claim, w) and af.affects(claim, r)
-    assert af.affects("fig9_overshoot", slack)
-    count = af.Variant("c", "counting", counting="input rows")
-    assert af.affects("mas_output_rows", count) and not af.affects("dof_without_slack", count)
+    slack = sb.Variant("s", "weights", changes=(("slack_order", (1, 0, 2, 3)),))
+    w = sb.Variant("w", "weights", changes=(("c_inf_weight", 5.0),))
+    r = sb.Variant("r", "weights", changes=(("R", 0.1),))
+    mas_claims = [c for c in at.STUDIED if c not in sb.RUN_CLAIMS]
+    assert "mas_output_rows" in mas_claims and "fig5_min_nc" in mas_claims and "stopping_distance" not in mas_claims
+    for claim in mas_claims:
+        assert not at.affects(claim, slack) and not at.affects(claim, w) and at.affects(claim, r)
+    assert at.affects("fig9_overshoot", slack)
+    count = sb.Variant("c", "counting", counting="input rows")
+    assert at.affects("mas_output_rows", count) and not at.affects("dof_without_slack", count)
 
 
 def test_slack_order_variants_are_distinct_readings():
@@ -70,56 +72,56 @@ def test_a_square_polygon_is_the_box():
 def test_counting_conventions_on_table_i():
     """The paper's 52 is 4 n_c + n_s on cmdlib's own design; cmdlib's count is 4 n_c + 4."""
     d = design_controller(paper_settings())
-    table = af.COUNTING["dof_without_slack"]
+    table = sb.COUNTING["dof_without_slack"]
     assert table["4 n_c + 4 (c_hat, c_inf)"](d) == d.dof_by_scheme()["none"]
     assert table["4 n_c + n_s (c_hat and the shared slacks, no c_inf)"](d) == CLAIMS["dof_without_slack"].value
-    assert af.COUNTING["mas_output_rows"]["output rows"](d) == at.AUTHOR_SCRIPT_FACTS["mas_rows"]["output"]
-    assert af.COUNTING["mas_output_rows"]["(output, step) pairs (upper and lower bound once)"](d) * 2 == d.n_output_rows
+    assert sb.COUNTING["mas_output_rows"]["output rows"](d) == at.AUTHOR_SCRIPT_FACTS["mas_rows"]["output"]
+    assert sb.COUNTING["mas_output_rows"]["(output, step) pairs (upper and lower bound once)"](d) * 2 == d.n_output_rows
 
 
 def test_tolerance_edge():
-    assert af.tolerance_edge(CLAIMS["mas_output_rows"], 138) == pytest.approx(108)
-    assert af.tolerance_edge(CLAIMS["step_without_cinf"], 0.5) == pytest.approx(0.2)
-    assert af.tolerance_edge(CLAIMS["cross_coupling"], 4e-3) == pytest.approx(1e-2)
-    assert af.tolerance_edge(CLAIMS["fig9_overshoot"], 0.02) == pytest.approx(5e-3)
-    assert af.tolerance_edge(CLAIMS["fig5_min_nc"], 18) == 8
+    assert at.tolerance_edge(CLAIMS["mas_output_rows"], 138) == pytest.approx(108)
+    assert at.tolerance_edge(CLAIMS["step_without_cinf"], 0.5) == pytest.approx(0.2)
+    assert at.tolerance_edge(CLAIMS["cross_coupling"], 4e-3) == pytest.approx(1e-2)
+    assert at.tolerance_edge(CLAIMS["fig9_overshoot"], 0.02) == pytest.approx(5e-3)
+    assert at.tolerance_edge(CLAIMS["fig5_min_nc"], 18) == 8
     with pytest.raises(ValueError, match="tolerance"):
-        af.tolerance_edge(CLAIMS["exec_peak_nc10"], 1e-3)
+        at.tolerance_edge(CLAIMS["exec_peak_nc10"], 1e-3)
 
 
 def _fake(values):
-    def evaluate(claim, variant):
+    def claim_value(claim, variant):
         return values(claim, variant.apply(paper_settings()).limits.torque)
-    return evaluate
+    return claim_value
 
 
 def test_torque_search_bisects_an_integer_claim(monkeypatch):
     nominal = SIMULATION["torque"]
-    monkeypatch.setattr(af, "evaluate", _fake(lambda c, tau: float(round(138 * tau / nominal))))
-    s = af.torque_search("mas_output_rows")
+    monkeypatch.setattr(at, "claim_value", _fake(lambda c, tau: float(round(138 * tau / nominal))))
+    s = at.torque_search("mas_output_rows")
     assert s.method == "bisection" and s.needed is not None and s.needed < nominal
     assert CLAIMS["mas_output_rows"].agrees(s.value_needed)
     assert s.needed == pytest.approx(108.5 / 138 * nominal, rel=0.02)    # the last torque with <= 108 rows
 
 
 def test_torque_search_brentq_and_printed_value(monkeypatch):
-    monkeypatch.setattr(af, "evaluate", _fake(lambda c, tau: 5.0 * tau))    # 0.5 m at 0.1 N m
-    s = af.torque_search("step_without_cinf")
+    monkeypatch.setattr(at, "claim_value", _fake(lambda c, tau: 5.0 * tau))    # 0.5 m at 0.1 N m
+    s = at.torque_search("step_without_cinf")
     assert s.method == "brentq"
     assert s.needed == pytest.approx(0.04, rel=0.02) and CLAIMS["step_without_cinf"].agrees(s.value_needed)
     assert s.exact == pytest.approx(0.02, rel=0.02)                        # 5 tau = 0.1 m
 
 
 def test_torque_search_reports_no_reproduction(monkeypatch):
-    monkeypatch.setattr(af, "evaluate", _fake(lambda c, tau: 4e-3))       # insensitive to the torque
-    s = af.torque_search("cross_coupling")
+    monkeypatch.setattr(at, "claim_value", _fake(lambda c, tau: 4e-3))       # insensitive to the torque
+    s = at.torque_search("cross_coupling")
     assert s.needed is None and len(s.evaluations) == 7                    # nominal + 3 doublings each way
 
 
 def test_torque_for_covering_bisects(monkeypatch):
-    monkeypatch.setattr(af, "covered", lambda variant, n: variant.apply(paper_settings()).limits.torque >= 0.013 * n)
-    assert af.torque_for_covering(8) == pytest.approx(0.104, rel=0.02)
-    assert af.torque_for_covering(100) is None
+    monkeypatch.setattr(at, "covers", lambda settings, **kw: settings.limits.torque >= 0.013 * settings.n_c)
+    assert at.torque_for_covering(8) == pytest.approx(0.104, rel=0.02)
+    assert at.torque_for_covering(100) is None
 
 
 def _study():
@@ -128,7 +130,7 @@ def _study():
                at.FactorResult("mas_output_rows", "counting: input rows", "counting", 306.0, False, False),
                at.FactorResult("cross_coupling", "authors' prototype model", "model", 9.3e-3, False, False),
                at.FactorResult("cross_coupling", "slack weights", "weights", 4.4e-3, False, True))
-    search = af.TorqueSearch("mas_output_rows", 0.1, 0.0527, 108.0, None, "bisection", ((0.1, 138.0), (0.05, 98.0)))
+    search = at.TorqueSearch("mas_output_rows", 0.1, 0.0527, 108.0, None, "bisection", ((0.1, 138.0), (0.05, 98.0)))
     return at.AttributionStudy(baseline={c: {"mas_output_rows": 138.0, "cross_coupling": 4.4e-3}[c] for c in claims},
                                differing=claims, factors=factors, searches={"mas_output_rows": search},
                                combination={"mas_output_rows": 120.0, "cross_coupling": 8e-3})
@@ -152,3 +154,24 @@ def test_factor_variants_cover_every_family():
     assert {"model", "limits", "weights", "convention", "counting"} <= families
     assert set(at.FAMILY_ORDER) >= families | {"torque", "combination"}
     assert dataclasses.replace(at.COMBINATION).velocity == "octagon"
+
+
+def test_studied_claims_are_the_numbers_the_evaluator_measures_under_a_variant():
+    assert "mas_output_rows" in at.STUDIED and "fig9_overshoot" in at.STUDIED
+    assert not set(at.STUDIED) & set(sb.BASELINE_ONLY)
+    assert "step_with_cinf" not in at.STUDIED and "fig6_small_nc" not in at.STUDIED  # statements
+
+
+def test_steady_state_finding_compares_with_the_authors_counts(monkeypatch):
+    def rows(input_, output, steady, plain=True):
+        return {"input": input_, "output": output, "steady_input": steady, "steady_output": 0, "plain": plain,
+                "worst_excess": 0.0, "lps": 1}
+
+    table = {None: rows(306, 138, 2), "prototype": rows(290, 132, 2)}
+    monkeypatch.setattr(at, "steady_state_rows", lambda v: table[None if v.model is None else "prototype"])
+    text = at.steady_state_finding()
+    assert text.endswith("they are the whole difference.") and "304 and 138 rows against the authors' 304 and 138" in text
+    table["prototype"] = rows(290, 132, 1)
+    assert at.steady_state_finding().endswith("they are not the whole difference.")
+    table["prototype"] = rows(290, 132, 2, plain=False)
+    assert "not the plain MAS" in at.steady_state_finding()

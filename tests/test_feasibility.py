@@ -155,7 +155,7 @@ def test_exact_polygon_agrees_with_the_grid_method(designs, sections):
 def test_free_slack_elimination_equals_an_lp_with_free_slack_variables(designs):
     d = designs[2]
     poly = fz.feasibility_polyhedron(d, ("v_y",))
-    assert poly.n_rows_eliminated > 0
+    assert isinstance(poly, sets.Polytope) and poly.n_rows < d.F_w.shape[0]  # the softened rows are gone
     full_A = np.hstack([d.F_x[:, [5]], d.F_w])  # slacks kept as free LP variables
     for sign in (1.0, -1.0):
         c = np.zeros(poly.A.shape[1])
@@ -279,15 +279,31 @@ def test_section_command_line_writes_vertices(tmp_path):
 def test_smallest_covering_n_c_bisects_a_monotone_predicate(monkeypatch, threshold, n_c_max, expected):
     probes = []
 
-    def fake(settings, through, slack, design=None):
+    def fake(settings, **kw):
         probes.append(settings.n_c)
         return settings.n_c >= threshold
 
-    monkeypatch.setattr(fz, "expected_set_covered_cached", fake)
+    monkeypatch.setattr(fz, "covers", fake)
     assert fz.smallest_covering_n_c("fig5", n_c_max=n_c_max) == expected
     assert len(probes) <= len(FIGURE_N_C) + 1 + int(np.ceil(np.log2(n_c_max))) + 1
     if expected is not None:
         assert expected in probes and (expected == 1 or expected - 1 in probes)
+
+
+def test_bisect_is_one_search_on_three_scales():
+    calls = []
+
+    def above(threshold):
+        return lambda v: calls.append(v) or v >= threshold
+
+    assert fz.bisect(above(7), 24, 0, scale="integer") == 7
+    assert fz.bisect(above(0.3), 1.0, 0.0, tol=1e-9) == pytest.approx(0.3, abs=1e-9)
+    tau = fz.bisect(above(0.05), 0.8, 0.0125, tol=0.01, scale="log")
+    assert 0.05 <= tau <= 0.05 * 1.01
+    assert fz.bisect(lambda v: v <= 0.4, 0.0, 1.0, tol=1e-6) == pytest.approx(0.4, abs=1e-6)  # good below bad
+    assert 24 not in calls and 0 not in calls  # the ends are given, never evaluated
+    with pytest.raises(ValueError, match="scale"):
+        fz.bisect(above(1), 2.0, 0.0, scale="cubic")
 
 
 # --------------------------------------------------------------------------------------
@@ -369,33 +385,6 @@ def test_sweep_rows_put_every_sweep_in_one_table():
                     {"swept": "R", "value": 0.1, "area": 3.0}]
 
 
-def _step_row(settings, axis, preview, with_c_inf):
-    return {"settings": settings, "step in": axis, "preview": preview, "free slacks (LP)": 0.12,
-            "free slacks (QP bisection)": 0.12, "hard outputs (LP)": 0.05, "in the MAS": 0.01,
-            "with c_inf": with_c_inf}
-
-
-def test_claims_table_reports_what_was_computed():
-    figs = sx.FigureSections(n_c=(4, 8), origin={"fig5": (_FakeResult(4, 1.0), _FakeResult(8, 2.0, True)),
-                                                 "fig6": (_FakeResult(4, 1.5, True), _FakeResult(8, 2.5, True))},
-                             through={}, sweep=None)
-    covering = [{"figure": "fig5", "through": "origin", "smallest n_c": 8},
-                {"figure": "fig6", "through": "origin", "smallest n_c": 3}]
-    unbounded = [_step_row("a", ax, p, "every step") for ax in ("y", "x") for p in (True, False)]
-    rows = sx.claims_table(unbounded, covering, figs)
-    measured = {r["paper"]: r["measured"] for r in rows}
-    assert len(rows) == 5
-    assert measured["about 0.1 m"].startswith("a: 0.120 m (free slacks), 0.050 m (hard outputs)")
-    assert measured["all steps"] == "LP unbounded for all 4 settings, axes and windows"
-    assert measured["8"] == "8"
-    assert measured["small n_c"] == "smallest covering n_c = 3 (covered at n_c = 4: yes, 8: yes)"
-    assert measured["larger MCAS for the same n_c"] == "n_c = 4: 1.00 -> 1.50, n_c = 8: 2.00 -> 2.50"
-    bounded = unbounded[:-1] + [_step_row("a", "x", False, 0.25)]
-    measured = {r["paper"]: r["measured"] for r in sx.claims_table(bounded, covering[1:], figs)}
-    assert measured["all steps"] == "LP bounded for a, step in x, whole window: 0.250"
-    assert measured["8"] == "not computed"
-
-
 @pytest.mark.parametrize("items, message", [
     (["theta_p_dot=4", "theta_p_dot=5"], "twice"),
     (["theta_p_dot=4", " theta_p_dot = 4"], "twice"),
@@ -411,15 +400,17 @@ def test_parse_through_rejects_bad_items(items, message):
     assert parse_through(["phi_dot=1", "theta_p_dot=-4"]) == {"phi_dot": 1.0, "theta_p_dot": -4.0}
 
 
-def _section_cli(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "cmdlib", "section", "--settings", "fig5", "--nc", "2", *args],
-                          capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.mark.parametrize("case", ["repeated", "nan-through", "nan-tol", "inf-tol", "zero-tol", "directory",
                                   "parent-is-file"])
-def test_section_command_line_rejects_bad_input_before_any_work(tmp_path, case):
+def test_section_command_line_rejects_bad_input_before_any_work(tmp_path, monkeypatch, capsys, case):
     """One line on stderr, exit 2, nothing written; the output path is checked before the computation."""
+    from cmdlib.cli import main
+    from cmdlib.cli import section as cli_section
+
+    def fail(*a, **kw):
+        raise AssertionError("computed although the input is bad")
+
+    monkeypatch.setattr(cli_section, "section_report", fail)
     out = tmp_path / "s.json"
     (tmp_path / "file").write_text("x")
     args = {"repeated": ["--through", "theta_p_dot=4", "--through", "theta_p_dot=4", "--json", str(out)],
@@ -429,9 +420,8 @@ def test_section_command_line_rejects_bad_input_before_any_work(tmp_path, case):
             "zero-tol": ["--tol", "0", "--json", str(out)],
             "directory": ["--json", str(tmp_path)],
             "parent-is-file": ["--json", str(tmp_path / "file" / "s.json")]}[case]
-    proc = _section_cli(*args)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "error" in lines[0], proc.stderr
-    assert not out.exists()
-    assert "section fig5" not in proc.stdout  # nothing was computed
+    assert main(["section", "--settings", "fig5", "--nc", "2", *args]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "error" in lines[0], captured.err
+    assert not out.exists() and "section fig5" not in captured.out

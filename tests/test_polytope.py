@@ -142,3 +142,24 @@ def test_polytope_is_an_immutable_value():
         Polytope(np.eye(2), [1.0, np.inf])
     with pytest.raises(ValueError, match="column"):
         Polytope(np.zeros((2, 0)), [1.0, 1.0])
+
+
+def test_grid_section_and_project_read_the_set_in_any_axis_order():
+    """The grid method on a triangle gives the known ranges; the projection is section_polygon's, bit for bit."""
+    from cmdlib.sets import grid_section, section_polygon
+
+    A = np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    tri = Polytope(A, np.array([0.0, 0.0, 2.0, 1.0, 1.0]))  # x >= 0, y >= 0, x + 2 y <= 2, |z| <= 1
+    g = tri.grid_section([0.0, 1.0, 3.0])
+    np.testing.assert_allclose(g.lo[:2], [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(g.hi[:2], [1.0, 0.5], atol=1e-12)
+    assert g.feasible.tolist() == [True, True, False] and np.isnan(g.lo[2])
+    swapped = tri.grid_section([0.5], axes=(1, 0))
+    assert swapped.hi[0] == pytest.approx(1.0) and swapped.lo[0] == pytest.approx(0.0, abs=1e-12)
+    ref = grid_section(A, tri.b, [0.0, 1.0, 3.0])
+    np.testing.assert_array_equal(np.nan_to_num(g.hi), np.nan_to_num(ref.hi))
+    sec, direct = tri.project((0, 1), tol=1e-9), section_polygon(np.array(A), tri.b, tol=1e-9)
+    np.testing.assert_array_equal(sec.vertices, direct.vertices)
+    assert sec.area == direct.area == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="distinct"):
+        tri.grid_section([0.0], axes=(1, 1))

@@ -1,4 +1,4 @@
-"""Scoreboard plumbing; the full recomputation runs as the 00_scoreboard notebook test."""
+"""The scoreboard and its one claim evaluator; the full recomputation runs as the 00_scoreboard notebook test."""
 
 import ast
 import inspect
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from cmdlib.analysis import scoreboard
+from cmdlib.analysis import attribution, scoreboard
 from cmdlib.analysis.scoreboard import Claim
 from cmdlib.cli import main
 from cmdlib.paper import CLAIMS
@@ -71,11 +71,13 @@ def test_json_written_with_counts(tmp_path):
     assert scoreboard.verdict_counts([]) == {v: 0 for v in scoreboard.VERDICTS}
 
 
-def test_cli_scoreboard_writes_json(tmp_path, monkeypatch, capsys):
+def test_cli_scoreboard_writes_json_with_the_causes_of_the_attribution_study(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(scoreboard, "compute_scoreboard", lambda **kw: _claims())
+    monkeypatch.setattr(attribution, "claim_causes", lambda: {"c": "computed"})
     assert main(["scoreboard", "--json", str(tmp_path / "out.json"), "--repeats", "1"]) == 0
     assert "claim a" in capsys.readouterr().out
-    assert len(json.loads((tmp_path / "out.json").read_text())["claims"]) == 3
+    claims = json.loads((tmp_path / "out.json").read_text())["claims"]
+    assert len(claims) == 3 and [c["cause"] for c in claims] == ["", "", "computed"]
 
 
 def test_cli_scoreboard_checks_the_output_path_before_computing(tmp_path, monkeypatch, capsys):
@@ -103,15 +105,38 @@ def test_with_causes_fills_only_the_differing_claims():
     assert scoreboard.scoreboard_rows(claims)[2]["cause"] == claims[2].cause
 
 
-def test_compute_scoreboard_takes_the_causes_from_the_attribution_study(monkeypatch):
-    """The cause column is computed by cmdlib.analysis.attribution, never typed in the scoreboard."""
+def test_compute_scoreboard_is_the_evaluator_on_the_baseline(monkeypatch):
+    """Every row is evaluate(key) on the baseline, in the order of CLAIMS; causes only where given."""
     calls = []
-    monkeypatch.setattr(scoreboard.attribution, "claim_causes", lambda: calls.append(1) or {"c": "computed"})
-    monkeypatch.setattr(scoreboard, "_mas_claims", lambda base, design: _claims())
-    for name in ("_cinf_claims", "_figure8_claims", "_timing_claims"):
-        monkeypatch.setattr(scoreboard, name, lambda *a: [])
-    for name in ("_section_claims", "_regulation_claims", "_input_claims", "_fig9_claims"):
-        monkeypatch.setattr(scoreboard, name, lambda: [])
-    claims = scoreboard.compute_scoreboard(repeats=1)
-    assert calls == [1] and claims[2].cause == "computed"
-    assert scoreboard.compute_scoreboard(repeats=1, causes=False)[2].cause == "" and calls == [1]
+
+    def fake(key, variant=scoreboard.BASELINE, *, repeats=3):
+        calls.append((key, variant, repeats))
+        return Claim.measure(key, "x", None, "", "differs")
+
+    monkeypatch.setattr(scoreboard, "evaluate", fake)
+    claims = scoreboard.compute_scoreboard(repeats=2, causes={"n_s": "computed"})
+    assert [c.key for c in claims] == list(CLAIMS) and {v for _, v, _ in calls} == {scoreboard.BASELINE}
+    assert {r for _, _, r in calls} == {2}
+    assert claims[list(CLAIMS).index("n_s")].cause == "computed" and claims[0].cause.startswith("not attributed")
+    assert [c.cause for c in scoreboard.compute_scoreboard(keys=["n_s"])] == [""]
+
+
+def test_evaluate_rejects_bad_requests():
+    octagon = scoreboard.Variant("octagon", "limits", velocity="octagon")
+    with pytest.raises(ValueError, match="key must be one of"):
+        scoreboard.evaluate("no such claim")
+    for key in scoreboard.BASELINE_ONLY:
+        with pytest.raises(ValueError, match="baseline only"):
+            scoreboard.evaluate(key, octagon)
+    with pytest.raises(ValueError, match="counting"):
+        scoreboard.evaluate("stopping_distance", scoreboard.Variant("c", "counting", counting="input rows"))
+    with pytest.raises(ValueError, match="repeats"):
+        scoreboard.evaluate("exec_peak_nc10", repeats=0)
+
+
+def test_steady_state_text_says_what_was_found():
+    found = {"input": 306, "output": 138, "steady_input": 2, "steady_output": 0, "plain": True,
+             "worst_excess": 7e-12, "lps": 450}
+    text = scoreboard._steady_state_text(found)
+    assert "2 steady-state rows are input rows" in text and "304 input and 138 output rows are the plain MAS" in text
+    assert "not the plain one" in scoreboard._steady_state_text(found | {"plain": False, "worst_excess": 0.01})

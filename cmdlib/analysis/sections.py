@@ -1,20 +1,13 @@
 """Sweeps and tables of the MCAS sections (Figs 5-6, Sections III-D, III-H), cached on disk.
 
-The unit of work is one :class:`SectionSpec` (controller settings, two axes, fixed states,
-slack handling, tolerance); :func:`compute_section` designs the controller and computes its
-section (:func:`cmdlib.analysis.mcas.mcas_section`) with the design statistics, and
-:func:`section_sweep` maps it over many specs through :func:`cmdlib.analysis.sweep.run_sweep`
-(parallel, cached by every setting).  On top of it:
-
-- the sections of Figs 5-6 (:func:`figure_section_specs`, :func:`figure_sections`);
-- one-parameter sweeps over n_c, a Q weight or R (:func:`sweep_specs`, :func:`parameter_sweeps`);
-- the tables of the Section III-D/G/H notebook, as rows (lists of dicts, formatted by
-  :func:`cmdlib.report.markdown_table`): :func:`sweep_table`, :func:`sweep_rows`,
-  :func:`step_translation_table`, :func:`implied_limit_table`, :func:`covering_table` and
-  :func:`claims_table` (the paper's claims, :data:`cmdlib.paper.CLAIMS`, beside the measured
-  values);
-- :func:`section_report`, the JSON of ``python -m cmdlib section``;
-- :func:`rebuild_cache`, which recomputes every cached result of the notebook.
+The unit of work is a :class:`SectionSpec` (settings, two axes, fixed states, slack handling,
+tolerance); :func:`compute_section` designs the controller and computes its section
+(:func:`cmdlib.analysis.mcas.mcas_section`) with the design statistics, and :func:`section_sweep`
+maps it over many specs through :func:`cmdlib.analysis.sweep.run_sweep` (parallel, cached). On top
+of it: the sections of Figs 5-6 (:func:`figure_sections`), one-parameter sweeps over n_c, a Q weight
+or R (:func:`parameter_sweeps`), the tables of the Section III-D/G/H chapter (rows for
+:func:`cmdlib.report.markdown_table`), the JSON of ``python -m cmdlib section``
+(:func:`section_report`) and :func:`rebuild_cache`.
 """
 
 from __future__ import annotations
@@ -28,23 +21,22 @@ from dataclasses import dataclass
 from typing import Any
 
 from cmdlib.analysis import mcas
-from cmdlib.analysis.feasibility import (COVER_PROBE_NAMESPACE, FIGURES, SLACK_MODES, check_slack,
-                                         expected_set_covered_cached, figure_settings, implied_limit, max_step_in_mas,
-                                         max_step_translation, max_step_translation_qp, smallest_covering_n_c,
-                                         state_index, through_pairs)
+from cmdlib.analysis.feasibility import (COVER_NAMESPACE, FIGURES, SLACK_MODES, check_slack, covers,
+                                         figure_settings, implied_limit, max_step_in_mas, max_step_translation,
+                                         max_step_translation_qp, smallest_covering_n_c, state_index, through_pairs)
 from cmdlib.analysis.mcas import MCASSection, box_coverage, mcas_section
 from cmdlib.analysis.ni_study import ni_comparison
 from cmdlib.analysis.sweep import SweepResult, run_sweep
 from cmdlib.cache import clear_cache, code_version
 from cmdlib.controller import ControllerSettings, design_controller, fig5_settings
 from cmdlib.model import STATE_NAMES
-from cmdlib.paper import CLAIMS, EXPECTED_VIOLATION, FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT
+from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT
 
 __all__ = [
-    "SWEEPS", "SWEEP_DEFAULTS", "SectionSpec", "SectionResult", "compute_section", "section_sweep",
+    "SWEEPS", "SWEEP_DEFAULTS", "HATCHED", "SectionSpec", "section_pair", "SectionResult", "compute_section", "section_sweep",
     "figure_section_specs", "FigureSections", "figure_sections", "sweep_specs", "parameter_sweeps",
     "sweep_table", "sweep_rows", "step_translation_table", "implied_limit_table", "covering_table",
-    "claims_table", "section_report", "rebuild_cache",
+    "section_report", "rebuild_cache",
 ]
 
 #: Default values of each sweep of :func:`sweep_specs` (our choices around the paper's settings).
@@ -55,19 +47,16 @@ SWEEP_DEFAULTS = {
     "Q_y": (0.1, 0.3, 1.0, 3.0),
     "R": (0.05, 0.1, 0.2, 0.5, 1.0),
 }
-#: The sweeps of the Section III-D/G/H notebook (parameters of :func:`sweep_specs`).
+#: The sweeps of the Section III-D/G/H chapter (parameters of :func:`sweep_specs`).
 SWEEPS = ("n_c", "Q_y", "Q_theta_p", "Q_theta_p_dot", "R")
-#: Horizon of the base settings of the Q and R sweeps.
-_SWEEP_BASE_N_C = 4
-#: Cache namespaces of the results this module stores.
+_SWEEP_BASE_N_C = 4  # horizon of the base settings of the Q and R sweeps
 _NS_SECTION = "feasibility-section"
 _NS_COVER = "feasibility-cover"
 #: The fixed state of the hatched sections of Figs 5-6.
-_HATCHED = (("theta_p_dot", float(SECTION_THROUGH_THETA_P_DOT)),)
+HATCHED = (("theta_p_dot", float(SECTION_THROUGH_THETA_P_DOT)),)
 
 
 def _version() -> str:
-    """Cache version of the sections: this module, the section code and their dependencies."""
     return code_version(sys.modules[__name__], mcas)
 
 
@@ -75,23 +64,10 @@ def _through_text(pairs: Sequence[tuple[str, float]]) -> str:
     return ", ".join(f"{n} = {v:g}" for n, v in pairs) or "origin"
 
 
-# --------------------------------------------------------------------------------------
-# One section
-# --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SectionSpec:
-    """Everything one cached section computation depends on.
-
-    Parameters
-    ----------
-    settings : ControllerSettings
-    axes : (2,) tuple of str
-    through : mapping or tuple of (str, float)
-        Fixed state values; stored as sorted pairs.
-    slack : {"free", "zero"}
-    tol : float
-        Polygon tolerance (scaled units, see :func:`cmdlib.analysis.mcas.mcas_section`).
-    """
+    """Everything one cached section depends on: settings, two axes, fixed states (stored as sorted
+    pairs), slack handling and the polygon tolerance (scaled units, :func:`cmdlib.analysis.mcas.mcas_section`)."""
 
     settings: Any
     axes: tuple = ("v_y", "theta_p")
@@ -120,30 +96,18 @@ class SectionSpec:
         object.__setattr__(self, "tol", tol)
 
 
+def section_pair(settings: ControllerSettings, slack: str = "free") -> list[SectionSpec]:
+    """The two sections of Figs 5-6 for one design: through the origin, then through :data:`HATCHED`."""
+    return [SectionSpec(settings, slack=slack), SectionSpec(settings, through=HATCHED, slack=slack)]
+
+
 @dataclass(frozen=True, eq=False)
 class SectionResult:
     """A section with the design statistics of the sweep tables (:func:`compute_section`).
 
-    Attributes
-    ----------
-    spec : SectionSpec
-    section : MCASSection
-    coverage : float
-        Fraction of the expected violation box (|v_y| <= 3, |theta_p| <= 0.4) inside the
-        polygon (NaN unless the axes are v_y and theta_p).
-    covers : bool or None
-        The whole box is feasible (:func:`cmdlib.analysis.feasibility.expected_set_covered`,
-        exact); None unless the axes are v_y and theta_p.
-    mas_rows, mas_output_rows : int
-        Rows of the MAS constraint set F (total, softened output rows).
-    n_s, dof : int
-        Slack variables and QP degrees of freedom of the design.
-    mas_build_time_s : float
-        Wall-clock time the MAS computation took when it was built (from the MAS result,
-        also when it was read from the cache).
-    design_time_s : float
-        Time of :func:`cmdlib.controller.design_controller` in this computation (the MAS
-        may have come from the cache).
+    ``coverage`` is the fraction of the expected violation box inside the polygon and ``covers``
+    whether all of it is feasible (exact), for (v_y, theta_p) sections (else NaN and None);
+    ``mas_build_time_s`` is the MAS's own build time (also when read from the cache).
     """
 
     spec: SectionSpec
@@ -158,12 +122,7 @@ class SectionResult:
     design_time_s: float
 
     def row(self) -> dict:
-        """One row of a sweep table.
-
-        Returns
-        -------
-        dict
-        """
+        """One row of a sweep table: the settings, the section's size and the design's."""
         s = self.spec.settings
         row = {"n_c": s.n_c}
         row.update({f"Q_{name}": q for name, q in zip(STATE_NAMES, s.Q)})
@@ -178,19 +137,7 @@ class SectionResult:
 
 
 def compute_section(spec: SectionSpec) -> SectionResult:
-    """Design the controller of ``spec.settings`` and compute its section (a pure function).
-
-    The unit of work of the sweeps (:func:`section_sweep`); cached on disk by
-    :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Parameters
-    ----------
-    spec : SectionSpec
-
-    Returns
-    -------
-    SectionResult
-    """
+    """Design the controller of ``spec.settings`` and compute its section (the unit of work of the sweeps)."""
     t0 = time.perf_counter()
     design = design_controller(spec.settings)
     t_design = time.perf_counter() - t0
@@ -198,78 +145,33 @@ def compute_section(spec: SectionSpec) -> SectionResult:
     box_axes = spec.axes == ("v_y", "theta_p")
     coverage = box_coverage(sec.vertices, (EXPECTED_VIOLATION["v_y"], EXPECTED_VIOLATION["theta_p"])) \
         if box_axes else math.nan
-    covers = expected_set_covered_cached(spec.settings, spec.through, spec.slack, design) if box_axes else None
+    covered = covers(spec.settings, through=spec.through, slack=spec.slack, design=design) if box_axes else None
     summary = design.summary()
     return SectionResult(
-        spec=spec, section=sec, coverage=coverage, covers=covers, mas_rows=int(summary["mas_rows"]),
+        spec=spec, section=sec, coverage=coverage, covers=covered, mas_rows=int(summary["mas_rows"]),
         mas_output_rows=int(summary["mas_output_rows"]), n_s=int(design.n_s), dof=int(design.dof),
         mas_build_time_s=float(summary["mas_build_time_s"]), design_time_s=t_design)
 
 
 def section_sweep(specs: Sequence[SectionSpec], *, executor: Any = None, max_workers: int | None = None,
                   progress: bool = True, refresh: bool = False) -> SweepResult:
-    """Compute (or load from the cache) the sections of many specs, in parallel.
-
-    Parameters
-    ----------
-    specs : sequence of SectionSpec
-    executor, max_workers, progress, refresh
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Returns
-    -------
-    cmdlib.analysis.sweep.SweepResult
-        :class:`SectionResult` values in the order of ``specs``.
-    """
+    """The sections of many specs, in parallel and cached (:func:`cmdlib.analysis.sweep.run_sweep` and its
+    arguments); :class:`SectionResult` values in the order of ``specs``."""
     return run_sweep(compute_section, list(specs), executor=executor, max_workers=max_workers,
                      progress=progress, cache_namespace=_NS_SECTION, version=_version(),
                      refresh=refresh, desc="MCAS sections")
 
 
-# --------------------------------------------------------------------------------------
-# Figs 5-6
-# --------------------------------------------------------------------------------------
-def figure_section_specs(figure: str, n_c_values: Sequence[int] = FIGURE_N_C,
-                         theta_p_dot: float = SECTION_THROUGH_THETA_P_DOT, *,
+def figure_section_specs(figure: str, n_c_values: Sequence[int] = FIGURE_N_C, *,
                          slack: str = "free") -> list[SectionSpec]:
-    """Specs of the sections of Fig 5 or Fig 6.
-
-    Parameters
-    ----------
-    figure : {"fig5", "fig6"}
-    n_c_values : sequence of int
-        Control horizons (default :data:`cmdlib.paper.FIGURE_N_C`).
-    theta_p_dot : float
-        Pitch rate of the hatched sections (:data:`cmdlib.paper.SECTION_THROUGH_THETA_P_DOT`).
-    slack : {"free", "zero"}
-
-    Returns
-    -------
-    list of SectionSpec
-        For each n_c: the section through the origin, then through ``theta_p_dot``.
-    """
-    out = []
-    for n in n_c_values:
-        s = figure_settings(figure, n)
-        out.append(SectionSpec(s, slack=slack))
-        out.append(SectionSpec(s, through=(("theta_p_dot", float(theta_p_dot)),), slack=slack))
-    return out
+    """The :func:`section_pair` of Fig 5 or Fig 6 (``"fig5"``, ``"fig6"``) at each horizon."""
+    return [spec for n in n_c_values for spec in section_pair(figure_settings(figure, n), slack)]
 
 
 @dataclass(frozen=True, eq=False)
 class FigureSections:
-    """The sections of Figs 5-6 (:func:`figure_sections`).
-
-    Attributes
-    ----------
-    n_c : tuple of int
-        The horizons, in order.
-    origin, through : mapping of str to tuple of SectionResult
-        Per figure, one result per horizon: through the origin, and through the hatched
-        fixed state (theta_p_dot = 4 rad/s).
-    sweep : cmdlib.analysis.sweep.SweepResult
-        The sweep that produced them (wall time, how many were computed, executor).
-    """
+    """The sections of Figs 5-6 (:func:`figure_sections`): per figure one result per horizon ``n_c``,
+    through the origin and through :data:`HATCHED`, and the sweep that produced them."""
 
     n_c: tuple
     origin: Mapping[str, tuple]
@@ -303,20 +205,7 @@ class FigureSections:
 def figure_sections(figures: Sequence[str] = FIGURES, n_c_values: Sequence[int] = FIGURE_N_C, *,
                     executor: Any = None, max_workers: int | None = None, progress: bool = True,
                     refresh: bool = False) -> FigureSections:
-    """The sections of Figs 5-6 through the origin and through theta_p_dot = 4 rad/s, as one sweep.
-
-    Parameters
-    ----------
-    figures : sequence of {"fig5", "fig6"}
-    n_c_values : sequence of int
-        Horizons (default :data:`cmdlib.paper.FIGURE_N_C`).
-    executor, max_workers, progress, refresh
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Returns
-    -------
-    FigureSections
-    """
+    """The sections of Figs 5-6 (:func:`figure_section_specs`) as one sweep (``run_sweep``'s arguments)."""
     n_c_values = tuple(int(n) for n in n_c_values)
     specs = [spec for f in figures for spec in figure_section_specs(f, n_c_values)]
     sweep = section_sweep(specs, executor=executor, max_workers=max_workers, progress=progress,
@@ -327,21 +216,17 @@ def figure_sections(figures: Sequence[str] = FIGURES, n_c_values: Sequence[int] 
                           through={f: tuple(r[1::2]) for f, r in results.items()}, sweep=sweep)
 
 
-# --------------------------------------------------------------------------------------
-# One-parameter sweeps
-# --------------------------------------------------------------------------------------
 def sweep_specs(parameter: str, values: Sequence[Any] | None = None, *, base=None,
                 slack: str = "free") -> list[SectionSpec]:
-    """Section specs of one sweep: n_c, a Q weight or R.
+    """Section specs through the origin of one sweep: n_c, a Q weight or R.
 
     Parameters
     ----------
     parameter : str
-        The swept setting: ``"n_c"`` (the horizon), ``"Q_<state>"`` (the weight of one state
-        in Q, e.g. ``"Q_theta_p_dot"``, the Fig 5 -> Fig 6 change, or ``"Q_y"``), or ``"R"``
-        (R = value * I_4).
+        ``"n_c"``, ``"Q_<state>"`` (one diagonal weight of Q, e.g. ``"Q_theta_p_dot"``, the Fig 5 ->
+        Fig 6 change) or ``"R"`` (R = value * I_4).
     values : sequence, optional
-        Values (default :data:`SWEEP_DEFAULTS`; required for the other Q weights).
+        Default :data:`SWEEP_DEFAULTS` (required for the other Q weights).
     base : ControllerSettings, optional
         Settings the others are taken from (default: Fig 5 at n_c = 4).
     slack : {"free", "zero"}
@@ -349,7 +234,6 @@ def sweep_specs(parameter: str, values: Sequence[Any] | None = None, *, base=Non
     Returns
     -------
     list of SectionSpec
-        Sections through the origin over (v_y, theta_p).
     """
     valid = ("n_c", "R") + tuple(f"Q_{n}" for n in STATE_NAMES)
     if parameter not in valid:
@@ -378,20 +262,7 @@ def sweep_specs(parameter: str, values: Sequence[Any] | None = None, *, base=Non
 def parameter_sweeps(parameters: Sequence[str] = SWEEPS, *, executor: Any = None,
                      max_workers: int | None = None, progress: bool = True,
                      refresh: bool = False) -> dict[str, list[SectionResult]]:
-    """Run several one-parameter sweeps (:func:`sweep_specs` defaults) as one parallel sweep.
-
-    Parameters
-    ----------
-    parameters : sequence of str
-        Parameters of :func:`sweep_specs` (default :data:`SWEEPS`).
-    executor, max_workers, progress, refresh
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Returns
-    -------
-    dict
-        Parameter -> list of :class:`SectionResult` in the order of its values.
-    """
+    """Several :func:`sweep_specs` sweeps (defaults) as one parallel sweep: parameter -> results in value order."""
     groups = {p: sweep_specs(p) for p in parameters}
     flat = [spec for specs in groups.values() for spec in specs]
     results = list(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress,
@@ -403,22 +274,8 @@ def parameter_sweeps(parameters: Sequence[str] = SWEEPS, *, executor: Any = None
     return out
 
 
-# --------------------------------------------------------------------------------------
-# Tables (rows)
-# --------------------------------------------------------------------------------------
 def sweep_table(results: Sequence[SectionResult], columns: Sequence[str] | None = None) -> list[dict]:
-    """Rows of a sweep table (:meth:`SectionResult.row`), restricted to ``columns``.
-
-    Parameters
-    ----------
-    results : sequence of SectionResult
-    columns : sequence of str, optional
-        Keys to keep, in order (default all).
-
-    Returns
-    -------
-    list of dict
-    """
+    """Rows of a sweep table (:meth:`SectionResult.row`), restricted to ``columns`` (in order; default all)."""
     rows = [r.row() for r in results]
     if columns is None:
         return rows
@@ -426,20 +283,7 @@ def sweep_table(results: Sequence[SectionResult], columns: Sequence[str] | None 
 
 
 def sweep_rows(sweeps: Mapping[str, Sequence[SectionResult]], columns: Sequence[str]) -> list[dict]:
-    """One table of several one-parameter sweeps (:func:`parameter_sweeps`).
-
-    Parameters
-    ----------
-    sweeps : mapping of str to sequence of SectionResult
-        Swept parameter -> results in the order of its values.
-    columns : sequence of str
-        Columns of :meth:`SectionResult.row` to show after the swept value.
-
-    Returns
-    -------
-    list of dict
-        ``swept`` (the parameter), ``value`` (its value), then ``columns``.
-    """
+    """One table of several sweeps (:func:`parameter_sweeps`): ``swept``, ``value``, then ``columns``."""
     return [{"swept": parameter, "value": row[parameter]} | {c: row[c] for c in columns}
             for parameter, results in sweeps.items() for row in sweep_table(results)]
 
@@ -448,22 +292,10 @@ def step_translation_table(settings: Mapping[str, Any], axes: Sequence[str] = ("
                            previews: Sequence[bool] = (True, False)) -> list[dict]:
     """Largest feasible reference steps from rest, without and with c_inf (Section III-D).
 
-    For each labelled settings value, axis and preview window: the LP value with free slacks
-    (:func:`cmdlib.analysis.feasibility.max_step_translation`), its check by QP bisection
-    (:func:`~cmdlib.analysis.feasibility.max_step_translation_qp`), the LP with hard output
-    constraints, the step that stays in the MAS (:func:`~cmdlib.analysis.feasibility.max_step_in_mas`),
-    all without c_inf, and the LP with c_inf (``"every step"`` when it is unbounded).
-
-    Parameters
-    ----------
-    settings : mapping of str to ControllerSettings
-        Row label -> settings (``use_c_inf`` is switched off and on here).
-    axes : sequence of {"x", "y", "phi"}
-    previews : sequence of bool
-
-    Returns
-    -------
-    list of dict
+    For each labelled settings (``use_c_inf`` switched off and on here), axis and preview window:
+    without c_inf the LP with free slacks (:func:`cmdlib.analysis.feasibility.max_step_translation`),
+    its QP bisection check, the LP with hard outputs and the step that stays in the MAS; then the LP
+    with c_inf (``"every step"`` when unbounded).
     """
     rows = []
     for label, s in settings.items():
@@ -485,20 +317,8 @@ def step_translation_table(settings: Mapping[str, Any], axes: Sequence[str] = ("
 
 def implied_limit_table(designs: Mapping[str, Any], states: Sequence[str] = ("theta_p", "v_x", "v_y", "phi_dot"),
                         slacks: Sequence[str] = SLACK_MODES) -> list[dict]:
-    """The implied constraints (39) of several designs: the largest feasible value per state.
-
-    Parameters
-    ----------
-    designs : mapping of str to ControllerDesign
-    states : sequence of str
-    slacks : sequence of {"free", "zero"}
-
-    Returns
-    -------
-    list of dict
-        One row per design and slack mode, a column ``"max <state>"`` per state (the limits
-        are symmetric; :func:`cmdlib.analysis.feasibility.implied_limit` returns both ends).
-    """
+    """The implied limits (39) of several labelled designs: one row per design and slack mode, a column
+    ``"max <state>"`` per state (the limits are symmetric)."""
     rows = []
     for label, d in designs.items():
         for slack in slacks:
@@ -509,29 +329,12 @@ def implied_limit_table(designs: Mapping[str, Any], states: Sequence[str] = ("th
     return rows
 
 
-def covering_table(figures: Sequence[str] = FIGURES, throughs: Sequence[Any] = ((), _HATCHED),
+def covering_table(figures: Sequence[str] = FIGURES, throughs: Sequence[Any] = ((), HATCHED),
                    *, n_c_max: int = 24, executor: Any = None, max_workers: int | None = None,
                    progress: bool = True) -> list[dict]:
-    """Smallest n_c covering the expected violation set, per figure and fixed state.
-
-    The bisections (:func:`cmdlib.analysis.feasibility.smallest_covering_n_c`) run in parallel
-    through :func:`cmdlib.analysis.sweep.run_sweep`; each probe and each answer is cached on disk.
-
-    Parameters
-    ----------
-    figures : sequence of {"fig5", "fig6"}
-    throughs : sequence of fixed-state specifications
-        Default: the origin and theta_p_dot = 4 rad/s.
-    n_c_max : int
-        Largest horizon tried.
-    executor, max_workers, progress
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Returns
-    -------
-    list of dict
-        ``figure``, ``through``, ``smallest n_c`` (an int, or ``"none up to n_c_max"``).
-    """
+    """Smallest n_c covering the expected violation set per figure and fixed state (default: the origin and
+    :data:`HATCHED`): :func:`cmdlib.analysis.feasibility.smallest_covering_n_c` in parallel, cached
+    (``run_sweep``'s arguments). Rows ``figure``, ``through``, ``smallest n_c`` (or ``"none up to n_c_max"``)."""
     # all figures' first fixed state first, so later tasks find the shared designs cached
     tasks = [(f, through_pairs(thr), "free", int(n_c_max)) for thr in throughs for f in figures]
     found = run_sweep(_smallest_covering_task, tasks, executor=executor, max_workers=max_workers,
@@ -543,86 +346,20 @@ def covering_table(figures: Sequence[str] = FIGURES, throughs: Sequence[Any] = (
 
 
 def _smallest_covering_task(task: tuple) -> int | None:
-    """One bisection of :func:`covering_table` (a module-level function for the sweep runner)."""
     figure, pairs, slack, n_c_max = task
     return smallest_covering_n_c(figure, through=pairs, slack=slack, n_c_max=n_c_max)
 
 
-def _step_claim(steps: Sequence[Mapping[str, Any]]) -> tuple[str, str]:
-    """Measured text of the two step-translation claims (y steps seen in the preview)."""
-    without = "; ".join(
-        f"{r['settings']}: {r['free slacks (LP)']:.3f} m (free slacks), {r['hard outputs (LP)']:.3f} m "
-        f"(hard outputs), {r['in the MAS']:.3f} m in the MAS" for r in steps if r["step in"] == "y"
-        and r["preview"])
-    bounded = [f"{r['settings']}, step in {r['step in']}, {'preview' if r['preview'] else 'whole window'}: "
-               f"{r['with c_inf']:.3f}" for r in steps if r["with c_inf"] != "every step"]
-    if not steps:
-        with_c_inf = "not computed"
-    elif bounded:
-        with_c_inf = "LP bounded for " + "; ".join(bounded)
-    else:
-        with_c_inf = f"LP unbounded for all {len(steps)} settings, axes and windows"
-    return without, with_c_inf
-
-
-def claims_table(steps: Sequence[Mapping[str, Any]], covering: Sequence[Mapping[str, Any]],
-                 figures: FigureSections) -> list[dict]:
-    """The paper's claims (:data:`cmdlib.paper.CLAIMS`) of Sections III-D and III-H beside the measured values.
-
-    Parameters
-    ----------
-    steps : rows of :func:`step_translation_table`
-        The y-step rows give the step claim, every row the c_inf claim.
-    covering : rows of :func:`covering_table`
-    figures : FigureSections
-        The Fig 5 and Fig 6 sections (:func:`figure_sections`), same horizons in both.
-
-    Returns
-    -------
-    list of dict
-        ``claim``, ``paper``, ``measured``.
-    """
-    def cover(fig):
-        for row in covering:
-            if row["figure"] == fig and row["through"] == "origin":
-                return row["smallest n_c"]
-        return "not computed"
-
-    fig5, fig6 = figures.origin["fig5"], figures.origin["fig6"]
-    step_text, c_inf_text = _step_claim(steps)
-    areas = ", ".join(f"n_c = {a.spec.settings.n_c}: {a.section.area:.2f} -> {b.section.area:.2f}"
-                      for a, b in zip(fig5, fig6))
-    covered6 = ", ".join(f"{r.spec.settings.n_c}: {'yes' if r.covers else 'no'}" for r in fig6)
-    measured = {"step_without_cinf": step_text, "step_with_cinf": c_inf_text, "fig5_min_nc": str(cover("fig5")),
-                "fig6_small_nc": f"smallest covering n_c = {cover('fig6')} (covered at n_c = {covered6})"}
-    rows = [{"claim": f"{CLAIMS[key].section}: {CLAIMS[key].text}", "paper": CLAIMS[key].shown, "measured": text}
-            for key, text in measured.items()]
-    return rows + [{"claim": "Fig 5 -> Fig 6: section area (m/s rad)", "paper": "larger MCAS for the same n_c",
-                    "measured": areas}]
-
-
-# --------------------------------------------------------------------------------------
-# The section command and the cache
-# --------------------------------------------------------------------------------------
 def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "free",
                    tol: float = 1e-4) -> dict:
-    """The section of Fig 5/6 at ``n_c`` as a JSON-able dict (``python -m cmdlib section``).
-
-    Parameters
-    ----------
-    figure : {"fig5", "fig6"}
-    n_c : int
-    through : mapping, optional
-        Fixed states, e.g. ``{"theta_p_dot": 4.0}``.
-    slack : {"free", "zero"}
-    tol : float
+    """The section of Fig 5/6 at ``n_c`` as JSON data (``python -m cmdlib section``).
 
     Returns
     -------
     dict
-        ``"vertices"``: ``[[v_y, theta_p], ...]`` counter-clockwise; plus the report of
-        :meth:`cmdlib.analysis.mcas.MCASSection.report`, ``figure``, ``n_c``, ``coverage``,
-        ``covers``, ``mas_rows``, ``mas_output_rows``, ``n_s``, ``dof`` and ``mas_build_time_s``.
+        ``"vertices"``: ``[[v_y, theta_p], ...]`` counter-clockwise; the
+        :meth:`~cmdlib.analysis.mcas.MCASSection.report`; ``figure``, ``n_c``, ``coverage``,
+        ``covers``, ``mas_rows``, ``mas_output_rows``, ``n_s``, ``dof``, ``mas_build_time_s``.
     """
     res = section_sweep([SectionSpec(figure_settings(figure, n_c), through=through_pairs(through),
                                      slack=slack, tol=tol)], max_workers=1, progress=False)[0]
@@ -636,22 +373,10 @@ def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "
 
 def rebuild_cache(*, executor: Any = None, max_workers: int | None = None, progress: bool = True,
                   refresh: bool = True) -> dict:
-    """Recompute every cached result of the Section III-D/G/H notebook.
+    """Recompute (``refresh``) or fill in every cached result of the Section III-D/G/H chapter.
 
-    The Fig 5 and Fig 6 sections, the n_c / Q / R sweeps, the smallest covering n_c of both
-    figures and the Fig 4 runs (``python -m cmdlib cache rebuild`` calls this).
-
-    Parameters
-    ----------
-    executor, max_workers, progress
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
-    refresh : bool
-        Overwrite existing results (True) or only fill in missing ones (False).
-
-    Returns
-    -------
-    dict
-        Number of results per group and the wall-clock time.
+    The Fig 5-6 sections, the n_c / Q / R sweeps, the covering n_c and the Fig 4 runs
+    (``python -m cmdlib cache rebuild``); returns the number of results per group and the time.
     """
     t0 = time.perf_counter()
     specs = [spec for f in FIGURES for spec in figure_section_specs(f)]
@@ -661,7 +386,7 @@ def rebuild_cache(*, executor: Any = None, max_workers: int | None = None, progr
                              refresh=refresh)  # a superset of parameter_sweeps(SWEEPS): same cache keys
     if refresh:
         clear_cache(_NS_COVER)
-        clear_cache(COVER_PROBE_NAMESPACE)
+        clear_cache(COVER_NAMESPACE)
     cover = covering_table(executor=executor, max_workers=max_workers, progress=progress)
     runs = ni_comparison(executor=executor, max_workers=max_workers, progress=progress, refresh=refresh)
     return {"sections": len(sections), "sections_computed": sections.n_computed, "covering_n_c": cover,

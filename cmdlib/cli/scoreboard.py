@@ -1,10 +1,10 @@
 """``scoreboard [--json FILE] [--repeats N]``: every numeric claim of the paper beside cmdlib's value.
 
-Recomputes :data:`cmdlib.paper.CLAIMS` with :func:`cmdlib.analysis.scoreboard.compute_scoreboard`,
-prints the table and, with ``--json``, writes ``{"claims": [{"key", "claim", "paper",
-"measured", "paper_value", "measured_value", "tolerance", "verdict", "note"}, ...],
-"counts": {verdict: n}}`` atomically (keep these names).  The output path is checked before
-the (minutes-long) computation.
+:func:`cmdlib.analysis.scoreboard.compute_scoreboard` with the causes of
+:func:`cmdlib.analysis.attribution.claim_causes`; prints the table and, with ``--json``, writes
+``{"claims": [{"key", "claim", "paper", "measured", "paper_value", "measured_value", "tolerance",
+"verdict", "note", "cause"}, ...], "counts": {verdict: n}}`` atomically (keep these names). The
+output path is checked before the (minutes-long) computation.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cmdlib.analysis import scoreboard
+from cmdlib.analysis import attribution, scoreboard
 from cmdlib.cli.common import EXIT_OK, check_output_file, positive_int
 from cmdlib.report import markdown_table, write_json
 
@@ -32,15 +32,10 @@ def add_parser(subparsers) -> None:
 
 
 def run(args) -> int:
-    """Compute the scoreboard, print it, optionally write the JSON.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """Compute the scoreboard with its causes, print it, optionally write the JSON; returns 0."""
     check_output_file(args.json, "--json")
     claims = scoreboard.compute_scoreboard(repeats=args.repeats, progress=sys.stderr.isatty())
+    claims = scoreboard.with_causes(claims, attribution.claim_causes())
     print(markdown_table(scoreboard.table_rows(claims)))
     if args.json is not None:
         write_json(args.json, scoreboard.scoreboard_report(claims))

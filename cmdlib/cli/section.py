@@ -46,19 +46,10 @@ def add_parser(subparsers) -> None:
 def parse_through(items: Sequence[str]) -> dict:
     """Parse ``["theta_p_dot=4", ...]`` (the ``--through`` options) into ``{state: value}``.
 
-    Parameters
-    ----------
-    items : sequence of str
-
-    Returns
-    -------
-    dict
-
     Raises
     ------
     CLIError
-        For a malformed item, an unknown state, a non-finite value, a state given twice or
-        a section axis.
+        For a malformed item, an unknown state, a non-finite value, a state given twice or a section axis.
     """
     out = parse_assignments(items, "--through", STATE_NAMES)
     for name in out:

@@ -1,14 +1,13 @@
 """Figures of the chapter "Why the numbers differ" (:mod:`cmdlib.analysis.attribution`) and of the
-friction-aware prediction (:mod:`cmdlib.analysis.identification`).
-
-Every function takes computed values (table rows, a study, runs) and axes, and draws; nothing is
-computed here.
-"""
+friction-aware prediction (:mod:`cmdlib.analysis.identification`), drawn from computed values."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from cmdlib.analysis.attribution import tolerance_edge
 from cmdlib.paper import CLAIMS, SIMULATION
 
 from .style import REFERENCE, SERIES, Drawn
@@ -33,17 +32,11 @@ def _log_x(ax):
     ax.xaxis.set_minor_formatter(NullFormatter())
 
 
-def _band(ax, claim: str, *, horizontal: bool = True):
-    """The claim's printed value (dashed) and its tolerance band (shaded)."""
+def _band(ax, claim: str):
+    """The claim's printed value (dashed) and its tolerance band (shaded, :func:`~cmdlib.analysis.attribution.tolerance_edge`)."""
     pc = CLAIMS[claim]
-    kind, _, arg = pc.tolerance.partition(":")
-    p = pc.value
-    lo, hi = {"rel": (p * (1 - float(arg or 0)), p * (1 + float(arg or 0))),
-              "factor": (p / float(arg or 1), p * float(arg or 1)),
-              "abs": (p - float(arg or 0), p + float(arg or 0))}.get(kind, (p, p))
-    span = ax.axhspan if horizontal else ax.axvspan
-    line = ax.axhline if horizontal else ax.axvline
-    return [span(lo, hi, color="0.9", zorder=0), line(p, **REFERENCE)]
+    return [ax.axhspan(tolerance_edge(pc, -math.inf), tolerance_edge(pc, math.inf), color="0.9", zorder=0),
+            ax.axhline(pc.value, **REFERENCE)]
 
 
 def plot_covering_torque(rows, *, ax=None) -> Drawn:
@@ -86,15 +79,8 @@ def plot_rows_sweep(rows, *, ax=None) -> Drawn:
 
 
 def plot_torque_searches(study, *, claims=None, axes=None) -> Drawn:
-    """Every value each torque-limit search evaluated, with the claim's band (one panel per claim).
-
-    Parameters
-    ----------
-    study : cmdlib.analysis.attribution.AttributionStudy
-    claims : sequence of str, optional
-        Search labels of ``study.searches`` (default: those without a counting convention).
-    axes : sequence of Axes, optional
-    """
+    """Every value each torque search of ``study`` evaluated, with the claim's band, one panel per search label
+    of ``claims`` (default: those without a counting convention), on ``axes`` or a new figure."""
     import matplotlib.pyplot as plt
 
     labels = [k for k in study.searches if " | " not in k] if claims is None else list(claims)

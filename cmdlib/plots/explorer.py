@@ -1,13 +1,9 @@
 """Explorers of the MCAS section (Figs 5-6) as n_c and the theta_p_dot weight change.
 
-Two views of the same choices (:func:`explorer_specs`):
-
-- :func:`section_explorer`, an ipywidgets explorer for JupyterLab: it computes each choice when
-  it is picked (ipywidgets, the ``book`` extra, is imported only when it is built). It needs a
-  kernel: in the static book its output is empty (the book embeds no widget manager).
-- :func:`section_animation`, the static fallback: every choice pre-rendered as one frame of a
-  matplotlib animation (``Animation.to_jshtml``), a self-contained HTML with its own slider and
-  JavaScript, which works offline in the book.
+Two views of the same choices (:func:`explorer_specs`): :func:`section_explorer`, an ipywidgets
+explorer that needs a kernel (JupyterLab; the static book embeds no widget manager), and
+:func:`section_animation`, every choice pre-rendered as a frame of a self-contained HTML player
+that works offline in the book.
 """
 
 from __future__ import annotations
@@ -17,10 +13,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cmdlib.analysis.sections import SectionSpec, section_sweep
+from cmdlib.analysis.sections import SectionSpec, section_pair, section_sweep
 from cmdlib.controller import fig5_settings
 from cmdlib.model import STATE_NAMES
-from cmdlib.paper import FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT
+from cmdlib.paper import FIGURE_N_C
 from cmdlib.plots.feasibility import plot_sections
 from cmdlib.plots.style import offline_jshtml
 
@@ -33,31 +29,18 @@ _THETA_P_DOT = STATE_NAMES.index("theta_p_dot")
 
 
 def _explorer_specs(n_c: int, theta_p_dot_weight: float) -> list[SectionSpec]:
-    """Fig 5 settings at ``n_c`` with the theta_p_dot weight: through the origin and the hatched state."""
+    """The :func:`~cmdlib.analysis.sections.section_pair` of Fig 5 at ``n_c`` with the theta_p_dot weight."""
     base = fig5_settings(n_c)
     Q = list(base.Q)
     Q[_THETA_P_DOT] = theta_p_dot_weight
-    s = dataclasses.replace(base, Q=tuple(Q))
-    return [SectionSpec(s), SectionSpec(s, through=(("theta_p_dot", float(SECTION_THROUGH_THETA_P_DOT)),))]
+    return section_pair(dataclasses.replace(base, Q=tuple(Q)))
 
 
 def explorer_specs(n_c_values: Sequence[int] = FIGURE_N_C,
                    theta_p_dot_weights: Sequence[float] = EXPLORER_WEIGHTS) -> list[SectionSpec]:
-    """The sections behind the explorers, weight by weight and n_c by n_c.
-
-    Parameters
-    ----------
-    n_c_values : sequence of int
-    theta_p_dot_weights : sequence of float
-
-    Returns
-    -------
-    list of SectionSpec
-        For each weight (outer) and n_c (inner) two specs: through the origin, then through
-        theta_p_dot = 4 rad/s; Fig 5 settings otherwise. Compute them with
-        :func:`cmdlib.analysis.sections.section_sweep` and draw them with
-        :func:`section_animation`.
-    """
+    """The sections behind the explorers: for each weight (outer) and n_c (inner) the pair through the origin
+    and through theta_p_dot = 4 rad/s, Fig 5 settings otherwise (compute them with
+    :func:`cmdlib.analysis.sections.section_sweep`, draw them with :func:`section_animation`)."""
     return [spec for q in theta_p_dot_weights for n in n_c_values for spec in _explorer_specs(int(n), float(q))]
 
 
@@ -67,17 +50,15 @@ def section_animation(results: Sequence, *, interval_ms: int = 700):
     Parameters
     ----------
     results : sequence of cmdlib.analysis.sections.SectionResult
-        :func:`cmdlib.analysis.sections.section_sweep` of :func:`explorer_specs`, in its order
-        (pairs: through the origin, through theta_p_dot = 4 rad/s).
+        :func:`cmdlib.analysis.sections.section_sweep` of :func:`explorer_specs`, in its order.
     interval_ms : int
         Time per frame when played.
 
     Returns
     -------
     IPython.display.HTML
-        The animation of ``matplotlib.animation.FuncAnimation.to_jshtml``: the frames as
-        embedded PNGs and the player's own JavaScript, with its icon font link replaced
-        (:func:`cmdlib.plots.style.offline_jshtml`): nothing is fetched from elsewhere.
+        ``FuncAnimation.to_jshtml``: embedded PNG frames and the player's own JavaScript, made
+        offline by :func:`cmdlib.plots.style.offline_jshtml` (nothing is fetched from elsewhere).
     """
     import matplotlib as mpl
     import matplotlib.pyplot as plt
@@ -121,18 +102,14 @@ def section_explorer(n_c_values: Sequence[int] = FIGURE_N_C,
                      fallback: str | None = None):
     """An ipywidgets explorer that redraws the section as n_c and the theta_p_dot weight change.
 
-    For local use (JupyterLab): each choice designs the controller and computes its section
-    through the origin and through theta_p_dot = 4 rad/s (both cached on disk). Fig 5 settings
-    otherwise (R = 0.1 I_4).
+    For local use (JupyterLab): each choice computes the sections of :func:`explorer_specs` (cached).
 
     Parameters
     ----------
     n_c_values : sequence of int
     theta_p_dot_weights : sequence of float
-        Choices of the theta_p_dot weight in Q.
     fallback : str, optional
-        Markdown shown instead (an ``IPython.display.Markdown``) when ipywidgets is not installed;
-        without it that raises ImportError.
+        Markdown shown instead when ipywidgets is not installed (without it: ImportError).
 
     Returns
     -------

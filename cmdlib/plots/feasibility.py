@@ -1,8 +1,5 @@
-"""Figures of Sections III-G and III-H: the MCAS cross-sections (Figs 5-6) and the n_i comparison (Fig 4).
-
-The plot functions take computed results (:mod:`cmdlib.analysis.mcas`,
-:mod:`cmdlib.analysis.sections`, :mod:`cmdlib.analysis.ni_study`) and axes; they never compute.
-"""
+"""Figures of Sections III-G and III-H: the MCAS cross-sections (Figs 5-6) and the n_i comparison (Fig 4),
+drawn from computed results (:mod:`cmdlib.analysis.sections`, :mod:`cmdlib.analysis.ni_study`)."""
 
 from __future__ import annotations
 
@@ -28,23 +25,17 @@ def plot_sections(origin: Sequence[MCASSection], through: Sequence[MCASSection] 
                   ax=None):
     """Cross-sections of the MCAS in the layout of Figs 5-6.
 
-    Sections through the origin are filled (solid, in front), sections through the other
-    fixed state (theta_p_dot = 4 rad/s) are hatched outlines behind them; larger horizons are
-    drawn first so the smaller ones stay visible; grey levels and hatch densities differ per
-    horizon, so the figure reads in greyscale. The expected violation box is dashed.
+    Sections through the origin filled in front, those through theta_p_dot = 4 rad/s hatched
+    behind; larger horizons first; grey levels and hatches differ per horizon (greyscale-safe);
+    the expected violation box (``box`` half-widths, None: not drawn) dashed.
 
     Parameters
     ----------
-    origin : sequence of cmdlib.analysis.mcas.MCASSection
-        One per horizon, in the order of ``labels``.
-    through : sequence of MCASSection, optional
-        The hatched sections, same order.
+    origin, through : sequence of cmdlib.analysis.mcas.MCASSection
+        One per horizon, in the order of ``labels`` (default ``"1", "2", ...``); ``through`` optional.
     labels : sequence of str, optional
-        Legend labels of the filled sections (default ``"1", "2", ...``).
     box : mapping, optional
-        Half-widths of the expected violation set (None: not drawn).
     legend_title, hatched_label : str
-        Legend title (the swept quantity) and the legend entry of the hatched sections.
     ax : Axes, optional
 
     Returns
@@ -106,19 +97,8 @@ def plot_sections(origin: Sequence[MCASSection], through: Sequence[MCASSection] 
 
 
 def plot_ni_comparison(runs: Sequence[NiRun], *, axes=None):
-    """Fig 4: theta_p and v_y against time for each n_i, with the limits (dot-dashed).
-
-    Parameters
-    ----------
-    runs : sequence of cmdlib.analysis.ni_study.NiRun
-    axes : (2,) sequence of Axes, optional
-        theta_p panel, v_y panel; a new figure if omitted.
-
-    Returns
-    -------
-    cmdlib.plots.style.Drawn
-        Panels ``"theta_p"`` and ``"v_y"``.
-    """
+    """Fig 4: theta_p and v_y against time for each n_i of ``runs`` (:class:`cmdlib.analysis.ni_study.NiRun`),
+    with the limits dot-dashed, on ``axes`` (theta_p, v_y) or a new figure; panels ``"theta_p"``, ``"v_y"``."""
     import matplotlib.pyplot as plt
 
     if axes is None:
@@ -144,17 +124,6 @@ def plot_ni_comparison(runs: Sequence[NiRun], *, axes=None):
 
 
 def plot_figure_sections(figures: FigureSections, figure: str, *, ax=None):
-    """Fig 5 or Fig 6 from :func:`cmdlib.analysis.sections.figure_sections`: :func:`plot_sections` of one figure.
-
-    Parameters
-    ----------
-    figures : cmdlib.analysis.sections.FigureSections
-    figure : {"fig5", "fig6"}
-    ax : Axes, optional
-
-    Returns
-    -------
-    cmdlib.plots.style.Drawn
-    """
+    """Fig 5 or Fig 6 (``figure``) of :func:`cmdlib.analysis.sections.figure_sections`: its :func:`plot_sections`."""
     return plot_sections(figures.sections(figure), figures.sections(figure, hatched=True),
                          labels=figures.labels, ax=ax)

@@ -1,9 +1,10 @@
-"""A polyhedron ``{z : A z <= b}`` as one immutable value (its H-representation).
+"""A polyhedron ``{z : A z <= b}`` as one immutable value (its H-representation), the one polytope type.
 
 :class:`Polytope` gathers the operations of :mod:`cmdlib.sets` on one set: membership, support
-LPs, fixing coordinates, exact 2-D projections (:func:`cmdlib.sets.section_polygon`), volume,
-Chebyshev centre and redundancy removal. :attr:`cmdlib.sets.MASResult.polytope` gives the
-maximal admissible set in this form, so callers pass one value instead of loose ``(F, t)``.
+LPs, fixing coordinates, exact 2-D projections (:func:`cmdlib.sets.section_polygon`) and the grid
+method that checks them, volume, Chebyshev centre and redundancy removal.
+:attr:`cmdlib.sets.MASResult.polytope` is the maximal admissible set in this form and
+:func:`cmdlib.analysis.feasibility.feasibility_polyhedron` the QP's feasible set.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 from .common import as_matrix, as_vector, normalise_rows
 from .lp import LPResult, chebyshev_centre, maximise_linear
 from .redundancy import remove_redundant_rows
-from .sections import Section, section_polygon
+from .sections import GridSection, Section, grid_section, section_polygon
 
 __all__ = ["Polytope", "MAX_VOLUME_DIM"]
 
@@ -47,12 +48,7 @@ def halfspace_contains(A: np.ndarray, b: np.ndarray, points, tol: float = 1e-9):
 class Polytope:
     """The polyhedron ``{z : A z <= b}`` (possibly unbounded or empty).
 
-    Attributes
-    ----------
-    A : (m, n) ndarray
-        Constraint rows (a read-only copy of the input; ``m`` may be 0).
-    b : (m,) ndarray
-        Right-hand sides (read-only copy).
+    ``A`` (m, n) and ``b`` (m,) are stored as read-only copies (``m`` may be 0).
 
     Raises
     ------
@@ -126,13 +122,8 @@ class Polytope:
         rest = [i for i in range(self.dim) if i not in fixed_set]
         return Polytope(self.A[:, rest], self.b - self.A[:, idx] @ values)
 
-    def project(self, axes=(0, 1), *, tol: float = 1e-6, box=None, max_lps: int = 2000) -> Section:
-        """Exact projection onto the coordinates ``axes = (i, j)`` (:func:`section_polygon`).
-
-        The other coordinates are projected out (free variables); fix some first with
-        :meth:`fix` for a cross-section through a point. ``tol``, ``box`` and ``max_lps`` are
-        those of :func:`~cmdlib.sets.section_polygon`.
-        """
+    def _leading(self, axes) -> np.ndarray:
+        """``A`` with the columns ``axes = (i, j)`` first, the others after in order (C-contiguous)."""
         try:
             i, j = (int(a) for a in axes)
         except (TypeError, ValueError) as exc:
@@ -141,7 +132,21 @@ class Polytope:
             raise ValueError(
                 f"axes must be two distinct coordinates in 0..{self.dim - 1}, got {axes!r}")
         order = [i, j] + [k for k in range(self.dim) if k not in (i, j)]
-        return section_polygon(self.A[:, order], self.b, tol=tol, box=box, max_lps=max_lps)
+        return np.ascontiguousarray(self.A[:, order])  # the layout of A, so the LPs see the same bits
+
+    def project(self, axes=(0, 1), *, tol: float = 1e-6, box=None, max_lps: int = 2000) -> Section:
+        """Exact projection onto the coordinates ``axes = (i, j)`` (:func:`section_polygon`).
+
+        The other coordinates are projected out (free variables); fix some first with
+        :meth:`fix` for a cross-section through a point. ``tol``, ``box`` and ``max_lps`` are
+        those of :func:`~cmdlib.sets.section_polygon`.
+        """
+        return section_polygon(self._leading(axes), self.b, tol=tol, box=box, max_lps=max_lps)
+
+    def grid_section(self, p1_values, axes=(0, 1)) -> GridSection:
+        """The grid method on the projection onto ``axes = (i, j)``: the range of ``z_j`` at each ``z_i``
+        in ``p1_values`` (N,), two LPs per value (:func:`cmdlib.sets.grid_section`), the check of :meth:`project`."""
+        return grid_section(self._leading(axes), self.b, p1_values)
 
     def _unit_rows(self):
         """Unit rows and rhs without zero rows, or None if a zero row reads ``0 <= b < 0``."""
