@@ -140,3 +140,26 @@ def test_steady_state_text_says_what_was_found():
     text = scoreboard._steady_state_text(found)
     assert "2 steady-state rows are input rows" in text and "304 input and 138 output rows are the plain MAS" in text
     assert "not the plain one" in scoreboard._steady_state_text(found | {"plain": False, "worst_excess": 0.01})
+
+
+def test_input_limit_claim_reads_the_input_before_the_clip(monkeypatch):
+    """A run whose controller exceeds the limit before the clip (applied input within it) makes the claim differ.
+
+    The applied input is clipped, so the claim would pass whatever the QP returned if it read it.
+    """
+    import numpy as np
+    from types import SimpleNamespace
+
+    def fake_run(name, **kw):
+        excess = np.full(20, -0.01)
+        if name == "step-x":
+            excess[[3, 4, 5]] = 0.02  # three steps over the limit before the clip
+        return SimpleNamespace(fall_time=0.5, excess=excess, clipped=excess > 1e-9, u=np.full((20, 4), 0.1),
+                               settings={"torque_limit": 0.1})
+
+    monkeypatch.setattr(scoreboard, "cached", lambda namespace, key, compute, version: compute())
+    monkeypatch.setattr(scoreboard, "design_of", lambda *a, **kw: None)
+    monkeypatch.setattr(scoreboard, "run_scenario", fake_run)
+    claim = scoreboard.evaluate("input_limit")
+    assert claim.verdict == "differs" and claim.measured_value == pytest.approx(0.02)
+    assert "(step-x)" in claim.measured and "3 of 200 steps in 1 of 10 runs needed the clip (step-x: 3)" in claim.note

@@ -71,7 +71,6 @@ COMBINATION = Variant("authors' committed configuration (prototype model with fr
 ROWS_SWEEP_TORQUES = tuple(SIMULATION["torque"] * 2.0 ** (k / 2) for k in range(-2, 3))
 #: The claims the study attributes: every number the evaluator measures under a variant.
 STUDIED = tuple(k for k, c in CLAIMS.items() if c.value is not None and k not in BASELINE_ONLY)
-_W_FACTORS = (1e-2, 1e2)
 
 
 def claim_value(claim: str, variant: Variant) -> float | None:
@@ -125,7 +124,7 @@ def factor_variants(identified: Model | None = None) -> tuple[Variant, ...]:
                     changes=(("R", SIMULATION["R"]),))]
     out += slack_order_variants()
     out += [Variant(f"W = {w * k:g} ({k:g} x cmdlib's)", "weights", changes=(("c_inf_weight", w * k),))
-            for k in _W_FACTORS]
+            for k in (1e-2, 1e2)]
     lit = AUTHOR_SCRIPT_FACTS["cinf_weighting"]
     out.append(Variant(f"W = {lit:g} (the authors' factor on the exact per-step cost)", "weights",
                        changes=(("c_inf_weight", lit),)))
@@ -464,14 +463,9 @@ def torque_ranges(study: AttributionStudy) -> list[dict]:
 
 
 def claim_causes(study: AttributionStudy | None = None) -> dict:
-    """The scoreboard's "cause" of every differing claim (default: of :func:`attribution_study`).
-
-    Returns
-    -------
-    dict
-        claim key -> "<first reproducing factor> (<the value it needs>)" (with the number of further
-        factors), or "not reproduced by any tested factor (nearest: <factor>, <value>)".
-    """
+    """The scoreboard's "cause" of every differing claim of ``study`` (default :func:`attribution_study`): claim ->
+    "<first reproducing factor> (<the value it needs>)" (and the number of further factors), or "not
+    reproduced by any tested factor (nearest: <factor>, <value>)"."""
     study = attribution_study() if study is None else study
     out = {}
     for c in study.differing:
@@ -488,18 +482,16 @@ def claim_causes(study: AttributionStudy | None = None) -> dict:
 
 
 # --------------------------------------------------------------------------- sweeps and the authors' scripts
-def _sweep_variants() -> dict:
-    return {"Table I, box": BASELINE,
-            "Table I, octagon": Variant("octagon", "limits", velocity="octagon"),
-            "prototype, box": Variant("prototype", "model", PROTOTYPE_MODEL),
-            "prototype, octagon": Variant("prototype, octagon", "limits", PROTOTYPE_MODEL, "octagon")}
+_SWEEP_VARIANTS = {"Table I, box": BASELINE, "Table I, octagon": Variant("octagon", "limits", velocity="octagon"),
+                   "prototype, box": Variant("prototype", "model", PROTOTYPE_MODEL),
+                   "prototype, octagon": Variant("prototype, octagon", "limits", PROTOTYPE_MODEL, "octagon")}
 
 
 def rows_sweep(torques=ROWS_SWEEP_TORQUES) -> list[dict]:
     """MAS output and input rows against the torque limit, per model and velocity limit: rows
     ``configuration``, ``tau_bar (N m)``, ``output rows``, ``input rows``."""
     rows = []
-    for label, v in _sweep_variants().items():
+    for label, v in _SWEEP_VARIANTS.items():
         for tau in torques:
             vt = v.with_torque(float(tau))
             rows.append({"configuration": label, "tau_bar (N m)": float(tau),
@@ -511,25 +503,17 @@ def rows_sweep(torques=ROWS_SWEEP_TORQUES) -> list[dict]:
 def covering_torque_rows(n_c_values=FIGURE_N_C, *, models=("Table I, box", "prototype, box")) -> list[dict]:
     """The smallest torque limit at which each n_c covers the expected set (Fig 5 settings): rows
     ``configuration``, ``n_c``, ``smallest covering tau_bar (N m)`` (None above 0.8 N m)."""
-    variants = _sweep_variants()
-    return [{"configuration": m, "n_c": int(n), "smallest covering tau_bar (N m)": torque_for_covering(n, variants[m])}
+    return [{"configuration": m, "n_c": int(n), "smallest covering tau_bar (N m)": torque_for_covering(n, _SWEEP_VARIANTS[m])}
             for m in models for n in n_c_values]
 
 
-_MODELS = {"Table I": ("mas_rows", BASELINE), "prototype": ("mas_rows_prototype", Variant("prototype", "model",
-                                                                                           PROTOTYPE_MODEL))}
+_MODELS = {"Table I": ("mas_rows", BASELINE), "prototype": ("mas_rows_prototype", _SWEEP_VARIANTS["prototype, box"])}
 
 
 def author_script_rows() -> list[dict]:
-    """The authors' scripts beside cmdlib's numbers (:data:`AUTHOR_SCRIPT_FACTS`).
-
-    Returns
-    -------
-    list of dict
-        Keys ``quantity``, ``authors' script``, ``cmdlib``, ``cmdlib without the steady-state rows``
-        (:func:`cmdlib.analysis.scoreboard.steady_state_rows`) and ``cmdlib, n_r preview blocks``
-        (the authors' preview convention, Table I).
-    """
+    """The authors' scripts beside cmdlib's numbers (:data:`AUTHOR_SCRIPT_FACTS`): rows ``quantity``, ``authors'
+    script``, ``cmdlib``, ``cmdlib without the steady-state rows`` (:func:`cmdlib.analysis.scoreboard.steady_state_rows`)
+    and ``cmdlib, n_r preview blocks`` (the authors' preview convention, Table I)."""
     facts = AUTHOR_SCRIPT_FACTS
     preview = variant_design(Variant("preview", "convention", changes=(("preview", "authors"),)),
                              paper_settings()).summary()

@@ -1,14 +1,11 @@
 r"""Where the controller's QP (36) is feasible (Sections III-D, III-H).
 
-The QP is feasible at a state :math:`x` and preview :math:`\underline r` iff some
-:math:`w = [\hat{\underline c}; c_\infty; \underline s]` satisfies
-:math:`F_w w \le t - F_x x - F_r \underline r`, with the controller's own data (nothing
-re-derived). :func:`feasibility_polyhedron` gives that set in some free states and ``w`` as a
-:class:`cmdlib.sets.Polytope`; its projection onto ``x`` is the MCAS. On it: the implied limits
-(39), the largest reference step (III-D) and whether the expected violation set is covered
-(III-H, :func:`expected_set_covered`, :func:`smallest_covering_n_c`). :func:`bisect` is the one
-root search of the study layer. Sections: :mod:`cmdlib.analysis.mcas`; sweeps and tables:
-:mod:`cmdlib.analysis.sections`.
+The QP is feasible at ``x`` and preview :math:`\underline r` iff some :math:`w` satisfies
+:math:`F_w w \le t - F_x x - F_r \underline r` (the controller's own data, nothing re-derived):
+:func:`feasibility_polyhedron`, a :class:`cmdlib.sets.Polytope` whose projection onto ``x`` is the
+MCAS. On it: the implied limits (39), the largest reference step (III-D) and the one coverage test
+of the expected violation set (III-H, :func:`expected_set_covered`); :func:`bisect` is the one root
+search of the study layer. Sections: :mod:`cmdlib.analysis.mcas`; sweeps: :mod:`cmdlib.analysis.sections`.
 
 ``slack="free"`` (Figs 5-6, the authors' section LP): each slack column enters its rows with -1
 only, so the softened rows drop out exactly and only the hard input rows bound the set, which is
@@ -73,13 +70,8 @@ def check_slack(slack: str) -> str:
 
 
 def through_pairs(through: Any) -> tuple[tuple[str, float], ...]:
-    """Fixed states (a mapping, ``(name, value)`` pairs or None) as ``(name, value)`` pairs in state order.
-
-    Raises
-    ------
-    ValueError
-        For an unknown state, a non-finite value or a state named twice.
-    """
+    """Fixed states (a mapping, ``(name, value)`` pairs or None) as ``(name, value)`` pairs in state order;
+    ValueError for an unknown state, a non-finite value or a state named twice."""
     if through is None:
         return ()
     out = {}
@@ -137,22 +129,19 @@ def feasibility_polyhedron(design, free_states: Sequence[str] = (), *, through: 
                            reference_direction: Any = None) -> sets.Polytope | None:
     """The constraints (38) of the QP (36) as a polytope in the free states, a step size and ``w``.
 
-    ``F_x x + F_w w <= t - F_r r`` with the states not in ``free_states`` fixed at ``through``
-    (zero by default) and the preview at ``reference`` (origin by default), optionally plus a free
-    step size ``a`` with ``r = reference + a * reference_direction``. Coordinates: the free states
-    in the given order, then ``a`` (with a direction), then ``c_hat, c_inf`` and (``slack="zero"``
-    removes them, ``"free"`` eliminates their rows) no slacks. Rows that no longer depend on any
-    variable are dropped.
+    ``F_x x + F_w w <= t - F_r r`` with the other states at ``through`` (default zero) and the
+    preview at ``reference`` (default the origin), plus a free step ``a`` along
+    ``reference_direction`` if given. Coordinates: ``free_states`` in order, ``a``, then
+    ``c_hat, c_inf`` (no slacks: ``"zero"`` removes them, ``"free"`` drops their rows). Rows that
+    depend on no variable are dropped.
 
     Parameters
     ----------
     design : ControllerDesign
     free_states : sequence of str
-        Names of :data:`cmdlib.model.STATE_NAMES`.
     through : mapping or (name, value) pairs, optional
-        Values of the fixed states (entries for free states are ignored).
     reference, reference_direction : (3,) or (n_r + 1, 3) array_like, optional
-        Preview vector (18) and the direction of the free step; a (3,) vector is constant.
+        Preview vector (18) and the step's direction; a (3,) vector is constant.
     slack : {"free", "zero"}
 
     Returns
@@ -209,13 +198,8 @@ class QPFeasibility:
                                          backend=backend)
 
     def feasible(self, x: Any, reference: Any = None) -> bool:
-        """Whether the QP at state ``x`` (8,) and preview ``reference`` (origin by default) has a solution.
-
-        Raises
-        ------
-        RuntimeError
-            If the solver returns neither ``"optimal"`` nor ``"infeasible"`` (no silent answer).
-        """
+        """Whether the QP at state ``x`` (8,) and preview ``reference`` (origin by default) has a solution;
+        RuntimeError if the solver says neither ``"optimal"`` nor ``"infeasible"`` (no silent answer)."""
         d = self.design
         x = np.asarray(x, dtype=float)
         if x.shape != (_N_X,):
@@ -252,20 +236,10 @@ def _lp(poly, c, what: str):
 
 def implied_limit(design, state: str, *, through: Any = None, reference: Any = None,
                   slack: str = "free") -> ImpliedLimit:
-    """Equation (39): ``max / min x_i`` over the QP's feasible set with the other states fixed.
+    """Equation (39): ``max / min x_i`` over the QP's feasible set, other arguments as in :func:`feasibility_polyhedron`.
 
-    E.g. the largest static lean for ``state="theta_p"``, or the largest ``v_x`` or ``phi_dot``
-    from which the QP is solvable; ``through``, ``reference`` and ``slack`` as in
-    :func:`feasibility_polyhedron`.
-
-    Returns
-    -------
-    ImpliedLimit
-
-    Raises
-    ------
-    RuntimeError
-        If the QP is infeasible for every value of ``state`` or an LP fails.
+    E.g. the largest static lean (``state="theta_p"``). Raises RuntimeError if the QP is
+    infeasible for every value of ``state`` or an LP fails.
     """
     what = f"implied_limit({state!r})"
     poly = feasibility_polyhedron(design, (state,), through=through, reference=reference, slack=slack)
@@ -309,28 +283,11 @@ def _step_direction(design, axis: str, preview: bool) -> np.ndarray:
 
 def max_step_translation(design, axis: str = "y", *, preview: bool = True, x: Any = None,
                          slack: str = "free") -> StepTranslationLimit:
-    """Largest reference step from ``x`` (rest by default) that keeps the QP feasible: one LP over the step size.
+    """Largest reference step from ``x`` (8,) (rest by default) keeping the QP feasible: one exact LP.
 
-    The preview is ``r = a d`` (``d`` from ``axis`` and ``preview``); ``a`` is maximised subject to
-    (38) with some ``w``, which is exact (linear in ``(a, w)``). Once the step is in the window the
-    shifted solution stays feasible, so this first instant decides.
-
-    Parameters
-    ----------
-    design : ControllerDesign
-    axis : {"x", "y", "phi"}
-    preview : bool
-    x : (8,) array_like, optional
-    slack : {"free", "zero"}
-
-    Returns
-    -------
-    StepTranslationLimit
-
-    Raises
-    ------
-    RuntimeError
-        If the QP is infeasible at ``x`` for every step size.
+    The preview is ``r = a d`` (``d`` from ``axis`` and ``preview``) and ``a`` is maximised subject
+    to (38) with some ``w``; once the step is in the window the shifted solution stays feasible, so
+    this first instant decides. Raises RuntimeError if the QP is infeasible at ``x`` for every step.
     """
     x0 = np.zeros(_N_X) if x is None else np.asarray(x, dtype=float)
     if x0.shape != (_N_X,):
@@ -359,15 +316,10 @@ def max_step_in_mas(design, axis: str = "y", *, preview: bool = True) -> float:
 
 def max_step_translation_qp(design, axis: str = "y", *, preview: bool = True, slack: str = "free",
                             upper: float = 10.0, tol: float = 1e-6, backend: str = "daqp-cold") -> float:
-    """The largest feasible step of :func:`max_step_translation`, by :func:`bisect` with the QP itself.
+    """The step of :func:`max_step_translation` checked by :func:`bisect` on ``[0, upper]`` with the QP itself.
 
-    Feasibility is convex in the step, so the feasible steps are an interval ``[0, a*]``; returns
-    the feasible end of the final bracket of width ``tol``, or ``upper`` if that step is feasible.
-
-    Raises
-    ------
-    RuntimeError
-        If the zero step is infeasible (the state at rest is outside the MCAS).
+    The feasible steps are an interval (convexity); returns the feasible end of the final bracket
+    of width ``tol`` (``upper`` if feasible). Raises RuntimeError if the zero step is infeasible.
     """
     check = QPFeasibility(design, slack=slack, backend=backend)
     d = _step_direction(design, axis, preview)
@@ -380,25 +332,12 @@ def max_step_translation_qp(design, axis: str = "y", *, preview: bool = True, sl
 
 
 def bisect(holds: Callable[[Any], bool], good, bad, *, tol: float = 0.0, scale: str = "linear"):
-    """The one root search: narrow ``[good, bad]`` around the switch of a monotone predicate.
+    """The one root search: narrow ``[good, bad]`` around the switch of a monotone predicate ``holds``.
 
-    ``holds(good)`` is true and ``holds(bad)`` false (neither is evaluated here); the midpoint
-    replaces the end with its outcome until the bracket is narrow.
-
-    Parameters
-    ----------
-    holds : callable
-    good, bad : number
-    tol : float
-        ``"linear"``: width ``|good - bad| <= tol``; ``"log"``: ratio ``|log(good / bad)| <=
-        log1p(tol)``; ``"integer"``: adjacent integers (``tol`` unused).
-    scale : {"linear", "log", "integer"}
-        Arithmetic, geometric or integer (floor of the mean) midpoint.
-
-    Returns
-    -------
-    number
-        The end of the final bracket at which ``holds`` is true.
+    ``holds(good)`` is true and ``holds(bad)`` false (neither is evaluated); the midpoint (arithmetic,
+    geometric or the floor of the mean for ``scale`` ``"linear"``, ``"log"``, ``"integer"``) replaces
+    the end with its outcome until ``|good - bad| <= tol``, ``|log(good / bad)| <= log1p(tol)`` or the
+    ends are adjacent integers. Returns the final ``good``.
     """
     while True:
         if scale == "integer":
@@ -422,9 +361,8 @@ def expected_set_covered(design, *, through: Any = None, slack: str = "free",
                          half_widths: Mapping[str, float] | None = None) -> bool:
     """Whether the QP is feasible on the whole expected violation set (Section III-H): the one coverage test.
 
-    The box ``|v_y| <= 3``, ``|theta_p| <= 0.4`` (``half_widths``, default
-    :data:`cmdlib.paper.EXPECTED_VIOLATION`; other states at ``through``) is covered iff its corners
-    are feasible (the feasible set is convex): one exact feasibility LP per corner.
+    The box (``half_widths``, default :data:`cmdlib.paper.EXPECTED_VIOLATION`; other states at
+    ``through``) is covered iff its corners are (the set is convex): one exact LP per corner.
     """
     widths = dict(EXPECTED_VIOLATION if half_widths is None else half_widths)
     base = dict(through_pairs(through))
@@ -461,27 +399,12 @@ def covers(settings: ControllerSettings, *, through: Any = None, slack: str = "f
 def smallest_covering_n_c(figure: str = "fig5", *, through: Any = None, slack: str = "free", n_c_max: int = 24,
                           settings_for: Callable[[int], ControllerSettings] | None = None,
                           model: Model | None = None, velocity: str = "box") -> int | None:
-    """Smallest n_c whose MCAS covers the expected violation set (:func:`covers`; the paper's Fig 5: 8).
+    """Smallest n_c <= ``n_c_max`` whose MCAS covers the expected violation set (:func:`covers`), or None.
 
-    Probed at the figure horizons (:data:`cmdlib.paper.FIGURE_N_C`, cached by the figure sweep)
-    and ``n_c_max`` to bracket it, then :func:`bisect` (the MCAS grows with n_c: a longer horizon
-    can repeat c_inf; checked by the tests and the n_c sweep).
-
-    Parameters
-    ----------
-    figure : {"fig5", "fig6"}
-        Settings family (ignored with ``settings_for``).
-    through, slack, model, velocity
-        As in :func:`covers`.
-    n_c_max : int
-        Largest horizon tried.
-    settings_for : callable, optional
-        ``n_c -> ControllerSettings`` (default :func:`figure_settings` of ``figure``).
-
-    Returns
-    -------
-    int or None
-        None if even ``n_c_max`` does not cover the set.
+    The settings are ``settings_for(n_c)`` (default: :func:`figure_settings` of ``figure``); other
+    arguments as in :func:`covers`. The figure horizons (:data:`cmdlib.paper.FIGURE_N_C`) and
+    ``n_c_max`` bracket it, then :func:`bisect` (the MCAS grows with n_c: a longer horizon can
+    repeat c_inf; checked by the tests and the n_c sweep).
     """
     if isinstance(n_c_max, bool) or int(n_c_max) != n_c_max or n_c_max < 1:
         raise ValueError(f"n_c_max must be an integer >= 1, got {n_c_max!r}")

@@ -29,13 +29,9 @@ _DEFAULT_BOX = 50.0  # half-width of the box clipping an unbounded section, in s
 
 @dataclass(frozen=True, eq=False)
 class MCASSection:
-    """An exact 2-D cross-section of the MCAS (:func:`mcas_section`).
-
-    ``vertices`` (k, 2) are counter-clockwise exact support points (an inner polygon; k = 0 if
-    empty) in the units of ``axes``; ``tol`` and ``max_gap`` are in the scaled coordinates
-    ``p / scale`` (``scale``: the expected violation half-widths for v_y and theta_p); an unbounded
-    section was clipped to the box; ``time_s`` is the wall-clock time of the polygon.
-    """
+    """An exact 2-D cross-section of the MCAS (:func:`mcas_section`): ``vertices`` (k, 2) counter-clockwise exact
+    support points (an inner polygon; k = 0 if empty) in the units of ``axes``; ``tol`` and ``max_gap`` in the
+    scaled coordinates ``p / scale``; an unbounded section clipped to the box; ``time_s`` the polygon's time."""
 
     vertices: np.ndarray
     axes: tuple
@@ -139,16 +135,11 @@ def grid_section(design, p1_values: Any, axes: Sequence[str] = ("v_y", "theta_p"
 def grid_agreement(section: MCASSection, grid: sets.GridSection) -> dict:
     """Compare an exact section with the grid method on the same design, axes and fixed states.
 
-    Every grid end point lies on the true boundary and the polygon is an inner approximation within
-    ``section.tol``, so each end point must lie outside the polygon or on it, by at most ``tol``.
-
-    Returns
-    -------
-    dict
-        ``n_grid`` (feasible grid points), ``grid_lps``, ``polygon_lps``, ``max_outside`` and
-        ``min_outside`` (signed distances of the end points from the polygon, scaled units, positive
-        outside), ``within_tol`` (all in ``[-1e-7, tol + 1e-7]``) and ``range_mismatches`` (grid
-        points whose feasibility disagrees with the polygon's p1-range beyond the tolerance).
+    Every grid end point lies on the true boundary and the polygon is inside it within ``tol``, so
+    each must lie outside the polygon by at most ``tol``. Returns ``n_grid`` (feasible grid points),
+    ``grid_lps``, ``polygon_lps``, ``max_outside`` and ``min_outside`` (signed distances, scaled units,
+    positive outside), ``within_tol`` (all in ``[-1e-7, tol + 1e-7]``) and ``range_mismatches`` (grid
+    points whose feasibility disagrees with the polygon's p1-range beyond the tolerance).
     """
     V = np.asarray(section.vertices, dtype=float)
     scale = np.asarray(section.scale, dtype=float)

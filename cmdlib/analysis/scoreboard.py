@@ -93,23 +93,14 @@ class Claim:
 # --------------------------------------------------------------------------- configurations
 @dataclass(frozen=True)
 class Variant:
-    """One change of the reproduction's configuration (:data:`BASELINE`: none).
+    """One change of the reproduction's configuration (:data:`BASELINE`: none), named ``label``.
 
-    Parameters
-    ----------
-    label : str
-    family : str
-        ``"baseline"``, ``"model"``, ``"limits"``, ``"weights"``, ``"convention"``, ``"counting"``
-        or ``"combination"``.
-    model : Model, optional
-        Design model and simulated plant (None: Table I, or a scenario's own model).
-    velocity : {"box", "octagon"}
-    changes : tuple of (str, value)
-        Applied in order by :meth:`apply`: a :class:`ControllerSettings` field and its value,
-        ``("torque", tau)``, ``("slack_order", p)`` (output ``i`` takes the slack weights at
-        position ``p[i]``) or ``("preview", "authors")`` (their ``n_r`` blocks: ``n_r = n_c - 1``).
-    counting : str, optional
-        A counting convention of :data:`COUNTING` (None: cmdlib's).
+    ``family``: "baseline", "model", "limits", "weights", "convention", "counting" or
+    "combination". ``model`` is the design model and the plant (None: Table I, or a scenario's
+    own). ``changes`` are applied in order by :meth:`apply`: a :class:`ControllerSettings` field and
+    its value, ``("torque", tau)``, ``("slack_order", p)`` (output ``i`` takes the slack weights at
+    position ``p[i]``) or ``("preview", "authors")`` (their ``n_r`` blocks: ``n_r = n_c - 1``).
+    ``counting`` is a convention of :data:`COUNTING` (None: cmdlib's).
     """
 
     label: str
@@ -208,19 +199,14 @@ def _count(key: str, variant: Variant, design) -> float:
 
 # --------------------------------------------------------------------------- measurements
 def steady_state_rows(variant: Variant = BASELINE) -> dict:
-    """Whether the MAS without its steady-state rows is the plain Gilbert-Tan MAS, and its row counts (cached).
+    """Whether the MAS (38) of ``variant`` without its steady-state rows is the plain Gilbert-Tan MAS (cached).
 
-    cmdlib's MAS (38) adds the epsilon-tightened steady-state rows (departure 9 of
-    :mod:`cmdlib.controller`); the authors' ``construct_mas`` adds none. The rows left without them,
-    ``P0``, contain the plain MAS ``O_inf``; they equal it iff every row of ``G Psi^j``,
-    ``j <= j* + 1`` (``j*`` the determinedness index), holds on ``P0``: one LP per row not in ``P0``.
-
-    Returns
-    -------
-    dict
-        ``input``, ``output`` (rows of the MAS), ``steady_input``, ``steady_output`` (the steady-state
-        rows among them), ``plain`` (P0 is the plain MAS), ``worst_excess`` (the largest
-        ``(max g'Z - f) / |g|`` over P0; plain when at most ``settings.mas_tol``) and ``lps``.
+    cmdlib adds the epsilon-tightened steady-state rows (departure 9 of :mod:`cmdlib.controller`),
+    the authors' ``construct_mas`` none. The other rows ``P0`` contain the plain MAS and equal it iff
+    every row ``g`` of ``G Psi^j``, ``j <= j* + 1`` (``j*`` the determinedness index), holds on ``P0``:
+    one LP per row not in ``P0``. Returns the MAS's ``input`` and ``output`` rows, the
+    ``steady_input`` and ``steady_output`` rows among them, ``plain``, ``worst_excess`` (the largest
+    ``(max g'Z - f) / |g|``; plain when at most ``settings.mas_tol``) and ``lps``.
     """
     def compute() -> dict:
         d = variant_design(variant, paper_settings())
@@ -452,19 +438,10 @@ BASELINE_ONLY = ("input_limit", "exec_peak_nc10", "exec_worst_nc28")
 def evaluate(key: str, variant: Variant = BASELINE, *, repeats: int = 3) -> Claim:
     """Measure claim ``key`` of :data:`cmdlib.paper.CLAIMS` under ``variant``: the one claim evaluator.
 
-    Parameters
-    ----------
-    key : str
-    variant : Variant
-        :data:`BASELINE` for the scoreboard's value; the claims of :data:`BASELINE_ONLY` accept no other.
-    repeats : int
-        Repeated closed loops of an execution-time claim (per-instant minimum), >= 1.
-
-    Returns
-    -------
-    Claim
-        ``measured_value`` None where the quantity does not exist (the run fell, no MAS entry, no
-        covering n_c up to 24) or the claim is a statement.
+    ``variant``: :data:`BASELINE` (the scoreboard's value) is the only one the claims of
+    :data:`BASELINE_ONLY` take; ``repeats``: closed loops of an execution-time claim (per-instant
+    minimum), >= 1. The :class:`Claim`'s ``measured_value`` is None for a statement or where the
+    quantity does not exist (the run fell, no MAS entry, no covering n_c up to 24).
     """
     if key not in CLAIMS:
         raise ValueError(f"key must be one of {tuple(CLAIMS)}, got {key!r}")
@@ -496,20 +473,8 @@ def compute_scoreboard(*, repeats: int = 3, progress: bool = False, causes: Mapp
                        keys=None) -> list[Claim]:
     """:func:`evaluate` every claim of :data:`cmdlib.paper.CLAIMS` (or ``keys``) on the baseline, in order.
 
-    Parameters
-    ----------
-    repeats : int
-        Repeated closed loops of the execution-time claims, >= 1.
-    progress : bool
-        tqdm progress bar (stderr) over the claims.
-    causes : mapping, optional
-        The cause of each differing claim (:func:`cmdlib.analysis.attribution.claim_causes`); see
-        :func:`with_causes`.
-    keys : sequence of str, optional
-
-    Returns
-    -------
-    list of Claim
+    ``repeats`` as in :func:`evaluate`; ``progress``: a tqdm bar (stderr); ``causes``: claim -> cause
+    (:func:`cmdlib.analysis.attribution.claim_causes`, see :func:`with_causes`). Returns a list of :class:`Claim`.
     """
     repeats = check_count("repeats", repeats, 1)
     iterator: Any = list(CLAIMS if keys is None else keys)

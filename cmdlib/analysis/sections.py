@@ -83,17 +83,14 @@ class SectionSpec:
             raise ValueError(f"axes must be two distinct state names, got {self.axes!r}")
         for a in axes:
             state_index(a, "axes")
-        object.__setattr__(self, "axes", axes)
         thr = through_pairs(self.through)
-        for n, _ in thr:
-            if n in axes:
-                raise ValueError(f"through fixes {n!r}, which is a section axis")
-        object.__setattr__(self, "through", thr)
+        if any(n in axes for n, _ in thr):
+            raise ValueError(f"through must not fix a section axis {axes}, got {thr!r}")
         check_slack(self.slack)
-        tol = float(self.tol)
-        if not (math.isfinite(tol) and tol > 0):
+        if not (math.isfinite(float(self.tol)) and float(self.tol) > 0):
             raise ValueError(f"tol must be > 0, got {self.tol!r}")
-        object.__setattr__(self, "tol", tol)
+        for name, value in (("axes", axes), ("through", thr), ("tol", float(self.tol))):
+            object.__setattr__(self, name, value)
 
 
 def section_pair(settings: ControllerSettings, slack: str = "free") -> list[SectionSpec]:
@@ -218,22 +215,11 @@ def figure_sections(figures: Sequence[str] = FIGURES, n_c_values: Sequence[int] 
 
 def sweep_specs(parameter: str, values: Sequence[Any] | None = None, *, base=None,
                 slack: str = "free") -> list[SectionSpec]:
-    """Section specs through the origin of one sweep: n_c, a Q weight or R.
+    """Section specs through the origin of one sweep of ``parameter`` over ``values`` (default :data:`SWEEP_DEFAULTS`).
 
-    Parameters
-    ----------
-    parameter : str
-        ``"n_c"``, ``"Q_<state>"`` (one diagonal weight of Q, e.g. ``"Q_theta_p_dot"``, the Fig 5 ->
-        Fig 6 change) or ``"R"`` (R = value * I_4).
-    values : sequence, optional
-        Default :data:`SWEEP_DEFAULTS` (required for the other Q weights).
-    base : ControllerSettings, optional
-        Settings the others are taken from (default: Fig 5 at n_c = 4).
-    slack : {"free", "zero"}
-
-    Returns
-    -------
-    list of SectionSpec
+    ``parameter`` is ``"n_c"``, ``"Q_<state>"`` (one diagonal weight of Q, e.g. ``"Q_theta_p_dot"``,
+    the Fig 5 -> Fig 6 change) or ``"R"`` (R = value * I_4); the other settings are ``base``'s
+    (default: Fig 5 at n_c = 4).
     """
     valid = ("n_c", "R") + tuple(f"Q_{n}" for n in STATE_NAMES)
     if parameter not in valid:
