@@ -14,7 +14,6 @@ claim, configuration and code version; the execution times are measured afresh.
 from __future__ import annotations
 
 import dataclasses
-import gc
 import math
 import sys
 from collections.abc import Callable, Mapping
@@ -27,13 +26,15 @@ from cmdlib import closedloop
 from cmdlib.cache import cached, code_version
 from cmdlib.closedloop import (SCENARIOS, cross_coupling_peak, input_violation, mas_entry_time, output_violation,
                                run_scenario, scenario_settings, stopping_distance_and_time)
-from cmdlib.controller import MAS_SETTING_FIELDS, ControllerSettings, fig5_settings, fig6_settings, paper_settings
+from cmdlib.controller import ControllerSettings, fig5_settings, fig6_settings, paper_settings
+from cmdlib.controller.design import MAS_SETTING_FIELDS
 from cmdlib.model import N_U, OUTPUT_NAMES, Model
 from cmdlib.paper import AUTHOR_VELOCITY_OCTAGON, CLAIMS, SCENARIO, TIMING, PaperClaim
 from cmdlib.sets import Polytope
 from cmdlib.validate import check_count
 
 from .feasibility import VELOCITY_LIMITS, design_of, max_step_translation, smallest_covering_n_c
+from .timing import time_runs
 
 __all__ = ["VERDICTS", "verdict", "Claim", "Variant", "BASELINE", "variant_design", "COUNTING", "RUN_CLAIMS",
            "BASELINE_ONLY", "evaluate", "steady_state_rows", "with_causes", "compute_scoreboard", "scoreboard_rows",
@@ -391,22 +392,14 @@ def _input_limit(v: Variant) -> Claim:
 def _peak_step_time(name: str, n_c: int, repeats: int) -> tuple[float, float, float]:
     """Per-instant minimum over repeats of the whole control-step time (s): (peak, time of peak, median).
 
-    The minimum over repeated identical runs removes scheduler pre-emption (the runs are
-    deterministic, so the same instant does the same work each time); the first instant is
-    excluded (it is a cold solve from an empty working set). The garbage collector is
-    paused during the runs, as in the timing benchmark.
+    Timed by :func:`cmdlib.analysis.timing.time_runs` (the run's states replayed ``repeats``
+    times, the minimum per instant); the first instant is excluded (a cold solve from an empty
+    working set).
     """
-    enabled = gc.isenabled()
-    gc.collect()
-    gc.disable()  # a real-time loop would not collect garbage mid-step either
-    try:
-        runs = [run_scenario(name, n_c=n_c) for _ in range(repeats)]
-    finally:
-        if enabled:
-            gc.enable()
-    st = np.min(np.stack([r.step_time for r in runs]), axis=0)
+    run = time_runs({name: (name, n_c)}, repeats=repeats)[name]
+    st = np.asarray(run.step_time)
     k = 1 + int(np.argmax(st[1:]))
-    return float(st[k]), float(runs[0].t[k]), float(np.median(st))
+    return float(st[k]), float(run.t[k]), float(np.median(st))
 
 
 def _timing(key: str, repeats: int) -> Claim:

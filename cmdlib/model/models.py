@@ -1,27 +1,18 @@
 """The model family as values: which robot, which parameters, which friction.
 
-A model value is what the controller, the sets and the closed loop need from Section II:
-its ``linearise()`` (continuous-time ``(A, B)`` at upright rest), its ``plant()`` (the
-nonlinear ``f(x, u)`` with ``rhs(t, x, u)``) and the names of its state, input, constrained
-outputs and references. It is a frozen dataclass, so it is hashable and
-:func:`cmdlib.cache.canonical_settings` keys a cache by it (class name and every field).
-
-* :class:`Model`: the Collinear Mecanum Drive of Section II, with :class:`~cmdlib.params.RobotParams`
-  and an optional :class:`~cmdlib.model.friction.ViscousFriction`;
-  :data:`TABLE_I_MODEL` is the paper's, :data:`PROTOTYPE_MODEL` the authors' committed
-  prototype (:mod:`cmdlib.model.prototype`);
-* :class:`TwipModel`: the two-wheeled inverted pendulum of the conclusion
-  (:mod:`cmdlib.model.twip`), :data:`TWIP_MODEL`.
-
-:func:`as_model` turns what ``design_controller(settings, params)`` accepts today (``None``
-or a :class:`~cmdlib.params.RobotParams`) into a :class:`Model` without changing its
-linearisation: ``as_model(params).linearise()`` is ``linearise(params)`` bit for bit.
+A model value gives what the controller, the sets and the loop need of Section II:
+``linearise()``, ``discretise(Ts)``, ``plant()`` and the names of its states, inputs, outputs and
+references.  Frozen dataclasses, so :func:`cmdlib.cache.canonical_settings` keys a cache by them.
+:class:`Model` is the CMD (:data:`TABLE_I_MODEL`, the authors' :data:`PROTOTYPE_MODEL`),
+:class:`TwipModel` the two-wheeled pendulum (:data:`TWIP_MODEL`); :func:`as_model` turns
+``None`` or a :class:`~cmdlib.params.RobotParams` into a :class:`Model` with the same
+linearisation, bit for bit.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import ClassVar
 
 import numpy as np
 
@@ -32,30 +23,7 @@ from cmdlib.model.plant import Plant, plant
 from cmdlib.model.prototype import PROTOTYPE_FRICTION, PROTOTYPE_PARAMS
 from cmdlib.params import TABLE_I, TWIP_TABLE_I, RobotParams, TwipParams
 
-__all__ = ["RobotModel", "Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "TWIP_MODEL",
-           "MODELS", "as_model", "get_model"]
-
-
-class RobotModel(Protocol):
-    """What a model value offers (:class:`Model`, :class:`TwipModel`)."""
-
-    name: str
-    state_names: tuple
-    input_names: tuple
-    output_names: tuple
-    output_state_indices: tuple
-    reference_names: tuple
-    reference_state_indices: tuple
-    controller_state_indices: tuple
-
-    def linearise(self) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous-time ``(A, B)`` at upright rest with ``phi = 0``."""
-
-    def discretise(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-        """Zero-order-hold ``(A_d, B_d)`` at the sample period ``Ts`` (the prediction model (12))."""
-
-    def plant(self):
-        """The nonlinear plant ``f(x, u)`` with ``rhs(t, x, u)``."""
+__all__ = ["Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "TWIP_MODEL", "as_model"]
 
 
 @dataclass(frozen=True)
@@ -165,15 +133,6 @@ TABLE_I_MODEL = Model("table_i")
 PROTOTYPE_MODEL = Model("prototype", PROTOTYPE_PARAMS, PROTOTYPE_FRICTION)
 #: The two-wheeled pendulum with the Table I pendulum and wheels.
 TWIP_MODEL = TwipModel()
-#: The named models, by name.
-MODELS = {m.name: m for m in (TABLE_I_MODEL, PROTOTYPE_MODEL, TWIP_MODEL)}
-
-
-def get_model(name: str):
-    """The named model of :data:`MODELS` (``ValueError`` listing the names otherwise)."""
-    if name not in MODELS:
-        raise ValueError(f"model must be one of {sorted(MODELS)}, got {name!r}")
-    return MODELS[name]
 
 
 def as_model(value: Model | TwipModel | RobotParams | None = None):
