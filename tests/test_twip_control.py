@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cmdlib.analysis.twip_compare import SIDEWAYS, path_length, settling_time, sideways_comparison
+from cmdlib.analysis.twip_compare import SIDEWAYS, path_length, sideways_comparison
 from cmdlib.closedloop import SimulationResult, run_scenario, scenario_summary
 from cmdlib.controller import (INPUT_LIMIT_TOL, ControllerSettings, DualModeMPC, Limits, TwipLimits, TwipSettings,
                                design_controller, paper_settings, twip_settings)
@@ -182,22 +182,19 @@ def test_the_linear_plant_of_the_twip_is_its_full_model(twip_design):
 
 
 # --------------------------------------------------------------------------- sideways
-def test_settling_time_and_path_length():
-    t = np.arange(5.0)
+def test_path_length():
     pose = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0, 0], [0.501, 0, 0], [0.5, 0, 0]])
-    assert settling_time(t, pose, [0.5, 0, 0]) == 2.0
-    assert settling_time(t, pose, [2.0, 0, 0]) is None
     assert path_length(pose) == pytest.approx(1.0 + 0.5 + 0.001 + 0.001)
 
 
 def test_cmd_moves_sideways_faster_than_the_twip(sideways):
     cmd, twip = sideways
     d = SIDEWAYS["distance"]
-    for run in (cmd, twip):
-        assert not run.fell
-        assert run.max_abs_input <= run.torque_limit + INPUT_LIMIT_TOL
-        assert np.hypot(*(run.final_pose[:2] - [d, 0])) <= SIDEWAYS["position_tol"]
-        assert abs(run.final_pose[2]) <= SIDEWAYS["heading_tol"]
+    for run in (cmd, twip):          # a leg that falls or does not settle raises
+        assert run.input_violation <= INPUT_LIMIT_TOL     # the controller's input, before the safety clip
+        assert run.row()["excess before the clip (N m)"] == run.input_violation
+        assert np.hypot(*(run.pose[-1, :2] - [d, 0])) <= SIDEWAYS["position_tol"]
+        assert abs(run.pose[-1, 2]) <= SIDEWAYS["heading_tol"]
     assert len(cmd.leg_times) == 1 and len(twip.leg_times) == 3
     assert cmd.time < twip.time
     assert cmd.time < twip.leg_times[1]          # faster than the TWIP's drive leg alone

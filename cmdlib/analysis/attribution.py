@@ -29,7 +29,7 @@ from cmdlib.controller import fig5_settings, paper_settings
 from cmdlib.model import OUTPUT_NAMES, PROTOTYPE_MODEL, PROTOTYPE_PARAMS, Model
 from cmdlib.paper import AUTHOR_REPOSITORY, CLAIMS, FIG5, FIGURE_N_C, SIMULATION, PaperClaim
 
-from . import identification
+from . import fig14, identification
 from .feasibility import bisect, covers
 from .scoreboard import (BASELINE, BASELINE_ONLY, COUNTING, RUN_CLAIMS, Variant, evaluate, steady_state_rows,
                          variant_design)
@@ -556,23 +556,24 @@ def steady_state_finding() -> str:
 
 #: Cache namespaces of this study and of the identification (cleared by ``rebuild_cache(refresh=True)``).
 CACHE_NAMESPACES = ("scoreboard-claim", "scoreboard-run", "scoreboard-steady-state", "identification-run",
-                    "identification-study", "identification-fig14")
+                    "identification-study", "fig14-run")
 
 
 def rebuild_cache(*, executor=None, progress: bool = True, refresh: bool = False) -> dict:
     """Compute every cached result of the chapter "Why the numbers differ" (``python -m cmdlib cache rebuild``).
 
-    The identification and the Fig 14 comparison, the study, the sweeps of its figures and the
-    authors'-script comparison; ``refresh`` clears :data:`CACHE_NAMESPACES` first (the MAS and the
-    sections are kept); ``executor`` is accepted for the interface of ``cache rebuild`` and unused
-    (the root searches are sequential). Returns sizes and the wall-clock time of each part, s.
+    The identification and the Fig 14 comparison (:mod:`cmdlib.analysis.fig14`), the study, the
+    sweeps of its figures and the authors'-script comparison; ``refresh`` clears
+    :data:`CACHE_NAMESPACES` first (the MAS and the sections are kept); ``executor`` is accepted for
+    the interface of ``cache rebuild`` and unused (the root searches are sequential). Returns sizes
+    and the wall-clock time of each part, s.
     """
     if refresh:
         for namespace in CACHE_NAMESPACES:
             clear_cache(namespace)
     out = {}
     t0 = time.perf_counter()
-    identification.fig14_comparison(identification.identified_model())
+    fig14.fig14_comparison(identification.identified_model())
     out["identification_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     study = attribution_study(progress=progress)

@@ -1,33 +1,14 @@
 r"""Moving sideways: the CMD against the two-wheeled inverted pendulum (the paper's introduction).
 
 The introduction motivates the Collinear Mecanum Drive by what a two-wheeled inverted pendulum
-(TWIP) cannot do: move along its wheel axis.  :func:`sideways_comparison` measures it on the
-two nonlinear plants with their dual-mode MPCs of Section III:
-
-* the **CMD** (:data:`cmdlib.model.TABLE_I_MODEL`, :func:`cmdlib.controller.paper_settings`)
-  gets one step reference ``r_x = d`` (its wheel axis ``b_x`` is the world ``x`` at
-  ``phi = 0``) and drives there directly;
-* the **TWIP** (:data:`cmdlib.model.TWIP_MODEL`, :func:`cmdlib.controller.twip_settings`) cannot
-  (``x`` is uncontrollable about ``phi = 0``, :mod:`cmdlib.model.twip`): it turns on the spot to
-  ``phi = -pi/2`` (its forward direction ``(-sin phi, cos phi)`` is then ``+x``), drives ``d``
-  forward and turns back to ``phi = 0``: a piecewise-constant reference of three steps, each
-  given when the previous has settled (:func:`settling_time`).
-
-The TWIP's linear controller is designed about ``phi = 0``; each leg runs it in the frame of
-that leg's target pose (origin at the target position, turned by the target heading), so each
-leg regulates to the origin of its frame and the controller's linearisation is exact where the
-leg settles.  This is exact for the plant, which is invariant to a rotation and translation of
-the world frame (the position enters (11) only through the kinematics ``x' = -sin(phi) v``,
-``y' = cos(phi) v``).  A leg's state is mapped into its frame, simulated with
-:func:`cmdlib.closedloop.simulate`, cut at its settling instant and mapped back.  (With the
-frame of the leg's *start* instead, the turn back ends 90 degrees away from the frame's
-heading, where the linear model cannot move the robot along the frame's forward axis, and
-settles several times slower.)
-
-Reported for each robot (:class:`SidewaysRun`): the time until the last step has settled, the
-path length of the wheel-axle centre and the heading turned through.  Settled means: the
-position within :data:`SIDEWAYS` ``["position_tol"]`` of the target and the heading within
-``["heading_tol"]``, at that sample and at every later one of the leg's run.
+(TWIP) cannot do: move along its wheel axis. :func:`sideways_comparison` measures it on the two
+nonlinear plants with their dual-mode MPCs: the CMD gets one step ``r_x = d`` along its wheel
+axis; the TWIP (``x`` is uncontrollable about ``phi = 0``, :mod:`cmdlib.model.twip`) turns on the
+spot to ``phi = -pi/2``, drives ``d`` forward and turns back, each leg given when the previous
+one has settled (position within :data:`SIDEWAYS` ``position_tol``, heading within
+``heading_tol``, to the end of the leg's run). Each TWIP leg runs in the frame of its target pose
+(the plant is invariant to a rotation and translation of the world frame), so the controller's
+linearisation about ``phi = 0`` is exact where the leg settles. Chapter: ``07_navigation``.
 """
 
 from __future__ import annotations
@@ -41,10 +22,11 @@ import numpy as np
 from cmdlib.closedloop import constant_reference, simulate
 from cmdlib.controller import DualModeMPC, design_controller, paper_settings, twip_settings
 from cmdlib.controller.heading import rotation
-from cmdlib.model import TWIP_MODEL
+from cmdlib.model import N_X, TWIP_MODEL
 
-__all__ = ["SIDEWAYS", "SidewaysRun", "settling_time", "path_length", "cmd_sideways", "twip_sideways",
-           "sideways_comparison", "sideways_rows"]
+from .experiment import settling_time
+
+__all__ = ["SIDEWAYS", "SidewaysRun", "path_length", "sideways_comparison"]
 
 #: The manoeuvre: distance along the wheel axis (m), settling tolerances (m, rad), run length of
 #: one leg (s; a leg that has not settled by then is an error).
@@ -54,36 +36,16 @@ SIDEWAYS = MappingProxyType({"distance": 0.5, "position_tol": 0.005, "heading_to
 
 @dataclass(frozen=True, eq=False)
 class SidewaysRun:
-    """One robot's sideways manoeuvre in the world frame.
+    """One robot's sideways manoeuvre in the world frame (the legs concatenated)."""
 
-    Attributes
-    ----------
-    robot : str
-        ``"CMD"`` or ``"TWIP"``.
-    manoeuvre : str
-        What it was asked to do.
-    t : (N,) ndarray
-        Time from the first step, s (concatenated legs).
-    pose : (N, 3) ndarray
-        World ``(x, y, phi)`` of the wheel-axle centre.
-    u : (N, n_u) ndarray
-        Applied wheel torques, N m.
-    torque_limit : float
-        The controller's hard torque limit, N m.
-    leg_times : tuple of float
-        Settling time of each leg, s (one leg for the CMD).
-    fell : bool
-        A leg's run reported a fall.
-    """
-
-    robot: str
-    manoeuvre: str
-    t: np.ndarray
-    pose: np.ndarray
-    u: np.ndarray
-    torque_limit: float
-    leg_times: tuple
-    fell: bool
+    robot: str                 # "CMD" or "TWIP"
+    manoeuvre: str             # what it was asked to do
+    t: np.ndarray              # (N,) from the first step, s
+    pose: np.ndarray           # (N, 3) world (x, y, phi) of the wheel-axle centre
+    u: np.ndarray              # (N, n_u) applied wheel torques, N m
+    torque_limit: float        # the controller's hard limit, N m
+    input_violation: float     # largest excess of the controller's input over it before the safety clip, N m
+    leg_times: tuple           # settling time of each leg, s
 
     @property
     def time(self) -> float:
@@ -105,43 +67,12 @@ class SidewaysRun:
         """Largest applied wheel torque, N m."""
         return float(np.max(np.abs(self.u)))
 
-    @property
-    def final_pose(self) -> np.ndarray:
-        """The pose at the end of the manoeuvre (the last leg's settling instant)."""
-        return self.pose[-1].copy()
-
     def row(self) -> dict:
         """The run as a table row (:func:`cmdlib.report.markdown_table`)."""
         return {"robot": self.robot, "manoeuvre": self.manoeuvre, "time (s)": self.time,
                 "path length (m)": self.path_length, "heading turned (rad)": self.heading_turned,
-                "max |tau| (N m)": self.max_abs_input, "legs": len(self.leg_times)}
-
-
-def settling_time(t: Any, pose: Any, target: Any, *, position_tol: float = SIDEWAYS["position_tol"],
-                  heading_tol: float = SIDEWAYS["heading_tol"]) -> float | None:
-    """First instant from which the pose stays within the tolerances of ``target`` to the end.
-
-    Parameters
-    ----------
-    t : (N,) array_like
-    pose : (N, 3) array_like
-        ``(x, y, phi)`` per instant.
-    target : (3,) array_like
-    position_tol, heading_tol : float
-        m and rad.
-
-    Returns
-    -------
-    float or None
-        ``None`` if the last instant is not within the tolerances.
-    """
-    t, pose, target = (np.asarray(a, dtype=float) for a in (t, pose, target))
-    inside = ((np.hypot(*(pose[:, :2] - target[:2]).T) <= position_tol)
-              & (np.abs(pose[:, 2] - target[2]) <= heading_tol))
-    if not inside[-1]:
-        return None
-    outside = np.flatnonzero(~inside)
-    return float(t[0 if outside.size == 0 else outside[-1] + 1])
+                "max |tau| (N m)": self.max_abs_input, "excess before the clip (N m)": self.input_violation,
+                "legs": len(self.leg_times)}
 
 
 def path_length(pose: Any) -> float:
@@ -168,92 +99,68 @@ def _to_world(pose: np.ndarray, origin: np.ndarray, psi: float) -> np.ndarray:
 
 def _leg(controller, x0_world: np.ndarray, target_world: np.ndarray, origin: np.ndarray, psi: float,
          duration: float, name: str):
-    """Run one leg towards ``target_world`` in the frame ``(origin, psi)``; cut at its settling instant.
-
-    Returns ``(settling time, world poses, inputs, world state at the cut, fell)``.
-    """
+    """Run one leg towards ``target_world`` in the frame ``(origin, psi)``, cut at its settling instant:
+    ``(settling time, world poses, inputs, pre-clip excesses, world state at the cut)``; RuntimeError if
+    it does not settle."""
     target = _to_frame(np.concatenate([target_world, np.zeros(x0_world.size - 3)]), origin, psi)[:3]
     res = simulate(controller, _to_frame(x0_world, origin, psi), constant_reference(target), duration, name=name)
     pose_world = _to_world(np.asarray(res.x[:, :3]), origin, psi)
-    t_s = settling_time(res.t, pose_world, target_world)
+    e = pose_world - target_world
+    t_s = settling_time(res.t, (np.hypot(e[:, 0], e[:, 1]) <= SIDEWAYS["position_tol"])
+                        & (np.abs(e[:, 2]) <= SIDEWAYS["heading_tol"]))
     if t_s is None or res.fell:
         raise RuntimeError(f"{name}: the leg to {np.round(target_world, 4).tolist()} did not settle within "
                            f"{duration:g} s (fell: {res.fell})")
     k = int(np.flatnonzero(np.isclose(res.t, t_s))[0])
     x_cut = np.array(res.x[k], dtype=float)
     x_cut[:3] = pose_world[k]
-    return t_s, pose_world[:k + 1], np.asarray(res.u[:k + 1]), x_cut, res.fell
+    return t_s, pose_world[:k + 1], np.asarray(res.u[:k + 1]), np.asarray(res.excess[:k + 1]), x_cut
 
 
-def cmd_sideways(distance: float = SIDEWAYS["distance"], *, design=None,
-                 duration: float = SIDEWAYS["leg_duration"]) -> SidewaysRun:
-    """The CMD moves ``distance`` along its wheel axis with one step reference ``r = (distance, 0, 0)``.
-
-    Parameters
-    ----------
-    distance : float
-        m.
-    design : ControllerDesign, optional
-        Default ``design_controller(paper_settings())``.
-    duration : float
-        Length of the run, s.
-
-    Returns
-    -------
-    SidewaysRun
-    """
-    design = design_controller(paper_settings()) if design is None else design
-    target = np.array([float(distance), 0.0, 0.0])
-    t_s, pose, u, _, fell = _leg(DualModeMPC(design), np.zeros(design.A.shape[0]), target, np.zeros(2), 0.0,
-                                 duration, "cmd-sideways")
-    return SidewaysRun("CMD", f"one step r_x = {distance:g} m", np.round(np.arange(len(pose)) * design.settings.Ts, 12),
-                       pose, u, float(design.settings.limits.torque), (t_s,), fell)
-
-
-def twip_sideways(distance: float = SIDEWAYS["distance"], *, design=None,
-                  duration: float = SIDEWAYS["leg_duration"]) -> SidewaysRun:
-    """The TWIP moves ``distance`` sideways: turn to ``-pi/2``, drive ``distance``, turn back (module docstring).
-
-    Parameters
-    ----------
-    distance : float
-        m, along the world ``x`` (the wheel axis at the start).
-    design : ControllerDesign, optional
-        Default ``design_controller(twip_settings(), TWIP_MODEL)``.
-    duration : float
-        Length of each leg's run, s.
-
-    Returns
-    -------
-    SidewaysRun
-        Three legs.
-    """
-    design = design_controller(twip_settings(), TWIP_MODEL) if design is None else design
+def _manoeuvre(robot: str, manoeuvre: str, design, n_x: int, targets: list, frames: list,
+               duration: float) -> SidewaysRun:
+    """The legs to ``targets`` (world poses), each run in its frame ``(origin, psi)``, concatenated."""
     controller = DualModeMPC(design)
-    turn = -np.pi / 2
-    targets = [np.array([0.0, 0.0, turn]), np.array([float(distance), 0.0, turn]), np.array([float(distance), 0.0, 0.0])]
-    x = np.zeros(len(TWIP_MODEL.state_names))
-    poses, inputs, times, fell = [], [], [], False
-    for i, target in enumerate(targets):
-        t_s, pose, u, x, leg_fell = _leg(controller, x, target, target[:2], float(target[2]), duration,
-                                         f"twip-sideways-leg{i + 1}")
+    x = np.zeros(n_x)
+    poses, inputs, excess, times = [], [], [], []
+    for i, (target, (origin, psi)) in enumerate(zip(targets, frames)):
+        t_s, pose, u, e, x = _leg(controller, x, target, origin, psi, duration, f"{robot} sideways leg {i + 1}")
         keep = slice(None) if i == len(targets) - 1 else slice(None, -1)   # the next leg starts at the cut
         poses.append(pose[keep])
         inputs.append(u[keep])
+        excess.append(e[keep])
         times.append(t_s)
-        fell = fell or leg_fell
     pose = np.vstack(poses)
-    return SidewaysRun("TWIP", f"turn to {turn:.4g} rad, drive {distance:g} m, turn back",
-                       np.round(np.arange(len(pose)) * design.settings.Ts, 12), pose, np.vstack(inputs),
-                       float(design.settings.limits.torque), tuple(times), fell)
+    return SidewaysRun(robot, manoeuvre, np.round(np.arange(len(pose)) * design.settings.Ts, 12), pose,
+                       np.vstack(inputs), float(design.settings.limits.torque),
+                       float(np.max(np.concatenate(excess))), tuple(times))
 
 
-def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=None,
-                        twip_design=None) -> tuple[SidewaysRun, SidewaysRun]:
-    """:func:`cmd_sideways` and :func:`twip_sideways` for the same distance: ``(cmd, twip)``."""
-    return cmd_sideways(distance, design=cmd_design), twip_sideways(distance, design=twip_design)
+def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=None, twip_design=None,
+                        duration: float = SIDEWAYS["leg_duration"]) -> tuple[SidewaysRun, SidewaysRun]:
+    """The CMD and the TWIP move ``distance`` (m) along the world ``x``, the wheel axis at the start.
 
+    The CMD with one step ``r = (distance, 0, 0)``; the TWIP turns to ``-pi/2``, drives and turns
+    back (module docstring). Each leg runs for ``duration`` (s) and must settle in it.
 
-def sideways_rows(runs) -> list[dict]:
-    """Table rows of :meth:`SidewaysRun.row` for the runs of :func:`sideways_comparison`."""
-    return [run.row() for run in runs]
+    Parameters
+    ----------
+    distance : float
+    cmd_design, twip_design : ControllerDesign, optional
+        Default ``design_controller(paper_settings())`` and ``design_controller(twip_settings(), TWIP_MODEL)``.
+    duration : float
+
+    Returns
+    -------
+    (SidewaysRun, SidewaysRun)
+        The CMD's (one leg) and the TWIP's (three legs); :meth:`SidewaysRun.row` are table rows.
+    """
+    cmd_design = design_controller(paper_settings()) if cmd_design is None else cmd_design
+    twip_design = design_controller(twip_settings(), TWIP_MODEL) if twip_design is None else twip_design
+    d, turn = float(distance), -np.pi / 2
+    cmd = _manoeuvre("CMD", f"one step r_x = {distance:g} m", cmd_design, N_X, [np.array([d, 0.0, 0.0])],
+                     [(np.zeros(2), 0.0)], duration)
+    targets = [np.array([0.0, 0.0, turn]), np.array([d, 0.0, turn]), np.array([d, 0.0, 0.0])]
+    twip = _manoeuvre("TWIP", f"turn to {turn:.4g} rad, drive {distance:g} m, turn back", twip_design,
+                      len(TWIP_MODEL.state_names), targets, [(t[:2], float(t[2])) for t in targets], duration)
+    return cmd, twip

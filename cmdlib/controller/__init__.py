@@ -47,7 +47,7 @@ from cmdlib.controller.blocking import BlockedMPC, blocked_design, make_blocks, 
 from cmdlib.controller.checks import check_unconstrained_law, closed_loop_cost, equation_checks
 from cmdlib.controller.design import ControllerDesign, design_controller
 from cmdlib.controller.heading import HeadingAwareMPC
-from cmdlib.controller.offset_free import OffsetFreeMPC, observer_gain, offset_free_design
+from cmdlib.controller.offset_free import OffsetFreeMPC, observer_gain, offset_free_controller, offset_free_design
 from cmdlib.controller.online import INPUT_LIMIT_TOL, DualModeMPC, StepResult
 from cmdlib.controller.polygon import polygon_design
 from cmdlib.controller.settings import (ControllerSettings, Limits, TwipLimits, TwipSettings, fig5_settings,
@@ -63,5 +63,5 @@ __all__ = [
     "StartTable", "start_table", "check_unconstrained_law", "closed_loop_cost", "equation_checks",
     # variants: the authors' velocity octagon, move blocking, offset-free and heading-aware tracking
     "polygon_design", "make_blocks", "blocked_design", "BlockedMPC", "make_controller",
-    "offset_free_design", "OffsetFreeMPC", "observer_gain", "HeadingAwareMPC",
+    "offset_free_design", "OffsetFreeMPC", "observer_gain", "offset_free_controller", "HeadingAwareMPC",
 ]
