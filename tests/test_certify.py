@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cmdlib.analysis import certify as cert
-from cmdlib.analysis.hit_and_run import chord, hit_and_run, lag_autocorrelation
+from cmdlib.analysis.certify import chord, hit_and_run, lag_autocorrelation
 from cmdlib.cli import certify as cli_certify
 from cmdlib.cli.common import ArgumentParser, CLIError
 from cmdlib.controller import design_controller
@@ -61,8 +61,11 @@ def test_hit_and_run_rejects_bad_input():
     box = Polytope.from_box([0.0], [1.0])
     with pytest.raises(ValueError, match="thin"):
         hit_and_run(box, 10, thin=0)
-    with pytest.raises(ValueError, match="start"):
-        hit_and_run(box, 10, start=np.array([2.0]))
+    with pytest.raises(ValueError, match="burn_in"):
+        hit_and_run(box, 10, burn_in=-1)
+    flat = Polytope(np.array([[1.0], [-1.0]]), np.array([0.0, 0.0]))     # the point {0}: no interior
+    with pytest.raises(ValueError, match="interior"):
+        hit_and_run(flat, 10)
 
 
 def test_lag_autocorrelation_sees_a_random_walk():
@@ -98,11 +101,22 @@ def test_cold_and_warm_counts_are_reproducible(fs10, samples10):
     Z = samples10.points[:20, :fs10.n_z]
     a = cert.evaluate(cert.StepProbe(fs10), Z)
     b = cert.evaluate(cert.StepProbe(fs10), Z)
-    assert np.array_equal(a.cold_iterations, b.cold_iterations)
-    assert np.array_equal(a.warm_iterations, b.warm_iterations)
-    assert a.cold_ok.all() and a.warm_ok.all()
+    assert np.array_equal(a.iterations, b.iterations) and a.iterations.shape == (2, 20)
+    assert a.ok.all()
     # a warm start from the previous working set needs fewer iterations than a cold one on average
-    assert a.warm_iterations.mean() < a.cold_iterations.mean()
+    assert a.iterations[1].mean() < a.iterations[0].mean()
+
+
+def test_calibration_replays_the_cold_and_warm_steps_of_the_probe(fs10, samples10):
+    """The timed replay (timing.replay, a reset before each cold step) solves the probe's very QPs."""
+    probe = cert.StepProbe(fs10)
+    Z = samples10.points[:12, :fs10.n_z]
+    cal = cert.per_iteration_cost(probe, Z, repeats=2)
+    expected = [(res.iterations, start) for z in Z for res, start in zip(probe.pair(z), ("cold", "warm"))
+                if res.success and not res.in_mas]
+    assert list(zip(cal["iterations"].tolist(), cal["start"].tolist())) == expected
+    assert cal["n_points"] == len(expected) and cal["repeats"] == 2
+    assert np.all(cal["min_ms"] <= cal["median_ms"]) and cal["per_iteration_ms"] > 0
 
 
 # ------------------------------------------------------------------ scenario bound
@@ -141,9 +155,9 @@ def test_adversarial_search_never_lowers_the_worst(fs10, samples10):
     probe = cert.StepProbe(fs10)
     Z = samples10.points[:, :fs10.n_z]
     counts = cert.evaluate(probe, Z)
-    starts = Z[np.argsort(-counts.cold_iterations)[:2]]
+    starts = Z[np.argsort(-counts.iterations[0])[:2]]
     out = cert.adversarial_search(probe, starts, "cold", steps=8, seed=0)
-    assert out["start_worst"] == counts.cold_iterations.max()
+    assert out["start_worst"] == counts.iterations[0].max()
     assert out["found_worst"] >= out["start_worst"]
     assert all(p["found"] >= p["start"] for p in out["per_start"])
     assert probe.cold(out["z"]).iterations == out["found_worst"]
@@ -162,8 +176,8 @@ def _run(argv):
 
 def test_cli_writes_the_documented_json(tmp_path, capsys):
     out = tmp_path / "c.json"
-    code = _run(["certify", "--nc", "10", "--samples", "200", "--seed", "1", "--thin", "5", "--json", str(out),
-                 "--search-starts", "1", "--search-steps", "3"])
+    code = _run(["certify", "--nc", "5", "--samples", "200", "--seed", "1", "--thin", "5", "--chains", "16",
+                 "--json", str(out), "--search-starts", "1", "--search-steps", "3"])
     assert code == 0
     text = capsys.readouterr().out
     assert "worst cold it" in text and "epsilon (ESS)" in text
@@ -171,7 +185,7 @@ def test_cli_writes_the_documented_json(tmp_path, capsys):
     for key in ("n_c", "settings", "sampling", "cold", "warm", "scenario", "adversarial", "timing", "calibration",
                 "bound", "worst_points", "worst_z", "machine", "wall_time_s", "created"):
         assert key in rep, key
-    assert rep["n_c"] == 10 and rep["sampling"]["n_samples"] == 200 and rep["sampling"]["seed"] == 1
+    assert rep["n_c"] == 5 and rep["sampling"]["n_samples"] == 200 and rep["sampling"]["seed"] == 1
     assert rep["scenario"]["epsilon"] == pytest.approx(math.log(1e6) / 200, rel=1e-6)
     assert rep["cold"]["n_failed"] == 0 and rep["warm"]["n_failed"] == 0
     assert rep["bound"]["cold"]["iterations"] == rep["cold"]["worst_iterations"]

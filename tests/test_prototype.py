@@ -117,14 +117,27 @@ def test_roller_terms_change_only_the_v_x_column():
         ("v_x", "v_x", -7.741), ("phi_dot", "v_x", -1.119)]
 
 
+def _fit_viscous_friction(A_ref, params, r_r, roller_self_damping=False):
+    """Least-squares ``(k_vw, K_rw, k_vr)`` of the velocity block of a linearisation at rest:
+    ``M(0)^{-1} (dw/dzeta' - D)`` with ``D`` linear in the coefficients; and the largest misfit."""
+    A0, _ = model.linearise(params)
+    M0 = model.numeric_functions().linear_terms(params.as_vector())[0]
+    units = [fr.ViscousFriction(*e, r_r=r_r, roller_self_damping=roller_self_damping) for e in np.eye(3)]
+    X = np.column_stack([-np.linalg.solve(M0, fr.body_damping_matrix(u, params)).ravel() for u in units])
+    target = (np.asarray(A_ref, dtype=float)[4:8, 4:8] - A0[4:8, 4:8]).ravel()
+    k, *_ = np.linalg.lstsq(X, target, rcond=None)
+    return k, float(np.abs(X @ k - target).max())
+
+
 def test_least_squares_recovers_the_committed_coefficients():
-    fitted, residual = pt.fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055)
+    """An independent check that the committed coefficients are the ones behind the authors' A."""
+    k, residual = _fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055)
     f = pt.PROTOTYPE_FRICTION
-    np.testing.assert_allclose([fitted.k_vw, fitted.K_rw, fitted.k_vr], [f.k_vw, f.K_rw, f.k_vr], rtol=1e-9)
+    np.testing.assert_allclose(k, [f.k_vw, f.K_rw, f.k_vr], rtol=1e-9)
     assert residual < 1e-12
     # the fit can fail: the structure with the roller's own damping does not explain their A
-    with pytest.raises(ValueError, match="does not explain A_ref"):
-        pt.fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055, roller_self_damping=True)
+    k, residual = _fit_viscous_friction(REF["A"], pt.PROTOTYPE_PARAMS, r_r=0.0055, roller_self_damping=True)
+    assert np.any(k < 0) or residual > 1e-6
 
 
 def _full_velocities(zeta, zd, params):
@@ -205,17 +218,14 @@ def test_model_values_and_cache_identity():
     np.testing.assert_array_equal(m.linearise()[0], model.linearise(variant)[0])
     Ad, Bd = model.PROTOTYPE_MODEL.discretise(0.02)
     np.testing.assert_array_equal(Ad, model.discretise(*model.PROTOTYPE_MODEL.linearise(), 0.02)[0])
-    assert model.get_model("prototype") is model.PROTOTYPE_MODEL
-    assert set(model.MODELS) == {"table_i", "prototype", "twip"}
-    with pytest.raises(ValueError, match="model must be one of"):
-        model.get_model("segway")
     with pytest.raises(TypeError, match="model must be None, a RobotParams"):
         model.as_model("prototype")
     with pytest.raises(TypeError, match="params must be a RobotParams"):
         model.Model("x", params=model.TWIP_MODEL.params)
     # hashable, and the cache key tells the models apart and is stable
-    keys = {json.dumps(canonical_settings(v), sort_keys=True) for v in model.MODELS.values()}
-    assert len(keys) == 3 and len({hash(v) for v in model.MODELS.values()}) == 3
+    models = (model.TABLE_I_MODEL, model.PROTOTYPE_MODEL, model.TWIP_MODEL)
+    keys = {json.dumps(canonical_settings(v), sort_keys=True) for v in models}
+    assert len(keys) == 3 and len({hash(v) for v in models}) == 3
     assert canonical_settings(model.Model("prototype", pt.PROTOTYPE_PARAMS, pt.PROTOTYPE_FRICTION)) == \
         canonical_settings(model.PROTOTYPE_MODEL)
 

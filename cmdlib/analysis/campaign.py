@@ -40,7 +40,7 @@ from cmdlib.report import atomic_write, to_jsonable, write_json
 from cmdlib.validate import check_count, check_pos, check_seed
 
 from . import experiment as experiment_module
-from . import friction, uncertainty
+from . import uncertainty
 from .executors import executor_label, make_executor
 from .experiment import ExperimentController, ExperimentPlant, design_for, prototype_settings
 from .sweep import SweepResult, run_sweep
@@ -378,7 +378,7 @@ def run_case(case: Any) -> RunRecord:
 def _code_version(*cases) -> str:
     """:func:`cmdlib.cache.code_version` of this engine, of the cases' modules and of what a run uses."""
     own = {sys.modules[type(c).__module__] for c in cases}
-    return code_version(sys.modules[__name__], closedloop, experiment_module, friction, uncertainty, *own)
+    return code_version(sys.modules[__name__], closedloop, experiment_module, uncertainty, *own)
 
 
 def run_cases(cases: Sequence[Any], *, cache_namespace: str | None = None, **sweep) -> SweepResult:

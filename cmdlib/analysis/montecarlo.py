@@ -21,14 +21,13 @@ import numpy as np
 
 from cmdlib.closedloop import get_scenario, scenario_settings
 from cmdlib.controller import INPUT_LIMIT_TOL
-from cmdlib.model import OUTPUT_NAMES
+from cmdlib.model import OUTPUT_NAMES, CoulombFriction
 from cmdlib.paper import SCENARIO
 from cmdlib.report import markdown_table, to_jsonable
 from cmdlib.validate import check_count, check_nonneg, check_pos, check_seed
 
 from .campaign import RunRecord, closed_loop, run_cases
 from .experiment import ExperimentSettings
-from .friction import Friction
 from .uncertainty import PROTOTYPE_NOISE_STD, MeasurementNoise, ParameterMismatch
 
 __all__ = ["MonteCarloCase", "monte_carlo_cases", "run_figures", "MonteCarloStudy", "monte_carlo", "SUMMARY_HEADERS",
@@ -53,7 +52,7 @@ class MonteCarloCase:
     noise_scale: float = 1.0
     seed: int = 0
     duration: float = 6.0
-    friction: Friction | None = field(default_factory=Friction)
+    friction: CoulombFriction | None = field(default_factory=CoulombFriction)
     delay_samples: int = 1
     update_period: float | None = SCENARIO["experiment_period"]
     fall_angle: float = 0.6
