@@ -332,13 +332,13 @@ def test_montecarlo_command_and_the_clip_before_it(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert [r["mismatch_percent"] for r in data["table"]] == [0.0, 5.0] and len(data["runs"]) == 2
     assert "| mismatch (%)" in capsys.readouterr().out
-    # at 45 % mismatch seed 1 fails its last QP solves: the safe action needs the clip (exit 1)
-    rc = main(["montecarlo", "--runs", "2", "--levels", "45", "--duration", "2", "--no-cache", "--no-progress",
-               "--workers", "1", "--json", str(out)])
+    # at 60 % mismatch seed 1 loses its QP and falls: the safe action needs the clip (exit 1)
+    rc = main(["montecarlo", "--runs", "2", "--levels", "60", "--duration", "0.6", "--scenario", "disturbance-vy",
+               "--no-cache", "--no-progress", "--workers", "1", "--json", str(out)])
     assert rc == 1 and "before the safety clip (1 runs)" in capsys.readouterr().err
     data = json.loads(out.read_text())
     runs, row = data["runs"], data["table"][0]
-    assert runs[0]["n_clipped"] == 0 and runs[1]["n_clipped"] > 0 and runs[1]["status"] == "infeasible"
+    assert runs[0]["n_clipped"] == 0 and runs[1]["n_clipped"] > 0 and not runs[1]["feasible"]
     assert runs[1]["input_violation"] > INPUT_LIMIT_TOL and row["runs_clipped"] == 1
     assert row["worst_input_violation"] == runs[1]["input_violation"] and row["worst_input"] <= 0.1
 
