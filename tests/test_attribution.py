@@ -176,3 +176,40 @@ def test_steady_state_finding_compares_with_the_authors_counts(monkeypatch):
     assert at.steady_state_finding().endswith("they are not the whole difference.")
     table["prototype"] = rows(290, 132, 2, plain=False)
     assert "not the plain MAS" in at.steady_state_finding()
+
+
+# --------------------------------------------------------------------------- the committed snapshot
+@pytest.fixture(scope="module")
+def book():
+    return at.book_results()
+
+
+def test_the_snapshot_is_committed_and_loads_without_computing(monkeypatch):
+    """On a clean clone the chapter reads the committed snapshot: loading it computes nothing."""
+    monkeypatch.setattr(at, "_compute_book_results", lambda progress: pytest.fail("the snapshot was recomputed"))
+    assert isinstance(at.book_results(), at.BookResults)
+
+
+def test_the_snapshot_replays_from_the_current_code(book):
+    """Parts of the snapshot recomputed now equal it exactly, so it cannot silently go stale: the
+    baseline of every studied claim, a sample of factor results (one per claim, the first whose
+    factor can change it), the authors'-script comparison and the steady-state finding."""
+    study = book.study
+    assert {c: at.claim_value(c, sb.BASELINE) for c in at.STUDIED} == study.baseline
+    variants = {v.label: v for v in at.factor_variants(book.identification.model)}
+    for claim in study.differing:
+        sample = next(r for r in study.results(claim) if not r.by_construction)
+        assert at.claim_value(claim, variants[sample.factor]) == sample.value, (claim, sample.factor)
+    assert at.author_script_rows() == book.author_rows
+    assert at.steady_state_finding() == book.steady_state
+    assert at.claim_causes() == at.claim_causes(study)
+
+
+def test_a_snapshot_of_other_settings_is_not_used(tmp_path, monkeypatch):
+    """The snapshot is keyed by its settings: another claim value is a miss, computed afresh."""
+    calls = []
+    monkeypatch.setattr(at, "_compute_book_results", lambda progress: calls.append(1) or "fresh")
+    claims = dict(at.CLAIMS)
+    claims["mas_output_rows"] = dataclasses.replace(claims["mas_output_rows"], value=1.0)
+    monkeypatch.setattr(at, "CLAIMS", claims)
+    assert at.book_results(root=tmp_path) == "fresh" and calls == [1]

@@ -10,6 +10,11 @@ root search (:func:`torque_search`) and in the authors' committed configuration 
 computed; the only ranking typed here is :data:`FAMILY_ORDER`. Nothing is tuned: every factor is a
 documented alternative or the searched torque limit. :data:`AUTHOR_SCRIPT_FACTS` records what the
 authors' own scripts give (:func:`author_script_rows` sets cmdlib's numbers beside them).
+
+The whole study takes several CPU minutes from an empty cache, too long for a clean build, so what
+the chapters show is kept as a committed snapshot (:func:`book_results`, ``data/studies/``): keyed by
+the claims and factors it depends on, verified on load like every cache entry, and replayed in part
+from the current code by ``tests/test_attribution.py``.
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ from types import MappingProxyType
 
 from scipy.optimize import brentq
 
-from cmdlib.cache import clear_cache
+from pathlib import Path
+
+from cmdlib.cache import cached, clear_cache, code_version
 from cmdlib.controller import fig5_settings, paper_settings
 from cmdlib.model import OUTPUT_NAMES, PROTOTYPE_MODEL, PROTOTYPE_PARAMS, Model
 from cmdlib.paper import AUTHOR_REPOSITORY, CLAIMS, FIG5, FIGURE_N_C, SIMULATION, PaperClaim
@@ -41,6 +48,7 @@ __all__ = [
     "torque_search", "torque_for_covering", "FactorResult", "AttributionStudy", "attribution_study", "factor_rows",
     "search_rows", "combination_rows", "torque_ranges", "attribution_rows", "claim_causes", "rows_sweep",
     "covering_torque_rows", "author_script_rows", "steady_state_finding", "CACHE_NAMESPACES", "rebuild_cache",
+    "SNAPSHOT_ROOT", "BookResults", "book_results",
 ]
 
 #: What the authors' own MATLAB scripts give (repository ``matthew-t-watson/CollinearMecanumDrive``):
@@ -463,10 +471,10 @@ def torque_ranges(study: AttributionStudy) -> list[dict]:
 
 
 def claim_causes(study: AttributionStudy | None = None) -> dict:
-    """The scoreboard's "cause" of every differing claim of ``study`` (default :func:`attribution_study`): claim ->
+    """The scoreboard's "cause" of every differing claim of ``study`` (default: the snapshot's, :func:`book_results`): claim ->
     "<first reproducing factor> (<the value it needs>)" (and the number of further factors), or "not
     reproduced by any tested factor (nearest: <factor>, <value>)"."""
-    study = attribution_study() if study is None else study
+    study = book_results().study if study is None else study
     out = {}
     for c in study.differing:
         found = _reproducing(study, c)
@@ -554,32 +562,75 @@ def steady_state_finding() -> str:
     return "; ".join(parts) + f": {verdict}."
 
 
+#: Where :func:`book_results` keeps its snapshot (committed with the repository).
+SNAPSHOT_ROOT = Path(__file__).resolve().parents[2] / "data" / "studies"
+#: Version of the snapshot's format: raise it when :class:`BookResults` changes.
+SNAPSHOT_VERSION = "1"
+
+
+@dataclass(frozen=True)
+class BookResults:
+    """Everything the scoreboard's cause column and the chapter "Why the numbers differ" show."""
+
+    study: AttributionStudy
+    author_rows: list          # author_script_rows()
+    steady_state: str          # steady_state_finding()
+    rows_sweep: list           # rows_sweep()
+    covering_rows: list        # covering_torque_rows()
+    identification: identification.IdentificationStudy
+    fig14_runs: dict           # fig14.fig14_comparison(identification.model)
+    computed_with: str         # cmdlib.cache.code_version of this module when computed
+    seconds: float             # wall-clock time of the computation
+
+
+def _snapshot_settings() -> dict:
+    facts = {k: {str(i): x for i, x in v.items()} if isinstance(v, MappingProxyType) else v
+             for k, v in AUTHOR_SCRIPT_FACTS.items()}
+    return {"claims": dict(CLAIMS), "studied": STUDIED, "author_facts": facts, "rows_sweep_torques": ROWS_SWEEP_TORQUES,
+            "figure_n_c": FIGURE_N_C, "combination": COMBINATION, "frictionless": PROTOTYPE_FRICTIONLESS}
+
+
+def _compute_book_results(progress: bool) -> BookResults:
+    t0 = time.perf_counter()
+    ident = identification.identification_study()
+    runs = fig14.fig14_comparison(ident.model)
+    return BookResults(study=attribution_study(progress=progress), author_rows=author_script_rows(),
+                       steady_state=steady_state_finding(), rows_sweep=rows_sweep(),
+                       covering_rows=covering_torque_rows(), identification=ident, fig14_runs=runs,
+                       computed_with=code_version(sys.modules[__name__], fig14, identification),
+                       seconds=time.perf_counter() - t0)
+
+
+def book_results(*, refresh: bool = False, progress: bool = False, root=None) -> BookResults:
+    """The attribution study and everything its chapter shows, from the committed snapshot.
+
+    The snapshot (a :func:`cmdlib.cache.cached` entry under :data:`SNAPSHOT_ROOT`) is keyed by the
+    claims, the authors' facts and the factors' settings, not by the code version: a code change
+    does not recompute it (``refresh=True``, or ``python -m cmdlib cache rebuild``, does), and the
+    tests replay parts of it from the current code to show it is still what the code computes.
+    ``computed_with`` records the code version that computed it.
+    """
+    return cached("attribution-book", _snapshot_settings(), lambda: _compute_book_results(progress),
+                  root=SNAPSHOT_ROOT if root is None else root, version=SNAPSHOT_VERSION, refresh=refresh)
+
+
 #: Cache namespaces of this study and of the identification (cleared by ``rebuild_cache(refresh=True)``).
 CACHE_NAMESPACES = ("scoreboard-claim", "scoreboard-run", "scoreboard-steady-state", "identification-run",
                     "identification-study", "fig14-run")
 
 
 def rebuild_cache(*, executor=None, progress: bool = True, refresh: bool = False) -> dict:
-    """Compute every cached result of the chapter "Why the numbers differ" (``python -m cmdlib cache rebuild``).
+    """Recompute the committed snapshot of the chapter "Why the numbers differ" (:func:`book_results`;
+    ``python -m cmdlib cache rebuild``).
 
-    The identification and the Fig 14 comparison (:mod:`cmdlib.analysis.fig14`), the study, the
-    sweeps of its figures and the authors'-script comparison; ``refresh`` clears
-    :data:`CACHE_NAMESPACES` first (the MAS and the sections are kept); ``executor`` is accepted for
-    the interface of ``cache rebuild`` and unused (the root searches are sequential). Returns sizes
-    and the wall-clock time of each part, s.
+    ``refresh`` clears :data:`CACHE_NAMESPACES` first (the MAS and the sections are kept), so every
+    value is computed afresh; ``executor`` is accepted for the interface of ``cache rebuild`` and
+    unused (the root searches are sequential). Returns sizes and the wall-clock time, s.
     """
     if refresh:
         for namespace in CACHE_NAMESPACES:
             clear_cache(namespace)
-    out = {}
     t0 = time.perf_counter()
-    fig14.fig14_comparison(identification.identified_model())
-    out["identification_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    study = attribution_study(progress=progress)
-    out.update({"claims": len(study.differing), "factor_results": len(study.factors),
-                "attribution_s": time.perf_counter() - t0})
-    t0 = time.perf_counter()
-    out["sweep_rows"] = len(rows_sweep()) + len(covering_torque_rows()) + len(author_script_rows())
-    out["sweeps_s"] = time.perf_counter() - t0
-    return out
+    book = book_results(refresh=True, progress=progress)
+    return {"claims": len(book.study.differing), "factor_results": len(book.study.factors),
+            "attribution_s": time.perf_counter() - t0}
