@@ -174,13 +174,14 @@ def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
     Returns
     -------
     cmdlib.plots.Drawn
-        Panels "fraction_ok", "worst_input" (applied, with the torque limit dot-dashed),
+        Panels "fraction_ok", "worst_input" (the largest torque the controller asked for, before
+        the safety clip: the limit plus ``worst_input_violation``; the limit dot-dashed),
         "worst_output_violation", "mean_final_position_error" (over the upright runs, m).
     """
     import matplotlib.pyplot as plt
 
     names = ("fraction_ok", "worst_input", "worst_output_violation", "mean_final_position_error")
-    ylabels = ("upright and feasible (fraction)", r"worst $|\tau|$ (N m)", "worst output violation / limit",
+    ylabels = ("upright and feasible (fraction)", r"worst $|\tau|$ before the clip (N m)", "worst output violation / limit",
                "final position error (m)")
     if axes is None:
         fig, grid = plt.subplots(2, 2, figsize=(7.2, 4.8), sharex=True)
@@ -188,7 +189,11 @@ def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
     axes = list(np.ravel(np.asarray(axes, dtype=object)))
     if len(axes) != 4:
         raise ValueError(f"axes must hold 4 Axes, got {len(axes)}")
-    rows = study.table()
+    torque = {scenario_settings(r.case.scenario).limits.torque for r in study.results}
+    if len(torque) != 1:
+        raise ValueError(f"the runs must share one torque limit, got {sorted(torque)}")
+    (limit,) = torque
+    rows = [{**r, "worst_input": limit + r["worst_input_violation"]} for r in study.table()]
     scales = sorted({r["noise_scale"] for r in rows})
     art = {n: [] for n in names}
     for j, ns in enumerate(scales):
@@ -202,10 +207,8 @@ def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
     for ax in axes[2:]:
         ax.set_xlabel("parameter mismatch (+- %)")
     axes[0].set_ylim(-0.05, 1.05)
-    torque = {scenario_settings(r.case.scenario).limits.torque for r in study.results}
-    for lim in torque:
-        art["worst_input"].append(axes[1].axhline(lim, **CONSTRAINT))
-    axes[1].set_ylim(0.0, 1.2 * max(torque, default=0.1))
+    art["worst_input"].append(axes[1].axhline(limit, **CONSTRAINT))
+    axes[1].set_ylim(0.0, max(1.2 * limit, 1.05 * max(r["worst_input"] for r in rows)))
     axes[0].legend(loc="lower left")
     return Drawn(axes[0].figure, dict(zip(names, axes)), art)
 
