@@ -57,6 +57,8 @@ __all__ = [
     "CACHE_DIR_ENV",
     "CORE_SOURCES",
     "code_version",
+    "SNAPSHOT_ROOT",
+    "snapshot",
     "package_version",
     "FORMAT_VERSION",
     "CacheDirError",
@@ -750,3 +752,17 @@ def clear_cache(namespace: str | None = None, *, root: str | os.PathLike[str] | 
         except OSError:
             pass
     return removed
+
+
+#: Committed snapshots of the studies too heavy for a clean build (``data/studies/``, in git).
+SNAPSHOT_ROOT = _PACKAGE_DIR.parent / "data" / "studies"
+
+
+def snapshot(namespace: str, settings: Any, compute: Callable[[], Any], *, version: str,
+             refresh: bool = False, root: str | os.PathLike[str] | None = None) -> Any:
+    """:func:`cached` in the committed :data:`SNAPSHOT_ROOT`, keyed by ``settings`` and a format
+    ``version`` but not by the code version: a code change does not recompute it (``refresh``
+    does).  Verified on load like every entry; whoever keeps one replays parts of it from the
+    current code in the tests, so that it cannot silently go stale."""
+    return cached(namespace, settings, compute, root=SNAPSHOT_ROOT if root is None else root,
+                  version=version, refresh=refresh)

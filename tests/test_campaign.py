@@ -350,3 +350,17 @@ def test_montecarlo_command_rejects_bad_arguments_before_running(tmp_path, capsy
     assert err.count("\n") == 2 and "--refresh" in err and "--no-cache" in err
     assert main(["montecarlo", "--json", str(tmp_path), "--no-cache"]) == 2   # a directory, not a file
     assert "is a directory" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- the book's committed snapshot
+def test_the_book_monte_carlo_is_a_committed_snapshot_that_replays(monkeypatch):
+    """The Section V chapter reads its Monte Carlo from the committed snapshot (nothing computed), and
+    runs of it recomputed now from their cases equal the stored records exactly (the worst one and a
+    run at the highest mismatch level and noise)."""
+    from cmdlib.analysis import campaign, montecarlo
+    monkeypatch.setattr(montecarlo, "monte_carlo", lambda **kw: pytest.fail("the snapshot was recomputed"))
+    study = montecarlo.book_study()
+    assert len(study.results) == 24
+    worst = max(study.results, key=lambda r: (r.input_violation, r.fell, r.n_qp_failures))
+    for record in (worst, study.results[-1]):
+        assert campaign.run_case(record.case) == record, record.case

@@ -29,9 +29,7 @@ from types import MappingProxyType
 
 from scipy.optimize import brentq
 
-from pathlib import Path
-
-from cmdlib.cache import cached, clear_cache, code_version
+from cmdlib.cache import clear_cache, code_version, snapshot
 from cmdlib.controller import fig5_settings, paper_settings
 from cmdlib.model import OUTPUT_NAMES, PROTOTYPE_MODEL, PROTOTYPE_PARAMS, Model
 from cmdlib.paper import AUTHOR_REPOSITORY, CLAIMS, FIG5, FIGURE_N_C, SIMULATION, PaperClaim
@@ -48,7 +46,7 @@ __all__ = [
     "torque_search", "torque_for_covering", "FactorResult", "AttributionStudy", "attribution_study", "factor_rows",
     "search_rows", "combination_rows", "torque_ranges", "attribution_rows", "claim_causes", "rows_sweep",
     "covering_torque_rows", "author_script_rows", "steady_state_finding", "CACHE_NAMESPACES", "rebuild_cache",
-    "SNAPSHOT_ROOT", "BookResults", "book_results",
+    "BookResults", "book_results",
 ]
 
 #: What the authors' own MATLAB scripts give (repository ``matthew-t-watson/CollinearMecanumDrive``):
@@ -562,8 +560,6 @@ def steady_state_finding() -> str:
     return "; ".join(parts) + f": {verdict}."
 
 
-#: Where :func:`book_results` keeps its snapshot (committed with the repository).
-SNAPSHOT_ROOT = Path(__file__).resolve().parents[2] / "data" / "studies"
 #: Version of the snapshot's format: raise it when :class:`BookResults` changes.
 SNAPSHOT_VERSION = "1"
 
@@ -604,14 +600,13 @@ def _compute_book_results(progress: bool) -> BookResults:
 def book_results(*, refresh: bool = False, progress: bool = False, root=None) -> BookResults:
     """The attribution study and everything its chapter shows, from the committed snapshot.
 
-    The snapshot (a :func:`cmdlib.cache.cached` entry under :data:`SNAPSHOT_ROOT`) is keyed by the
-    claims, the authors' facts and the factors' settings, not by the code version: a code change
-    does not recompute it (``refresh=True``, or ``python -m cmdlib cache rebuild``, does), and the
-    tests replay parts of it from the current code to show it is still what the code computes.
-    ``computed_with`` records the code version that computed it.
+    A :func:`cmdlib.cache.snapshot` keyed by the claims, the authors' facts and the factors'
+    settings (``refresh=True``, or ``python -m cmdlib cache rebuild``, recomputes it); the tests
+    replay parts of it from the current code.  ``computed_with`` records the code version that
+    computed it.
     """
-    return cached("attribution-book", _snapshot_settings(), lambda: _compute_book_results(progress),
-                  root=SNAPSHOT_ROOT if root is None else root, version=SNAPSHOT_VERSION, refresh=refresh)
+    return snapshot("attribution-book", _snapshot_settings(), lambda: _compute_book_results(progress),
+                    version=SNAPSHOT_VERSION, refresh=refresh, root=root)
 
 
 #: Cache namespaces of this study and of the identification (cleared by ``rebuild_cache(refresh=True)``).

@@ -19,6 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from cmdlib.cache import snapshot
 from cmdlib.closedloop import get_scenario, scenario_settings
 from cmdlib.controller import INPUT_LIMIT_TOL
 from cmdlib.model import OUTPUT_NAMES, CoulombFriction
@@ -31,7 +32,7 @@ from .experiment import ExperimentSettings
 from .uncertainty import PROTOTYPE_NOISE_STD, MeasurementNoise, ParameterMismatch
 
 __all__ = ["MonteCarloCase", "monte_carlo_cases", "run_figures", "MonteCarloStudy", "monte_carlo", "SUMMARY_HEADERS",
-           "SUMMARY_FORMATS", "FAILED_HEADERS", "BOOK_MONTE_CARLO", "rebuild_cache"]
+           "SUMMARY_FORMATS", "FAILED_HEADERS", "BOOK_MONTE_CARLO", "book_study", "rebuild_cache"]
 
 
 @dataclass(frozen=True)
@@ -257,8 +258,21 @@ def monte_carlo(levels: Sequence[float] = (0.0, 10.0, 20.0), runs: int = 8, *,
                            wall_time_s=sweep.wall_time_s, executor=sweep.executor)
 
 
-#: The Monte Carlo configuration shown in the Section V chapter (kept small for the book build).
+#: The Monte Carlo configuration shown in the Section V chapter.
 BOOK_MONTE_CARLO = {"levels": (0.0, 20.0, 40.0), "runs": 4, "noise_scales": (1.0, 3.0), "duration": 6.0}
+#: Version of the snapshot of :func:`book_study`: raise it when :class:`MonteCarloStudy` changes.
+BOOK_SNAPSHOT_VERSION = "1"
+
+
+def book_study(*, refresh: bool = False, progress: bool = False, root=None) -> MonteCarloStudy:
+    """The Monte Carlo of the Section V chapter (:data:`BOOK_MONTE_CARLO`), from its committed snapshot.
+
+    Several CPU minutes from an empty cache, so it is a :func:`cmdlib.cache.snapshot` (``data/studies/``)
+    keyed by :data:`BOOK_MONTE_CARLO`; ``refresh=True`` (``python -m cmdlib cache rebuild``) recomputes
+    it, and the tests replay some of its runs from the current code.
+    """
+    return snapshot("montecarlo-book", BOOK_MONTE_CARLO, lambda: monte_carlo(**BOOK_MONTE_CARLO, progress=progress),
+                    version=BOOK_SNAPSHOT_VERSION, refresh=refresh, root=root)
 
 
 def rebuild_cache(*, executor=None, max_workers: int | None = None, progress: bool = True,
@@ -268,4 +282,5 @@ def rebuild_cache(*, executor=None, max_workers: int | None = None, progress: bo
     t0 = time.perf_counter()
     study = monte_carlo(**BOOK_MONTE_CARLO, executor=executor, max_workers=max_workers, progress=progress,
                         refresh=refresh)
+    book_study(refresh=True)  # the snapshot, from the runs just cached
     return {"monte_carlo_runs": len(study.results), "computed": study.n_computed, "time_s": time.perf_counter() - t0}
