@@ -12,30 +12,39 @@ The package in one line per layer (imports point down only; see ARCHITECTURE.md)
     analysis        feasibility, sweeps, timing, Section V, studies beyond the paper, scoreboard
     plots, cli      figures; ``python -m cmdlib ...``
 
-The names below are the front door; everything else is imported from its module.
+The names of ``__all__`` are the front door, imported on first use (:mod:`cmdlib.lazy`), so
+``import cmdlib`` loads no numpy; everything else is imported from its module.
 """
 
-from importlib.metadata import version as _version
+from cmdlib import lazy
 
-from cmdlib import paper
-from cmdlib.analysis.mcas import mcas_section
-from cmdlib.analysis.scoreboard import compute_scoreboard
-from cmdlib.closedloop import (SimulationResult, constant_reference, lemniscate_reference, run_scenario, simulate,
-                               step_reference)
-from cmdlib.controller import (ControllerDesign, ControllerSettings, DualModeMPC, Limits, design_controller,
-                               fig5_settings, fig6_settings, paper_settings)
-from cmdlib.model import discretise, linearise, plant
-from cmdlib.params import RobotParams
-from cmdlib.qp import make_qp_solver
-from cmdlib.sets import Polytope, maximal_admissible_set
+#: Front-door name -> where it is defined.
+_FRONT_DOOR = {
+    "paper": "cmdlib.paper",
+    "RobotParams": "cmdlib.params:RobotParams",
+    "linearise": "cmdlib.model:linearise", "discretise": "cmdlib.model:discretise", "plant": "cmdlib.model:plant",
+    "ControllerSettings": "cmdlib.controller:ControllerSettings", "Limits": "cmdlib.controller:Limits",
+    "paper_settings": "cmdlib.controller:paper_settings", "fig5_settings": "cmdlib.controller:fig5_settings",
+    "fig6_settings": "cmdlib.controller:fig6_settings", "design_controller": "cmdlib.controller:design_controller",
+    "ControllerDesign": "cmdlib.controller:ControllerDesign", "DualModeMPC": "cmdlib.controller:DualModeMPC",
+    "make_qp_solver": "cmdlib.qp:make_qp_solver",
+    "maximal_admissible_set": "cmdlib.sets:maximal_admissible_set", "Polytope": "cmdlib.sets:Polytope",
+    "simulate": "cmdlib.closedloop:simulate", "SimulationResult": "cmdlib.closedloop:SimulationResult",
+    "step_reference": "cmdlib.closedloop:step_reference",
+    "lemniscate_reference": "cmdlib.closedloop:lemniscate_reference",
+    "constant_reference": "cmdlib.closedloop:constant_reference", "run_scenario": "cmdlib.closedloop:run_scenario",
+    "mcas_section": "cmdlib.analysis.mcas:mcas_section",
+    "compute_scoreboard": "cmdlib.analysis.scoreboard:compute_scoreboard",
+}
+_front_door, __dir__ = lazy.attach(__name__, _FRONT_DOOR)
 
-#: The installed version (pyproject.toml is its single source).
-__version__ = _version("cmdlib")
 
-__all__ = [
-    "paper", "RobotParams", "linearise", "discretise", "plant",
-    "ControllerSettings", "Limits", "paper_settings", "fig5_settings", "fig6_settings", "design_controller",
-    "ControllerDesign", "DualModeMPC", "make_qp_solver", "maximal_admissible_set", "Polytope",
-    "simulate", "SimulationResult", "step_reference", "lemniscate_reference", "constant_reference", "run_scenario",
-    "mcas_section", "compute_scoreboard",
-]
+def __getattr__(name: str):
+    """A front-door name of ``__all__``, or ``__version__`` (the installed version: pyproject.toml
+    is its single source), on first use."""
+    if name == "__version__":
+        return lazy.module("importlib.metadata").version("cmdlib")
+    return _front_door(name)
+
+
+__all__ = list(_FRONT_DOOR)

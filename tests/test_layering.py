@@ -6,7 +6,10 @@ Rules enforced here:
    lower layers (:data:`LAYERS`); nothing outside ``cmdlib.cli`` imports the command line;
    no computation module imports ``cmdlib.plots``.  Imports inside one layer form no cycle.
 2. Imports sit at the top of each module: a function may import lazily only the optional
-   heavy third-party libraries of :data:`LAZY_OK`, never a ``cmdlib`` module.
+   heavy third-party libraries of :data:`LAZY_OK`, never a ``cmdlib`` module.  A deferred
+   import (:mod:`cmdlib.lazy`: ``lazy.module("cmdlib.x")``, ``lazy.attach(..., {"name":
+   "cmdlib.x:name"})``) counts as an import of the module named by its string literal, so
+   deferred imports obey the same rules.
 3. No module over :data:`MAX_MODULE_LINES` lines, no function over :data:`MAX_FUNCTION_LINES`
    lines of code (its docstring not counted).
 """
@@ -22,7 +25,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "cmdlib"
 
 #: Layer of each top-level part of the package (lower may be imported by higher).
 LAYERS = {
-    "paper": 0, "report": 0, "validate": 0, "blas": 0,
+    "paper": 0, "report": 0, "validate": 0, "blas": 0, "lazy": 0,
     "params": 1, "cache": 1,
     "model": 2,
     "qp": 3, "sets": 3, "controller": 3,
@@ -33,7 +36,7 @@ LAYERS = {
 }
 #: Third-party libraries a function may import lazily (optional or slow to import).
 LAZY_OK = {"cvxpy", "ipywidgets", "tqdm", "IPython", "distributed", "dask", "shapely", "networkx",
-           "matplotlib", "sympy"}
+           "matplotlib", "sympy", "control"}
 MAX_MODULE_LINES = 800
 MAX_FUNCTION_LINES = 80
 
@@ -69,10 +72,25 @@ def _resolve(module: str, path: Path, node: ast.ImportFrom) -> list[str]:
     return [n if n in MODULES else target for n in names]
 
 
+def _deferred(call: ast.Call) -> list[str]:
+    """Modules named by a ``lazy.module(...)`` / ``lazy.attach(...)`` call (cmdlib.lazy)."""
+    func = call.func
+    if not (isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) and func.value.id == "lazy"
+            and func.attr in ("module", "attach")):
+        return []
+    literals = [n.value for arg in call.args for n in ast.walk(arg)
+                if isinstance(n, ast.Constant) and isinstance(n.value, str)]
+    return [s.partition(":")[0] for s in literals if s == "cmdlib" or s.startswith("cmdlib.")]
+
+
 def _imports(module: str, path: Path):
-    """(imported module, line, inside a function) for every import of ``module``."""
+    """(imported module, line, inside a function) for every import of ``module``, deferred ones included."""
     tree = ast.parse(path.read_text(), filename=str(path))
     out = []
+    names = {}  # module-level constant name -> its value node (lazy.attach(__name__, _FRONT_DOOR))
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            names[node.targets[0].id] = node.value
 
     def visit(node, in_function):
         for child in ast.iter_child_nodes(node):
@@ -81,6 +99,10 @@ def _imports(module: str, path: Path):
                 out.extend((a.name, child.lineno, in_function) for a in child.names)
             elif isinstance(child, ast.ImportFrom):
                 out.extend((t, child.lineno, in_function) for t in _resolve(module, path, child))
+            elif isinstance(child, ast.Call):
+                call = ast.Call(child.func, [names.get(a.id, a) if isinstance(a, ast.Name) else a
+                                             for a in child.args], [])
+                out.extend((t, child.lineno, in_function) for t in _deferred(call))
             visit(child, inner)
 
     visit(tree, False)
@@ -171,15 +193,19 @@ def test_function_sizes():
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines of code:\n" + "\n".join(long)
 
 
-@pytest.mark.parametrize("rule", ["upward", "lazy"])
+@pytest.mark.parametrize("rule", ["upward", "lazy", "deferred", "deferred-in-function", "attach"])
 def test_the_checks_can_fail(tmp_path, rule):
-    """The import reader finds an upward import and a function-local cmdlib import."""
+    """The import reader finds an upward import, a function-local cmdlib import and deferred imports."""
     src = {"upward": "from cmdlib.cli import main\n",
-           "lazy": "def f():\n    from cmdlib import model\n    return model\n"}[rule]
+           "lazy": "def f():\n    from cmdlib import model\n    return model\n",
+           "deferred": "from cmdlib import lazy\ncli = lazy.module('cmdlib.cli')\n",
+           "deferred-in-function": "from cmdlib import lazy\ndef f():\n    return lazy.module('cmdlib.model')\n",
+           "attach": "from cmdlib import lazy\nN = {'main': 'cmdlib.cli:main'}\n_g, _d = lazy.attach(__name__, N)\n",
+           }[rule]
     path = tmp_path / "probe.py"
     path.write_text(src)
-    found = _imports("cmdlib.params.probe", path)
-    if rule == "upward":
-        assert found == [("cmdlib.cli", 1, False)] or found[0][0].startswith("cmdlib.cli")
+    found = [f for f in _imports("cmdlib.params.probe", path) if f[0] != "cmdlib"]
+    if rule in ("upward", "deferred", "attach"):
+        assert found and found[-1][0].startswith("cmdlib.cli") and found[-1][2] is False, found
     else:
-        assert found and found[0][2] is True
+        assert found and found[-1][2] is True, found

@@ -33,7 +33,6 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import control
 import numpy as np
 
 from cmdlib import model, sets
@@ -142,6 +141,8 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tupl
     ValueError
         If the returned closed loop is not Schur stable.
     """
+    import control
+
     K, _, _ = control.dlqr(A, B, Q, R)
     K = np.asarray(K, dtype=float)
     Phi = A - B @ K
