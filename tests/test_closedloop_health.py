@@ -390,7 +390,7 @@ def test_simulate_nc_override_summary_says_what_ran(tmp_path, capsys):
 
 
 def test_simulate_exits_3_when_the_robot_falls(fallen, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli_simulate, "run_scenario", lambda *a, **k: fallen)
+    monkeypatch.setattr(cli_simulate.closedloop, "run_scenario", lambda *a, **k: fallen)
     out = tmp_path / "fell"
     assert main(["simulate", "step-y", "--out", str(out), "--csv"]) == EXIT_FELL
     err = capsys.readouterr().err.strip().splitlines()
@@ -404,7 +404,7 @@ def test_simulate_exits_3_when_the_robot_falls(fallen, tmp_path, monkeypatch, ca
 def test_simulate_exits_3_when_the_qp_never_recovers(tmp_path, monkeypatch, capsys):
     last = int(math.floor(0.35 / TS + 1e-9))
     res = simulate(ScriptedController({last}), np.zeros(8), np.zeros(3), 0.35, plant="linear", name="step-y")
-    monkeypatch.setattr(cli_simulate, "run_scenario", lambda *a, **k: res)
+    monkeypatch.setattr(cli_simulate.closedloop, "run_scenario", lambda *a, **k: res)
     assert main(["simulate", "step-y", "--out", str(tmp_path / "o")]) == EXIT_FELL
     assert "never recovered" in capsys.readouterr().err
 
@@ -417,7 +417,7 @@ def test_simulate_exits_1_on_the_torque_limit(tmp_path, monkeypatch, capsys):
         e[1] = excess
         run = dataclasses.replace(res, excess=e, clipped=e > INPUT_LIMIT_TOL)
         assert np.abs(run.u).max() <= run.settings["torque_limit"]
-        monkeypatch.setattr(cli_simulate, "run_scenario", lambda *a, run=run, **k: run)
+        monkeypatch.setattr(cli_simulate.closedloop, "run_scenario", lambda *a, run=run, **k: run)
         assert main(["simulate", "step-y", "--out", str(tmp_path / "o")]) == status
     err = capsys.readouterr().err
     assert "torque limit exceeded by 0.05 N m before the safety clip (1 steps clipped)" in err

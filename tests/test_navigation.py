@@ -22,7 +22,6 @@ from cmdlib import cli
 from cmdlib.analysis import navigation as nv
 from cmdlib.analysis.maps import Footprint, MapError, load_map, parse_map
 from cmdlib.analysis.planner import AXIS_HEADING_OFFSET, NoPathError, plan_path, turn_is_free
-from cmdlib.cli import navigate as navigate_cli
 from cmdlib.closedloop import Reference, input_violation
 from cmdlib.controller import INPUT_LIMIT_TOL, design_controller, paper_settings
 from cmdlib.plots import navigation as nav_plots
@@ -267,9 +266,8 @@ def test_tangent_heading_reference_follows_a_circle():
 
 # --------------------------------------------------------------------------- command line
 @pytest.fixture()
-def with_navigate(monkeypatch):
-    if navigate_cli not in cli.SUBCOMMANDS:
-        monkeypatch.setattr(cli, "SUBCOMMANDS", (*cli.SUBCOMMANDS, navigate_cli))
+def with_navigate():
+    assert "navigate" in cli.COMMANDS
 
 
 def test_cli_navigate_writes_plan_and_time_series(with_navigate, tmp_path, capsys):

@@ -10,6 +10,7 @@ import dataclasses
 import os
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
@@ -377,18 +378,20 @@ def test_cache_rebuild_reports_bad_executor_options_on_one_line(capsys, argv):
 
 
 def test_cache_rebuild_runs_every_rebuild_on_one_executor(monkeypatch, capsys):
+    from cmdlib.cli import cache as cli_cache
+
     seen = []
 
     def rebuild(name):
         def run(*, executor, progress, refresh):
             seen.append((name, executor, refresh))
             return {"computed": len(seen)}
-        return name, run
+        return name, types.SimpleNamespace(rebuild_cache=run)
 
-    from_library = dict(cli.cache.CACHE_REBUILDERS)
-    assert from_library["sections"].__module__ == "cmdlib.analysis.sections"
-    assert from_library["monte carlo"].__module__ == "cmdlib.analysis.montecarlo"
-    monkeypatch.setattr(cli.cache, "CACHE_REBUILDERS", (rebuild("a"), rebuild("b")))
+    from_library = dict(cli_cache.CACHE_REBUILDERS)
+    assert from_library["sections"].rebuild_cache.__module__ == "cmdlib.analysis.sections"
+    assert from_library["monte carlo"].rebuild_cache.__module__ == "cmdlib.analysis.montecarlo"
+    monkeypatch.setattr(cli_cache, "CACHE_REBUILDERS", (rebuild("a"), rebuild("b")))
     assert cli.main(["cache", "rebuild", "--missing-only", "--workers", "1"]) == 0
     assert [n for n, _, _ in seen] == ["a", "b"] and seen[0][1] is seen[1][1]
     assert isinstance(seen[0][1], SerialExecutor) and seen[0][2] is False

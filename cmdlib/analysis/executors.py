@@ -41,7 +41,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from cmdlib.cache import package_version
+from cmdlib import lazy
+
+cache = lazy.module("cmdlib.cache")  # package_version, for a Dask cluster only: the command line's parsers import this module
 
 __all__ = ["ENV_SCHEDULER", "LOCAL", "Engine", "SchedulerError", "SerialExecutor", "ProcessPool",
            "DaskExecutor", "resolve_engine", "open_engine", "make_executor", "executor_label"]
@@ -207,8 +209,8 @@ class DaskExecutor(concurrent.futures.Executor):
         int
             The number of workers checked (0 logs a warning: tasks wait until one joins).
         """
-        versions = self.client.run(package_version)
-        mine = package_version()
+        versions = self.client.run(cache.package_version)
+        mine = cache.package_version()
         other = sorted(worker for worker, version in versions.items() if version != mine)
         if other:
             raise SchedulerError(f"the Dask workers {', '.join(other)} run another version of cmdlib "

@@ -19,20 +19,26 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import subprocess
 import sys
-from pathlib import Path
 from typing import Any
 
-from cmdlib.analysis.benchmark import BenchmarkReport, one_off_rows, run_benchmark, target_rows
-from cmdlib.analysis.machine import BLAS_THREAD_VARS, blas_pinned_by_environment
-from cmdlib.analysis.timing import (FORMATS, FULL_N_C, PAPER_SCENARIOS, STEP_BACKENDS, BenchConfig, full_config,
-                                    quick_config, record_rows)
-from cmdlib.cli.common import EXIT_FAILED_CHECK, EXIT_OK, CLIError, check_output_file, positive_int
-from cmdlib.closedloop import scenario_names
-from cmdlib.report import markdown_table
+from cmdlib import lazy
+from cmdlib.cli.common import (BACKENDS, EXIT_FAILED_CHECK, EXIT_INTERRUPTED, EXIT_OK, MAX_N_C, SCENARIO_NAMES,
+                               CLIError, bounded_int, check_output_file, output_path, positive_int)
 
 __all__ = ["add_parser", "add_arguments", "config_from_args", "argv", "run"]
+
+benchmark = lazy.module("cmdlib.analysis.benchmark")
+machine = lazy.module("cmdlib.analysis.machine")
+timing = lazy.module("cmdlib.analysis.timing")
+report_module = lazy.module("cmdlib.report")
+
+#: ``cmdlib.analysis.timing.FULL_N_C`` and ``PAPER_SCENARIOS``: the full benchmark's horizons and
+#: scenarios (shown in the help; see :mod:`cmdlib.cli.common`).
+FULL_N_C = (5, 10, 15, 20, 28, 40)
+PAPER_SCENARIOS = ("step-y", "step-x", "disturbance-vy", "figure8")
 
 #: Options of ``bench`` as ``(dest, flag, kind)``; kind ``"flag"`` (store_true), ``"list"`` or
 #: ``"value"``.  :func:`argv` rebuilds the command line from them for the pinned child process.
@@ -53,7 +59,6 @@ def add_parser(subparsers) -> None:
     """Register ``bench`` on the subcommand parsers of :func:`cmdlib.cli.build_parser`."""
     p = subparsers.add_parser(
         "bench",
-        help="time the whole control step per QP backend on the paper's scenarios (table; JSON on request)",
         description="Real-time benchmark of the controller (Section IV timing); see cmdlib.analysis.timing.",
     )
     add_arguments(p)
@@ -64,18 +69,18 @@ def add_arguments(parser) -> None:
     """Declare the options of ``python -m cmdlib bench`` on an :class:`argparse.ArgumentParser`."""
     parser.add_argument("--quick", action="store_true",
                         help="y step and figure-of-8 at n_c = 10, 28, all backends (< 2 min)")
-    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
+    parser.add_argument("--json", type=output_path, default=None, metavar="FILE",
                         help="write the records as a JSON list to FILE")
-    parser.add_argument("--report", type=Path, default=None, metavar="FILE",
+    parser.add_argument("--report", type=output_path, default=None, metavar="FILE",
                         help="write the full report to FILE (the committed ones: "
                              "data/benchmarks/bench-<quick|full>.json); default: no report")
     parser.add_argument("--no-report", action="store_true",
                         help="do not write the full report (the default; excludes --report)")
-    parser.add_argument("--nc", type=positive_int, nargs="+", default=None, metavar="N",
+    parser.add_argument("--nc", type=bounded_int(1, MAX_N_C), nargs="+", default=None, metavar="N",
                         help=f"horizons n_c = n_r (default {' '.join(map(str, FULL_N_C))}; quick 10 28)")
-    parser.add_argument("--backends", nargs="+", choices=list(STEP_BACKENDS), default=None, metavar="B",
-                        help=f"backends (default all: {' '.join(STEP_BACKENDS)})")
-    parser.add_argument("--scenarios", nargs="+", choices=scenario_names(), default=None, metavar="S",
+    parser.add_argument("--backends", nargs="+", choices=BACKENDS, default=None, metavar="B",
+                        help=f"backends (default all: {' '.join(BACKENDS)})")
+    parser.add_argument("--scenarios", nargs="+", choices=SCENARIO_NAMES, default=None, metavar="S",
                         help=f"scenarios (default {' '.join(PAPER_SCENARIOS)}; quick step-y figure8)")
     parser.add_argument("--repeats", type=positive_int, default=None, metavar="R",
                         help="replays of every-step backends (default 5; quick 3)")
@@ -97,9 +102,9 @@ def add_arguments(parser) -> None:
                         help="run in this process without re-executing with BLAS pinned to one thread")
 
 
-def config_from_args(args) -> BenchConfig:
+def config_from_args(args):
     """The :class:`~cmdlib.analysis.timing.BenchConfig` of parsed ``bench`` options (its ``ValueError`` if invalid)."""
-    base = quick_config() if args.quick else full_config()
+    base = timing.quick_config() if args.quick else timing.full_config()
     over: dict[str, Any] = {}
     for dest, key in _CONFIG_FIELDS:
         value = getattr(args, dest, None)
@@ -130,22 +135,47 @@ def argv(args) -> list[str]:
     return out
 
 
-def _print_report(report: BenchmarkReport) -> None:
-    print(markdown_table(record_rows(report.records), formats=FORMATS))
+def _print_report(report) -> None:
+    markdown_table, formats = report_module.markdown_table, timing.FORMATS
+    print(markdown_table(timing.record_rows(report.records), formats=formats))
     if report.pooled:
         print("\nPooled over scenarios (per n_c and backend):")
-        print(markdown_table(record_rows(report.pooled), formats=FORMATS))
+        print(markdown_table(timing.record_rows(report.pooled), formats=formats))
     if report.targets:
         print("\nTargets:")
-        for t in target_rows(report.targets):
+        for t in benchmark.target_rows(report.targets):
             measured = "-" if t["measured"] is None else format(t["measured"], ".3g")
             print(f"  [{t['status']}] {t['target']}: {measured} (limit {t['limit']:g}); {t['detail']}")
     if report.one_off:
         print("\nOne-off costs:")
-        print(markdown_table(one_off_rows(report.one_off), formats=FORMATS))
+        print(markdown_table(benchmark.one_off_rows(report.one_off), formats=formats))
     la = report.load_average
     print(f"\nload average before {la['before'][0]:.2f}, after {la['after'][0]:.2f} (1 min); "
           f"BLAS threads {report.machine['blas_threads']}; wall time {report.wall_time_s:.1f} s")
+
+
+def _pinned_child(args) -> int:
+    """Run this ``bench`` again with BLAS pinned to one thread and return its exit status.
+
+    Ctrl-C reaches the child too (one process group), which prints the one line: here it is
+    given two seconds to do so, then forwarded (an interrupt sent to this process alone).
+    """
+    env = dict(os.environ, **{v: "1" for v in machine.BLAS_THREAD_VARS})
+    with subprocess.Popen([sys.executable, "-m", "cmdlib", "bench", *argv(args)], env=env) as child:
+        try:
+            return child.wait()
+        except KeyboardInterrupt:
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                child.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                child.send_signal(signal.SIGINT)
+                child.wait()
+            finally:
+                signal.signal(signal.SIGINT, previous)
+            if child.returncode != EXIT_INTERRUPTED:  # the child died before it could answer
+                print("cmdlib bench: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
 
 
 def run(args) -> int:
@@ -154,17 +184,19 @@ def run(args) -> int:
     Raises
     ------
     CLIError
-        ``--report`` with ``--no-report``, or an output path that cannot be written.
+        ``--report`` with ``--no-report``, a value given twice, or an output path that cannot be written.
     """
     if args.report is not None and args.no_report:
         raise CLIError("--report and --no-report exclude each other")
+    for option, values in (("--nc", args.nc), ("--backends", args.backends), ("--scenarios", args.scenarios)):
+        if values is not None and len(set(values)) != len(values):
+            raise CLIError(f"{option} lists a value twice: {' '.join(map(str, values))}")
     check_output_file(args.report, "--report")
     check_output_file(args.json, "--json")
+    if not args.no_pin and not machine.blas_pinned_by_environment():
+        return _pinned_child(args)
     config = config_from_args(args)
-    if not args.no_pin and not blas_pinned_by_environment():
-        env = dict(os.environ, **{v: "1" for v in BLAS_THREAD_VARS})
-        return subprocess.run([sys.executable, "-m", "cmdlib", "bench", *argv(args)], env=env).returncode
-    report = run_benchmark(config, log=lambda s: print(s, file=sys.stderr, flush=True))
+    report = benchmark.run_benchmark(config, log=lambda s: print(s, file=sys.stderr, flush=True))
     _print_report(report)
     if args.report is not None:
         print(f"wrote {report.write(args.report)}")

@@ -6,6 +6,11 @@ exit status :data:`EXIT_USAGE`.  Output paths are checked by :func:`check_output
 :func:`check_output_dir` before any computation starts, so a bad path never costs a run.
 Every command that maps work over an executor takes the same ``--scheduler`` / ``--workers``
 options (:func:`add_executor_arguments`, :func:`executor_from_args`).
+
+Parsing imports nothing heavy (no numpy: 0.4 s alone on a loaded machine), so that ``--help``
+and every argument error answer at once: the library is reached through :func:`cmdlib.lazy.module`
+stand-ins, and the names the parsers accept (scenarios, QP backends, states, the horizon bound)
+are spelled below; ``tests/test_cli.py`` checks each against the library, so they cannot drift.
 """
 
 from __future__ import annotations
@@ -15,11 +20,15 @@ import math
 import os
 from pathlib import Path
 
-from cmdlib.analysis.executors import ENV_SCHEDULER, LOCAL, make_executor
+from cmdlib import lazy
 
-__all__ = ["CLIError", "ArgumentParser", "positive_int", "bounded_int", "finite_float", "check_output_file",
-           "check_output_dir", "parse_assignments", "add_executor_arguments", "executor_from_args", "EXIT_OK",
-           "EXIT_FAILED_CHECK", "EXIT_USAGE", "EXIT_FELL", "EXIT_INTERRUPTED"]
+__all__ = ["CLIError", "ArgumentParser", "positive_int", "bounded_int", "finite_float", "positive_float", "excerpt",
+           "output_path", "check_output_file", "check_output_dir", "parse_assignments", "add_executor_arguments",
+           "executor_from_args", "EXIT_OK", "EXIT_FAILED_CHECK", "EXIT_USAGE", "EXIT_FELL", "EXIT_INTERRUPTED",
+           "SCENARIO_NAMES", "HEADING_SCENARIOS", "BACKENDS", "STATE_NAMES", "TWIP_STATE_NAMES", "scenario_states",
+           "MAX_N_C", "INPUT_LIMIT_TOL"]
+
+executors = lazy.module("cmdlib.analysis.executors")
 
 #: Exit statuses of every subcommand.
 EXIT_OK = 0
@@ -32,6 +41,28 @@ EXIT_USAGE = 2
 EXIT_FELL = 3
 #: Interrupted (SIGINT); no output file is left half-written.
 EXIT_INTERRUPTED = 130
+
+# The library's names the parsers accept (see the module docstring; each comment names the source).
+#: ``tuple(cmdlib.closedloop.SCENARIOS)``, in its order.
+SCENARIO_NAMES = ("step-y", "step-x", "step-phi", "disturbance-vy", "regulation-vy1", "figure8", "figure8-nc28",
+                  "heading-step", "twip-step-forward", "twip-step-heading")
+#: The scenarios of the heading-aware controller (``SCENARIOS[name].heading_aware``): they take the
+#: heading option ``phi`` and need the nonlinear plant.
+HEADING_SCENARIOS = ("heading-step",)
+#: ``cmdlib.qp.BACKENDS``.
+BACKENDS = ("daqp", "daqp-cold", "clarabel", "cvxpy-clarabel")
+#: ``cmdlib.model.STATE_NAMES`` and ``cmdlib.model.twip.TWIP_STATE_NAMES``.
+STATE_NAMES = ("x", "y", "phi", "theta_p", "v_x", "v_y", "phi_dot", "theta_p_dot")
+TWIP_STATE_NAMES = ("x", "y", "phi", "theta_p", "v", "phi_dot", "theta_p_dot")
+#: ``cmdlib.controller.settings.MAX_N_C``: the largest control horizon.
+MAX_N_C = 200
+#: ``cmdlib.controller.INPUT_LIMIT_TOL``: torque excess (N m) before the clip that fails a run.
+INPUT_LIMIT_TOL = 1e-9
+
+
+def scenario_states(name: str) -> tuple:
+    """The state names of scenario ``name`` (``SCENARIOS[name].model.state_names``, the CMD's by default)."""
+    return TWIP_STATE_NAMES if name.startswith("twip-") else STATE_NAMES
 
 
 class CLIError(Exception):
@@ -51,6 +82,11 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def excerpt(text: str, limit: int = 40) -> str:
+    """``repr`` of ``text``, cut to ``limit`` characters (an error line stays one short line)."""
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + f"... ({len(text)} characters)"
+
+
 def bounded_int(minimum: int = 1, maximum: int | None = None):
     """argparse type: an integer in ``[minimum, maximum]``.
 
@@ -66,9 +102,9 @@ def bounded_int(minimum: int = 1, maximum: int | None = None):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {excerpt(text)}") from None
         if value < minimum or (maximum is not None and value > maximum):
-            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {excerpt(text)}")
         return value
 
     parse.__name__ = "integer"
@@ -84,10 +120,27 @@ def finite_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be a number, got {excerpt(text)}") from None
     if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be finite, got {excerpt(text)}")
     return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = finite_float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {excerpt(text)}")
+    return value
+
+
+def output_path(text: str) -> Path:
+    """argparse type of an output option: a non-empty path (``--out ""`` would mean the current directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must be a file or directory path, got {excerpt(text)}")
+    if "\0" in text:
+        raise argparse.ArgumentTypeError(f"must not contain a NUL character, got {excerpt(text)}")
+    return Path(text)
 
 
 def _writable_dir(directory: Path, option: str) -> None:
@@ -136,9 +189,9 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
     """
     group = parser.add_argument_group("where the work runs")
     group.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help=f"run on the Dask scheduler at ADDRESS (tcp://HOST:PORT), or {LOCAL!r} for a local "
-                            f"Dask cluster of --workers processes (default: ${ENV_SCHEDULER} when neither "
-                            "option is given, else a local process pool; needs cmdlib[dask])")
+                       help=f"run on the Dask scheduler at ADDRESS (tcp://HOST:PORT), or {executors.LOCAL!r} for a "
+                            f"local Dask cluster of --workers processes (default: ${executors.ENV_SCHEDULER} when "
+                            "neither option is given, else a local process pool; needs cmdlib[dask])")
     group.add_argument("--workers", type=positive_int, default=None, metavar="N",
                        help="worker processes on this machine (default: all cores; 1 = serial in this process)")
 
@@ -154,7 +207,7 @@ def executor_from_args(args: argparse.Namespace):
         A malformed address, ``--workers`` with an address, or Dask not installed.
     """
     try:
-        return make_executor(args.scheduler, args.workers)
+        return executors.make_executor(args.scheduler, args.workers)
     except (ValueError, ModuleNotFoundError) as exc:
         raise CLIError(str(exc)) from None
 
@@ -172,18 +225,18 @@ def parse_assignments(items, option: str, names) -> dict:
     out: dict[str, float] = {}
     for item in items:
         name, sep, value = str(item).partition("=")
-        name = name.strip()
+        name, shown = name.strip(), excerpt(str(item))
         if not sep:
-            raise CLIError(f"{option} must look like STATE=VALUE, got {item!r}")
+            raise CLIError(f"{option} must look like STATE=VALUE, got {shown}")
         try:
             number = float(value)
         except ValueError:
-            raise CLIError(f"{option} {item!r}: {value!r} is not a number") from None
+            raise CLIError(f"{option} {shown}: {excerpt(value)} is not a number") from None
         if name not in names:
-            raise CLIError(f"{option} {item!r}: state must be one of {', '.join(names)}")
+            raise CLIError(f"{option} {shown}: state must be one of {', '.join(names)}")
         if not math.isfinite(number):
-            raise CLIError(f"{option} {item!r}: value must be finite")
+            raise CLIError(f"{option} {shown}: value must be finite")
         if name in out:
-            raise CLIError(f"{option} sets {name} twice ({name}={out[name]:g} and {item!r})")
+            raise CLIError(f"{option} sets {name} twice ({name}={out[name]:g} and {shown})")
         out[name] = number
     return out

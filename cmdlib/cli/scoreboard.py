@@ -10,24 +10,28 @@ the (minutes-long) computation.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-from cmdlib.analysis import scoreboard
-from cmdlib.cli.common import EXIT_OK, check_output_file, positive_int
-from cmdlib.report import markdown_table, write_json
+from cmdlib import lazy
+from cmdlib.cli.common import EXIT_OK, bounded_int, check_output_file, output_path
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "MAX_REPEATS"]
+
+scoreboard = lazy.module("cmdlib.analysis.scoreboard")
+report = lazy.module("cmdlib.report")
+
+#: Most repeated closed loops ``--repeats`` asks for (each repeat replays every timed scenario).
+MAX_REPEATS = 100
 
 
 def add_parser(subparsers) -> None:
     """Register the ``scoreboard`` subcommand."""
     p = subparsers.add_parser(
-        "scoreboard", help="recompute every numeric claim of the paper beside cmdlib's value",
+        "scoreboard",
         description="Recompute the paper's numeric claims (cmdlib.paper.CLAIMS) and print them as a table; "
                     "--json also writes them with the paper's value, tolerance and verdict.")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the claims as JSON")
-    p.add_argument("--repeats", type=positive_int, default=3,
-                   help="repeated closed loops for the execution-time claims (default 3)")
+    p.add_argument("--json", type=output_path, default=None, metavar="FILE", help="write the claims as JSON")
+    p.add_argument("--repeats", type=bounded_int(1, MAX_REPEATS), default=3,
+                   help=f"repeated closed loops for the execution-time claims, at most {MAX_REPEATS} (default 3)")
     p.set_defaults(func=run)
 
 
@@ -41,7 +45,7 @@ def run(args) -> int:
     """
     check_output_file(args.json, "--json")
     claims = scoreboard.compute_scoreboard(repeats=args.repeats, progress=sys.stderr.isatty())
-    print(markdown_table(scoreboard.table_rows(claims)))
+    print(report.markdown_table(scoreboard.table_rows(claims)))
     if args.json is not None:
-        write_json(args.json, scoreboard.scoreboard_report(claims))
+        report.write_json(args.json, scoreboard.scoreboard_report(claims))
     return EXIT_OK

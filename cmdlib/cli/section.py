@@ -9,37 +9,39 @@ The output path, the fixed states and the tolerance are checked before any compu
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
-from cmdlib.analysis.feasibility import FIGURES, SLACK_MODES
-from cmdlib.analysis.sections import section_report
-from cmdlib.cli.common import CLIError, check_output_file, finite_float, parse_assignments, positive_int
-from cmdlib.model import STATE_NAMES
-from cmdlib.report import write_json
+from cmdlib import lazy
+from cmdlib.cli.common import (MAX_N_C, STATE_NAMES, CLIError, bounded_int, check_output_file, output_path,
+                               parse_assignments, positive_float)
 
 __all__ = ["add_parser", "run", "parse_through"]
 
+sections = lazy.module("cmdlib.analysis.sections")
+report = lazy.module("cmdlib.report")
+
 #: The two states of the section (they cannot be fixed by ``--through``).
 _AXES = ("v_y", "theta_p")
+#: ``cmdlib.analysis.feasibility.FIGURES`` and ``SLACK_MODES`` (see :mod:`cmdlib.cli.common`).
+FIGURES = ("fig5", "fig6")
+SLACK_MODES = ("free", "zero")
 
 
 def add_parser(subparsers) -> None:
     """Register the ``section`` subcommand."""
     p = subparsers.add_parser(
         "section",
-        help="exact MCAS cross-section over (v_y, theta_p) of Fig 5/6 as JSON vertices",
         description="Cross-section of the MCAS of Sections III-D/III-H (Figs 5-6); see "
                     'cmdlib.analysis.mcas. Writes {"vertices": [[v_y, theta_p], ...], ...report}.',
     )
     p.add_argument("--settings", required=True, choices=FIGURES, help="controller settings of the figure")
-    p.add_argument("--nc", type=positive_int, required=True, metavar="N", help="control horizon n_c")
+    p.add_argument("--nc", type=bounded_int(1, MAX_N_C), required=True, metavar="N", help="control horizon n_c")
     p.add_argument("--through", action="append", default=[], metavar="STATE=VALUE",
                    help="fix another state (repeatable, once per state), e.g. theta_p_dot=4; others are 0")
     p.add_argument("--slack", default="free", choices=SLACK_MODES,
                    help="free slacks (the figures; default) or slacks fixed at zero (hard outputs)")
-    p.add_argument("--tol", type=finite_float, default=1e-4,
+    p.add_argument("--tol", type=positive_float, default=1e-4,
                    help="polygon tolerance in units of the expected set, > 0 (default 1e-4)")
-    p.add_argument("--json", required=True, type=Path, metavar="FILE", help="output file")
+    p.add_argument("--json", required=True, type=output_path, metavar="FILE", help="output file")
     p.set_defaults(func=run)
 
 
@@ -70,12 +72,10 @@ def parse_through(items: Sequence[str]) -> dict:
 def run(args) -> int:
     """Compute the section and write ``--json``; usage problems raise :class:`CLIError` (exit 2)."""
     through = parse_through(args.through)
-    if not args.tol > 0:
-        raise CLIError(f"--tol must be > 0, got {args.tol}")
     check_output_file(args.json, "--json")
-    report = section_report(args.settings, args.nc, through=through, slack=args.slack, tol=args.tol)
-    path = write_json(args.json, report)
+    result = sections.section_report(args.settings, args.nc, through=through, slack=args.slack, tol=args.tol)
+    path = report.write_json(args.json, result)
     print(f"section {args.settings} n_c={args.nc} through={through or 'origin'} slack={args.slack}: "
-          f"{len(report['vertices'])} vertices, area {report['area']:.4g}, {report['n_lps']} LPs, "
-          f"covers the expected set: {report['covers']}; wrote {path}")
+          f"{len(result['vertices'])} vertices, area {result['area']:.4g}, {result['n_lps']} LPs, "
+          f"covers the expected set: {result['covers']}; wrote {path}")
     return 0

@@ -20,16 +20,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, CLIError, check_output_dir, finite_float,
-                               parse_assignments, positive_int)
-from cmdlib.closedloop import SCENARIOS, run_scenario, scenario_summary
-from cmdlib.controller import INPUT_LIMIT_TOL
-from cmdlib.model import STATE_NAMES
-from cmdlib.qp import BACKENDS
+from cmdlib import lazy
+from cmdlib.cli.common import (BACKENDS, EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, HEADING_SCENARIOS, INPUT_LIMIT_TOL,
+                               MAX_N_C, SCENARIO_NAMES, CLIError, bounded_int, check_output_dir, finite_float,
+                               output_path, parse_assignments, scenario_states)
 
 __all__ = ["add_parser", "run"]
+
+closedloop = lazy.module("cmdlib.closedloop")
 
 _EPILOG = f"""exit status:
   {EXIT_OK}  the run finished, the robot stayed up and the torque limit held
@@ -42,18 +41,31 @@ _EPILOG = f"""exit status:
 """
 
 
+class _HelpWithScenarios(argparse.Action):
+    """``-h/--help`` that lists the scenarios with their descriptions (read from the library: help
+    is the one answer of ``simulate`` that imports it without running)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        listing = "\n".join(f"  {name:<16s} {sc.describe()}" for name, sc in closedloop.SCENARIOS.items())
+        parser.epilog = f"scenarios:\n{listing}\n\n{_EPILOG}"
+        parser.print_help()
+        parser.exit()
+
+
 def add_parser(subparsers) -> None:
     """Register ``simulate`` and its options."""
-    listing = "\n".join(f"  {name:<16s} {sc.describe()}" for name, sc in SCENARIOS.items())
     p = subparsers.add_parser(
-        "simulate",
-        help="run a named closed-loop scenario and write timeseries.npz and summary.json",
+        "simulate", add_help=False,
         description="Run a Section IV scenario on the nonlinear (or linear) plant.",
-        epilog=f"scenarios:\n{listing}\n\n{_EPILOG}",
+        epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("scenario", metavar="SCENARIO", choices=tuple(SCENARIOS), help="scenario name (listed below)")
-    p.add_argument("--nc", type=positive_int, default=None, metavar="N",
+    p.add_argument("-h", "--help", action=_HelpWithScenarios, help="show this help message and exit")
+    p.add_argument("scenario", metavar="SCENARIO", choices=SCENARIO_NAMES, help="scenario name (listed below)")
+    p.add_argument("--nc", type=bounded_int(1, MAX_N_C), default=None, metavar="N",
                    help="control horizon n_c = n_r (default: the scenario's)")
     p.add_argument("--backend", default="daqp", choices=BACKENDS, help="QP backend (default: daqp)")
     p.add_argument("--plant", default="nonlinear", choices=("nonlinear", "linear"),
@@ -67,24 +79,25 @@ def add_parser(subparsers) -> None:
                         "e.g. --x0 v_y=-1.93 --x0 phi_dot=2.9")
     p.add_argument("--csv", action="store_true", help="also write DIR/timeseries.csv")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created)")
+    p.add_argument("--out", required=True, type=output_path, metavar="DIR", help="output directory (created)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Run the scenario, write the run directory, print one line; the exit status of the epilog."""
-    out = Path(args.out)
+    out = args.out
     options = {} if args.phi is None else {"phi": args.phi}
-    if options and "phi" not in dict(SCENARIOS[args.scenario].options):
+    if options and args.scenario not in HEADING_SCENARIOS:
         raise CLIError(f"--phi applies only to a scenario with a heading option "
-                       f"({', '.join(n for n, sc in SCENARIOS.items() if 'phi' in dict(sc.options))}), "
-                       f"not to {args.scenario}")
-    sc = SCENARIOS[args.scenario]
-    x0 = parse_assignments(args.x0, "--x0", STATE_NAMES if sc.model is None else sc.model.state_names)
+                       f"({', '.join(HEADING_SCENARIOS)}), not to {args.scenario}")
+    if args.scenario in HEADING_SCENARIOS and args.plant == "linear":
+        raise CLIError(f"{args.scenario} needs the nonlinear plant (the heading-aware controller leaves phi = 0, "
+                       "where the linear model (12) holds), not --plant linear")
+    x0 = parse_assignments(args.x0, "--x0", scenario_states(args.scenario))
     check_output_dir(out, "--out")
-    result = run_scenario(args.scenario, n_c=args.nc, backend=args.backend, plant=args.plant,
-                          preview=not args.no_preview, progress=args.progress, options=options, x0=x0)
-    summary = scenario_summary(result)
+    result = closedloop.run_scenario(args.scenario, n_c=args.nc, backend=args.backend, plant=args.plant,
+                                     preview=not args.no_preview, progress=args.progress, options=options, x0=x0)
+    summary = closedloop.scenario_summary(result)
     written = result.save(out, csv=args.csv, summary=summary)
     health = result.health
     print(
