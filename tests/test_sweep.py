@@ -356,6 +356,15 @@ def _parse(argv):
     return parser.parse_args(argv)
 
 
+def test_a_process_pool_left_by_an_interrupt_drops_the_work_not_started():
+    """Ctrl-C during a sweep: the pool does not run the queued items before the command exits."""
+    with pytest.raises(KeyboardInterrupt):
+        with ProcessPool(1) as pool:
+            futures = [pool.submit(time.sleep, 0.2) for _ in range(20)]
+            raise KeyboardInterrupt
+    assert sum(f.cancelled() for f in futures) >= 15
+
+
 def test_the_executor_options_give_the_same_engines():
     with executor_from_args(_parse(["--workers", "1"])) as ex:
         assert isinstance(ex, SerialExecutor)

@@ -173,6 +173,11 @@ class ProcessPool(concurrent.futures.ProcessPoolExecutor):
         self.workers = workers
         self.label = f"process-pool({workers})"
 
+    def __exit__(self, exc_type, exc_val, exc_tb):
+        """Shut down; after an error or an interrupt (Ctrl-C), drop the work not yet started."""
+        self.shutdown(wait=True, cancel_futures=exc_type is not None)
+        return False
+
 
 class DaskExecutor(concurrent.futures.Executor):
     """A ``distributed.Client`` seen as a ``concurrent.futures`` executor.
