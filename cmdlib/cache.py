@@ -23,9 +23,11 @@ is a :class:`TypeError` at store time.  Dataclasses are rebuilt field by field w
 
 Guarantees: nothing executable is loaded (no pickle, a strict JSON parser, only ``cmdlib.*``
 dataclasses and enums looked up); every entry is verified on load (checksums, format,
-namespace, key, version, settings, payload, dtypes and shapes, a clean decode), and any
-mismatch is a miss with one warning (logger ``cmdlib.cache``): recomputed and overwritten (the
-hashes catch accidents, they are not a signature); writes are atomic
+namespace, key, version, settings, payload, dtypes and shapes, a clean decode, and the caller's
+``check`` that the value fits what its settings imply), and any mismatch is a miss with one
+warning (logger ``cmdlib.cache``): recomputed and overwritten (the hashes catch accidents and
+misplaced files, they are not a signature: whoever can write the cache can forge a consistent
+entry); writes are atomic
 (:func:`cmdlib.report.atomic_write`); an unwritable cache logs one warning per directory and
 the run goes on; a root that is not a directory raises :class:`CacheDirError`.  The root is
 ``$CMDLIB_CACHE_DIR`` when set and non-empty, else ``<repository>/data/cache``.
@@ -587,7 +589,7 @@ def _one_line(exc: BaseException) -> str:
     return text if isinstance(exc, _Invalid) else f"{type(exc).__name__}: {text}"
 
 
-def _read_entry(path: Path, expected: Mapping[str, Any]) -> Any:
+def _read_entry(path: Path, expected: Mapping[str, Any], check: Callable[[Any], Any] | None) -> Any:
     """The value stored in ``path`` after every check of the module docstring."""
     data = path.read_bytes()
     digest_end = len(_MAGIC) + 64
@@ -614,13 +616,19 @@ def _read_entry(path: Path, expected: Mapping[str, Any]) -> Any:
             raise _Invalid("payload is not an npz archive")
         with np.load(io.BytesIO(payload), allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
-    return decode_value(entry.get("value"), arrays)
+    value = decode_value(entry.get("value"), arrays)
+    if check is not None:
+        try:
+            check(value)
+        except (ValueError, TypeError) as exc:
+            raise _Invalid(f"the stored value does not fit its settings: {_one_line(exc)}") from exc
+    return value
 
 
-def _load(path: Path, expected: Mapping[str, Any]) -> tuple[bool, Any]:
+def _load(path: Path, expected: Mapping[str, Any], check: Callable[[Any], Any] | None) -> tuple[bool, Any]:
     """``(True, value)`` for a valid entry, ``(False, None)`` for a miss (warned unless absent)."""
     try:
-        return True, _read_entry(path, expected)
+        return True, _read_entry(path, expected, check)
     except (FileNotFoundError, NotADirectoryError):
         return False, None
     except Exception as exc:  # noqa: BLE001 -- any unreadable, corrupt or foreign entry is a miss
@@ -655,6 +663,7 @@ def cached(
     root: str | os.PathLike[str] | None = None,
     version: str = "1",
     refresh: bool = False,
+    check: Callable[[Any], Any] | None = None,
 ) -> Any:
     """Return ``compute()``, loading it from the on-disk cache when a valid entry is stored.
 
@@ -673,6 +682,11 @@ def cached(
         Code-version string, part of the key (:func:`source_version`).
     refresh : bool, optional
         Recompute and overwrite even if a result is stored.
+    check : callable, optional
+        ``check(value)`` raises ``ValueError`` or ``TypeError`` unless a loaded value fits what
+        ``settings`` imply (the shapes and dtypes of its arrays, ...): an entry whose payload
+        is another entry's passes every checksum, and fails here.  A failed check is a miss
+        with one warning.  Not applied to a computed value.
 
     Returns
     -------
@@ -694,7 +708,7 @@ def cached(
     expected = {"format": FORMAT_VERSION, "namespace": namespace, "key": key, "version": version,
                 "settings": canonical}
     if not refresh:
-        found, value = _load(path, expected)
+        found, value = _load(path, expected, check)
         if found:
             return value
     value = compute()

@@ -340,3 +340,63 @@ def test_atomic_write_keeps_ordinary_permissions(tmp_path):
         assert write_text(tmp_path / "kept.txt", "z").stat().st_mode & 0o777 == 0o640
     finally:
         os.umask(old)
+
+
+# ---------------------------------------------------------------------------
+# the MAS cache: a stored set must be made of the rows its key implies
+# ---------------------------------------------------------------------------
+def _forge_payload(path: Path, donor: Path) -> None:
+    """``path``'s entry line (its key, settings, version) with ``donor``'s value and payload,
+    every checksum recomputed: what someone who swaps two files' contents and fixes the hashes writes."""
+    import hashlib
+
+    def split(p):
+        data = p.read_bytes()
+        digest, line, payload = data[len(b"cmdlib-cache\n"):].split(b"\n", 2)
+        return json.loads(line), payload
+
+    entry, _ = split(path)
+    other, payload = split(donor)
+    entry = {**entry, "value": other["value"], "payload_bytes": len(payload),
+             "payload_sha256": hashlib.sha256(payload).hexdigest()}
+    line = json.dumps(entry, sort_keys=True, separators=(",", ":")).encode()
+    path.write_bytes(b"cmdlib-cache\n" + hashlib.sha256(line).hexdigest().encode() + b"\n" + line + b"\n" + payload)
+
+
+def test_a_mas_entry_carrying_another_designs_set_is_a_miss(tmp_path, monkeypatch, caplog):
+    """Issue 19's attack: the n_c = 2 entry with the n_c = 1 set in it loaded (and the QP then
+    failed deep inside with "A must have shape (m, 29)"); now it is recomputed with one warning."""
+    import shutil
+
+    from cmdlib.controller import DualModeMPC, design_controller, fig5_settings
+    from cmdlib.controller.constraints import MAS_CACHE_NAMESPACE
+    from cmdlib.controller.design import mas_cache_key
+
+    a, b = fig5_settings(2), fig5_settings(1)
+    shared, mine = cache.cache_root() / MAS_CACHE_NAMESPACE, tmp_path / MAS_CACHE_NAMESPACE
+    mine.mkdir()
+    paths = [mine / f"{mas_cache_key(s).digest}.cache" for s in (a, b)]
+    for path in paths:                              # start from the verified shared entries when they exist
+        if (shared / path.name).is_file():
+            shutil.copyfile(shared / path.name, path)
+    monkeypatch.setenv(cache.CACHE_DIR_ENV, str(tmp_path))
+    honest, _ = design_controller(a), design_controller(b)
+    _forge_payload(paths[0], paths[1])
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="cmdlib.cache"):
+        design = design_controller(a)
+    messages = [r.getMessage() for r in caplog.records if r.name == "cmdlib.cache"]
+    assert len(messages) == 1 and "does not fit its settings" in messages[0] and "(m, 29)" in messages[0], messages
+    assert np.array_equal(design.mas.F, honest.mas.F) and np.array_equal(design.mas.t, honest.mas.t)
+    DualModeMPC(design).step(np.zeros(8), np.zeros(3))                # the QP builds and solves
+    same_shape = dataclasses.replace
+    Psi, G, f, eps = design.Psi, design.G, design.f, a.mas_eps
+    design.mas.check_rows(Psi, G, f, eps)
+    for bad, needle in ((same_shape(design.mas, F=design.mas.F * (1 + 1e-6)), "not the rows"),
+                        (same_shape(design.mas, t=design.mas.t * 0.99), "not the rows"),
+                        (same_shape(design.mas, eps=2 * eps), "not a converged set"),
+                        (same_shape(design.mas, converged=False), "not a converged set"),
+                        (same_shape(design.mas, row=design.mas.row + 16), "not a converged set"),
+                        (same_shape(design.mas, step=design.mas.step.astype(float)), "kind 'i'")):
+        with pytest.raises(ValueError, match=needle):
+            bad.check_rows(Psi, G, f, eps)

@@ -387,6 +387,34 @@ def test_same_shape_substitution_is_detected(tmp_path, caplog):
         assert calls == [1], field
 
 
+def test_another_entrys_payload_is_a_miss_when_the_caller_checks_the_fit(tmp_path, caplog):
+    """A's entry line with B's value and payload, checksums recomputed, passes every checksum;
+    only the caller knows the shapes A's settings imply: its check makes it a miss."""
+    a, b = {"n_z": 6}, {"n_z": 9}
+    cache.cached("mas", a, lambda: fake_mas(1, nz=6), root=tmp_path)
+    cache.cached("mas", b, lambda: fake_mas(2, nz=9), root=tmp_path)
+    path_a = entry_path(tmp_path, "mas", a)
+    entry_a, _ = split(path_a)
+    entry_b, payload_b = split(entry_path(tmp_path, "mas", b))
+    forge(path_a, {**entry_a, "value": entry_b["value"]}, payload_b)
+
+    def fits(mas):
+        if mas.F.shape[1] != a["n_z"]:
+            raise ValueError(f"F must have {a['n_z']} columns, got {mas.F.shape}")
+
+    loaded = cache.cached("mas", a, lambda: pytest.fail("recomputed"), root=tmp_path)   # unchecked: B's value
+    same(loaded, fake_mas(2, nz=9))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="cmdlib.cache"):
+        out = cache.cached("mas", a, lambda: fake_mas(1, nz=6), root=tmp_path, check=fits)
+    same(out, fake_mas(1, nz=6))
+    (message,) = warnings_of(caplog)
+    assert "does not fit its settings" in message and "F must have 6 columns" in message and "\n" not in message
+    # recomputed and overwritten: the entry fits again, and a check is not applied to a computed value
+    same(cache.cached("mas", a, lambda: pytest.fail("recomputed"), root=tmp_path, check=fits), fake_mas(1, nz=6))
+    assert cache.cached("c", 1, lambda: 5, root=tmp_path, check=lambda v: pytest.fail("checked")) == 5
+
+
 def test_truncated_files_are_misses(tmp_path, caplog):
     path = entry_path(tmp_path, "trunc", 1)
     cache.cached("trunc", 1, lambda: fake_mas(3), root=tmp_path)

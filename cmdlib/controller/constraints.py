@@ -116,7 +116,8 @@ def terminal_set(Psi: np.ndarray, G: np.ndarray, f: np.ndarray, settings: Contro
         ``mas_eps`` and ``mas_tol``.
     key : MASKey, optional
         Cache the set on disk under this key (:func:`cmdlib.cache.cached`); None computes it.
-        A set that did not converge is never cached.
+        A set that did not converge is never cached; a stored set that is not made of the rows
+        of ``Psi``, ``G``, ``f`` (:meth:`~cmdlib.sets.MASResult.check_rows`) is a miss.
     root : path-like, optional
         Cache root (default :func:`cmdlib.cache.cache_root`).
     accept_outer : bool
@@ -138,9 +139,14 @@ def terminal_set(Psi: np.ndarray, G: np.ndarray, f: np.ndarray, settings: Contro
             raise _NotConverged(mas)
         return mas
 
+    def fits(mas: Any) -> None:  # a stored set must be made of this system's rows (its key implies them)
+        if type(mas) is not MASResult:
+            raise TypeError(f"expected a MASResult, got {type(mas).__name__}")
+        mas.check_rows(Psi, G, f, settings.mas_eps)
+
     try:
         mas = compute() if key is None else cached(MAS_CACHE_NAMESPACE, key.settings, compute,
-                                                   version=key.version, root=root)
+                                                   version=key.version, root=root, check=fits)
     except _NotConverged as exc:
         mas = exc.mas
         logger.warning("MAS did not converge (n_c=%d, eps=%g, %d rows); the terminal set is "

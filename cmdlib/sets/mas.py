@@ -94,6 +94,51 @@ class MASResult:
         """Membership test ``F Z <= t + tol * |F_i|`` for points ``Z : (nz,)`` or ``(N, nz)``."""
         return halfspace_contains(self.F, self.t, Z, tol)
 
+    def check_rows(self, Psi: np.ndarray, G: np.ndarray, f: np.ndarray, eps: float, rtol: float = 1e-9) -> None:
+        """Raise ValueError unless this is a converged set of the rows (38) of ``Psi``, ``G``, ``f``.
+
+        The shapes and dtypes the system implies, the row and step indices, ``eps``, and each
+        row recomputed: ``F = G[row] Psi^step`` (``G[row] Pi`` for the steady-state rows) and
+        ``t = f[row]`` (``(1 - eps) f[row]``), to ``rtol`` of the row's largest entry.  It does
+        not show that no row is missing (that takes the LPs of :func:`maximal_admissible_set`).
+
+        Parameters
+        ----------
+        Psi : (nz, nz) ndarray
+        G : (p, nz) ndarray
+        f : (p,) ndarray
+        eps : float
+            The steady-state tightening the set was computed with.
+        rtol : float
+        """
+        nz, p = Psi.shape[0], G.shape[0]
+        arrays = {"F": (self.F, "f", 2), "t": (self.t, "f", 1), "step": (self.step, "i", 1), "row": (self.row, "i", 1)}
+        for name, (a, kind, ndim) in arrays.items():
+            if type(a) is not np.ndarray or a.dtype.kind != kind or a.ndim != ndim:
+                raise ValueError(f"MAS {name} must be a {ndim}-d array of kind {kind!r}, got {type(a).__name__} "
+                                 f"{getattr(a, 'dtype', '')} of shape {getattr(a, 'shape', None)}")
+        m = self.F.shape[0]
+        if self.F.shape != (m, nz) or any(a.shape != (m,) for a in (self.t, self.step, self.row)):
+            raise ValueError(f"MAS F must be (m, {nz}) with (m,) t, step and row for this system, got F "
+                             f"{self.F.shape}, t {self.t.shape}, step {self.step.shape}, row {self.row.shape}")
+        if (self.converged is not True or self.eps != eps or not 0 <= self.row.min(initial=0) <= self.row.max(initial=0) < p
+                or self.step.min(initial=0) < -1 or self.step.max(initial=0) > self.determinedness):
+            raise ValueError(f"MAS of {m} rows is not a converged set of the {p} rows of G with eps = {eps:g} "
+                             f"(converged {self.converged!r}, eps {self.eps!r}, rows {self.row.min(initial=0)}.."
+                             f"{self.row.max(initial=0)}, steps up to {self.step.max(initial=0)})")
+        expected, block = np.empty_like(self.F), np.array(G, dtype=float)
+        for j in range(int(self.step.max(initial=-1)) + 1):
+            expected[self.step == j] = block[self.row[self.step == j]]
+            block = block @ Psi
+        steady = self.step == -1
+        if steady.any():
+            expected[steady] = (G @ limit_projector(Psi))[self.row[steady]]
+        rhs = np.where(steady, (1.0 - eps) * f[self.row], f[self.row])
+        scale = np.abs(expected).max(axis=1, initial=0.0)
+        if not (np.all(np.abs(self.F - expected) <= rtol * scale[:, None])
+                and np.all(np.abs(self.t - rhs) <= rtol * np.abs(rhs))):
+            raise ValueError(f"MAS rows are not the rows G Psi^j of this system ({m} rows checked)")
+
 
 def limit_projector(Psi) -> np.ndarray:
     """The limit ``Pi = lim_{j->inf} Psi^j`` of a (marginally) stable ``Psi``.
