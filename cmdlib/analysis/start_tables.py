@@ -89,7 +89,10 @@ def campaign_start_table(n_c: int = 10, *, points: int = START_TABLE_POINTS, see
                                    f"changes from rest (seed {seed + 1}), n_c = {settings.n_c}")
         return {f.name: getattr(table, f.name) for f in dataclasses.fields(table)}
 
+    def fits(fields) -> None:  # a stored table must be this design's (its rows and QP fingerprint)
+        StartTable(**fields).check(design_for(settings.controller_settings()))
+
     key = {"campaign": settings, "points": int(points), "seed": int(seed)}
     fields = cached(NAMESPACE, key, compute, version=code_version(sys.modules[__name__], campaign_module),
-                    refresh=refresh)
+                    refresh=refresh, check=fits)
     return StartTable(**fields)
