@@ -128,6 +128,26 @@ def test_bad_input_is_one_line_and_exit_2_before_any_work(argv, needle, tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]      # nothing written
 
 
+@pytest.mark.parametrize("error, status", [("MASNotConverged", 2), ("ZeroDivisionError", None)])
+def test_errors_the_library_names_are_one_line_bugs_keep_their_traceback(tmp_path, monkeypatch, capsys, error,
+                                                                         status):
+    from cmdlib.cli import simulate
+    from cmdlib.sets import MASNotConverged
+
+    def fail(*args, **kwargs):
+        raise MASNotConverged(1000, 5000) if error == "MASNotConverged" else ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(simulate.closedloop, "run_scenario", fail)
+    argv = ["simulate", "step-y", "--out", str(tmp_path / "o")]
+    if status is None:
+        with pytest.raises(ZeroDivisionError):
+            main(argv)
+        return
+    assert main(argv) == status
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("cmdlib simulate: error: ") and "1000" in line
+
+
 def _python(code: str, stdin: str = "", timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], input=stdin, capture_output=True, text=True, timeout=timeout)
 

@@ -48,7 +48,8 @@ COMMANDS = {
                 "worst-case QP iterations and step time over the feasible set (scenario bound)"),
 }
 
-#: Exceptions a run reports as one line with exit status 2 (bad input, found by the library).
+#: Exceptions a run reports as one line with exit status 2 (bad input, found by the library), as
+#: are OSError, MemoryError and the exceptions the library defines (e.g. ``MASNotConverged``).
 USAGE_ERRORS = (CLIError, ValueError, TypeError)
 
 
@@ -94,6 +95,10 @@ def _run(args) -> int:
         print(f"cmdlib {args.command}: error: {exc.strerror or _one_line(exc)}{where}", file=sys.stderr)
     except MemoryError:
         print(f"cmdlib {args.command}: error: out of memory (ask for fewer samples, runs or steps)", file=sys.stderr)
+    except Exception as exc:
+        if not type(exc).__module__.startswith("cmdlib."):
+            raise  # not an error the library names: a bug, whose traceback is wanted
+        print(f"cmdlib {args.command}: error: {_one_line(exc)}", file=sys.stderr)  # MASNotConverged, ...
     return EXIT_USAGE
 
 
