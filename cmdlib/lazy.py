@@ -1,7 +1,7 @@
 """Deferred imports: the one place where cmdlib imports its own modules by name.
 
 ``import cmdlib`` and the command line's argument parsing must not load numpy, scipy,
-python-control or cvxpy (seconds on a loaded machine) before anything needs them.  The front
+python-control or cvxpy (slow to import) before anything needs them.  The front
 door (:mod:`cmdlib`) resolves its names on first use through :func:`attach` (PEP 562); the
 command line reaches a subcommand, and a subcommand the library, through :func:`module`
 stand-ins that import the module when an attribute is first read.

@@ -84,7 +84,7 @@ def fail_on_three(x):
 
 def other_version() -> str:
     """The code version as this process reports it: faked in the test process only."""
-    return os.environ.get("CMDLIB_TEST_FAKE_VERSION") or executors.package_version()
+    return os.environ.get("CMDLIB_TEST_FAKE_VERSION") or executors.cache.package_version()
 
 
 def test_a_section_sweep_on_dask_equals_the_serial_one_and_is_cached_by_the_caller(cluster, tmp_path):
@@ -143,7 +143,7 @@ def test_an_item_failing_on_a_worker_names_the_item_and_keeps_the_others(cluster
 
 
 def test_workers_running_other_code_are_refused(cluster, monkeypatch):
-    monkeypatch.setattr(executors, "package_version", other_version)
+    monkeypatch.setattr(executors.cache, "package_version", other_version)
     monkeypatch.setenv("CMDLIB_TEST_FAKE_VERSION", "src-0123456789abcdef")  # this process only
     with pytest.raises(SchedulerError, match="run another version of cmdlib"):
         DaskExecutor(cluster.client).check_workers()

@@ -7,8 +7,8 @@ exit status :data:`EXIT_USAGE`.  Output paths are checked by :func:`check_output
 Every command that maps work over an executor takes the same ``--scheduler`` / ``--workers``
 options (:func:`add_executor_arguments`, :func:`executor_from_args`).
 
-Parsing imports nothing heavy (no numpy: 0.4 s alone on a loaded machine), so that ``--help``
-and every argument error answer at once: the library is reached through :func:`cmdlib.lazy.module`
+Parsing imports nothing heavy (not even numpy), so that ``--help`` and every argument error
+answer at once: the library is reached through :func:`cmdlib.lazy.module`
 stand-ins, and the names the parsers accept (scenarios, QP backends, states, the horizon bound)
 are spelled below; ``tests/test_cli.py`` checks each against the library, so they cannot drift.
 """
