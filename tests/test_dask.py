@@ -19,6 +19,7 @@ import distributed
 import numpy as np
 import pytest
 
+from cmdlib import cache as cmdlib_cache
 from cmdlib import cli
 from cmdlib.analysis import executors
 from cmdlib.analysis.executors import DaskExecutor, SchedulerError, make_executor
@@ -126,8 +127,8 @@ def test_an_item_failing_on_a_worker_names_the_item_and_keeps_the_others(cluster
 def test_workers_running_other_code_are_refused(cluster, monkeypatch):
     # os.getenv with the true version as default: the workers (spawned before the variable is set)
     # report it, this process the fake one; a partial of os.getenv pickles without this module
-    monkeypatch.setattr(executors, "package_version",
-                        functools.partial(os.getenv, "CMDLIB_TEST_FAKE_VERSION", executors.package_version()))
+    monkeypatch.setattr(cmdlib_cache, "package_version",
+                        functools.partial(os.getenv, "CMDLIB_TEST_FAKE_VERSION", cmdlib_cache.package_version()))
     monkeypatch.setenv("CMDLIB_TEST_FAKE_VERSION", "src-0123456789abcdef")  # this process only
     with pytest.raises(SchedulerError, match="run another version of cmdlib"):
         DaskExecutor(cluster.client).check_workers()

@@ -27,7 +27,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from cmdlib.cache import package_version
+from cmdlib import lazy
+
+cache = lazy.module("cmdlib.cache")  # package_version, for a Dask cluster only: the command line's parsers import this module
 
 __all__ = ["ENV_SCHEDULER", "LOCAL", "Engine", "SchedulerError", "SerialExecutor", "ProcessPool",
            "DaskExecutor", "resolve_engine", "open_engine", "make_executor", "executor_label"]
@@ -129,6 +131,11 @@ class ProcessPool(concurrent.futures.ProcessPoolExecutor):
         self.workers = workers
         self.label = f"process-pool({workers})"
 
+    def __exit__(self, exc_type, exc_val, exc_tb):
+        """Shut down; after an error or an interrupt (Ctrl-C), drop the work not yet started."""
+        self.shutdown(wait=True, cancel_futures=exc_type is not None)
+        return False
+
 
 class DaskExecutor(concurrent.futures.Executor):
     """A ``distributed.Client`` (used, not closed) seen as a ``concurrent.futures`` executor.
@@ -154,8 +161,8 @@ class DaskExecutor(concurrent.futures.Executor):
     def check_workers(self) -> int:
         """The number of workers checked; :class:`SchedulerError` unless every connected worker runs
         this ``cmdlib`` (none: a warning, tasks wait until one joins)."""
-        versions = self.client.run(package_version)
-        mine = package_version()
+        versions = self.client.run(cache.package_version)
+        mine = cache.package_version()
         other = sorted(worker for worker, version in versions.items() if version != mine)
         if other:
             raise SchedulerError(f"the Dask workers {', '.join(other)} run another version of cmdlib "
