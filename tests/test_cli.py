@@ -224,7 +224,7 @@ def test_the_names_the_parsers_accept_are_the_library_s():
         == tuple(n for n, sc in scenarios.items() if sc.heading_aware)
     for name, sc in scenarios.items():
         assert common.scenario_states(name) == (model.STATE_NAMES if sc.model is None else sc.model.state_names)
-    assert common.BACKENDS == qp.BACKENDS == tuple(timing.STEP_BACKENDS)
+    assert common.BACKENDS == qp.BACKENDS and tuple(timing.STEP_BACKENDS) == qp.BACKENDS + bench.C_BACKENDS
     assert common.STATE_NAMES == model.STATE_NAMES
     assert common.MAX_N_C == settings.MAX_N_C and common.INPUT_LIMIT_TOL == controller.INPUT_LIMIT_TOL
     assert (section.FIGURES, section.SLACK_MODES) == (feasibility.FIGURES, feasibility.SLACK_MODES)
