@@ -240,7 +240,7 @@ def test_the_timing_engine_times_the_c_step_with_its_replay_driver(c10, design10
     assert c.step_time.shape == (2, len(X)) and c.every_step and np.all(c.per_step > 0)
     assert np.max(np.abs(c.u - py.u)) <= TORQUE_TOL and np.array_equal(c.iterations, py.iterations)
     assert np.array_equal(c.qp_solved, py.qp_solved)
-    args = build_parser().parse_args(["bench", "--quick", "--c", "--json", "x.json"])
+    args = build_parser("bench").parse_args(["bench", "--quick", "--c", "--json", "x.json"])
     config = config_from_args(args)
     assert {"c", "c-single"} <= set(config.backends) and {"c", "c-single"} <= set(config.every_step_backends)
 
