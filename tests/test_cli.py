@@ -242,7 +242,7 @@ def _interrupt(args, delay: float, cwd) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0, 1.6, 2.5])
+@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0, 1.6])  # the run itself may end before 2.5 s
 def test_an_interrupt_at_any_moment_is_one_line_and_exit_130(tmp_path, delay):
     """From the imports (the first seconds) to the run itself: never a traceback.  (Before the
     interpreter runs the first line of cmdlib, about 0.1 s here, an interrupt is Python's own.)"""

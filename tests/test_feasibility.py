@@ -18,6 +18,8 @@ import subprocess
 import sys
 from types import SimpleNamespace
 
+import types
+
 import numpy as np
 import pytest
 
@@ -410,7 +412,7 @@ def test_section_command_line_rejects_bad_input_before_any_work(tmp_path, monkey
     def fail(*a, **kw):
         raise AssertionError("computed although the input is bad")
 
-    monkeypatch.setattr(cli_section, "section_report", fail)
+    monkeypatch.setattr(cli_section, "sections", types.SimpleNamespace(section_report=fail))
     out = tmp_path / "s.json"
     (tmp_path / "file").write_text("x")
     args = {"repeated": ["--through", "theta_p_dot=4", "--through", "theta_p_dot=4", "--json", str(out)],
