@@ -3,7 +3,9 @@
 Independent routes: the plan's primitives are re-checked against the obstacles with shapely
 directly (each move's swept hull, each turn's sampled footprints), the run's footprint at every
 sample is intersected with the obstacles directly (beside :func:`footprint_clearance`'s hulls),
-and :func:`footprint_clearance` is shown to find a collision on a path through a wall.
+and :func:`footprint_clearance` is shown to find a collision on a path through a wall. The
+hostile maps of issue 19 (deep nesting, huge polygons and descriptions, 1e308 coordinates, no
+boundary, zero clearance) are built in ``tmp_path`` and checked in-process.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -20,8 +23,10 @@ import shapely
 
 from cmdlib import cli
 from cmdlib.analysis import navigation as nv
-from cmdlib.analysis.maps import Footprint, MapError, load_map, parse_map
-from cmdlib.analysis.planner import AXIS_HEADING_OFFSET, NoPathError, plan_path, turn_is_free
+from cmdlib.analysis import maps
+from cmdlib.analysis.maps import Footprint, MapError, load_map, parse_map, random_map
+from cmdlib.analysis.planner import (AXIS_HEADING_OFFSET, NEIGHBOURS, NoPathError, plan_path, planner_nodes,
+                                     planning_benchmark, turn_is_free)
 from cmdlib.cli import navigate as navigate_cli
 from cmdlib.closedloop import Reference, input_violation
 from cmdlib.controller import INPUT_LIMIT_TOL, design_controller, paper_settings
@@ -102,8 +107,72 @@ def test_bad_maps_give_one_clear_error(doorway_data, change, needle):
 def test_load_map_reports_invalid_json(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text('{"obstacles": [}')
-    with pytest.raises(MapError, match="broken.json is not valid JSON.*line 1"):
+    with pytest.raises(MapError, match="broken.json: not valid JSON.*line 1"):
         load_map(path)
+
+
+def _short_error(call) -> str:
+    """The MapError of ``call()``: one line, short, raised at once."""
+    tic = time.perf_counter()
+    with pytest.raises(MapError) as info:
+        call()
+    message = str(info.value)
+    assert "\n" not in message and len(message) <= 200, message[:300]
+    assert time.perf_counter() - tic < 0.5
+    return message
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[" * 200_000, "nesting 200000 levels deep, more than the 5"),       # was a RecursionError
+    ("[" * 900 + "]" * 900, "nesting 900 levels deep"),                     # was a 1,919-character line
+    ('{"obstacles": [{"polygon": [[[0]]]}]}', "nesting 6 levels deep"),
+    ('{"name": "[[[[[[[[", "obstacles": [], "start": [0, 0, 0], "goal": [1, 1, 0]}', "no 'boundary'"),  # in a string
+    ("[[0,0]," * 3_000_000, "larger than 16777216 bytes"),                 # 3 million points: was 39 s
+    ('{"start": [' + "9" * 5000 + ", 0, 0]}", "not a usable JSON document: Exceeds the limit"),
+    (b"\xff\xfe{}", "not UTF-8"),
+])
+def test_hostile_map_files_answer_with_one_short_line(tmp_path, text, needle):
+    path = tmp_path / "hostile.json"
+    (path.write_bytes if isinstance(text, bytes) else path.write_text)(text)
+    assert needle in _short_error(lambda: load_map(path))
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"start": [1e308, 0.5, 0.0]}, "start[0] must be a finite number within +-10000, got 1e+308"),
+    ({"clearance": 1e308}, "clearance must be a finite number within"),
+    ({"goal": [4.4, 0.7, 1e5]}, "goal[2] must be a finite number within +-6.28319"),
+    ({"start": [float("nan"), 0.5, 0.0]}, "start[0] must be a finite number"),
+    ({"robot": {"depth": 10**400}}, "robot.depth must be a finite number within"),
+    ({"description": "x" * 50_000_000}, "description has 50000000 characters, more than 10000: 'xxx"),
+    ({"name": ["a"] * 10**6}, "name must be a string, got ['a', 'a', 'a', 'a', ...]"),
+    ({"extra_obstacle": {"name": "huge", "polygon": [[i * 1e-3, (i % 2) * 1e-3] for i in range(100_000)]}},
+     "obstacle 'huge' (obstacles[5].polygon) has 100000 points, more than 10000"),
+    ({"extra_obstacle": {"polygon": [[0, 0]] * 3_000_000}}, "has 3000000 points, more than 10000"),
+    ({"extra_obstacle": {"polygon": [[1, 1], [2, [2] * 10**5], [3, 3]]}}, "[1][1] must be a number, got [2, 2, 2, 2"),
+])
+def test_maps_beyond_a_floor_plan_are_refused_with_a_short_excerpt(doorway_data, change, needle):
+    assert needle in _short_error(lambda: parse_map(_bad(doorway_data, **change)))
+
+
+def test_limits_on_counts_of_obstacles_and_vertices(doorway_data):
+    box = [[4.6, 3.0], [4.7, 3.0], [4.7, 3.1]]
+    many = _bad(doorway_data, obstacles=[{"polygon": box}] * (maps.MAX_OBSTACLES + 1))
+    assert "more than 20000" in _short_error(lambda: parse_map(many))
+    ring = [[4.6 + 1e-5 * k, 3.0 + 1e-5 * (k % 2)] for k in range(9_000)]
+    heavy = _bad(doorway_data, obstacles=[{"polygon": ring}] * 12)
+    assert "more than 100000 vertices in all (reached at obstacles[11])" in _short_error(lambda: parse_map(heavy))
+
+
+def test_the_boundary_is_given_or_declared_absent(doorway_data, tmp_path):
+    missing = {k: v for k, v in doorway_data.items() if k != "boundary"}
+    assert "no 'boundary'" in _short_error(lambda: parse_map(missing))
+    open_space = parse_map(_bad(doorway_data, boundary=None))
+    assert open_space.boundary is None and "outside" not in dict(open_space.obstacle_shapes())
+    assert parse_map(open_space.to_dict()).boundary is None          # round-trips as null
+    path = tmp_path / "open.json"
+    path.write_text(json.dumps(open_space.to_dict()))
+    assert load_map(path).boundary is None
+    _check_plan(open_space, plan_path(open_space))
 
 
 # --------------------------------------------------------------------------- planner
@@ -169,6 +238,79 @@ def test_no_path_is_a_clear_error(doorway_data):
         plan_path(parse_map(d))
     with pytest.raises(ValueError, match="mode"):
         plan_path(storeroom, mode="car")
+
+
+def test_is_clear_is_the_obstacle_distance_against_the_clearance(doorway):
+    # touching (an edge on the wall), overlapping, 1 mm and 5 cm away, and far away; the doorway's
+    # walls are at x = 2.45 .. 2.55
+    probes = shapely.box(np.array([2.35, 2.4, 2.349, 2.30, 1.0]), 0.2, np.array([2.45, 2.5, 2.449, 2.40, 1.1]), 0.3)
+    d = doorway.obstacle_distance(probes)
+    np.testing.assert_allclose(d, [0.0, 0.0, 0.001, 0.05, 0.2], atol=1e-12)   # the last: the outside
+    for clearance in (0.0, 0.001, 0.04, 0.05):
+        assert np.array_equal(doorway.is_clear(probes, clearance), d > clearance * (1 - maps.CLEARANCE_RTOL))
+    assert not doorway.is_clear(probes[:1], 0.0)[0]                   # touching is never clear
+    hulls = doorway.footprint.swept(np.column_stack([np.linspace(2.0, 2.3, 40), np.full(40, 0.5), np.zeros(40)]),
+                                    np.column_stack([np.linspace(2.1, 2.5, 40), np.full(40, 0.5), np.zeros(40)]))
+    d = doorway.obstacle_distance(hulls)
+    assert np.array_equal(doorway.is_clear(hulls, 0.04), d > 0.04 * (1 - maps.CLEARANCE_RTOL))
+    union = shapely.unary_union([g for _, g in doorway.obstacle_shapes()])
+    np.testing.assert_allclose(d, shapely.distance(hulls, union), atol=1e-15)    # as the obstacles' union
+
+
+def _gap_map(gap: float) -> maps.NavigationMap:
+    """A wall across the room with a gap of ``gap`` m at y = 1.0 and a 0.5 m opening at the top."""
+    return parse_map({"name": "gap", "boundary": [[0, 0], [5, 0], [5, 3], [0, 3]],
+                      "obstacles": [{"name": "wall south", "polygon": [[2.45, 0], [2.55, 0], [2.55, 1.0], [2.45, 1.0]]},
+                                    {"name": "wall north",
+                                     "polygon": [[2.45, 1.0 + gap], [2.55, 1.0 + gap], [2.55, 2.5], [2.45, 2.5]]}],
+                      "start": [0.6, 0.5, 0.0], "goal": [4.4, 0.5, 0.0], "clearance": 0.0,
+                      "robot": {"wheel_spacing": 0.21, "wheel_width": 0.03, "depth": 0.10}})
+
+
+def _plan_as_run(plan) -> SimpleNamespace:
+    """The plan's poses as a run for footprint_clearance: 20 samples a move, the planner's 2-degree turn steps."""
+    poses = []
+    for s in plan.steps:
+        if s.kind == "move":
+            poses.append(np.linspace(s.start, s.end, 20))
+        else:
+            n = max(1, math.ceil(abs(s.amount) / math.radians(2.0)))
+            poses.append(np.column_stack([np.full(n + 1, s.start[0]), np.full(n + 1, s.start[1]),
+                                          np.linspace(s.start[2], s.end[2], n + 1)]))
+    x = np.zeros((sum(len(p) for p in poses), 8))
+    x[:, :3] = np.vstack(poses)
+    return SimpleNamespace(x=x, x_end=x[-1])
+
+
+@pytest.mark.parametrize("gap, through", [(0.10, False), (0.14, True)])
+def test_zero_clearance_plans_never_touch(gap, through):
+    # issue 19: with clearance 0 the planner took a 0.10 m gap (the robot's depth; the old planner even
+    # drove through the wall) that the run's footprint check then reported as touching
+    nav = _gap_map(gap)
+    plan = plan_path(nav)
+    _check_plan(nav, plan)
+    assert nv.footprint_clearance(nav, _plan_as_run(plan)).min() > 0.0    # the check's own definition
+    assert (plan.waypoints[:, 1].max() < 1.2) == through                    # the gap, or round the top
+
+
+def test_planning_scales_with_the_obstacles():
+    nav = random_map(400, seed=1)
+    assert len(nav.obstacles) == 400 and random_map(400, seed=1).to_dict() == nav.to_dict()   # seeded
+    tic = time.perf_counter()
+    plan = plan_path(nav)
+    elapsed = time.perf_counter() - tic
+    _check_plan(nav, plan)
+    n_nodes = 2 + len(planner_nodes(nav))
+    assert n_nodes > 4 * NEIGHBOURS                      # the candidate pairs are not all the pairs ...
+    assert plan.n_edges < 1.5 * (NEIGHBOURS + 6) * n_nodes  # ... but about NEIGHBOURS (and Delaunay) per node
+    assert elapsed < 5.0                                 # the all-pairs planner took more than 10 s here
+
+
+def test_planning_benchmark_rows():
+    rows = planning_benchmark([0, 30], seed=2)
+    assert [r["obstacles"] for r in rows] == [0, 30]
+    assert all(r["planning time (s)"] > 0 and r["map check (s)"] > 0 and r["waypoints"] >= 1 for r in rows)
+    assert rows[1]["nodes"] > rows[0]["nodes"] == 2 + len(planner_nodes(random_map(0, seed=2)))
 
 
 def test_turn_check_sees_a_nearby_wall(doorway):
@@ -306,3 +448,4 @@ def test_cli_navigate_bad_maps_exit_2_with_one_line(with_navigate, tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("cmdlib navigate: error:") and needle in err[0]
     assert not out.exists()
+

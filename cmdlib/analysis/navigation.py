@@ -109,18 +109,17 @@ def waypoint_schedule(design: ControllerDesign, plan: Plan, *, pad: float | None
 
 # --------------------------------------------------------------------------- checks of a run
 def footprint_clearance(nav: NavigationMap, result: SimulationResult) -> np.ndarray:
-    """Distance (m, (N,) ndarray) from the swept footprint of each sample interval to the nearest obstacle.
+    """Distance (m, (N,) ndarray) from the swept footprint of each sample interval to the nearest obstacle
+    (:meth:`~cmdlib.analysis.maps.NavigationMap.obstacle_distance`).
 
     Interval ``k`` is the convex hull of the footprints at ``x_k`` and ``x_{k+1}`` (the last
-    ends at ``x_end``); zero where it touches or overlaps an obstacle.
+    ends at ``x_end``); zero where it touches or overlaps an obstacle, the planner's definition
+    of touching (:meth:`~cmdlib.analysis.maps.NavigationMap.is_clear` with zero clearance).
     """
-    import shapely
-
     poses = np.vstack([result.x[:, :3], np.asarray(result.x_end, dtype=float)[None, :3]])
     if not np.all(np.isfinite(poses)):
         poses = poses[:-1]
-    hulls = nav.footprint.swept(poses[:-1], poses[1:])
-    return shapely.distance(hulls, nav.obstacle_union())
+    return nav.obstacle_distance(nav.footprint.swept(poses[:-1], poses[1:]))
 
 
 def waypoint_arrival_times(result: SimulationResult, waypoints: Any, *, tol: float = ARRIVAL_TOL,
