@@ -449,3 +449,14 @@ def test_cli_navigate_bad_maps_exit_2_with_one_line(with_navigate, tmp_path, cap
     assert len(err) == 1 and err[0].startswith("cmdlib navigate: error:") and needle in err[0]
     assert not out.exists()
 
+
+def test_cli_navigate_benchmark_writes_the_timings(with_navigate, tmp_path, capsys):
+    assert cli.main(["navigate", "--benchmark", "0", "20", "--out", str(tmp_path / "b")]) == 0
+    record = json.loads((tmp_path / "b" / navigate_cli.BENCHMARK_NAME).read_text())
+    assert [r["obstacles"] for r in record["rows"]] == [0, 20] and "load_average" in record["machine"]
+    assert record["command"].startswith("python -m cmdlib navigate --benchmark 0 20 --seed 0")
+    assert "20 obstacles: planned in" in capsys.readouterr().out
+    assert cli.main(["navigate", "--out", str(tmp_path / "c")]) == 2                      # neither a map ...
+    assert cli.main(["navigate", str(MAPS / "doorway.json"), "--benchmark", "5", "--out", str(tmp_path / "c")]) == 2
+    assert "not both" in capsys.readouterr().err and not (tmp_path / "c").exists()
+

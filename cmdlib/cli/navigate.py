@@ -4,23 +4,33 @@
 :func:`cmdlib.analysis.navigation.navigate`. Writes ``DIR/plan.json`` (the map, the plan, the
 time each waypoint was the reference), ``DIR/timeseries.npz`` and ``DIR/summary.json`` as
 ``simulate`` does (plus ``navigation``: clearance, time to goal, arrivals, limits) and, with
-``--csv``, ``DIR/timeseries.csv``.
+``--csv``, ``DIR/timeseries.csv``. The map is checked before any planning or simulation.
+
+``navigate --benchmark N [N ...] --out DIR`` times the planner on seeded random maps of ``N``
+obstacles (:func:`cmdlib.analysis.planner.planning_benchmark`) and writes
+``DIR/planning_benchmark.json`` with the machine it ran on.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from cmdlib.analysis.maps import load_map
+from cmdlib.analysis.machine import machine_info
+from cmdlib.analysis.maps import MAX_OBSTACLES, MODES, load_map
 from cmdlib.analysis.navigation import navigate
-from cmdlib.analysis.planner import MODES
-from cmdlib.cli.common import EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, check_output_dir
+from cmdlib.analysis.planner import planning_benchmark
+from cmdlib.cli.common import EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, CLIError, bounded_int, check_output_dir
 from cmdlib.controller import INPUT_LIMIT_TOL
 from cmdlib.qp import BACKENDS
+from cmdlib.report import write_json
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "BENCHMARK_NAME"]
+
+#: File written by ``navigate --benchmark``.
+BENCHMARK_NAME = "planning_benchmark.json"
 
 _EPILOG = f"""exit status:
   {EXIT_OK}  the robot reached the goal, its swept footprint kept a positive clearance and the controller's
@@ -28,8 +38,8 @@ _EPILOG = f"""exit status:
   {EXIT_FAILED_CHECK}  the run finished but touched an obstacle, missed the goal or its controller's input exceeded the
      torque limit before the clip by more than {INPUT_LIMIT_TOL:g} N m (files written; summary.json "navigation"
      says which)
-  2  bad arguments, a bad map (self-intersecting polygon, start or goal inside an obstacle, ...) or no
-     path (one line on stderr, nothing written)
+  2  bad arguments, a bad map (self-intersecting polygon, start or goal inside an obstacle, beyond the size
+     limits of cmdlib.analysis.maps, ...) or no path (one line on stderr, nothing written)
   {EXIT_FELL}  the robot fell (files written)
 """
 
@@ -44,19 +54,44 @@ def add_parser(subparsers) -> None:
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("map", metavar="MAP", type=Path, help="map file (JSON polygons, see data/maps/)")
+    p.add_argument("map", metavar="MAP", type=Path, nargs="?", help="map file (JSON polygons, see data/maps/)")
     p.add_argument("--mode", default="cmd", choices=tuple(MODES),
                    help="planner: cmd (sideways and forward moves, default) or twip (forward moves only)")
     p.add_argument("--backend", default="daqp", choices=BACKENDS, help="QP backend (default: daqp)")
     p.add_argument("--csv", action="store_true", help="also write DIR/timeseries.csv")
+    p.add_argument("--benchmark", type=bounded_int(0, MAX_OBSTACLES), nargs="+", metavar="N",
+                   help=f"instead of a map: time the planner on seeded random maps of N obstacles each and write "
+                        f"DIR/{BENCHMARK_NAME}")
+    p.add_argument("--seed", type=bounded_int(0), default=0, help="seed of the --benchmark maps (default: 0)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created)")
     p.set_defaults(func=run)
+
+
+def _benchmark(args) -> int:
+    """Time the planner on the random maps of ``--benchmark``, write the rows and the machine."""
+    machine = machine_info()                  # before the run: its load average is the load the run met
+    rows = planning_benchmark(args.benchmark, seed=args.seed, mode=args.mode)
+    record = {"command": "python -m cmdlib navigate --benchmark " + " ".join(map(str, args.benchmark))
+                         + f" --seed {args.seed} --mode {args.mode} --out DIR",
+              "seed": args.seed, "mode": args.mode, "rows": rows,
+              "machine": {**machine, "load_average_after": list(os.getloadavg())}}
+    path = write_json(Path(args.out) / BENCHMARK_NAME, record)
+    for r in rows:
+        print(f"{r['obstacles']} obstacles: planned in {r['planning time (s)']:.2f} s "
+              f"({r['nodes']} nodes, {r['graph poses']} poses, {r['graph edges']} edges)")
+    print(f"wrote {path}")
+    return EXIT_OK
 
 
 def run(args) -> int:
     """Plan, run, write the run directory, print one line; the exit status of the epilog."""
     out = Path(args.out)
     check_output_dir(out, "--out")
+    if (args.map is None) == (args.benchmark is None):
+        raise CLIError("give a MAP or --benchmark N [N ...], not both" if args.map else
+                       "give a MAP file (or --benchmark N [N ...])")
+    if args.benchmark is not None:
+        return _benchmark(args)
     nav = load_map(args.map)
     result = navigate(nav, mode=args.mode, backend=args.backend)
     written = result.save(out, csv=args.csv)
