@@ -311,6 +311,12 @@ def test_planning_benchmark_rows():
     assert [r["obstacles"] for r in rows] == [0, 30]
     assert all(r["planning time (s)"] > 0 and r["map check (s)"] > 0 and r["waypoints"] >= 1 for r in rows)
     assert rows[1]["nodes"] > rows[0]["nodes"] == 2 + len(planner_nodes(random_map(0, seed=2)))
+    import matplotlib.pyplot as plt
+
+    drawn = nav_plots.plot_planning_times({"here": rows}, targets={30: 1.0})
+    line, target = drawn.artists["time"]
+    assert list(line.get_xdata()) == [30] and list(target.get_ydata()) == [1.0]     # the empty map is left out
+    plt.close(drawn.figure)
 
 
 def test_turn_check_sees_a_nearby_wall(doorway):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
 from cmdlib.analysis.machine import machine_info
@@ -71,7 +72,8 @@ def _benchmark(args) -> int:
     """Time the planner on the random maps of ``--benchmark``, write the rows and the machine."""
     machine = machine_info()                  # before the run: its load average is the load the run met
     rows = planning_benchmark(args.benchmark, seed=args.seed, mode=args.mode)
-    record = {"command": "python -m cmdlib navigate --benchmark " + " ".join(map(str, args.benchmark))
+    record = {"created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+              "command": "python -m cmdlib navigate --benchmark " + " ".join(map(str, args.benchmark))
                          + f" --seed {args.seed} --mode {args.mode} --out DIR",
               "seed": args.seed, "mode": args.mode, "rows": rows,
               "machine": {**machine, "load_average_after": list(os.getloadavg())}}

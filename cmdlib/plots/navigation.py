@@ -3,8 +3,9 @@ r"""Figures of navigation and heading-aware tracking (Section VI, :mod:`cmdlib.a
 Each function takes maps, plans or runs (and optionally axes) and draws: the map with its
 obstacles, the planned waypoints and their footprints (:func:`plot_plans`), a run's swept
 footprint and clearance (:func:`plot_navigation`, :func:`plot_clearance`), an animation that
-plays offline in a page (:func:`navigation_animation_html`, matplotlib's ``to_jshtml``), and
-the heading studies (:func:`plot_heading_steps`, :func:`plot_figure8_heading`).
+plays offline in a page (:func:`navigation_animation_html`, matplotlib's ``to_jshtml``), the
+planning time against the obstacle count (:func:`plot_planning_times`) and the heading studies
+(:func:`plot_heading_steps`, :func:`plot_figure8_heading`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from cmdlib.closedloop import tracking_error
 from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, offline_jshtml
 
 __all__ = ["draw_map", "plot_plans", "plot_navigation", "plot_clearance", "animate_navigation",
-           "offline_jshtml", "navigation_animation_html", "plot_heading_steps", "plot_figure8_heading"]
+           "offline_jshtml", "navigation_animation_html", "plot_planning_times", "plot_heading_steps",
+           "plot_figure8_heading"]
 
 _OBSTACLE = {"facecolor": "0.55", "edgecolor": "0.25", "linewidth": 0.6}
 _SWEPT = {"facecolor": "#9db7e0", "edgecolor": "none", "alpha": 0.55}
@@ -194,6 +196,27 @@ def navigation_animation_html(run: NavigationRun, **kw) -> str:
         html = anim.to_jshtml(default_mode="once")
     plt.close(anim._fig)
     return offline_jshtml(html)
+
+
+def plot_planning_times(benchmarks: Mapping, *, targets: Mapping | None = None, ax=None):
+    """Planning time (s) against obstacle count, log-log, for each label -> rows of
+    :func:`cmdlib.analysis.planner.planning_benchmark` in ``benchmarks``; ``targets`` (obstacles ->
+    seconds) drawn as markers. Returns a :class:`cmdlib.plots.Drawn` with panel ``"time"``."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.5, 3.2))
+    art = []
+    for k, (label, rows) in enumerate(benchmarks.items()):
+        rows = [r for r in rows if r["obstacles"] > 0]
+        art += ax.loglog([r["obstacles"] for r in rows], [r["planning time (s)"] for r in rows], marker="o", ms=4,
+                         label=label, **SERIES[k % len(SERIES)])
+    if targets:
+        art += ax.loglog(list(targets), list(targets.values()), "kv", ms=7, linestyle="none", label="target")
+    ax.set_xlabel("obstacles")
+    ax.set_ylabel("planning time (s)")
+    ax.legend(loc="upper left", fontsize="small")
+    return Drawn(ax.figure, {"time": ax}, {"time": art})
 
 
 def plot_heading_steps(results: Mapping, *, axes=None):
