@@ -415,9 +415,8 @@ def test_tangent_heading_reference_follows_a_circle():
 
 # --------------------------------------------------------------------------- command line
 @pytest.fixture()
-def with_navigate(monkeypatch):
-    if navigate_cli not in cli.SUBCOMMANDS:
-        monkeypatch.setattr(cli, "SUBCOMMANDS", (*cli.SUBCOMMANDS, navigate_cli))
+def with_navigate():
+    assert "navigate" in cli.COMMANDS
 
 
 def test_cli_navigate_writes_plan_and_time_series(with_navigate, tmp_path, capsys):
@@ -465,4 +464,3 @@ def test_cli_navigate_benchmark_writes_the_timings(with_navigate, tmp_path, caps
     assert cli.main(["navigate", "--out", str(tmp_path / "c")]) == 2                      # neither a map ...
     assert cli.main(["navigate", str(MAPS / "doorway.json"), "--benchmark", "5", "--out", str(tmp_path / "c")]) == 2
     assert "not both" in capsys.readouterr().err and not (tmp_path / "c").exists()
-
