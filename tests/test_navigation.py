@@ -5,7 +5,8 @@ directly (each move's swept hull, each turn's sampled footprints), the run's foo
 sample is intersected with the obstacles directly (beside :func:`footprint_clearance`'s hulls),
 and :func:`footprint_clearance` is shown to find a collision on a path through a wall. The
 hostile maps of issue 19 (deep nesting, huge polygons and descriptions, 1e308 coordinates, no
-boundary, zero clearance) are built in ``tmp_path`` and checked in-process.
+boundary, zero clearance) are built in ``tmp_path`` and checked in-process; two subprocesses
+time the command line's answer to a bad map.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -464,3 +468,23 @@ def test_cli_navigate_benchmark_writes_the_timings(with_navigate, tmp_path, caps
     assert cli.main(["navigate", "--out", str(tmp_path / "c")]) == 2                      # neither a map ...
     assert cli.main(["navigate", str(MAPS / "doorway.json"), "--benchmark", "5", "--out", str(tmp_path / "c")]) == 2
     assert "not both" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("content, needle", [
+    ("[" * 200_000, "nesting 200000 levels deep"),                        # the schema: no numpy needed
+    (None, "goal (1.2, 1.8) lies inside obstacle 'table'"),               # the geometry: shapely
+])
+def test_cli_answers_a_bad_map_within_a_second(tmp_path, doorway_data, content, needle):
+    path = tmp_path / "bad.json"
+    path.write_text(content if content is not None else json.dumps(_bad(doorway_data, goal=[1.2, 1.8, 0.0])))
+    out = tmp_path / "out"
+    best = math.inf
+    for _ in range(2):                       # the better of two: the first may meet cold files
+        tic = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "cmdlib", "navigate", str(path), "--out", str(out)],
+                              capture_output=True, text=True, timeout=120, env=dict(os.environ))
+        best = min(best, time.perf_counter() - tic)
+        err = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(err) == 1 and needle in err[0], proc.stderr[-500:]
+    assert not out.exists()
+    assert best < 1.0, f"a bad map took {best:.2f} s to answer"

@@ -26,7 +26,7 @@ format's own :data:`MAX_NESTING` levels (checked before the JSON is decoded), :d
 :data:`MAX_VERTICES` per polygon and :data:`MAX_TOTAL_VERTICES` in all, every length within
 :data:`MAX_LENGTH` and every heading within :data:`MAX_HEADING`, names and descriptions within
 :data:`MAX_NAME` and :data:`MAX_DESCRIPTION` characters. The schema is checked in plain Python
-before any geometry (simple polygons, free start and goal: shapely).
+before numpy is imported, then the geometry (simple polygons, free start and goal: shapely).
 
 Free space has one definition, :meth:`NavigationMap.is_clear`: a shape is clear with clearance
 ``c`` when its distance to every obstacle (and to the outside of the boundary) exceeds
@@ -52,9 +52,11 @@ from itertools import accumulate
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from cmdlib import lazy
 
-from cmdlib.params import TABLE_I
+# Reading a map and checking its schema needs neither: a malformed map answers before they load.
+np = lazy.module("numpy")
+params = lazy.module("cmdlib.params")
 
 __all__ = ["MODES", "MapError", "Footprint", "NavigationMap", "parse_map", "load_map", "random_map", "DEFAULT_WHEEL_WIDTH",
            "DEFAULT_DEPTH", "DEFAULT_CLEARANCE", "CLEARANCE_RTOL", "MAP_KEYS", "MAX_FILE_BYTES", "MAX_NESTING",
@@ -122,7 +124,7 @@ class Footprint:
                    depth: float = DEFAULT_DEPTH) -> Footprint:
         """The footprint of wheels ``wheel_spacing`` apart (default Table I: ``2 max|l_i|``) plus one wheel width."""
         if wheel_spacing is None:
-            wheel_spacing = 2.0 * max(abs(v) for v in TABLE_I.l)
+            wheel_spacing = 2.0 * max(abs(v) for v in params.TABLE_I.l)
         return cls(length=float(wheel_spacing) + float(wheel_width), depth=float(depth))
 
     @property

@@ -4,7 +4,9 @@
 :func:`cmdlib.analysis.navigation.navigate`. Writes ``DIR/plan.json`` (the map, the plan, the
 time each waypoint was the reference), ``DIR/timeseries.npz`` and ``DIR/summary.json`` as
 ``simulate`` does (plus ``navigation``: clearance, time to goal, arrivals, limits) and, with
-``--csv``, ``DIR/timeseries.csv``. The map is checked before any planning or simulation.
+``--csv``, ``DIR/timeseries.csv``. The map is read and checked (:mod:`cmdlib.analysis.maps`,
+which imports neither numpy nor shapely for a malformed file) before the planner, the
+controller or the closed loop is imported, so a bad map answers at once.
 
 ``navigate --benchmark N [N ...] --out DIR`` times the planner on seeded random maps of ``N``
 obstacles (:func:`cmdlib.analysis.planner.planning_benchmark`) and writes
@@ -19,16 +21,18 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from cmdlib.analysis.machine import machine_info
+from cmdlib import lazy
 from cmdlib.analysis.maps import MAX_OBSTACLES, MODES, load_map
-from cmdlib.analysis.navigation import navigate
-from cmdlib.analysis.planner import planning_benchmark
-from cmdlib.cli.common import EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, CLIError, bounded_int, check_output_dir
-from cmdlib.controller import INPUT_LIMIT_TOL
-from cmdlib.qp import BACKENDS
-from cmdlib.report import write_json
+from cmdlib.cli.common import (BACKENDS, EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, INPUT_LIMIT_TOL, CLIError, bounded_int,
+                               check_output_dir, output_path)
 
 __all__ = ["add_parser", "run", "BENCHMARK_NAME"]
+
+# The planner, the controller and the closed loop, imported once the map has been read and checked.
+navigation = lazy.module("cmdlib.analysis.navigation")
+planner = lazy.module("cmdlib.analysis.planner")
+machine = lazy.module("cmdlib.analysis.machine")
+report = lazy.module("cmdlib.report")
 
 #: File written by ``navigate --benchmark``.
 BENCHMARK_NAME = "planning_benchmark.json"
@@ -64,20 +68,20 @@ def add_parser(subparsers) -> None:
                    help=f"instead of a map: time the planner on seeded random maps of N obstacles each and write "
                         f"DIR/{BENCHMARK_NAME}")
     p.add_argument("--seed", type=bounded_int(0), default=0, help="seed of the --benchmark maps (default: 0)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created)")
+    p.add_argument("--out", required=True, type=output_path, metavar="DIR", help="output directory (created)")
     p.set_defaults(func=run)
 
 
 def _benchmark(args) -> int:
     """Time the planner on the random maps of ``--benchmark``, write the rows and the machine."""
-    machine = machine_info()                  # before the run: its load average is the load the run met
-    rows = planning_benchmark(args.benchmark, seed=args.seed, mode=args.mode)
+    host = machine.machine_info()             # before the run: its load average is the load the run met
+    rows = planner.planning_benchmark(args.benchmark, seed=args.seed, mode=args.mode)
     record = {"created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
               "command": "python -m cmdlib navigate --benchmark " + " ".join(map(str, args.benchmark))
                          + f" --seed {args.seed} --mode {args.mode} --out DIR",
               "seed": args.seed, "mode": args.mode, "rows": rows,
-              "machine": {**machine, "load_average_after": list(os.getloadavg())}}
-    path = write_json(Path(args.out) / BENCHMARK_NAME, record)
+              "machine": {**host, "load_average_after": list(os.getloadavg())}}
+    path = report.write_json(Path(args.out) / BENCHMARK_NAME, record)
     for r in rows:
         print(f"{r['obstacles']} obstacles: planned in {r['planning time (s)']:.2f} s "
               f"({r['nodes']} nodes, {r['graph poses']} poses, {r['graph edges']} edges)")
@@ -95,7 +99,7 @@ def run(args) -> int:
     if args.benchmark is not None:
         return _benchmark(args)
     nav = load_map(args.map)
-    result = navigate(nav, mode=args.mode, backend=args.backend)
+    result = navigation.navigate(nav, mode=args.mode, backend=args.backend)
     written = result.save(out, csv=args.csv)
     s = result.summary()
     arrival = "not reached" if s["time_to_goal"] is None else f"{s['time_to_goal']:g} s"
