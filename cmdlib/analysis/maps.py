@@ -135,7 +135,6 @@ class Footprint:
     def corners(self, poses: Any) -> np.ndarray:
         """The four corners (n, 4, 2), counter-clockwise, of the footprint at each pose ``(x, y, phi)``
         of ``poses`` (n, 3) or (3,)."""
-
         P = np.atleast_2d(np.asarray(poses, dtype=float))
         a, b = 0.5 * self.length, 0.5 * self.depth
         local = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
@@ -207,7 +206,6 @@ class NavigationMap:
         Equal to ``obstacle_distance(geoms) > clearance * (1 - CLEARANCE_RTOL)``, computed as one
         ``dwithin`` query of :attr:`obstacle_index`.
         """
-
         geoms = np.atleast_1d(np.asarray(geoms, dtype=object))
         clear = np.ones(len(geoms), dtype=bool)
         if len(self._geoms) and len(geoms):
@@ -218,7 +216,6 @@ class NavigationMap:
     def obstacle_distance(self, geoms: Any) -> np.ndarray:
         """Distance (m) from each shapely geometry of ``geoms`` (n,) to the nearest obstacle (or the
         outside of the boundary); 0 where it touches or overlaps one, ``inf`` on a map without any."""
-
         geoms = np.atleast_1d(np.asarray(geoms, dtype=object))
         out = np.full(len(geoms), np.inf)
         if len(self._geoms) and len(geoms):
@@ -226,17 +223,8 @@ class NavigationMap:
             out[idx[0]] = dist
         return out
 
-    def obstacle_union(self):
-        """All obstacles (and the outside of the boundary) as one prepared shapely geometry (for drawing)."""
-        import shapely
-
-        union = shapely.unary_union(self._geoms)
-        shapely.prepare(union)
-        return union
-
     def bounds(self) -> tuple[float, float, float, float]:
         """``(xmin, ymin, xmax, ymax)`` of the boundary (or of the obstacles, start and goal)."""
-
         if self.boundary is not None:
             pts = self.boundary
         else:
@@ -484,7 +472,6 @@ def random_map(n_obstacles: int, *, seed: int = 0, spacing: float = 2.0) -> Navi
     MapError
         For ``n_obstacles`` outside ``[0, MAX_OBSTACLES]``.
     """
-
     if not 0 <= n_obstacles <= MAX_OBSTACLES:
         raise MapError(f"n_obstacles must be in [0, {MAX_OBSTACLES}], got {n_obstacles!r}")
     rng = np.random.default_rng(seed)
