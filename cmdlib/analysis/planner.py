@@ -67,14 +67,14 @@ class PlannerCosts:
     start_forward: float
     yaw_rate: float
 
-    def move(self, axis: str, length: float) -> float:
-        """Estimated time of a move, s."""
+    def move(self, axis: str, length: float | np.ndarray) -> float | np.ndarray:
+        """Estimated time of a move (or of moves of ``length`` (n,) along one axis), s."""
         if axis == "sideways":
             return self.start_sideways + length / self.speed_sideways
         return self.start_forward + length / self.speed_forward
 
-    def turn(self, angle: float) -> float:
-        """Estimated time of a turn on the spot, s."""
+    def turn(self, angle: float | np.ndarray) -> float | np.ndarray:
+        """Estimated time of a turn on the spot (or of turns ``angle`` (n,)), s."""
         return abs(angle) / self.yaw_rate
 
     @classmethod
@@ -274,9 +274,7 @@ def _move_edges(nav: NavigationMap, P: np.ndarray, axes: tuple, costs: PlannerCo
         out["j"].append(j[k])
         out["axis"].append(np.full(len(k), n_axis))
         out["key"].append(_heading_keys(phi[free]))
-        speed, start = ((costs.speed_sideways, costs.start_sideways) if axis == "sideways" else
-                        (costs.speed_forward, costs.start_forward))
-        out["cost"].append(start + length[k] / speed)            # PlannerCosts.move, elementwise
+        out["cost"].append(costs.move(axis, length[k]))
     return {name: np.concatenate(v) for name, v in out.items()}
 
 
@@ -328,7 +326,7 @@ def _turn_edges(nav: NavigationMap, P: np.ndarray, node: np.ndarray, key: np.nda
     wrap = last > first
     a, b = np.r_[a, last[wrap]], np.r_[b, first[wrap]]
     delta = np.mod(key[b] - key[a], math.pi)
-    cost = np.abs(delta) / costs.yaw_rate                       # PlannerCosts.turn, elementwise
+    cost = costs.turn(delta)
     free_turn = nav.is_clear(shapely.points(P), _turn_radius(nav))
     ok = free_turn[node[a]]
     for e in np.nonzero(~ok)[0]:
