@@ -30,7 +30,7 @@ dependencies:
   # book extra
   - jupyter>=1.0
   - jupyter-book>=1.0,<2
-  - ipywidgets>=8.1
+  - bokeh>=3.4
   - pip:
       # QP/LP solver wheels from PyPI
       - clarabel>=0.9

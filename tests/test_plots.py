@@ -10,7 +10,6 @@ is the height of the smallest axis label there, which must be at least
 from __future__ import annotations
 
 import base64
-from types import SimpleNamespace
 
 import matplotlib
 
@@ -27,7 +26,6 @@ from cmdlib.plots import style  # noqa: E402
 from cmdlib.plots.closedloop import (plot_path_difference, plot_preview_gains, plot_run_comparison,  # noqa: E402
                                      plot_state_comparison)
 from cmdlib.plots.experiment import FIGURE_PANELS, plot_beside  # noqa: E402
-from cmdlib.plots.explorer import EXPLORER_WEIGHTS, explorer_specs, section_animation  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -173,35 +171,6 @@ def test_run_comparison_draws_each_run_and_one_reference(run):
     assert axes[1].get_xlim() == (0.0, 0.8)
     with pytest.raises(ValueError, match="axis must be one of"):
         plot_run_comparison({"first": run}, axis="z")
-
-
-# ---------------------------------------------------------------------------
-# the explorer's static fallback
-# ---------------------------------------------------------------------------
-def test_explorer_specs_pair_the_two_sections_of_every_choice():
-    specs = explorer_specs((1, 4), (0.0, 0.01))
-    assert len(specs) == 2 * 2 * 2
-    origin, through = specs[0], specs[1]
-    assert origin.settings == through.settings and origin.settings.n_c == 1
-    assert dict(origin.through) == {} and dict(through.through) == {"theta_p_dot": 4.0}
-    assert [s.settings.Q[-1] for s in specs[::2]] == [0.0, 0.0, 0.01, 0.01]
-    assert len(explorer_specs()) == 2 * 5 * len(EXPLORER_WEIGHTS)
-
-
-def _fake_section(spec, scale):
-    square = scale * np.array([[-1.0, -0.2], [1.0, -0.2], [1.0, 0.2], [-1.0, 0.2]])
-    return SimpleNamespace(spec=spec, coverage=0.5, section=SimpleNamespace(vertices=square, area=0.8 * scale ** 2))
-
-
-def test_section_animation_embeds_one_frame_per_choice_and_nothing_from_outside():
-    specs = explorer_specs((1, 2, 4), (0.0,))
-    results = [_fake_section(spec, 1.0 + k) for k, spec in enumerate(specs)]
-    html = section_animation(results).data
-    assert html.count("data:image/png;base64,") == 3
-    assert "http://" not in html and "https://" not in html
-    assert "<script" in html
-    with pytest.raises(ValueError, match="pairs"):
-        section_animation(results[:3])
 
 
 # ---------------------------------------------------------------------------
