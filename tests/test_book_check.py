@@ -14,6 +14,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -35,9 +36,13 @@ PNG = base64.b64decode(
     "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8DwHwAFBQIAX8jx0gAAAABJRU5ErkJggg=="
 )
 
-MATHJAX = '<script>window.MathJax = {}</script><script defer src="mathjax/tex-chtml.js"></script>'
+MATHJAX = '<script>window.MathJax = {}</script><script defer src="/mathjax/tex-chtml.js"></script>'
 
-#: page -> body; every page but clean.html holds exactly one kind of fault.
+WIDE_TABLE = ('<div style="overflow-x: auto; width: 300px"><table><tr><th>wide</th></tr>'
+              '<tr><td style="white-space: nowrap">a cell far wider than its 300 px column, which scrolls</td></tr>'
+              "</table></div>")
+
+#: page -> body; every page but clean.html (and wide_data_table.html) holds exactly one kind of fault.
 PAGES = {
     "clean.html": (
         "<h1>A clean page</h1><p>A formula \\(x^2 + \\theta_p\\), displayed:</p>"
@@ -69,6 +74,10 @@ PAGES = {
     "no_download.html": '<div class="cell"><pre>print(1)</pre></div>',
     "dead_link.html": '<a href="nowhere/page.html">gone</a>',
     "script_error.html": "<script>const A = 1;</script><script>const A = 2;</script>",
+    "notebooks/00_scoreboard.html": WIDE_TABLE,  # the front door: its tables must fit (check.FIT_TABLES)
+    "wide_data_table.html": WIDE_TABLE,  # elsewhere a wide table may scroll in its own container
+    "wide_page.html": '<div style="width: 2000px">wider than the 1280 px viewport</div>',
+    "heavy_page.html": '<script src="heavy.js"></script>',
 }
 
 #: page -> a piece of text each of its problems must contain.
@@ -86,6 +95,9 @@ EXPECTED = {
     "no_download.html": "no .ipynb download",
     "dead_link.html": "link to a missing file: nowhere/page.html",
     "script_error.html": "page error",
+    "notebooks/00_scoreboard.html": "table 1 scrolls sideways at 1280 px",
+    "wide_page.html": "the page scrolls sideways at 1280 px",
+    "heavy_page.html": "more than 8 MB",
 }
 
 
@@ -94,11 +106,13 @@ def _site(root: Path) -> Path:
     shutil.copytree(mathjax, root / "mathjax")
     (root / "dot.png").write_bytes(PNG)
     (root / "clean.ipynb").write_text("{}")
+    (root / "heavy.js").write_text("//" + "x" * (check.MAX_PAGE_BYTES + 1000))
     (root / "wide.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="1000" height="20">'
                                    '<rect width="1000" height="20" fill="gray"/></svg>')
     for name, body in PAGES.items():
         title = "A \\(t_{exec}\\) title" if name == "raw_math.html" else name
         mathjax = "" if name == "raw_math.html" else MATHJAX
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
         (root / name).write_text(f"<!doctype html><html><head><title>{title}</title>{mathjax}</head>"
                                  f"<body>{body}</body></html>")
     (root / "index.html").write_text('<html><head><meta http-equiv="refresh" content="0; url=clean.html"></head></html>')
@@ -123,13 +137,14 @@ def checked(tmp_path_factory, chromium) -> tuple[dict, Path]:
 def test_every_page_but_the_redirect_is_checked(checked):
     results, shots = checked
     assert set(results) == set(PAGES), "index.html is a redirect and is skipped; every other page is opened"
-    assert {p.name for p in shots.glob("*.png")} == {n.replace(".html", ".png") for n in PAGES}
+    assert {p.name for p in shots.glob("*.png")} == {n.replace("/", "__").replace(".html", ".png") for n in PAGES}
 
 
 def test_clean_pages_pass(checked):
     results, _ = checked
     assert results["clean.html"] == []
     assert results["other.html"] == []
+    assert results["wide_data_table.html"] == []
 
 
 @pytest.mark.parametrize("page", sorted(EXPECTED))
@@ -170,3 +185,73 @@ def test_page_titles_lose_their_tex():
     assert offline_book.plain_title(title) == "Real-time: t_exec and n_c = 28"
     assert offline_book.tex_to_text(r"\theta_p \le \pi, \mathrm{d}t") == "θ_p ≤ π, dt"
     assert offline_book.plain_title("No math") == "No math"
+
+
+# ---------------------------------------------------------------------------
+# explorers: the check clicks every button and compares the drawing with the stored case
+# ---------------------------------------------------------------------------
+#: page -> (what is changed in the working explorer's HTML, a piece of text its problems must contain);
+#: the callback's code sits in a JavaScript string of single quotes: no single quotes here
+BROKEN_EXPLORERS = {
+    "wrong_case.html": ("chosen.s[source_name]", "0", "column 'v' is not the stored case"),
+    "never_redrawn.html": ("source.data = data;", ";", "column 'v' is not the stored case"),
+    "missing_case.html": ("const chosen = cases[key];", "const chosen = cases[key + 1];",
+                          "console error while driving an explorer"),
+    "wrong_text.html": ("model[attr] = chosen.t[text_name]", "model[attr] = key", "text 't' is \"2|y\""),
+}
+
+
+def _explorer_html() -> str:
+    """A small explorer of the engine of cmdlib.plots.explorer: two controls, six stored cases."""
+    from bokeh.layouts import column
+    from bokeh.models import ColumnDataSource, Div
+    from bokeh.plotting import figure
+
+    from cmdlib.plots.explorer import Control, ExplorerCase, explorer_page
+
+    controls = [Control("a", "a", ("1", "2", "3")), Control("b", "b", ("x", "y"), active=1)]
+    cases = {(a, b): ExplorerCase(sources={"s": {"v": np.array([float(a), 0.5 * (b == "y"), float(a) ** 2])}},
+                                  texts={"t": f"case {a}{b}"})
+             for a in ("1", "2", "3") for b in ("x", "y")}
+    source, text = ColumnDataSource(), Div()
+    fig = figure(width=300, height=200)
+    fig.line("v", "v", source=source)
+    return explorer_page("e", controls, cases, {"s": source}, {"t": (text, "text")}, column(fig, text)).html
+
+
+@pytest.fixture(scope="module")
+def explorers_checked(tmp_path_factory, chromium) -> tuple[dict, dict]:
+    root = tmp_path_factory.mktemp("explorers")
+    good = _explorer_html()
+    pages = {"explorer.html": good}
+    for name, (old, new, _) in BROKEN_EXPLORERS.items():
+        assert old in good, f"{old!r} not in the explorer's page: update BROKEN_EXPLORERS"
+        pages[name] = good.replace(old, new)
+    for name, body in pages.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(f"<!doctype html><html><head><title>{name}</title></head><body>{body}</body></html>")
+    stats: dict = {}
+    return check.check_book(root, chromium=chromium, explorers=stats), stats
+
+
+def test_a_working_explorer_passes_with_every_button_clicked(explorers_checked):
+    results, stats = explorers_checked
+    assert results["explorer.html"] == []
+    assert stats["explorer.html"] == [{"name": "e", "clicks": 5, "cases": 6, "cases_stored": 6}]
+
+
+@pytest.mark.parametrize("page", sorted(BROKEN_EXPLORERS))
+def test_an_explorer_with_a_broken_callback_fails(explorers_checked, page):
+    results, _ = explorers_checked
+    expected = BROKEN_EXPLORERS[page][2]
+    assert any(expected in p for p in results[page]), f"{page}: expected {expected!r} in {results[page]}"
+
+
+def test_paper_figures_take_the_paper_s_name_and_the_book_s_own_are_numbered_without_them():
+    numbers = {"a": {"figure": {"f1": (1,), "fig4": (2,)}, "table": {"t": (1,)}},
+               "b": {"figure": {"f3": (3,), "fig7": (4,), "f5": (5,)}}}
+    renumbered = offline_book.renumber_figures(numbers, {"a": {"fig4"}, "b": {"fig7"}})
+    assert renumbered == {"a": {"figure": {"f1": (1,)}, "table": {"t": (1,)}}, "b": {"figure": {"f3": (2,), "f5": (3,)}}}
+    assert offline_book.PAPER_FIGURE.match("Fig. 4 of the paper, reproduced: the slacks")
+    assert offline_book.PAPER_FIGURE.match("The paper’s Fig. 12 (the y step on the robot) beside the simulation")
+    assert not offline_book.PAPER_FIGURE.match("The y step of the paper’s Fig. 7 at three weights")
