@@ -99,7 +99,9 @@ sphinx:
       - offline_book
     mathjax_path: mathjax/tex-chtml.js
     html_show_sourcelink: false
-    # The book's own figures are "Figure n" so they cannot be mistaken for the paper's "Fig. n".
+    # The book's own figures are "Figure n" so they cannot be mistaken for the paper's "Fig. n"; a
+    # reproduction of one of the paper's figures ("Fig. 4 of the paper, reproduced: ...") has no book
+    # number at all (book/_ext/offline_book.py), so its caption does not contradict itself.
     numfig_format:
       figure: "Figure %s"
       table: "Table %s"
@@ -109,9 +111,9 @@ sphinx:
     # is parsed like the page itself: pipe tables, and $...$ math rendered by MathJax
     # (the "gfm" format left the math as raw text).  A "|" inside a cell must be written "\|".
     nb_render_markdown_format: myst
-    # Widgets (the explorer of notebooks/03h_feasibility) are not embedded from a CDN:
-    # no require.js, no @jupyter-widgets/html-manager.  A live widget needs a kernel (make lab);
-    # on the page its output stays empty.
+    # No widget manager: nothing embeds require.js or @jupyter-widgets/html-manager from a CDN.  The
+    # book's explorers (cmdlib.plots.explorer) are Bokeh standalone output with BokehJS inline in
+    # the page, so they need neither a kernel nor the network.
     nb_ipywidgets_js: {}
     # Code cells tagged hide-input / hide-output / hide-cell fold into a <details> element
     # (plain HTML, works offline) behind this prompt; remove-input / remove-output /

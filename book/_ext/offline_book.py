@@ -11,9 +11,15 @@ Jupyter Book 1.x build does not:
 - **Page titles without TeX.**  A heading with math (``# Timing: $t_{exec}$``) renders through
   MathJax in the page, but the browser's title bar (and the theme's print-only heading) shows
   plain text: there the math is turned into readable text (``t_exec``, Greek letters and
-  operators as Unicode) instead of TeX source.
+  operators as Unicode) instead of TeX source; so does the text of a link to the page
+  (``{doc}`04_timing```), which Sphinx takes from the title with the TeX left in.
 - **Tables that fit.**  ``static/offline_book.css`` sets tables in slightly smaller type with
   tighter cells, so a table of six to eight columns fits the text column instead of scrolling.
+- **The paper's figures under the paper's numbers.**  A figure whose caption begins with the
+  paper's figure number ("Fig. 4 of the paper, reproduced: ...", or "The paper's Fig. 12 ...") is
+  named by that caption alone: it takes no book number ("Figure 6: The paper's Fig. 4" would
+  contradict itself), and the book's own figures are numbered 1, 2, ... without them
+  (:func:`renumber_figures`).  Refer to such a figure with ``{ref}`` (a ``{numref}`` finds no number).
 - **Each script once.**  Sphinx 7 repeats inline scripts that an extension adds after the
   builder started (``app.add_js_file(None, body=...)``); repeated ``const`` declarations are
   page errors, so duplicates are dropped from every page.
@@ -26,6 +32,7 @@ import re
 from pathlib import Path
 
 import nbformat
+from docutils import nodes
 from docutils.utils.math import tex2unichar
 from sphinx.application import Sphinx
 from sphinx.util import logging
@@ -37,6 +44,9 @@ _TEX_SYMBOLS: dict[str, str] = {}
 for _table in ("mathalpha", "mathord", "mathbin", "mathrel", "mathop", "mathpunct", "space"):
     _TEX_SYMBOLS.update(getattr(tex2unichar, _table))
 _TEX_SYMBOLS.update({"dot": "", "ldots": "…", "cdots": "⋯", ",": " ", ";": " ", "quad": " ", "!": ""})
+
+#: The start of a caption that names one of the paper's figures as the figure's subject.
+PAPER_FIGURE = re.compile(r"^(Fig\. \d+ of the paper|The paper[’']s Figs?\. \d+)")
 
 _MATH_SPAN = re.compile(r'<span class="math[^"]*">(.*?)</span>', re.DOTALL)
 _INLINE_MATH = re.compile(r"\\\((.*?)\\\)", re.DOTALL)
@@ -120,6 +130,64 @@ def _fix_title_and_scripts(app: Sphinx, pagename: str, templatename, context: di
         scripts[:] = unique
 
 
+def renumber_figures(fignumbers: dict, unnumbered: dict) -> dict:
+    """Sphinx's figure numbers (``{doc: {"figure": {id: (..., n)}}}``) without the figures of
+    ``unnumbered`` (``{doc: set of ids}``), the others numbered 1, 2, ... in their order (per prefix).
+
+    >>> renumber_figures({"a": {"figure": {"f1": (1,), "f2": (2,)}}, "b": {"figure": {"f3": (3,)}}},
+    ...                  {"a": {"f2"}})
+    {'a': {'figure': {'f1': (1,)}}, 'b': {'figure': {'f3': (2,)}}}
+    """
+    out = {doc: {kind: dict(ids) for kind, ids in kinds.items()} for doc, kinds in fignumbers.items()}
+    figures = sorted((tuple(n), doc, fid) for doc, kinds in fignumbers.items()
+                     for fid, n in kinds.get("figure", {}).items())
+    counters: dict[tuple, int] = {}
+    for number, doc, fid in figures:
+        if fid in unnumbered.get(doc, ()):
+            del out[doc]["figure"][fid]
+            continue
+        prefix = number[:-1]
+        counters[prefix] = counters.get(prefix, 0) + 1
+        out[doc]["figure"][fid] = prefix + (counters[prefix],)
+    return out
+
+
+def _collect_paper_figures(app: Sphinx, doctree) -> None:
+    found = set()
+    for figure in doctree.findall(nodes.figure):
+        caption = next(iter(figure.findall(nodes.caption)), None)
+        if caption is not None and figure["ids"] and PAPER_FIGURE.match(caption.astext()):
+            found.add(figure["ids"][0])
+    _paper_figures(app.env)[app.env.docname] = found
+
+
+def _paper_figures(env) -> dict:
+    if not hasattr(env, "cmdlib_paper_figures"):
+        env.cmdlib_paper_figures = {}
+    return env.cmdlib_paper_figures
+
+
+def _purge_paper_figures(app: Sphinx, env, docname: str) -> None:
+    _paper_figures(env).pop(docname, None)
+
+
+def _merge_paper_figures(app: Sphinx, env, docnames, other) -> None:
+    _paper_figures(env).update({d: f for d, f in _paper_figures(other).items() if d in docnames})
+
+
+def _renumber(app: Sphinx, env) -> list:
+    env.toc_fignumbers = renumber_figures(env.toc_fignumbers, _paper_figures(env))
+    return []
+
+
+def _plain_link_titles(app: Sphinx, doctree) -> None:
+    """The page's title as links to it show it (Sphinx's copy of the heading): math as plain text."""
+    for store in (app.env.titles, app.env.longtitles):
+        title = store.get(app.env.docname)
+        for math in list(title.findall(nodes.math)) if title is not None else ():
+            math.replace_self(nodes.Text(tex_to_text(math.astext())))
+
+
 def _add_static_path(app: Sphinx) -> None:
     app.config.html_static_path.append(str(Path(__file__).parent / "static"))
 
@@ -130,4 +198,10 @@ def setup(app: Sphinx) -> dict:
     # before sphinx-book-theme builds its header buttons (priority 501)
     app.connect("html-page-context", _add_ipynb_download, priority=400)
     app.connect("html-page-context", _fix_title_and_scripts, priority=900)
+    app.connect("doctree-read", _collect_paper_figures)
+    app.connect("doctree-read", _plain_link_titles, priority=900)  # after Sphinx's title collector
+    app.connect("env-purge-doc", _purge_paper_figures)
+    app.connect("env-merge-info", _merge_paper_figures)
+    # after Sphinx's own numbering (the toctree collector's handler, priority 500)
+    app.connect("env-get-updated", _renumber, priority=900)
     return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}
