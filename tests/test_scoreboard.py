@@ -105,6 +105,19 @@ def test_with_causes_fills_only_the_differing_claims():
     assert scoreboard.scoreboard_rows(claims)[2]["cause"] == claims[2].cause
 
 
+def test_compact_rows_fold_the_cause_and_the_note_into_one_toggle_per_row():
+    """The book's scoreboard: five short columns and a <details> toggle, so it fits a 1280 px screen."""
+    claims = scoreboard.with_causes(_claims(), {"c": "torque limit (tau_bar <= 0.05 N m)"})
+    rows = scoreboard.table_rows(claims, compact=True)
+    assert [list(r) for r in rows] == [["claim", "paper", "cmdlib", "tolerance", "verdict", "details"]] * 3
+    assert rows[1]["details"] == "<details><summary>note</summary>note</details>"
+    assert rows[2]["details"] == ("<details><summary>cause, note</summary>*Cause*: torque limit (tau_bar <= 0.05 N m). "
+                                  "*Note*: model differs</details>")
+    full = scoreboard.table_rows(claims)
+    assert [{k: r[k] for k in ("claim", "paper", "cmdlib", "tolerance", "verdict")} for r in full] == \
+        [{k: r[k] for k in ("claim", "paper", "cmdlib", "tolerance", "verdict")} for r in rows]
+
+
 def test_compute_scoreboard_is_the_evaluator_on_the_baseline(monkeypatch):
     """Every row is evaluate(key) on the baseline, in the order of CLAIMS; causes only where given."""
     calls = []

@@ -484,13 +484,25 @@ def scoreboard_rows(claims: list[Claim]) -> list[dict]:
     return [dataclasses.asdict(c) for c in claims]
 
 
-def table_rows(claims: list[Claim]) -> list[dict]:
+def table_rows(claims: list[Claim], *, compact: bool = False) -> list[dict]:
     """Rows for :func:`cmdlib.report.markdown_table`: ``claim``, ``paper``, ``cmdlib``, ``tolerance``, ``verdict``
-    (in bold where it differs), ``cause`` (when some claim has one) and ``note``."""
+    (in bold where it differs), ``cause`` (when some claim has one) and ``note``.
+
+    ``compact`` folds the cause and the note of each row into one toggle (an HTML ``<details>`` in a
+    last column ``details``), so that the table fits a 1280 px screen without scrolling sideways.
+    """
     with_cause = any(c.cause for c in claims)
-    return [{"claim": c.claim, "paper": c.paper, "cmdlib": c.measured, "tolerance": c.tolerance,
-             "verdict": f"**{c.verdict}**" if c.verdict == "differs" else c.verdict}
-            | ({"cause": c.cause} if with_cause else {}) | {"note": c.note} for c in claims]
+    rows = []
+    for c in claims:
+        row = {"claim": c.claim, "paper": c.paper, "cmdlib": c.measured, "tolerance": c.tolerance,
+               "verdict": f"**{c.verdict}**" if c.verdict == "differs" else c.verdict}
+        if compact:
+            summary, text = ("cause, note", f"*Cause*: {c.cause}. *Note*: {c.note}") if c.cause else ("note", c.note)
+            row["details"] = f"<details><summary>{summary}</summary>{text}</details>"
+        else:
+            row |= ({"cause": c.cause} if with_cause else {}) | {"note": c.note}
+        rows.append(row)
+    return rows
 
 
 def verdict_counts(claims: list[Claim]) -> dict:
