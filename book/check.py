@@ -204,11 +204,15 @@ EXPLORER_HELPER = r"""
       idx.forEach((i, j) => { if (models[j].active !== i) models[j].active = i; });
       const key = idx.map((i, j) => m.controls[j].labels[i]).join("|");
       const deadline = performance.now() + timeout_ms;
-      let found;
-      do {
-        await new Promise((resolve) => setTimeout(resolve, 0));
+      let found = compare(m, key);
+      for (let spin = 0; found.length && spin < 50; spin++) {  // the callback's promise settles in microtasks
+        await Promise.resolve();
         found = compare(m, key);
-      } while (found.length && performance.now() < deadline);
+      }
+      while (found.length && performance.now() < deadline) {
+        await new Promise((resolve) => setTimeout(resolve, 10));
+        found = compare(m, key);
+      }
       for (const p of found) out.push(`${key}: ${p}`);
       if (out.length >= 5) return {problems: out, cases: k + 1};  // broken: no need to wait on every case
     }

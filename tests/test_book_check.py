@@ -255,3 +255,22 @@ def test_paper_figures_take_the_paper_s_name_and_the_book_s_own_are_numbered_wit
     assert offline_book.PAPER_FIGURE.match("Fig. 4 of the paper, reproduced: the slacks")
     assert offline_book.PAPER_FIGURE.match("The paper’s Fig. 12 (the y step on the robot) beside the simulation")
     assert not offline_book.PAPER_FIGURE.match("The y step of the paper’s Fig. 7 at three weights")
+
+
+def test_an_explorer_works_from_file_with_no_network(tmp_path, chromium):
+    """Opened as a file:// page in an offline browser, nothing is requested and every button works."""
+    from playwright.sync_api import sync_playwright
+
+    page_path = tmp_path / "explorer.html"
+    page_path.write_text(f"<!doctype html><html><head><title>e</title></head><body>{_explorer_html()}</body></html>")
+    requested = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=check.CHROMIUM_FLAGS)
+        context = browser.new_context(offline=True)
+        context.route("**/*", lambda r: (requested.append(r.request.url), r.continue_()))
+        page = context.new_page()
+        page.goto(page_path.as_uri(), wait_until="load")
+        problems, stats = check.drive_explorers(page)
+        browser.close()
+    assert problems == [] and stats[0]["cases"] == 6
+    assert requested == [page_path.as_uri()], "the page loads nothing but itself"
