@@ -2,13 +2,13 @@
 processes): the same results as the serial run, bit for bit, also when a worker dies mid-sweep.
 
 One cluster serves the module (started by :func:`cmdlib.analysis.executors.make_executor`);
-the computations are real but small (coarse MCAS sections, 0.5 s Monte Carlo runs), so the
-module takes well under a minute on two cores.
+the computations are real but small (coarse MCAS sections, 0.3 s Monte Carlo runs).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import signal
@@ -19,10 +19,12 @@ import distributed
 import numpy as np
 import pytest
 
+from cmdlib import cache as cmdlib_cache
 from cmdlib import cli
 from cmdlib.analysis import executors
 from cmdlib.analysis.executors import DaskExecutor, SchedulerError, make_executor
-from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo, run_monte_carlo_case
+from cmdlib.analysis.campaign import RunRecord, run_case
+from cmdlib.analysis.montecarlo import MonteCarloCase, monte_carlo
 from cmdlib.analysis.sections import SectionSpec, compute_section
 from cmdlib.analysis.sweep import SweepItemError, run_sweep
 from cmdlib.controller import fig5_settings, fig6_settings
@@ -31,7 +33,7 @@ from cmdlib.controller import fig5_settings, fig6_settings
 SPECS = [SectionSpec(fig5_settings(1), tol=1e-2), SectionSpec(fig5_settings(2), tol=1e-2),
          SectionSpec(fig6_settings(2), tol=1e-2)]
 #: Short Monte Carlo runs with parameter mismatch and noise.
-SHORT = {"duration": 0.5}
+SHORT = {"duration": 0.3}
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +48,9 @@ def cluster():
 def same(a, b, where="value"):
     """Assert ``a`` and ``b`` are equal bit for bit, field by field (wall-clock times excepted)."""
     assert type(a) is type(b), where
-    if dataclasses.is_dataclass(a):
+    if isinstance(a, RunRecord):
+        assert a == b, where    # every figure but the wall time, NaN equal to NaN
+    elif dataclasses.is_dataclass(a):
         for f in dataclasses.fields(a):
             if not f.name.endswith("time_s"):
                 same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
@@ -72,7 +76,7 @@ def kill_worker_once(item):
     if marker and not Path(marker).exists():
         Path(marker).touch()
         os.kill(os.getpid(), signal.SIGKILL)
-    return run_monte_carlo_case(case)
+    return run_case(case)
 
 
 def fail_on_three(x):
@@ -80,11 +84,6 @@ def fail_on_three(x):
     if x == 3:
         raise ArithmeticError("three is not allowed")
     return x
-
-
-def other_version() -> str:
-    """The code version as this process reports it: faked in the test process only."""
-    return os.environ.get("CMDLIB_TEST_FAKE_VERSION") or executors.package_version()
 
 
 def test_a_section_sweep_on_dask_equals_the_serial_one_and_is_cached_by_the_caller(cluster, tmp_path):
@@ -105,31 +104,14 @@ def test_a_section_sweep_on_dask_equals_the_serial_one_and_is_cached_by_the_call
 
 def test_a_monte_carlo_on_a_scheduler_address_equals_the_serial_one(cluster):
     address = cluster.client.scheduler.address
-    serial = monte_carlo((0.0, 20.0), 2, max_workers=1, progress=False, cache=False, **SHORT)
+    serial = monte_carlo((0.0, 20.0), 1, noise_scales=(1.0, 3.0), max_workers=1, progress=False, cache=False, **SHORT)
     with make_executor(address) as remote:
         assert isinstance(remote, DaskExecutor) and remote.check_workers() == 2
-        dask = monte_carlo((0.0, 20.0), 2, executor=remote, progress=False, cache=False, **SHORT)
+        dask = monte_carlo((0.0, 20.0), 1, noise_scales=(1.0, 3.0), executor=remote, progress=False, cache=False,
+                           **SHORT)
     assert dask.executor == f"dask({address})" and len(dask.results) == 4
     same(dask.results, serial.results)
     assert dask.table() == serial.table()
-
-
-def test_a_sweep_survives_a_worker_killed_mid_sweep(cluster, tmp_path):
-    client = cluster.client
-    cases = [MonteCarloCase(mismatch_percent=10.0, seed=s, **SHORT) for s in range(4)]
-    marker = tmp_path / "killed"
-    items = [(case, str(marker) if i == 1 else "") for i, case in enumerate(cases)]
-    pids = set(client.run(os.getpid).values())
-    swept = run_sweep(kill_worker_once, items, executor=cluster, progress=False, cache_namespace="t-kill",
-                      cache_root=tmp_path)
-    assert marker.exists(), "no worker was killed"
-    assert swept.n_computed == len(items) and not any(swept.from_cache)
-    same(list(swept), [run_monte_carlo_case(c) for c in cases])
-    client.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
-    assert set(client.run(os.getpid).values()) != pids
-    again = run_sweep(kill_worker_once, items, max_workers=1, progress=False, cache_namespace="t-kill",
-                      cache_root=tmp_path)
-    assert all(again.from_cache)
 
 
 def test_an_item_failing_on_a_worker_names_the_item_and_keeps_the_others(cluster, tmp_path):
@@ -143,10 +125,32 @@ def test_an_item_failing_on_a_worker_names_the_item_and_keeps_the_others(cluster
 
 
 def test_workers_running_other_code_are_refused(cluster, monkeypatch):
-    monkeypatch.setattr(executors, "package_version", other_version)
+    # os.getenv with the true version as default: the workers (spawned before the variable is set)
+    # report it, this process the fake one; a partial of os.getenv pickles without this module
+    monkeypatch.setattr(cmdlib_cache, "package_version",
+                        functools.partial(os.getenv, "CMDLIB_TEST_FAKE_VERSION", cmdlib_cache.package_version()))
     monkeypatch.setenv("CMDLIB_TEST_FAKE_VERSION", "src-0123456789abcdef")  # this process only
     with pytest.raises(SchedulerError, match="run another version of cmdlib"):
         DaskExecutor(cluster.client).check_workers()
+
+
+def test_a_sweep_survives_a_worker_killed_mid_sweep(cluster, tmp_path):
+    # the last test on the cluster: the restarted worker never has to import this module
+    client = cluster.client
+    cases = [MonteCarloCase(mismatch_percent=10.0, seed=s, **SHORT) for s in range(4)]
+    marker = tmp_path / "killed"
+    items = [(case, str(marker) if i == 1 else "") for i, case in enumerate(cases)]
+    pids = set(client.run(os.getpid).values())
+    swept = run_sweep(kill_worker_once, items, executor=cluster, progress=False, cache_namespace="t-kill",
+                      cache_root=tmp_path)
+    assert marker.exists(), "no worker was killed"
+    assert swept.n_computed == len(items) and not any(swept.from_cache)
+    same(list(swept), [run_case(c) for c in cases])
+    client.wait_for_workers(2, timeout=60)  # the nanny restarted the killed worker
+    assert set(client.run(os.getpid).values()) != pids
+    again = run_sweep(kill_worker_once, items, max_workers=1, progress=False, cache_namespace="t-kill",
+                      cache_root=tmp_path)
+    assert all(again.from_cache)
 
 
 def test_an_unreachable_scheduler_is_one_clear_error(capsys):

@@ -10,6 +10,7 @@ import dataclasses
 import os
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
@@ -256,7 +257,6 @@ def test_results_are_cached_as_they_finish_not_in_input_order(tmp_path):
 ])
 def test_engines_are_resolved_from_the_settings(scheduler, workers, expected):
     assert resolve_engine(scheduler, workers, environ={}) == expected
-    assert expected.uses_dask == (expected.kind in ("dask", "dask-local"))
 
 
 def test_the_environment_names_the_scheduler_only_when_no_setting_is_given():
@@ -355,6 +355,15 @@ def _parse(argv):
     return parser.parse_args(argv)
 
 
+def test_a_process_pool_left_by_an_interrupt_drops_the_work_not_started():
+    """Ctrl-C during a sweep: the pool does not run the queued items before the command exits."""
+    with pytest.raises(KeyboardInterrupt):
+        with ProcessPool(1) as pool:
+            futures = [pool.submit(time.sleep, 0.2) for _ in range(20)]
+            raise KeyboardInterrupt
+    assert sum(f.cancelled() for f in futures) >= 15
+
+
 def test_the_executor_options_give_the_same_engines():
     with executor_from_args(_parse(["--workers", "1"])) as ex:
         assert isinstance(ex, SerialExecutor)
@@ -377,18 +386,20 @@ def test_cache_rebuild_reports_bad_executor_options_on_one_line(capsys, argv):
 
 
 def test_cache_rebuild_runs_every_rebuild_on_one_executor(monkeypatch, capsys):
+    from cmdlib.cli import cache as cli_cache
+
     seen = []
 
     def rebuild(name):
         def run(*, executor, progress, refresh):
             seen.append((name, executor, refresh))
             return {"computed": len(seen)}
-        return name, run
+        return name, types.SimpleNamespace(rebuild_cache=run)
 
-    from_library = dict(cli.cache.CACHE_REBUILDERS)
-    assert from_library["sections"].__module__ == "cmdlib.analysis.sections"
-    assert from_library["monte carlo"].__module__ == "cmdlib.analysis.montecarlo"
-    monkeypatch.setattr(cli.cache, "CACHE_REBUILDERS", (rebuild("a"), rebuild("b")))
+    from_library = dict(cli_cache.CACHE_REBUILDERS)
+    assert from_library["sections"].rebuild_cache.__module__ == "cmdlib.analysis.sections"
+    assert from_library["monte carlo"].rebuild_cache.__module__ == "cmdlib.analysis.montecarlo"
+    monkeypatch.setattr(cli_cache, "CACHE_REBUILDERS", (rebuild("a"), rebuild("b")))
     assert cli.main(["cache", "rebuild", "--missing-only", "--workers", "1"]) == 0
     assert [n for n, _, _ in seen] == ["a", "b"] and seen[0][1] is seen[1][1]
     assert isinstance(seen[0][1], SerialExecutor) and seen[0][2] is False

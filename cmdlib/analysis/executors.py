@@ -1,31 +1,17 @@
 """Where a sweep runs: in this process, on a local process pool, or on a Dask cluster.
 
-:func:`make_executor` turns two settings into a context manager that yields an executor for
-:func:`cmdlib.analysis.sweep.run_sweep` (or any code using ``submit`` / ``map``) and shuts it
-down cleanly on exit:
+:func:`make_executor` turns two settings into a context manager yielding an executor for
+:func:`cmdlib.analysis.sweep.run_sweep` (or any code using ``submit``), shut down on exit:
+``make_executor()`` is ``$CMDLIB_SCHEDULER`` if set, else a process pool with one worker per
+core; ``workers=1`` this process (:class:`SerialExecutor`); ``workers=N`` a :class:`ProcessPool`;
+``"local"`` a ``distributed.LocalCluster`` of N single-threaded worker processes; an address
+(``"tcp://HOST:PORT"``) the running Dask scheduler there (its cluster decides the workers and
+is left running).  ``workers=...`` alone always means this machine.
 
-=====================================  =====================================================
-``make_executor()``                    ``$CMDLIB_SCHEDULER`` if set, else a local process
-                                       pool with one worker per core
-``make_executor(workers=1)``           :class:`SerialExecutor`: in this process
-``make_executor(workers=N)``           :class:`ProcessPool` of N local worker processes
-``make_executor("local", workers=N)``  a ``distributed.LocalCluster`` of N single-threaded
-                                       worker processes, closed on exit
-``make_executor("tcp://HOST:PORT")``   the running Dask scheduler at that address (the
-                                       cluster decides its workers; it is left running)
-=====================================  =====================================================
-
-``CMDLIB_SCHEDULER`` (``"local"`` or an address) is the scheduler used when neither setting is
-given, so ``CMDLIB_SCHEDULER=tcp://10.0.0.5:8786 make cache`` puts every default sweep on that
-cluster; ``workers=...`` alone always means this machine.
-
-Dask (the ``distributed`` package, the ``cmdlib[dask]`` extra) is imported only when a Dask
-engine is asked for.  Before a Dask executor is handed out, every worker connected at that
-moment is asked for the :func:`cmdlib.cache.package_version` of its ``cmdlib``: a worker running other code
-would put its results in the cache under this code's key, so a mismatch is refused
-(:class:`SchedulerError`).  A Dask task whose worker dies (killed, out of memory, a lost
-machine) is run again on another worker by the scheduler, and its result reaches the caller
-as usual; a local process pool cannot do that (a dead worker breaks the pool).
+Dask (the ``cmdlib[dask]`` extra) is imported only when a Dask engine is asked for.  Every
+worker connected when the executor is handed out must run this ``cmdlib``
+(:func:`cmdlib.cache.package_version`): a worker running other code would put its results in
+the cache under this code's key, so it is refused (:class:`SchedulerError`).
 """
 
 from __future__ import annotations
@@ -41,7 +27,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from cmdlib.cache import package_version
+from cmdlib import lazy
+
+cache = lazy.module("cmdlib.cache")  # package_version, for a Dask cluster only: the command line's parsers import this module
 
 __all__ = ["ENV_SCHEDULER", "LOCAL", "Engine", "SchedulerError", "SerialExecutor", "ProcessPool",
            "DaskExecutor", "resolve_engine", "open_engine", "make_executor", "executor_label"]
@@ -66,33 +54,11 @@ class SchedulerError(ValueError):
 
 @dataclass(frozen=True)
 class Engine:
-    """Resolved execution settings (nothing started yet).
+    """Resolved execution settings (nothing started yet)."""
 
-    Attributes
-    ----------
-    kind : {"serial", "process-pool", "dask-local", "dask"}
-    workers : int or None
-        Worker processes of a local engine (None for a scheduler at an address).
-    address : str or None
-        Scheduler address of ``kind="dask"``, with its scheme (``tcp://`` by default).
-    """
-
-    kind: str
-    workers: int | None = None
-    address: str | None = None
-
-    @property
-    def uses_dask(self) -> bool:
-        """Whether this engine needs the ``distributed`` package."""
-        return self.kind in ("dask-local", "dask")
-
-
-def _check_workers(workers: int | None) -> int | None:
-    if workers is None:
-        return None
-    if isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    return int(workers)
+    kind: str                    # "serial", "process-pool", "dask-local" or "dask"
+    workers: int | None = None   # worker processes of a local engine
+    address: str | None = None   # the scheduler of kind "dask", with its scheme
 
 
 def _parse_address(text: str, source: str) -> str:
@@ -106,31 +72,25 @@ def _parse_address(text: str, source: str) -> str:
 
 def resolve_engine(scheduler: str | None = None, workers: int | None = None, *,
                    environ: Any = os.environ) -> Engine:
-    """The engine of the settings, validated (see the module docstring for the rules).
+    """The :class:`Engine` of the settings, validated.
 
     Parameters
     ----------
     scheduler : str, optional
-        ``"local"`` (a local Dask cluster) or a scheduler address (``tcp://host:8786``,
-        ``host:8786``, ``tls://...``). Default: ``$CMDLIB_SCHEDULER`` when ``workers`` is None
-        too, else none (a local pool).
+        ``"local"`` or a scheduler address (``tcp://host:8786``, ``host:8786``, ``tls://...``).
+        Default: ``environ["CMDLIB_SCHEDULER"]`` when ``workers`` is None too, else a local pool.
     workers : int, optional
-        Worker processes of a local engine (default: ``os.cpu_count()``; 1 = serial, without
-        a scheduler). Not allowed with an address: that cluster has its own workers.
-    environ : mapping
-        Where ``CMDLIB_SCHEDULER`` is read (default ``os.environ``).
-
-    Returns
-    -------
-    Engine
+        Worker processes of a local engine (default ``os.cpu_count()``; 1: serial); not with an
+        address (that cluster has its own workers).
 
     Raises
     ------
     ValueError
         For a malformed address, ``workers < 1``, or ``workers`` with an address.
     """
-    workers = _check_workers(workers)
-    source = "scheduler"
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    workers, source = None if workers is None else int(workers), "scheduler"
     if scheduler is None and workers is None and environ.get(ENV_SCHEDULER, "").strip():
         scheduler, source = environ[ENV_SCHEDULER], ENV_SCHEDULER
     if scheduler is None:
@@ -171,19 +131,18 @@ class ProcessPool(concurrent.futures.ProcessPoolExecutor):
         self.workers = workers
         self.label = f"process-pool({workers})"
 
+    def __exit__(self, exc_type, exc_val, exc_tb):
+        """Shut down; after an error or an interrupt (Ctrl-C), drop the work not yet started."""
+        self.shutdown(wait=True, cancel_futures=exc_type is not None)
+        return False
+
 
 class DaskExecutor(concurrent.futures.Executor):
-    """A ``distributed.Client`` seen as a ``concurrent.futures`` executor.
+    """A ``distributed.Client`` (used, not closed) seen as a ``concurrent.futures`` executor.
 
-    ``submit`` returns a :class:`concurrent.futures.Future` (so ``as_completed`` and ``wait``
-    work) of a Dask task submitted with ``pure=False``; cancelling it cancels the task.
-
-    Parameters
-    ----------
-    client : distributed.Client
-        Used, not closed.
-    label : str
-        How :func:`executor_label` names it (default ``"dask(<scheduler address>)"``).
+    ``submit`` returns a :class:`concurrent.futures.Future` of a Dask task submitted with
+    ``pure=False``; cancelling it cancels the task.  A task whose worker dies is run again on
+    another worker by the scheduler.
     """
 
     def __init__(self, client: Any, label: str | None = None) -> None:
@@ -200,15 +159,10 @@ class DaskExecutor(concurrent.futures.Executor):
         self._executor.shutdown(wait=wait and not cancel_futures)
 
     def check_workers(self) -> int:
-        """Raise :class:`SchedulerError` unless every connected worker runs this ``cmdlib``.
-
-        Returns
-        -------
-        int
-            The number of workers checked (0 logs a warning: tasks wait until one joins).
-        """
-        versions = self.client.run(package_version)
-        mine = package_version()
+        """The number of workers checked; :class:`SchedulerError` unless every connected worker runs
+        this ``cmdlib`` (none: a warning, tasks wait until one joins)."""
+        versions = self.client.run(cache.package_version)
+        mine = cache.package_version()
         other = sorted(worker for worker, version in versions.items() if version != mine)
         if other:
             raise SchedulerError(f"the Dask workers {', '.join(other)} run another version of cmdlib "
@@ -220,10 +174,10 @@ class DaskExecutor(concurrent.futures.Executor):
 
 
 def executor_label(executor: Any) -> str:
-    """How a sweep names its executor: the ``label`` of this module's executors, else the type name."""
-    if isinstance(executor, (SerialExecutor, ProcessPool, DaskExecutor)):
-        return executor.label
-    return type(executor).__name__
+    """How a sweep names its executor: the ``label`` of this module's executors (``"serial"``,
+    ``"process-pool(N)"``, ``"dask-local(N)"``, ``"dask(<address>)"``), else the type name."""
+    label = getattr(executor, "label", None)
+    return label if isinstance(label, str) else type(executor).__name__
 
 
 def _distributed():
@@ -236,21 +190,16 @@ def _distributed():
     return distributed
 
 
-def _probe(address: str, timeout: float) -> None:
-    """Fail fast with one line when nothing listens at a ``tcp://`` address."""
-    scheme, _, rest = address.partition("://")
-    if scheme != "tcp":
-        return
-    host, _, port = rest.rpartition(":")
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
-    except OSError as exc:
-        raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
-                             f"{exc.strerror or type(exc).__name__}") from None
-
-
 def _connect(distributed, address: str, timeout: float):
-    _probe(address, timeout)
+    """A client of the scheduler at ``address``; fails fast with one line when nothing listens at ``tcp://``."""
+    scheme, _, rest = address.partition("://")
+    if scheme == "tcp":
+        host, _, port = rest.rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+        except OSError as exc:
+            raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
+                                 f"{exc.strerror or type(exc).__name__}") from None
     try:
         return distributed.Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError) as exc:
@@ -259,84 +208,50 @@ def _connect(distributed, address: str, timeout: float):
 
 
 @contextlib.contextmanager
-def _dask(engine: Engine, timeout: float) -> Iterator[DaskExecutor]:
-    distributed = _distributed()
-    with contextlib.ExitStack() as stack:
-        if engine.kind == "dask-local":
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=engine.workers, threads_per_worker=1, processes=True, dashboard_address=None))
-            client = stack.enter_context(distributed.Client(cluster, set_as_default=False))
-            label = f"dask-local({engine.workers})"
-        else:
-            client = stack.enter_context(_connect(distributed, engine.address, timeout))
-            label = f"dask({engine.address})"
-        executor = DaskExecutor(client, label)
-        executor.check_workers()
-        try:
-            yield executor
-        finally:
-            executor.shutdown(wait=False, cancel_futures=True)
-
-
-@contextlib.contextmanager
 def open_engine(engine: Engine, *, connect_timeout: float = CONNECT_TIMEOUT) -> Iterator[concurrent.futures.Executor]:
-    """Start ``engine`` and yield its executor; shut it down (pool, cluster, connection) on exit.
-
-    Parameters
-    ----------
-    engine : Engine
-        From :func:`resolve_engine`.
-    connect_timeout : float
-        Seconds to wait for a scheduler at an address.
-
-    Yields
-    ------
-    SerialExecutor, ProcessPool or DaskExecutor
-    """
+    """Start ``engine`` (of :func:`resolve_engine`) and yield its :class:`SerialExecutor`, :class:`ProcessPool`
+    or :class:`DaskExecutor`; shut it down (pool, cluster, connection) on exit."""
     if engine.kind == "serial":
         yield SerialExecutor()
-    elif engine.kind == "process-pool":
-        pool = ProcessPool(engine.workers)
-        try:
-            yield pool
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
-    else:
-        with _dask(engine, float(connect_timeout)) as executor:
-            yield executor
+        return
+    with contextlib.ExitStack() as stack:
+        if engine.kind == "process-pool":
+            executor = ProcessPool(engine.workers)
+            stack.callback(executor.shutdown, wait=True, cancel_futures=True)
+        else:
+            distributed = _distributed()
+            if engine.kind == "dask-local":
+                cluster = stack.enter_context(distributed.LocalCluster(
+                    n_workers=engine.workers, threads_per_worker=1, processes=True, dashboard_address=None))
+                client, label = stack.enter_context(distributed.Client(cluster, set_as_default=False)), \
+                    f"dask-local({engine.workers})"
+            else:
+                client = stack.enter_context(_connect(distributed, engine.address, float(connect_timeout)))
+                label = f"dask({engine.address})"
+            executor = DaskExecutor(client, label)
+            executor.check_workers()
+            stack.callback(executor.shutdown, wait=False, cancel_futures=True)
+        yield executor
 
 
 def make_executor(scheduler: str | None = None, workers: int | None = None, *,
                   connect_timeout: float = CONNECT_TIMEOUT) -> contextlib.AbstractContextManager:
-    """A context manager yielding the executor of the settings (shut down on exit).
+    """A context manager yielding the executor of the settings (:func:`resolve_engine`), shut down on exit.
 
-    The settings are checked now (a bad value raises before any work); the pool, cluster or
-    connection is made on entering the ``with`` block::
+    The settings are checked now; the pool, cluster or connection is made on entering::
 
         with make_executor("tcp://10.0.0.5:8786") as executor:
             study = monte_carlo(levels, runs, executor=executor)
 
-    Parameters
-    ----------
-    scheduler, workers
-        See :func:`resolve_engine` (``$CMDLIB_SCHEDULER`` when both are None).
-    connect_timeout : float
-        Seconds to wait for a scheduler at an address.
-
-    Returns
-    -------
-    context manager
-        Yields a :class:`SerialExecutor`, :class:`ProcessPool` or :class:`DaskExecutor`.
-
     Raises
     ------
     ValueError
-        Bad settings (now); :class:`SchedulerError` on entering, when the scheduler cannot be
-        reached or its workers run other code.
+        Bad settings (now); its subclass :class:`SchedulerError` on entering, when the
+        scheduler cannot be reached (within ``connect_timeout`` s) or its workers run other code.
     ModuleNotFoundError
         A Dask engine without the ``distributed`` package installed (now).
     """
     engine = resolve_engine(scheduler, workers)
-    if engine.uses_dask:
-        _distributed()
+    if engine.kind in ("dask-local", "dask"):
+        _distributed()  # ModuleNotFoundError now, not on entering
     return open_engine(engine, connect_timeout=connect_timeout)
