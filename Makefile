@@ -4,7 +4,7 @@
 #   make test        # install into .venv, run the unit tests and execute every notebook, then book-check
 #   make lab         # open the notebooks (MyST .md, via jupytext) in JupyterLab
 #   make cache       # regenerate the on-disk result caches in data/cache/
-#   make explorer-data  # recompute the book's explorers' committed cases in data/explorer/
+#   make explorer-data  # recompute the book's explorers' committed cases (data/studies/explorer-book/)
 #   make clean       # remove build products (keeps .venv and data/cache; see distclean)
 
 SHELL := /bin/bash
@@ -47,7 +47,7 @@ help:
 	@echo "make book-check  make book, then check every page offline in headless Chromium"
 	@echo "make lab         open the notebooks in JupyterLab (.md opens as a notebook)"
 	@echo "make cache       regenerate data/cache/ (python -m cmdlib cache rebuild)"
-	@echo "make explorer-data  recompute data/explorer/ (every core; CMDLIB_SCHEDULER for Dask)"
+	@echo "make explorer-data  recompute the explorers' snapshot (every core; CMDLIB_SCHEDULER for Dask)"
 	@echo "make clean       remove book/_build and Python caches"
 	@echo "make distclean   clean, and also remove $(VENV) and data/cache/"
 
@@ -107,7 +107,7 @@ lab: install
 cache: install
 	"$(PY)" -m cmdlib cache rebuild
 
-# The explorers' cases (committed in data/explorer/, read by the book): through run_sweep, so on
+# The explorers' cases (a committed snapshot in data/studies/explorer-book/, read by the book): through run_sweep, so on
 # every core with a progress bar, or on a Dask cluster with CMDLIB_SCHEDULER=local or an address.
 explorer-data: install
 	"$(PY)" -m cmdlib.analysis.explorer

@@ -248,7 +248,7 @@ def drive_explorers(page) -> tuple[list[str], list[dict]]:
         for j, control in enumerate(m["controls"]):
             group = page.locator(f".{control['css']}")
             for label in control["labels"]:
-                if failed >= 2:  # broken: a drawing that does not follow its buttons, said twice
+                if failed:  # broken: the drawing did not follow a click; once is enough to say so
                     break
                 group.get_by_role("button", name=label, exact=True).click()
                 clicks += 1

@@ -1,6 +1,6 @@
-"""The book's explorers: the committed data are the library's values, and the pages hold every case.
+"""The book's explorers: the committed snapshot holds the library's values, and the pages hold every case.
 
-``data/explorer/`` is computed once (``make explorer-data``) and read by the book; the tests here
+``data/studies/explorer-book/`` is computed once (``make explorer-data``) and read by the book; the tests here
 recompute a few cases from the library and require them equal to the stored ones, so the stored
 data cannot silently go stale.  The browser side (every button clicked in Chromium, the drawing
 compared with the stored case) is ``book/check.py``, tested on synthetic pages in
@@ -10,13 +10,12 @@ compared with the stored case) is ``book/check.py``, tested on synthetic pages i
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
 
 from cmdlib.analysis import explorer
-from cmdlib.analysis.explorer import RunCase, SectionCase, load_explorer_data
+from cmdlib.analysis.explorer import RunCase, SectionCase, explorer_data
 from cmdlib.analysis.sections import compute_section
 from cmdlib.plots.explorer import (Control, ExplorerCase, explorer_page, fingerprint, run_explorer,
                                    section_explorer)
@@ -27,7 +26,16 @@ MAX_PAGE_BYTES = 8 * 2**20
 
 @pytest.fixture(scope="module")
 def data():
-    return load_explorer_data()
+    return explorer_data()
+
+
+def test_the_committed_snapshot_is_read_not_recomputed(monkeypatch):
+    def fail(**_):
+        raise AssertionError("the snapshot is missing or stale: the book would recompute every case")
+
+    monkeypatch.setattr(explorer, "compute_explorer_data", fail)
+    stored = explorer_data()
+    assert stored.computed_with.startswith("src-") and stored.timing["sections"]["cases"] == len(stored.sections)
 
 
 def test_the_stored_data_hold_every_case_of_the_grids(data):
@@ -40,7 +48,7 @@ def test_the_stored_data_hold_every_case_of_the_grids(data):
         n = r.t.shape[0]
         assert all(a.shape == (n,) for a in (r.position, r.reference, r.theta_p, r.velocity)) and r.tau.shape == (n, 4)
         assert r.summary["n_samples"] == n
-    assert set(data.timing) == {"sections", "runs"}
+    assert set(data.timing) == {"sections", "runs", "machine"}
 
 
 @pytest.mark.parametrize("case", [SectionCase(1, 1.0, 1.0, "fig5", "origin"),
@@ -69,18 +77,6 @@ def test_a_falling_run_is_stored_as_it_fell(data):
     run = data.run(RunCase("disturbance-vy", 4, 0.05, "table1"))
     health = run.summary["health"]
     assert health["fell"] and health["n_qp_failures"] > 0 and health["input_violation"] > 0
-
-
-def test_a_damaged_or_missing_file_is_refused(tmp_path):
-    shutil.copytree(explorer.EXPLORER_DIR, tmp_path / "copy")
-    npz = tmp_path / "copy" / "explorer.npz"
-    raw = bytearray(npz.read_bytes())
-    raw[len(raw) // 2] ^= 0xFF
-    npz.write_bytes(bytes(raw))
-    with pytest.raises(ValueError, match="SHA-256 differs"):
-        load_explorer_data(tmp_path / "copy")
-    with pytest.raises(ValueError, match="holds no explorer data"):
-        load_explorer_data(tmp_path)
 
 
 def test_cases_outside_the_grids_are_refused():

@@ -240,7 +240,7 @@ def section_explorer(data: ExplorerData) -> ExplorerPage:
     Parameters
     ----------
     data : ExplorerData
-        :func:`cmdlib.analysis.explorer.load_explorer_data`.
+        :func:`cmdlib.analysis.explorer.explorer_data`.
 
     Returns
     -------
@@ -357,7 +357,7 @@ def run_explorer(data: ExplorerData) -> ExplorerPage:
     Parameters
     ----------
     data : ExplorerData
-        :func:`cmdlib.analysis.explorer.load_explorer_data`.
+        :func:`cmdlib.analysis.explorer.explorer_data`.
 
     Returns
     -------
