@@ -193,7 +193,7 @@ def test_page_titles_lose_their_tex():
 #: page -> (what is changed in the working explorer's HTML, a piece of text its problems must contain);
 #: the callback's code sits in a JavaScript string of single quotes: no single quotes here
 BROKEN_EXPLORERS = {
-    "wrong_case.html": ("chosen.s[source_name]", "0", "column 'v' is not the stored case"),
+    "wrong_case.html": ("data[col] = values[i]", "data[col] = values[0]", "column 'v' is not the stored case"),
     "never_redrawn.html": ("source.data = data;", ";", "column 'v' is not the stored case"),
     "missing_case.html": ("const chosen = cases[key];", "const chosen = cases[key + 1];",
                           "console error while driving an explorer"),

@@ -48,9 +48,10 @@ _CALLBACK = """
 const key = controls.map((c) => c.labels[c.active]).join("|");
 const chosen = cases[key];
 if (chosen === undefined) { console.error(`explorer ${name}: no stored case ${key}`); return; }
+const values = store.get_column("values");
 for (const [source_name, source] of Object.entries(sources)) {
-  const store = stores[source_name], i = chosen.s[source_name], data = {};
-  for (const col of store.columns()) data[col] = store.get_column(col)[i];
+  const data = {};
+  for (const [col, i] of Object.entries(chosen.s[source_name])) data[col] = values[i];
   source.data = data;
 }
 for (const [text_name, [model, attr]] of Object.entries(targets)) model[attr] = chosen.t[text_name];
@@ -78,7 +79,7 @@ class Control:
 @dataclass(frozen=True, eq=False)
 class ExplorerCase:
     """What one combination shows: per data source its columns (name -> (N,) array) and per text
-    target its text. Pass the same column dict object to cases that share it: it is stored once."""
+    target its text. A column equal (bit for bit) to one of another case is stored once."""
 
     sources: Mapping[str, Mapping[str, np.ndarray]]
     texts: Mapping[str, str]
@@ -110,22 +111,20 @@ def _key(labels: Sequence[str]) -> str:
     return "|".join(labels)
 
 
-def _stores(cases: Mapping[str, ExplorerCase], names: Sequence[str]) -> tuple[dict, dict]:
-    """Per source the distinct column dicts (by identity) as one store, and per case its index in each."""
-    tables: dict[str, list] = {n: [] for n in names}
-    seen: dict[tuple, int] = {}
-    index = {}
+def _store(cases: Mapping[str, ExplorerCase]) -> tuple[ColumnDataSource, dict]:
+    """Every distinct column of the cases (bit for bit) in one store, and per case and source the
+    index of each of its columns there."""
+    values, seen, index = [], {}, {}
     for key, case in cases.items():
         index[key] = {}
-        for n in names:
-            cols = case.sources[n]
-            if (n, id(cols)) not in seen:
-                seen[(n, id(cols))] = len(tables[n])
-                tables[n].append(cols)
-            index[key][n] = seen[(n, id(cols))]
-    stores = {n: ColumnDataSource({c: [np.asarray(t[c], dtype=float) for t in tables[n]] for c in tables[n][0]},
-                                  name=f"{n}-store") for n in names}
-    return stores, index
+        for n, cols in case.sources.items():
+            index[key][n] = {}
+            for col, v in cols.items():
+                v = np.ascontiguousarray(v, dtype=float)
+                index[key][n][col] = seen.setdefault(v.tobytes(), len(values))
+                if index[key][n][col] == len(values):
+                    values.append(v)
+    return ColumnDataSource({"values": values}, name="store"), index
 
 
 def explorer_page(name: str, controls: Sequence[Control], cases: Mapping[tuple, ExplorerCase],
@@ -165,7 +164,7 @@ def explorer_page(name: str, controls: Sequence[Control], cases: Mapping[tuple, 
         if set(case.sources) != set(sources) or set(case.texts) != set(targets):
             raise ValueError(f"case {key} must give the sources {sorted(sources)} and texts {sorted(targets)}")
     by_key = {_key(k): cases[k] for k in combos}
-    stores, index = _stores(by_key, list(sources))
+    store, index = _store(by_key)
     initial = _key(c.labels[c.active] for c in controls)
     for n, src in sources.items():
         src.name = f"{name}-{n}"
@@ -177,7 +176,7 @@ def explorer_page(name: str, controls: Sequence[Control], cases: Mapping[tuple, 
                                 css_classes=[f"cmdlib-control-{name}-{c.name}"]) for c in controls]
     callback = CustomJS(args=dict(name=name, controls=buttons, cases={k: {"s": index[k], "t": dict(v.texts)}
                                                                       for k, v in by_key.items()},
-                                  stores=stores, sources=dict(sources),
+                                  store=store, sources=dict(sources),
                                   targets={n: [m, a] for n, (m, a) in targets.items()}), code=_CALLBACK)
     for b in buttons:
         b.js_on_change("active", callback)
