@@ -18,6 +18,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.cmdlib-install-stamp
 PYTEST_WORKERS ?= 2
 PYTEST_ARGS ?=
+BOOK_JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 BOOK_FLAGS ?= -W --keep-going
 BOOK_HTML := book/_build/html
 # Where book/check.py puts one full-page PNG per page and its JSON report (build artefacts).
@@ -80,12 +81,16 @@ test: install
 	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check BOOK_EXECUTED_NOTHING=1; \
 	else echo "make test: PYTEST_ARGS given, book check skipped (run make book-check)"; fi
 
+# The notebooks are executed first, BOOK_JOBS at a time (book/execute.py: every one the execution
+# cache has no execution of; Jupyter Book itself executes one at a time, on one core), then the
+# book is rendered from those executions.  `make test` has executed them in its tests already.
 # Built from the repository root so notebooks/ stays a top-level folder;
 # output goes to book/_build (--path-output book).
 # The notebook kernels draw with the inline backend whatever MPLBACKEND says outside (with
 # MPLBACKEND=Agg, as the tests use, a notebook's figures would silently be left out of the book).
 book: install
 	mkdir -p book/_build
+	@if [ -z "$(BOOK_EXECUTED_NOTHING)" ]; then "$(PY)" book/execute.py --jobs $(BOOK_JOBS); fi
 	MPLBACKEND=module://matplotlib_inline.backend_inline \
 	  "$(VENV)/bin/jupyter-book" build . --config book/_config.yml --toc book/_toc.yml \
 	  --path-output book $(BOOK_FLAGS) 2>&1 | tee book/_build/build.log

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -31,18 +32,25 @@ def repo_root() -> Path:
     return REPO_ROOT
 
 
-#: The slowest tests, started first so that the two workers (``--dist load --maxschedchunk 1``:
-#: each worker holds its running test and one more) finish together; measured with
-#: ``pytest --durations``.  Pairs are ordered so that no worker starts with the two longest.
-SLOW_FIRST = ("05_experiment", "09_attribution", "00_scoreboard", "04_timing", "03h_feasibility",
-              "06_beyond", "07_navigation", "08_campaign", "04_simulation")
+def _book_execute():
+    """``book/execute.py``, the notebooks' one execution engine (the tests and ``make book``)."""
+    if "book_execute" in sys.modules:
+        return sys.modules["book_execute"]
+    spec = importlib.util.spec_from_file_location("book_execute", REPO_ROOT / "book" / "execute.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+book_execute = _book_execute()
 
 
 def pytest_collection_modifyitems(config, items):
-    """Notebook executions first, the slowest first (see :data:`SLOW_FIRST`); the rest in file order."""
+    """Notebook executions first, the slowest first (``book/execute.py``'s ``SLOW_FIRST``: so that the
+    two workers, ``--dist load --maxschedchunk 1``, finish together); the rest in file order."""
     def rank(item):
         if item.get_closest_marker("notebook") is None:
-            return len(SLOW_FIRST) + 1
-        name = item.callspec.id if hasattr(item, "callspec") else item.name
-        return SLOW_FIRST.index(name) if name in SLOW_FIRST else len(SLOW_FIRST)
+            return len(book_execute.SLOW_FIRST) + 1
+        return book_execute.slow_first(item.callspec.id if hasattr(item, "callspec") else item.name)
     items.sort(key=rank)

@@ -1,16 +1,14 @@
 """Every notebook is a test, executed once for the tests and the book.
 
-Each MyST Markdown notebook ``notebooks/*.md`` is read as the book reads it (myst-nb's
-reader with the book's MyST extensions) and executed top to bottom with nbclient in a fresh
-kernel running *this* interpreter (so it imports the installed ``cmdlib``), with
-``notebooks/`` as working directory and matplotlib's inline backend, as in the book.  A
-failure names the notebook, the failing cell (index and line in the ``.md`` file), its source
-and the traceback.  A notebook that ran cleanly is stored in the book's execution cache
-(``book/_build/.jupyter_cache``, jupyter-cache, matched by its code cells), so the book build
-that ``make test`` runs next renders it from this execution instead of running it again
-(``make test`` fails if the book build executes any notebook).  Static checks: text notebooks carry the same jupytext/kernelspec front
-matter (:data:`FRONT_MATTER`), hold no outputs, never edit ``sys.path``, write no display
-equation Sphinx would break, and glue every figure the book places.
+Each MyST Markdown notebook ``notebooks/*.md`` is executed by ``book/execute.py`` (the one
+execution engine of the notebooks: read as the book reads it, run top to bottom in a fresh
+kernel of *this* interpreter with the inline backend) and stored in the book's execution cache,
+so the book build that ``make test`` runs next renders it from this execution instead of running
+it again (``make test`` fails if the book build executes any notebook).  A failure names the
+notebook, the failing cell (index and line in the ``.md`` file), its source and the traceback.
+Static checks: text notebooks carry the same jupytext/kernelspec front matter
+(:data:`FRONT_MATTER`), hold no outputs, never edit ``sys.path``, write no display equation
+Sphinx would break, and glue every figure the book places.
 """
 
 from __future__ import annotations
@@ -20,32 +18,17 @@ import re
 import sys
 from pathlib import Path
 
-import fcntl
-import time
-
 import jupytext
 import nbformat
 import pytest
-import yaml
-from jupyter_cache import get_cache
-from jupyter_cache.base import CacheBundleIn
-from myst_nb.core.read import read_myst_markdown_notebook
-from myst_parser.config.main import MdParserConfig
 from jupyter_client.kernelspec import KernelSpecManager
-from jupyter_client.manager import AsyncKernelManager
-from nbclient import NotebookClient
-from traitlets import default
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-NOTEBOOK_DIR = REPO_ROOT / "notebooks"
-NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.md"))
-CELL_TIMEOUT = 600  # seconds per cell
-KERNEL_NAME = "python3"
-#: The book's execution cache (``execute.cache`` of book/_config.yml, empty: the default under
-#: ``--path-output book``), which the book build reads.
-BOOK_EXECUTION_CACHE = REPO_ROOT / "book" / "_build" / ".jupyter_cache"
-#: The kernels draw as in the book (the Makefile's ``make book`` sets the same backend).
-INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
+from conftest import book_execute
+
+REPO_ROOT = book_execute.REPO_ROOT
+NOTEBOOK_DIR = book_execute.NOTEBOOK_DIR
+NOTEBOOKS = book_execute.NOTEBOOKS
+KERNEL_NAME = book_execute.KERNEL_NAME
 
 #: The front matter every notebook starts with, character for character (no
 #: ``jupytext_version``: it changes with the jupytext release that last saved a file).
@@ -62,7 +45,6 @@ kernelspec:
 ---
 """
 
-_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 #: A ``$$ ... $$`` display block (Sphinx wraps one with a row break ``\\`` in ``split``).
 _DISPLAY_MATH = re.compile(r"^\$\$\n(.*?)^\$\$", re.S | re.M)
 #: ``{glue:figure} name`` directives and the names a code cell glues.
@@ -71,113 +53,19 @@ _GLUED = re.compile(r"\bglue(?:_figure)?\(\s*[\"']([^\"']+)[\"']")
 _PATH_HACKS = re.compile(r"\bsys\s*\.\s*path\b|\bsite\s*\.\s*addsitedir\b|\bPYTHONPATH\b")
 
 
-class ThisInterpreterKernelManager(AsyncKernelManager):
-    """Kernel manager whose ``python3`` kernel is always ``sys.executable``.
-
-    With no kernel directories to search, jupyter_client falls back to
-    ipykernel's built-in spec, whose command is the running interpreter, so a
-    user-level kernelspec can never substitute another Python.
-    """
-
-    @default("kernel_spec_manager")
-    def _kernel_spec_manager_default(self) -> KernelSpecManager:
-        return KernelSpecManager(kernel_dirs=[])
-
-
-def _display(path: Path) -> str:
-    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else str(path)
-
-
-def _line_of(text: str, source: str) -> int | None:
-    """1-based line in ``text`` where ``source`` starts, if found."""
-    if not source.strip():
-        return None
-    position = text.find(source)
-    return None if position < 0 else text.count("\n", 0, position) + 1
-
-
-def read_as_the_book(path: Path) -> nbformat.NotebookNode:
-    """The notebook as the book build reads it: myst-nb's reader with the book's MyST extensions."""
-    config = yaml.safe_load((REPO_ROOT / "book" / "_config.yml").read_text(encoding="utf-8"))
-    extensions = config["parse"]["myst_enable_extensions"]
-    return read_myst_markdown_notebook(path.read_text(encoding="utf-8"),
-                                       MdParserConfig(enable_extensions=set(extensions)),
-                                       add_source_map=True, path=str(path))
-
-
-def store_for_the_book(nb: nbformat.NotebookNode, path: Path, seconds: float,
-                       cache_dir: Path = BOOK_EXECUTION_CACHE) -> None:
-    """Put an executed notebook into the book's execution cache (one writer at a time)."""
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    with open(cache_dir.parent / ".jupyter_cache.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        get_cache(str(cache_dir)).cache_notebook_bundle(
-            CacheBundleIn(nb, str(path), data={"execution_seconds": seconds}),
-            check_validity=False, overwrite=True)
-
-
-def execute_notebook(path: Path, *, timeout: int = CELL_TIMEOUT, book: bool = False) -> nbformat.NotebookNode:
-    """Execute a text notebook; on error fail the test with cell details.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        A ``.md`` text notebook.
-    timeout : int, optional
-        Seconds allowed per cell.
-    book : bool, optional
-        Read it as the book does and, when it ran cleanly, store it in the book's execution
-        cache (:func:`store_for_the_book`).
-
-    Returns
-    -------
-    nbformat.NotebookNode
-        The executed notebook.
-    """
-    text = path.read_text(encoding="utf-8")
-    nb = read_as_the_book(path) if book else jupytext.reads(text, fmt="md:myst")
-    started: list[int] = []
-    client = NotebookClient(
-        nb,
-        kernel_manager_class=ThisInterpreterKernelManager,
-        timeout=timeout,
-        kernel_name=KERNEL_NAME,
-        allow_errors=False,
-        record_timing=False,  # per-cell timings in the metadata would change the book cache's hash
-        resources={"metadata": {"path": str(path.parent)}},
-        on_cell_start=lambda cell, cell_index: started.append(cell_index),
-    )
-    failure = None
-    start = time.perf_counter()
+def execute_notebook(path: Path, **options) -> nbformat.NotebookNode:
+    """``book/execute.py``'s execution; a failing cell fails the test with its details."""
     try:
-        client.execute(env={**os.environ, "MPLBACKEND": INLINE_BACKEND})
-    except Exception as exc:  # CellExecutionError, CellTimeoutError, DeadKernelError, ...
-        index = started[-1] if started else None
-        cell = nb.cells[index] if index is not None else None
-        source = cell.source if cell is not None else ""
-        line = _line_of(text, source)
-        where = f"cell {index}" + (f" (line {line} of {path.name})" if line else "")
-        errors = [out for out in (cell.get("outputs", []) if cell is not None else []) if out.output_type == "error"]
-        if errors:
-            error = "\n".join(errors[-1].traceback)
-        else:  # timeout, dead kernel, ...
-            error = f"{type(exc).__name__}: {exc}"
-        failure = (
-            f"notebook {_display(path)} failed in {where}\n"
-            f"---- cell source ----\n{source}\n"
-            f"---- error ----\n{_ANSI.sub('', error)}"
-        )
-    if failure is not None:
-        pytest.fail(failure, pytrace=False)
-    if book:
-        store_for_the_book(nb, path, time.perf_counter() - start)
-    return nb
+        return book_execute.execute_notebook(path, **options)
+    except book_execute.NotebookFailed as exc:
+        pytest.fail(str(exc), pytrace=False)
 
 
 @pytest.mark.notebook
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path):
     execute_notebook(path, book=True)
+    assert book_execute.is_stored(path)  # the book build will render this execution
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
