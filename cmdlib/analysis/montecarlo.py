@@ -27,7 +27,7 @@ from cmdlib.paper import SCENARIO
 from cmdlib.report import markdown_table, to_jsonable
 from cmdlib.validate import check_count, check_nonneg, check_pos, check_seed
 
-from .campaign import RunRecord, closed_loop, run_cases
+from .campaign import MAX_DURATION, RunRecord, closed_loop, run_cases
 from .experiment import ExperimentSettings
 from .uncertainty import PROTOTYPE_NOISE_STD, MeasurementNoise, ParameterMismatch
 
@@ -43,7 +43,8 @@ class MonteCarloCase:
     Table I values drawn within +-``mismatch_percent`` (:class:`ParameterMismatch`) and
     :data:`PROTOTYPE_NOISE_STD` times ``noise_scale``, both from ``seed`` (independent streams);
     ``friction``, ``delay_samples`` and ``update_period`` (s) as in
-    :class:`~cmdlib.analysis.experiment.ExperimentSettings`.  The run lasts ``duration`` s and
+    :class:`~cmdlib.analysis.experiment.ExperimentSettings`.  The run lasts ``duration`` s (at most
+    :data:`~cmdlib.analysis.campaign.MAX_DURATION`) and
     falls (and stops) when ``|theta_p|`` reaches ``fall_angle`` (rad; twice the 0.3 rad lean
     limit, past the 0.4 rad the paper expects to recover from).
     """
@@ -64,6 +65,8 @@ class MonteCarloCase:
         for name, check in (("mismatch_percent", check_nonneg), ("noise_scale", check_nonneg), ("seed", check_seed),
                             ("duration", check_pos), ("fall_angle", check_pos)):
             object.__setattr__(self, name, check(name, getattr(self, name)))
+        if self.duration > MAX_DURATION:
+            raise ValueError(f"duration must be <= MAX_DURATION = {MAX_DURATION:g} s, got {self.duration:g}")
         self.experiment_settings()  # validates the rest
 
     def experiment_settings(self) -> ExperimentSettings:

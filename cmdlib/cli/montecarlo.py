@@ -14,9 +14,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from cmdlib.analysis.campaign import MAX_DURATION, MAX_RUNS
 from cmdlib.analysis.montecarlo import monte_carlo
-from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, check_output_file,
-                               executor_from_args, finite_float, positive_int)
+from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, bounded_int,
+                               check_output_file, executor_from_args, finite_float)
 from cmdlib.closedloop import SCENARIOS
 from cmdlib.report import write_json
 
@@ -31,13 +32,15 @@ def add_parser(subparsers) -> None:
         description="Robustness study of Section V; see cmdlib.analysis.montecarlo. Prints the table "
                     "per mismatch level; --json writes it with every run.",
     )
-    p.add_argument("--runs", type=positive_int, default=20, metavar="N", help="runs per level (default 20)")
+    p.add_argument("--runs", type=bounded_int(1, MAX_RUNS), default=20, metavar="N",
+                   help=f"runs per level, at most {MAX_RUNS} (default 20)")
     p.add_argument("--levels", type=finite_float, nargs="+", default=[0.0, 10.0, 20.0, 30.0, 40.0], metavar="PCT",
                    help="parameter mismatch half-widths in percent (default 0 10 20 30 40)")
     p.add_argument("--noise-scales", type=finite_float, nargs="+", default=[1.0], metavar="K",
                    help="multipliers of the default measurement noise (default 1)")
     p.add_argument("--scenario", default="step-y", choices=tuple(SCENARIOS), help="scenario (default step-y)")
-    p.add_argument("--duration", type=finite_float, default=6.0, help="run length in s (default 6)")
+    p.add_argument("--duration", type=finite_float, default=6.0,
+                   help=f"run length in s, at most {MAX_DURATION:g} (default 6)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--refresh", action="store_true", help="recompute cached runs")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
@@ -55,8 +58,8 @@ def _check(args) -> None:
         raise CLIError(f"--levels must be percentages in [0, 100), got {args.levels}")
     if any(ns < 0 for ns in args.noise_scales):
         raise CLIError(f"--noise-scales must be >= 0, got {args.noise_scales}")
-    if not (args.duration > 0):
-        raise CLIError(f"--duration must be > 0, got {args.duration}")
+    if not (0 < args.duration <= MAX_DURATION):
+        raise CLIError(f"--duration must be in (0, {MAX_DURATION:g}] s, got {args.duration:g}")
     if args.seed < 0:
         raise CLIError(f"--seed must be >= 0, got {args.seed}")
     check_output_file(args.json, "--json")
