@@ -36,31 +36,40 @@ from cmdlib.closedloop import FALL_THETA_P, Reference, SimulationResult, metrics
 from cmdlib.controller import INPUT_LIMIT_TOL, DualModeMPC, paper_settings
 from cmdlib.model import N_X, OUTPUT_NAMES, STATE_NAMES
 from cmdlib.qp import BACKENDS
-from cmdlib.report import atomic_write, to_jsonable, write_json
+from cmdlib.report import to_jsonable
 from cmdlib.validate import check_count, check_pos, check_seed
 
 from . import experiment as experiment_module
 from . import uncertainty
+from .campaign_store import (CAMPAIGN_FILE, FORMAT, RUNS_FILE, SUMMARY_FILE, CampaignDirectoryError, holds_campaign,
+                             read_directory, read_runs, salvage, settings_of, write_directory)
 from .executors import executor_label, make_executor
 from .experiment import ExperimentController, ExperimentPlant, design_for, prototype_settings
 from .sweep import SweepResult, run_sweep
 
 __all__ = [
     "CAMPAIGN_DIR", "CORNER_DIR", "CAMPAIGN_FILE", "RUNS_FILE", "SUMMARY_FILE", "PLANTS", "DEFAULT_INITIAL",
-    "RECORD_FIELDS", "BOOK_CAMPAIGN", "CampaignSettings", "CampaignCase", "RunDraw", "RunRecord", "Campaign",
-    "draw_run", "campaign_reference", "closed_loop", "measure_run", "run_case", "run_cases", "record_columns",
-    "run_campaign",
-    "load_campaign", "replay", "campaign_summary", "summary_rows", "fall_rows", "fall_rates", "lean_into_motion",
-    "yaw_coupling", "agreement_rows",
+    "MAX_RUNS", "MAX_DURATION", "INITIAL_BOUNDS", "STEP_BOUND", "CampaignDirectoryError", "RECORD_FIELDS",
+    "BOOK_CAMPAIGN", "CampaignSettings", "CampaignCase", "RunDraw", "RunRecord", "Campaign", "draw_run",
+    "campaign_reference", "closed_loop", "measure_run", "run_case", "run_cases", "record_columns", "run_campaign",
+    "stored_settings", "load_campaign", "replay", "campaign_summary", "summary_rows", "fall_rows", "fall_rates",
+    "lean_into_motion", "yaw_coupling", "agreement_rows",
 ]
 
 #: The committed campaign of the book (``data/campaign`` of the repository) and its corner campaign.
 CAMPAIGN_DIR = Path(__file__).resolve().parents[2] / "data" / "campaign"
 CORNER_DIR = CAMPAIGN_DIR / "corner"
-#: File names of a campaign directory.
-CAMPAIGN_FILE, RUNS_FILE, SUMMARY_FILE = "campaign.json", "runs.npz", "summary.json"
-#: Version of the file layout (2: the pre-clip columns ``input_violation`` and the position errors).
-FORMAT = 2
+#: Most runs of a campaign (and largest run index + 1): a bound on the work a command may start.
+MAX_RUNS = 10**6
+#: Longest randomised run, s (campaign and Monte Carlo): the paper's runs last 6-25 s.
+MAX_DURATION = 600.0
+#: Bounds of the initial-state ranges, ``|lo|, |hi| <= bound`` (m, rad, m/s, rad/s): the steps' 10 m,
+#: a heading within +-pi, speeds and rates a few times the soft limits of (38); ``theta_p`` lies
+#: strictly inside the fall angle (a run starting beyond it has fallen).
+INITIAL_BOUNDS = {"x": 10.0, "y": 10.0, "phi": math.pi, "v_x": 5.0, "v_y": 5.0, "phi_dot": 10.0,
+                  "theta_p_dot": 10.0}
+#: Bound of the step amplitudes of r_x, r_y (m) and r_phi (rad).
+STEP_BOUND = 10.0
 #: Plants of a campaign: the nonlinear model (11), or the experiment-like plant of Section V
 #: (:func:`cmdlib.analysis.experiment.prototype_settings`, its noise seeded per run).
 PLANTS = ("nonlinear", "experiment")
@@ -114,11 +123,15 @@ class CampaignSettings:
     controller at horizon ``n_c = n_r`` on ``plant`` (:data:`PLANTS`) and the QP ``backend``, and
     stops as a fall when ``|theta_p|`` reaches ``fall_angle`` (rad).
 
+    Every range is bounded: the initial states by :data:`INITIAL_BOUNDS` (``theta_p`` strictly
+    inside ``fall_angle``), the steps by :data:`STEP_BOUND`, ``duration`` by :data:`MAX_DURATION`,
+    ``fall_angle`` by pi/2 (the body horizontal).
+
     Raises
     ------
     ValueError
-        Naming the field: a bad range or state, a probability outside [0, 1], a step window
-        outside the run, an unknown plant or backend.
+        Naming the field: a bad or unbounded range or state, a probability outside [0, 1], a step
+        window outside the run, an unknown plant or backend.
     """
 
     initial: Any = DEFAULT_INITIAL
@@ -135,11 +148,15 @@ class CampaignSettings:
         setv = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         setv("initial", _initial(self.initial))
         setv("step_amplitude", _range("step_amplitude", self.step_amplitude))
+        if max(map(abs, self.step_amplitude)) > STEP_BOUND:
+            raise ValueError(f"step_amplitude must lie in [-{STEP_BOUND:g}, {STEP_BOUND:g}], got {self.step_amplitude}")
         p = self.step_probability
         if isinstance(p, bool) or not isinstance(p, (int, float, np.number)) or not 0.0 <= float(p) <= 1.0:
             raise ValueError(f"step_probability must be a number in [0, 1], got {p!r}")
         setv("step_probability", float(p))
         setv("duration", check_pos("duration", self.duration))
+        if self.duration > MAX_DURATION:
+            raise ValueError(f"duration must be <= MAX_DURATION = {MAX_DURATION:g} s, got {self.duration:g}")
         window = _range("step_window", self.step_window)
         if window[0] < 0 or window[1] > self.duration:
             raise ValueError(f"step_window must lie in [0, duration = {self.duration:g}] s, got {self.step_window!r}")
@@ -150,6 +167,14 @@ class CampaignSettings:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         setv("fall_angle", check_pos("fall_angle", self.fall_angle))
+        if self.fall_angle > math.pi / 2:
+            raise ValueError(f"fall_angle must be <= pi/2 rad (the body horizontal), got {self.fall_angle:g}")
+        for name, (lo, hi) in self.initial:
+            fall, bound = name == "theta_p", self.fall_angle if name == "theta_p" else INITIAL_BOUNDS[name]
+            if not (-bound < lo <= hi < bound if fall else -bound <= lo <= hi <= bound):
+                raise ValueError(f"initial[{name!r}] must lie in {'(' if fall else '['}-{bound:.4g}, {bound:.4g}"
+                                 f"{')' if fall else ']'} ({'inside the fall angle' if fall else 'INITIAL_BOUNDS'}), "
+                                 f"got ({lo:g}, {hi:g})")
         self.controller_settings()  # validates n_c against the controller's own limits
 
     def controller_settings(self):
@@ -182,7 +207,9 @@ class CampaignSettings:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> CampaignSettings:
-        """Settings from their JSON form (``to_jsonable(settings)``)."""
+        """Settings from their JSON form (``to_jsonable(settings)``); ValueError naming a bad field."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"campaign settings must be a JSON object, got {type(data).__name__}")
         unknown = sorted(set(data) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise ValueError(f"campaign settings: unknown fields {unknown}")
@@ -408,7 +435,9 @@ class Campaign:
     """The records of a campaign as columns (:data:`RECORD_FIELDS`, row ``i`` = run ``i``).
 
     ``wall_time_s``, ``executor`` and ``n_computed`` describe the call that produced it (the
-    runs it computed; the rest were read from its directory).
+    runs it computed; the rest were read from its directory); ``n_recomputed`` of the computed
+    runs replaced runs of a damaged directory, and ``repairs`` says what was damaged (empty if
+    nothing was).
     """
 
     settings: CampaignSettings
@@ -417,6 +446,8 @@ class Campaign:
     wall_time_s: float = math.nan
     executor: str = ""
     n_computed: int = 0
+    n_recomputed: int = 0
+    repairs: tuple = ()
 
     def __len__(self) -> int:
         return int(self.columns["index"].shape[0])
@@ -443,66 +474,89 @@ class Campaign:
         """Initial value of one state over the runs, ``(n,)``."""
         return self.columns["x0"][:, STATE_NAMES.index(name)]
 
-    def to_npz(self, path) -> Path:
-        """Write the columns, ``settings_json``, ``seed`` and ``format`` to a compressed ``.npz``, atomically."""
-        arrays = {**self.columns, "settings_json": np.array(json.dumps(to_jsonable(self.settings))),
-                  "seed": np.array(self.seed), "format": np.array(FORMAT)}
-        return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+    def arrays(self) -> dict:
+        """The arrays of ``runs.npz``: the columns, ``settings_json``, ``seed`` and ``format``."""
+        return {**self.columns, "settings_json": np.array(json.dumps(to_jsonable(self.settings))),
+                "seed": np.array(self.seed), "format": np.array(FORMAT)}
 
     @classmethod
     def from_npz(cls, path) -> Campaign:
-        """Read a campaign written by :meth:`to_npz`."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            if int(data["format"]) != FORMAT:
-                raise ValueError(f"{path}: campaign file format {int(data['format'])}, expected {FORMAT}: "
-                                 f"recompute it with this version of cmdlib")
-            missing = sorted(set(RECORD_FIELDS) - set(data.files))
-            if missing:
-                raise ValueError(f"{path}: campaign file without columns {missing}")
-            columns = {name: data[name] for name in RECORD_FIELDS}
-            settings, seed = CampaignSettings.from_dict(json.loads(str(data["settings_json"]))), int(data["seed"])
-        if not np.array_equal(columns["index"], np.arange(columns["index"].shape[0])):
-            raise ValueError(f"{path}: the runs are not 0, 1, ..., n-1 in order")
-        return cls(settings, seed, columns)
+        """The runs of one ``runs.npz`` alone (not checked against a manifest: :func:`load_campaign` does).
+
+        Raises
+        ------
+        CampaignDirectoryError
+            The file is missing, unreadable or not a campaign file of this format.
+        """
+        columns, settings, seed = read_runs(path, RECORD_FIELDS)
+        try:
+            return cls(CampaignSettings.from_dict(settings), seed, columns)
+        except ValueError as exc:
+            raise CampaignDirectoryError(f"{path}: settings_json: {exc}") from None
 
 
-def _resume(out: Path | None, settings: CampaignSettings, seed: int) -> dict:
-    """The columns already in ``out`` (none if it holds no campaign); the header is (re)written."""
-    done = record_columns([])
-    if out is None:
-        return done
-    out.mkdir(parents=True, exist_ok=True)
-    header = {"format": FORMAT, "settings": settings, "seed": seed, "code_version": _code_version(),
-              "files": [CAMPAIGN_FILE, RUNS_FILE, SUMMARY_FILE]}
-    if (out / RUNS_FILE).exists():
-        stored = Campaign.from_npz(out / RUNS_FILE)
-        if stored.settings != settings or stored.seed != seed:
-            raise ValueError(f"out {out} holds a campaign with other settings or another seed "
-                             f"(seed {stored.seed}); choose another directory")
-        done = stored.columns
-        old = json.loads((out / CAMPAIGN_FILE).read_text()).get("code_version") \
-            if (out / CAMPAIGN_FILE).exists() else None
-        if old not in (None, header["code_version"]):
-            logging.getLogger(__name__).warning("%s: continuing a campaign started with other code (%s, now %s)",
-                                                out, old, header["code_version"])
-            header["code_version_started"] = old
-    write_json(out / CAMPAIGN_FILE, header)
-    return done
+#: What :mod:`cmdlib.analysis.campaign_store` needs to verify a directory of this module.
+_SCHEMA = {"fields": RECORD_FIELDS, "parse_settings": lambda data: CampaignSettings.from_dict(data),
+           "summarise": lambda s, seed, columns: campaign_summary(Campaign(s, seed, columns))}
+
+
+def _read(directory: Path):
+    """:func:`cmdlib.analysis.campaign_store.read_directory` with this module's columns, settings and summary."""
+    return read_directory(directory, **_SCHEMA)
+
+
+def _resume(out: Path | None, settings: CampaignSettings, seed: int, recompute_damaged: bool) -> tuple:
+    """The columns already in ``out``, the manifest to write with new runs, the repair (``n``, note) or None."""
+    header = {"format": FORMAT, "settings": settings, "seed": seed, "code_version": _code_version()}
+    if out is None or not holds_campaign(out):
+        return record_columns([]), header, None
+    try:
+        stored = _read(out)
+    except CampaignDirectoryError as exc:
+        if not recompute_damaged:
+            raise CampaignDirectoryError(f"{exc} (recompute_damaged=True, on the command line --recompute-damaged, "
+                                         f"recomputes what does not verify)") from None
+        kept, n, note = salvage(out, settings, seed, exc, fields=RECORD_FIELDS,
+                                parse_settings=_SCHEMA["parse_settings"])
+        logging.getLogger(__name__).warning("%s", note)
+        return record_columns([]) if kept is None else kept, header, (n, note)
+    if stored.settings != settings or stored.seed != seed:
+        raise ValueError(f"out {out} holds a campaign with other settings or another seed "
+                         f"(seed {stored.seed}); choose another directory")
+    old = stored.manifest.get("code_version_started", stored.manifest.get("code_version"))
+    if old != header["code_version"]:
+        logging.getLogger(__name__).warning("%s: continuing a campaign started with other code (%s, now %s)",
+                                            out, old, header["code_version"])
+        header["code_version_started"] = old
+    if isinstance(stored.manifest.get("repairs"), list):
+        header["repairs"] = stored.manifest["repairs"]
+    return stored.columns, header, None
+
+
+def _write(out: Path, campaign: Campaign, header: dict) -> None:
+    """Write ``campaign`` into ``out``: runs, summary, and last the manifest (:func:`write_directory`)."""
+    write_directory(out, campaign.arrays(), campaign_summary(campaign), header)
 
 
 def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, seed: int = 0,
                  out: str | Path | None = None, executor: Any = None, max_workers: int = 1,
-                 chunk: int = DEFAULT_CHUNK, progress: bool = False) -> Campaign:
+                 chunk: int = DEFAULT_CHUNK, progress: bool = False, recompute_damaged: bool = False) -> Campaign:
     """Run (or continue) a campaign: run ``i`` is :func:`run_case` of ``CampaignCase(settings, seed, i)``.
 
     Parameters
     ----------
     settings : CampaignSettings, optional
     runs, seed : int
-        Number of runs (``>= 1``) and campaign seed (``>= 0``).
+        Number of runs (``1 .. MAX_RUNS``) and campaign seed (``>= 0``).
     out : path, optional
-        Directory of the results, rewritten atomically every ``chunk`` runs.  Runs of this
-        campaign already in it are kept; another campaign there is a ValueError.
+        Directory of the results, rewritten atomically every ``chunk`` runs
+        (:func:`~cmdlib.analysis.campaign_store.write_directory`).  Runs of this campaign already
+        in it are kept once the directory verifies; another campaign there is a ValueError.
+    recompute_damaged : bool
+        A directory that does not verify is a :class:`CampaignDirectoryError` unless this is
+        set: then runs whose file does not verify are discarded and recomputed (they are
+        deterministic), a damaged or missing manifest or summary is rewritten from the runs, and
+        the result's ``n_recomputed`` and ``repairs`` (and the manifest's ``repairs``) say so.
     executor : object, optional
         For :func:`~cmdlib.analysis.sweep.run_sweep` (not shut down); without it ``max_workers``
         processes (1: serially here).
@@ -518,10 +572,19 @@ def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, s
     if not isinstance(settings, CampaignSettings):
         raise ValueError(f"settings must be a CampaignSettings, got {type(settings).__name__}")
     runs, seed = check_count("runs", runs, 1), check_seed("seed", seed)
+    if runs > MAX_RUNS:
+        raise ValueError(f"runs must be <= MAX_RUNS = {MAX_RUNS}, got {runs}")
     max_workers, chunk = check_count("max_workers", max_workers, 1), check_count("chunk", chunk, 1)
     out = None if out is None else Path(out)
     t0 = time.perf_counter()
-    done = _resume(out, settings, seed)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    done, header, repair = _resume(out, settings, seed, recompute_damaged)
+    if repair is not None:
+        header["repairs"] = [*header.get("repairs", []), {"code_version": header["code_version"],
+                                                           "runs_recomputed": min(repair[0], runs), "note": repair[1]}]
+        if len(done["index"]):
+            _write(out, Campaign(settings, seed, done), header)
     start = len(done["index"])
     bar = None
     if progress:
@@ -536,22 +599,36 @@ def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, s
                 new = record_columns(run_cases(cases, executor=run_on, progress=bar if bar is not None else False))
                 done = {k: np.concatenate([done[k], new[k]]) for k in done}
                 if out is not None:
-                    stored = Campaign(settings, seed, done)
-                    stored.to_npz(out / RUNS_FILE)
-                    write_json(out / SUMMARY_FILE, campaign_summary(stored))
+                    _write(out, Campaign(settings, seed, done), header)
     finally:
         if bar is not None:
             bar.close()
     return Campaign(settings, seed, {k: v[:runs] for k, v in done.items()}, wall_time_s=time.perf_counter() - t0,
-                    executor=executor_label(run_on), n_computed=max(runs - start, 0))
+                    executor=executor_label(run_on), n_computed=max(runs - start, 0),
+                    n_recomputed=0 if repair is None else min(repair[0], runs),
+                    repairs=() if repair is None else (repair[1],))
+
+
+def stored_settings(directory: str | Path) -> tuple:
+    """``(settings, seed, runs)`` of the campaign in ``directory``, even a damaged one
+    (:func:`~cmdlib.analysis.campaign_store.settings_of`); CampaignDirectoryError if no file gives them."""
+    return settings_of(Path(directory), **_SCHEMA)
 
 
 def load_campaign(directory: str | Path = CAMPAIGN_DIR) -> Campaign:
-    """The :class:`Campaign` stored in ``directory`` (default the committed one); ValueError if none."""
-    path = Path(directory) / RUNS_FILE
-    if not path.is_file():
-        raise ValueError(f"directory {directory} holds no campaign ({RUNS_FILE} missing)")
-    return Campaign.from_npz(path)
+    """The :class:`Campaign` stored in ``directory`` (default the committed one), verified whole.
+
+    Raises
+    ------
+    CampaignDirectoryError
+        ``directory`` holds no campaign, or a file that does not verify (the message names it:
+        :func:`~cmdlib.analysis.campaign_store.read_directory`); a missing ``summary.json`` is
+        such a file (:func:`run_campaign` with ``recompute_damaged=True`` rebuilds it).
+    """
+    if not holds_campaign(directory):
+        raise CampaignDirectoryError(f"directory {directory} holds no campaign ({RUNS_FILE} missing)")
+    stored = _read(Path(directory))
+    return Campaign(stored.settings, stored.seed, stored.columns)
 
 
 def replay(settings: CampaignSettings, seed: int, index: int, *, progress: bool = False) -> tuple:

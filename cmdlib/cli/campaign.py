@@ -6,6 +6,13 @@ an interrupted campaign, and ``--runs N --out DIR`` alone continues the campaign
 with its own settings and seed.  ``--only I`` re-runs run ``I`` alone (settings and seed from
 ``--from CAMPAIGN_DIR`` or from the options) and writes its run directory like ``simulate``,
 with the run's record under ``"campaign"`` of its ``summary.json``.
+
+Every campaign directory read (``--from``, or ``--out`` to continue) is verified first
+(:mod:`cmdlib.analysis.campaign_store`): a damaged one is one error line naming the file (exit 2).
+``--recompute-damaged`` continues it instead, recomputing the runs whose file does not verify and
+rewriting a damaged or missing manifest or summary; the last line says how many were recomputed.
+``--only I`` with ``--from`` must name a run of that campaign; without it, any run ``I`` of the
+distribution (below ``MAX_RUNS``) is valid: run ``I`` of ``(settings, seed)`` depends on nothing else.
 """
 
 from __future__ import annotations
@@ -14,8 +21,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from cmdlib.analysis.campaign import (PLANTS, RUNS_FILE, CampaignSettings, campaign_summary, load_campaign,
-                                     record_columns, replay, run_campaign, summary_rows)
+from cmdlib.analysis.campaign import (MAX_RUNS, PLANTS, CampaignSettings, campaign_summary, load_campaign,
+                                     record_columns, replay, run_campaign, stored_settings, summary_rows)
+from cmdlib.analysis.campaign_store import holds_campaign
 from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, bounded_int,
                                check_output_dir, executor_from_args, finite_float, positive_int)
 from cmdlib.controller import INPUT_LIMIT_TOL
@@ -39,7 +47,7 @@ exit status:
      before the safety clip
   {EXIT_FAILED_CHECK}  the controller's input exceeded the torque limit by more than {INPUT_LIMIT_TOL:g} N m before the
      clip in some run (files written), or a replayed run (--only with --from) differs from its record
-  2  bad arguments (one line on stderr, nothing computed)
+  2  bad arguments or a damaged campaign directory (one line on stderr, nothing computed)
   130  interrupted: every finished chunk is kept, the same command continues
 """
 
@@ -55,15 +63,17 @@ def add_parser(subparsers) -> None:
                     "r_x, r_y, r_phi in [-1, 1] at a time in [0, 3] s, 8 s runs.",
         epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--runs", type=positive_int, default=None, metavar="N",
-                   help="number of runs (default 100, or the runs already in --out)")
+    p.add_argument("--runs", type=bounded_int(1, MAX_RUNS), default=None, metavar="N",
+                   help=f"number of runs, at most {MAX_RUNS} (default 100, or the runs already in --out)")
     p.add_argument("--seed", type=bounded_int(0), default=None, metavar="S", help="campaign seed (default 0)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory (created)")
-    p.add_argument("--only", type=bounded_int(0), default=None, metavar="I",
-                   help="re-run run I alone and write its time series to --out")
+    p.add_argument("--only", type=bounded_int(0, MAX_RUNS - 1), default=None, metavar="I",
+                   help="re-run run I alone and write its time series to --out (with --from: a run of it)")
     p.add_argument("--from", dest="source", type=Path, default=None, metavar="CAMPAIGN_DIR",
                    help="with --only: take settings and seed from this campaign and check the stored record")
     p.add_argument("--csv", action="store_true", help="with --only: also write timeseries.csv")
+    p.add_argument("--recompute-damaged", action="store_true",
+                   help="continue a --out that does not verify: recompute its damaged runs, rewrite its other files")
     d = p.add_argument_group("distribution (default: cmdlib.analysis.campaign.CampaignSettings)")
     d.add_argument("--initial", nargs=3, action="append", default=None, metavar=("STATE", "LO", "HI"),
                    help=f"uniform range of an initial state, repeatable; replaces the default ranges "
@@ -104,26 +114,25 @@ def _settings(args) -> CampaignSettings | None:
     return CampaignSettings(**given)
 
 
-def _stored(directory: Path):
-    """The campaign in ``directory`` if it holds one, else None."""
-    return load_campaign(directory) if (directory / RUNS_FILE).is_file() else None
-
-
 def _replay(args, settings) -> int:
-    if (args.out / RUNS_FILE).is_file():
+    if holds_campaign(args.out):
         raise CLIError(f"--out {args.out} holds a campaign: write the run elsewhere, "
                        f"e.g. --out {args.out}/run-{args.only}")
-    source = _stored(args.source) if args.source is not None else None
+    source = None
     if args.source is not None:
-        if source is None:
-            raise CLIError(f"--from {args.source}: no campaign there ({RUNS_FILE} missing)")
+        if not holds_campaign(args.source):
+            raise CLIError(f"--from {args.source}: no campaign there")
         if settings is not None or args.seed is not None:
             raise CLIError("--from takes the settings and the seed from the campaign: give neither")
+        source = load_campaign(args.source)  # verified whole: a damaged directory is one error line
+        if args.only >= len(source):
+            raise CLIError(f"--only {args.only}: the campaign in {args.source} has {len(source)} runs "
+                           f"(0 to {len(source) - 1})")
         settings, seed = source.settings, source.seed
     else:
         settings, seed = settings or CampaignSettings(), 0 if args.seed is None else args.seed
     result, record = replay(settings, seed, args.only, progress=not args.no_progress)
-    matches = source.same_run(args.only, record) if source is not None and args.only < len(source) else None
+    matches = source.same_run(args.only, record) if source is not None else None
     summary = dict(result.summary())
     row = {k: v[0] for k, v in record_columns([record]).items()}
     summary["campaign"] = to_jsonable({"seed": seed, "index": args.only, "settings": settings, "record": row,
@@ -152,23 +161,24 @@ def run(args) -> int:
     check_output_dir(out, "--out")
     settings = _settings(args)
     if args.only is not None:
-        if args.runs is not None:
-            raise CLIError("--only replays one run: --runs does not apply")
+        if args.runs is not None or args.recompute_damaged:
+            raise CLIError(f"--only replays one run: {'--runs' if args.runs is not None else '--recompute-damaged'} "
+                           f"does not apply")
         return _replay(args, settings)
     if args.source is not None or args.csv:
         raise CLIError("--from and --csv apply to --only")
-    stored = _stored(out) if settings is None and args.seed is None else None
-    if stored is not None:  # continue the campaign in DIR with its own settings and seed
-        settings, seed = stored.settings, stored.seed
-    else:
-        seed = 0 if args.seed is None else args.seed
-    runs = args.runs if args.runs is not None else len(stored) if stored is not None else 100
+    seed, n_stored = 0 if args.seed is None else args.seed, None
+    if settings is None and args.seed is None and holds_campaign(out):  # continue DIR with its settings and seed
+        settings, seed, n_stored = stored_settings(out)  # run_campaign verifies the directory
+    runs = args.runs if args.runs is not None else n_stored if n_stored is not None else 100
     with executor_from_args(args) as executor:
         campaign = run_campaign(settings, runs, seed=seed, out=out, executor=executor, chunk=args.chunk,
-                                progress=not args.no_progress)
+                                progress=not args.no_progress, recompute_damaged=args.recompute_damaged)
     summary = campaign_summary(campaign)
     print(markdown_table(summary_rows(summary)))
-    print(f"{len(campaign)} runs ({campaign.n_computed} computed) in {campaign.wall_time_s:.1f} s on "
+    recomputed = (f"; repaired the damaged directory (see the warning above), {campaign.n_recomputed} runs "
+                  f"recomputed" if campaign.repairs else "")
+    print(f"{len(campaign)} runs ({campaign.n_computed} computed{recomputed}) in {campaign.wall_time_s:.1f} s on "
           f"{campaign.executor}; wrote {out}")
     torque = summary["torque"]
     if not torque["held"]:
