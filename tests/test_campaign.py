@@ -9,6 +9,7 @@ import dataclasses
 import json
 import math
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -139,6 +140,12 @@ def test_settings_round_trip_through_json():
     ({"n_c": 0}, "n_c"),
     ({"plant": "linear"}, "plant"),
     ({"backend": "nope"}, "backend"),
+    ({"initial": {"theta_p": (-10.0, 10.0)}}, r"initial\['theta_p'\].*inside the fall angle"),
+    ({"initial": {"theta_p": (0.0, camp.FALL_THETA_P)}}, r"initial\['theta_p'\]"),   # at the fall angle: fallen
+    ({"initial": {"v_y": (-6.0, 6.0)}}, r"initial\['v_y'\].*INITIAL_BOUNDS"),
+    ({"step_amplitude": (-11.0, 1.0)}, "step_amplitude"),
+    ({"duration": 601.0}, "duration must be <= MAX_DURATION"),
+    ({"fall_angle": 2.0}, "fall_angle"),
 ])
 def test_bad_settings_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
@@ -146,7 +153,8 @@ def test_bad_settings_name_the_field(kwargs, field):
 
 
 @pytest.mark.parametrize("kwargs, field", [({"runs": 0}, "runs"), ({"runs": 2, "seed": -1}, "seed"),
-                                           ({"runs": 2, "chunk": 0}, "chunk")])
+                                           ({"runs": 2, "chunk": 0}, "chunk"),
+                                           ({"runs": camp.MAX_RUNS + 1}, "MAX_RUNS")])
 def test_bad_campaign_arguments_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         run_campaign(SHORT, **kwargs)
@@ -261,6 +269,203 @@ def test_cli_replay_never_writes_into_a_campaign_directory(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------
+# campaign directories are verified on every read (issue 19)
+# ---------------------------------------------------------------------------
+#: Four runs of 0.5 s: the damaged directories below are copies of one such campaign.
+TINY = CampaignSettings(duration=0.5, step_window=(0.0, 0.3))
+
+
+@pytest.fixture(scope="module")
+def tiny_dir(tmp_path_factory):
+    """A 4-run campaign directory (seed 3), computed once for the module; tests damage copies of it."""
+    out = tmp_path_factory.mktemp("tiny") / "camp"
+    run_campaign(TINY, 4, seed=3, out=out)
+    return out
+
+
+@pytest.fixture
+def copy_of(tiny_dir, tmp_path):
+    """A fresh copy of ``tiny_dir`` to damage."""
+    import shutil
+
+    return shutil.copytree(tiny_dir, tmp_path / "camp")
+
+
+def _one_error_line(capsys, *needles):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("cmdlib campaign: error: "), err
+    assert all(n in err[0] for n in needles) and "Traceback" not in err[0], err
+    return err[0]
+
+
+def _edit_json(path, edit):
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+def _same_runs(a, b):
+    return all(np.array_equal(a.columns[k], b.columns[k], equal_nan=True) for k in camp.RECORD_FIELDS if k != "wall_s")
+
+
+def test_the_written_directory_verifies_and_records_its_checksum(tiny_dir):
+    import hashlib
+
+    manifest = json.loads((tiny_dir / camp.CAMPAIGN_FILE).read_text())
+    assert manifest["runs"] == 4 and manifest["seed"] == 3
+    assert manifest["runs_sha256"] == hashlib.sha256((tiny_dir / camp.RUNS_FILE).read_bytes()).hexdigest()
+    assert len(load_campaign(tiny_dir)) == 4
+
+
+@pytest.mark.parametrize("recorded", [False, True], ids=["checksum-differs", "checksum-of-the-cut-file"])
+def test_a_truncated_runs_file_is_one_error_line_on_from_and_on_resume(copy_of, tmp_path, capsys, recorded):
+    import hashlib
+
+    runs = copy_of / camp.RUNS_FILE
+    payload = runs.read_bytes()
+    runs.write_bytes(payload[: len(payload) // 2])
+    if recorded:  # the manifest records the cut file's checksum: the zip itself must be refused cleanly
+        _edit_json(copy_of / camp.CAMPAIGN_FILE,
+                   lambda m: m.update(runs_sha256=hashlib.sha256(runs.read_bytes()).hexdigest()))
+    needle = "not a readable campaign file" if recorded else "SHA-256"
+    with pytest.raises(camp.CampaignDirectoryError, match=needle):
+        load_campaign(copy_of)
+    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
+    _one_error_line(capsys, f"{runs}: ", needle)
+    assert not (tmp_path / "r").exists()
+    assert main(["campaign", "--runs", "4", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 2
+    _one_error_line(capsys, f"{runs}: ", "--recompute-damaged")
+    assert runs.stat().st_size == len(payload) // 2        # refused: nothing rewritten
+
+
+def test_recompute_damaged_recomputes_the_runs_of_a_cut_file(copy_of, tiny_dir, capsys):
+    runs = copy_of / camp.RUNS_FILE
+    runs.write_bytes(runs.read_bytes()[:100])
+    assert main(["campaign", "--runs", "4", "--recompute-damaged", "--no-progress", "--workers", "1",
+                 "--out", str(copy_of)]) == 0
+    assert "4 runs (4 computed; repaired the damaged directory" in capsys.readouterr().out
+    assert _same_runs(load_campaign(copy_of), load_campaign(tiny_dir))     # runs are deterministic
+    repairs = json.loads((copy_of / camp.CAMPAIGN_FILE).read_text())["repairs"]
+    assert len(repairs) == 1 and repairs[0]["runs_recomputed"] == 4 and camp.RUNS_FILE in repairs[0]["note"]
+
+
+def test_an_edited_runs_file_is_detected_by_its_checksum(copy_of, tiny_dir):
+    with np.load(copy_of / camp.RUNS_FILE) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["max_abs_tau"] = arrays["max_abs_tau"] * 0.5            # a consistent, readable file: only the sum knows
+    np.savez_compressed(copy_of / camp.RUNS_FILE, **arrays)
+    with pytest.raises(camp.CampaignDirectoryError, match="runs.npz: its SHA-256"):
+        load_campaign(copy_of)
+    with pytest.raises(camp.CampaignDirectoryError, match="recompute_damaged"):
+        run_campaign(TINY, 4, seed=3, out=copy_of)
+    repaired = run_campaign(TINY, 4, seed=3, out=copy_of, recompute_damaged=True)
+    assert repaired.n_recomputed == 4 and repaired.n_computed == 4 and _same_runs(repaired, load_campaign(tiny_dir))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["settings"].update(duration=-5), "campaign.json: settings: duration must be finite and > 0, got -5"),
+    (lambda m: m.update(seed="abc"), "campaign.json: seed must be an integer >= 0, got 'abc'"),
+    (lambda m: m.update(seed=-1), "campaign.json: seed must be an integer >= 0"),
+    (lambda m: m.update(seed=4), "its settings or seed"),                  # a valid seed, not the runs' one
+    (lambda m: m.update(runs=5), "holds 4 runs, campaign.json says 5"),
+    (lambda m: m.pop("runs_sha256"), "campaign.json: runs_sha256"),
+    (lambda m: m.update(format=1), "campaign.json: format must be 2"),
+], ids=["duration", "seed-abc", "seed-negative", "other-seed", "runs", "no-checksum", "format"])
+def test_an_edited_manifest_is_refused_naming_the_file_and_field(copy_of, tmp_path, capsys, edit, message):
+    _edit_json(copy_of / camp.CAMPAIGN_FILE, edit)
+    with pytest.raises(camp.CampaignDirectoryError, match=re.escape(message)):
+        load_campaign(copy_of)
+    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
+    _one_error_line(capsys, message)
+    assert main(["campaign", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 2   # resume
+    _one_error_line(capsys, message)
+
+
+def test_recompute_damaged_keeps_runs_that_verify_and_rewrites_the_manifest(copy_of, tiny_dir, capsys):
+    _edit_json(copy_of / camp.CAMPAIGN_FILE, lambda m: m.update(seed="abc"))
+    before = (copy_of / camp.RUNS_FILE).read_bytes()
+    assert main(["campaign", "--recompute-damaged", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 0
+    assert "4 runs (0 computed; repaired the damaged directory" in capsys.readouterr().out  # settings from runs.npz
+    assert (copy_of / camp.RUNS_FILE).read_bytes() == before
+    stored = load_campaign(copy_of)
+    assert stored.seed == 3 and _same_runs(stored, load_campaign(tiny_dir))
+    assert json.loads((copy_of / camp.CAMPAIGN_FILE).read_text())["repairs"][0]["runs_recomputed"] == 0
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.update(runs=7, seed=9), "summary.json: does not match the 4 runs (seed 3) of runs.npz: runs, seed"),
+    (lambda s: s["falls"].update(count=0, indices=[]) if s["falls"]["count"] else s["falls"].update(count=1),
+     "summary.json: does not match the 4 runs (seed 3) of runs.npz: falls"),
+], ids=["counts-and-seed", "falls"])
+def test_an_edited_summary_is_refused(copy_of, tmp_path, capsys, edit, message):
+    _edit_json(copy_of / camp.SUMMARY_FILE, edit)
+    with pytest.raises(camp.CampaignDirectoryError, match=re.escape(message)):
+        load_campaign(copy_of)
+    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
+    _one_error_line(capsys, message)
+
+
+def test_a_deleted_summary_is_refused_and_rebuilt_only_on_request(copy_of, tiny_dir, tmp_path, capsys):
+    (copy_of / camp.SUMMARY_FILE).unlink()
+    with pytest.raises(camp.CampaignDirectoryError, match="summary.json: missing"):
+        load_campaign(copy_of)
+    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
+    _one_error_line(capsys, "summary.json: missing")
+    assert main(["campaign", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 2
+    _one_error_line(capsys, "summary.json: missing")
+    resumed = run_campaign(TINY, 4, seed=3, out=copy_of, recompute_damaged=True)
+    assert resumed.n_computed == 0 and resumed.n_recomputed == 0 and "summary.json: missing" in resumed.repairs[0]
+    assert (copy_of / camp.SUMMARY_FILE).read_bytes() == (tiny_dir / camp.SUMMARY_FILE).read_bytes()
+    assert len(load_campaign(copy_of)) == 4
+
+
+def test_a_write_interrupted_between_the_runs_and_the_manifest_is_detected(tmp_path, tiny_dir, monkeypatch):
+    from cmdlib.analysis import campaign_store
+
+    out, real, calls = tmp_path / "c", campaign_store.write_json, {"manifests": 0}
+
+    def interrupted(path, obj, **kw):
+        if path.name == camp.CAMPAIGN_FILE:
+            calls["manifests"] += 1
+            if calls["manifests"] == 2:   # the second chunk: runs.npz and summary.json written, not the manifest
+                raise KeyboardInterrupt
+        return real(path, obj, **kw)
+
+    monkeypatch.setattr(campaign_store, "write_json", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(TINY, 4, seed=3, out=out, chunk=2)
+    monkeypatch.undo()
+    with pytest.raises(camp.CampaignDirectoryError, match="runs.npz: its SHA-256"):
+        load_campaign(out)
+    resumed = run_campaign(TINY, 4, seed=3, out=out, recompute_damaged=True)
+    assert resumed.n_recomputed == 4 and _same_runs(load_campaign(out), load_campaign(tiny_dir))
+
+
+def test_only_outside_the_campaign_is_refused(tiny_dir, tmp_path, capsys):
+    for i in ("4", "99"):
+        assert main(["campaign", "--from", str(tiny_dir), "--only", i, "--no-progress", "--out", str(tmp_path / i)]) == 2
+        _one_error_line(capsys, f"--only {i}: the campaign in {tiny_dir} has 4 runs (0 to 3)")
+        assert not (tmp_path / i).exists()
+    assert main(["campaign", "--only", str(camp.MAX_RUNS), "--out", str(tmp_path / "m")]) == 2   # past any campaign
+    assert "--only" in capsys.readouterr().err
+    assert main(["campaign", "--from", str(tiny_dir), "--only", "3", "--no-progress", "--out", str(tmp_path / "3")]) == 0
+    assert json.loads((tmp_path / "3" / SUMMARY_NAME).read_text())["campaign"]["matches_stored_record"] is True
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--initial", "theta_p", "-10", "10"], "initial['theta_p'] must lie in (-1.471, 1.471) (inside the fall angle)"),
+    (["--initial", "v_x", "-100", "1"], "initial['v_x'] must lie in [-5, 5]"),
+    (["--runs", "99999999999"], "--runs: must be an integer in [1, 1000000]"),
+    (["--duration", "1e9", "--step-window", "0", "1"], "duration must be <= MAX_DURATION = 600 s"),
+    (["--step", "-50", "50"], "step_amplitude must lie in [-10, 10]"),
+])
+def test_cli_refuses_unbounded_ranges_and_run_counts_at_once(tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.setattr(camp, "run_cases", lambda *a, **k: pytest.fail("a run started"))
+    assert main(["campaign", *args, "--no-progress", "--out", str(tmp_path / "x")]) == 2
+    assert message in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------
 # the committed campaigns: runs replay seed for seed, and the clip is reported
 # ---------------------------------------------------------------------------
 def test_committed_runs_replay_seed_for_seed_and_the_clip_is_reported(tmp_path, capsys):
@@ -343,13 +548,22 @@ def test_montecarlo_command_and_the_clip_before_it(tmp_path, capsys):
     assert row["worst_input_violation"] == runs[1]["input_violation"] and row["worst_input"] <= 0.1
 
 
-def test_montecarlo_command_rejects_bad_arguments_before_running(tmp_path, capsys):
+def test_montecarlo_command_rejects_bad_arguments_before_running(tmp_path, capsys, monkeypatch):
     assert main(["montecarlo", "--levels", "150", "--no-cache"]) == 2
     assert main(["montecarlo", "--refresh", "--no-cache"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 2 and "--refresh" in err and "--no-cache" in err
     assert main(["montecarlo", "--json", str(tmp_path), "--no-cache"]) == 2   # a directory, not a file
     assert "is a directory" in capsys.readouterr().err
+    from cmdlib.cli import montecarlo as mc_cli
+
+    monkeypatch.setattr(mc_cli, "monte_carlo", lambda *a, **k: pytest.fail("the study started"))
+    for args in (["--duration", "1e9"], ["--duration", "601"], ["--runs", "99999999999"]):
+        assert main(["montecarlo", *args, "--no-cache", "--no-progress"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "SweepItemError" not in err[0] and args[0] in err[0], err
+    with pytest.raises(ValueError, match="MAX_DURATION"):
+        MonteCarloCase(duration=1e9)
 
 
 # --------------------------------------------------------------------------- the book's committed snapshot
