@@ -242,11 +242,14 @@ def _interrupt(args, delay: float, cwd) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0, 1.6])  # the run itself may end before 2.5 s
+@pytest.mark.parametrize("delay", [0.3, 0.6, 1.0, 1.6, 2.5])
 def test_an_interrupt_at_any_moment_is_one_line_and_exit_130(tmp_path, delay):
     """From the imports (the first seconds) to the run itself: never a traceback.  (Before the
-    interpreter runs the first line of cmdlib, about 0.1 s here, an interrupt is Python's own.)"""
-    proc = _interrupt(["simulate", "figure8", "--plant", "linear", "--out", str(tmp_path / "o")], delay, tmp_path)
+    interpreter runs the first line of cmdlib, about 0.1 s here, an interrupt is Python's own.)  The
+    run is the longest scenario stepped through cvxpy + clarabel, the slowest backend (about 5 s on a
+    quiet machine), so that no delay outlasts it."""
+    proc = _interrupt(["simulate", "heading-step", "--backend", "cvxpy-clarabel",
+                       "--out", str(tmp_path / "o")], delay, tmp_path)
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 130, (proc.returncode, proc.stderr)
     assert proc.stderr.strip().splitlines()[-1] in ("cmdlib simulate: interrupted", "cmdlib: interrupted")
