@@ -10,6 +10,7 @@ import json
 import math
 import pickle
 import re
+import types
 
 import numpy as np
 import pytest
@@ -557,7 +558,8 @@ def test_montecarlo_command_rejects_bad_arguments_before_running(tmp_path, capsy
     assert "is a directory" in capsys.readouterr().err
     from cmdlib.cli import montecarlo as mc_cli
 
-    monkeypatch.setattr(mc_cli, "monte_carlo", lambda *a, **k: pytest.fail("the study started"))
+    monkeypatch.setattr(mc_cli, "montecarlo", types.SimpleNamespace(monte_carlo=lambda *a, **k: pytest.fail(
+        "the study started")))
     for args in (["--duration", "1e9"], ["--duration", "601"], ["--runs", "99999999999"]):
         assert main(["montecarlo", *args, "--no-cache", "--no-progress"]) == 2
         err = capsys.readouterr().err.strip().splitlines()

@@ -213,7 +213,7 @@ def test_help_lists_subcommands(capsys):
 def test_the_names_the_parsers_accept_are_the_library_s():
     """common.py spells the names (parsing imports no numpy); here they meet the library's."""
     from cmdlib import closedloop, controller, model, qp
-    from cmdlib.analysis import certify, feasibility, timing
+    from cmdlib.analysis import campaign, certify, feasibility, timing
     from cmdlib.cli import bench, section
     from cmdlib.cli import certify as cli_certify
     from cmdlib.controller import settings
@@ -230,6 +230,8 @@ def test_the_names_the_parsers_accept_are_the_library_s():
     assert (section.FIGURES, section.SLACK_MODES) == (feasibility.FIGURES, feasibility.SLACK_MODES)
     assert (bench.FULL_N_C, bench.PAPER_SCENARIOS) == (timing.FULL_N_C, timing.PAPER_SCENARIOS)
     assert cli_certify.DEFAULT_BETA == certify.DEFAULT_BETA
+    assert (common.CAMPAIGN_PLANTS, common.MAX_RUNS, common.MAX_DURATION) == \
+        (campaign.PLANTS, campaign.MAX_RUNS, campaign.MAX_DURATION)
 
 
 # --------------------------------------------------------------------------- interrupts

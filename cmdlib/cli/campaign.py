@@ -21,15 +21,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from cmdlib.analysis.campaign import (MAX_RUNS, PLANTS, CampaignSettings, campaign_summary, load_campaign,
-                                     record_columns, replay, run_campaign, stored_settings, summary_rows)
-from cmdlib.analysis.campaign_store import holds_campaign
-from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, bounded_int,
-                               check_output_dir, executor_from_args, finite_float, positive_int)
-from cmdlib.controller import INPUT_LIMIT_TOL
-from cmdlib.model import STATE_NAMES
-from cmdlib.qp import BACKENDS
-from cmdlib.report import markdown_table, to_jsonable
+from cmdlib import lazy
+from cmdlib.cli.common import (BACKENDS, CAMPAIGN_PLANTS, EXIT_FAILED_CHECK, EXIT_OK, INPUT_LIMIT_TOL, MAX_RUNS,
+                               STATE_NAMES, CLIError, add_executor_arguments, bounded_int, check_output_dir,
+                               executor_from_args, finite_float, positive_int)
+
+campaign = lazy.module("cmdlib.analysis.campaign")
+campaign_store = lazy.module("cmdlib.analysis.campaign_store")
+report = lazy.module("cmdlib.report")
 
 __all__ = ["add_parser", "run"]
 
@@ -86,7 +85,7 @@ def add_parser(subparsers) -> None:
                    help="range of the step times in s (default 0 3)")
     d.add_argument("--duration", type=finite_float, default=None, metavar="T", help="run length in s (default 8)")
     d.add_argument("--nc", type=positive_int, default=None, metavar="N", help="control horizon n_c = n_r (default 10)")
-    d.add_argument("--plant", choices=PLANTS, default=None, help="plant (default nonlinear)")
+    d.add_argument("--plant", choices=CAMPAIGN_PLANTS, default=None, help="plant (default nonlinear)")
     d.add_argument("--backend", choices=BACKENDS, default=None, help="QP backend (default daqp)")
     add_executor_arguments(p)
     p.add_argument("--chunk", type=positive_int, default=100, metavar="N", help="runs between two writes (default 100)")
@@ -104,38 +103,38 @@ def _initial(triples) -> dict:
     return out
 
 
-def _settings(args) -> CampaignSettings | None:
+def _settings(args) -> campaign.CampaignSettings | None:
     """The settings given by the options (None if no distribution option was given)."""
     given = {field: getattr(args, dest) for dest, field in _DISTRIBUTION.items() if getattr(args, dest) is not None}
     if not given:
         return None
     if "initial" in given:
         given["initial"] = _initial(given["initial"])
-    return CampaignSettings(**given)
+    return campaign.CampaignSettings(**given)
 
 
 def _replay(args, settings) -> int:
-    if holds_campaign(args.out):
+    if campaign_store.holds_campaign(args.out):
         raise CLIError(f"--out {args.out} holds a campaign: write the run elsewhere, "
                        f"e.g. --out {args.out}/run-{args.only}")
     source = None
     if args.source is not None:
-        if not holds_campaign(args.source):
+        if not campaign_store.holds_campaign(args.source):
             raise CLIError(f"--from {args.source}: no campaign there")
         if settings is not None or args.seed is not None:
             raise CLIError("--from takes the settings and the seed from the campaign: give neither")
-        source = load_campaign(args.source)  # verified whole: a damaged directory is one error line
+        source = campaign.load_campaign(args.source)  # verified whole: a damaged directory is one error line
         if args.only >= len(source):
             raise CLIError(f"--only {args.only}: the campaign in {args.source} has {len(source)} runs "
                            f"(0 to {len(source) - 1})")
         settings, seed = source.settings, source.seed
     else:
-        settings, seed = settings or CampaignSettings(), 0 if args.seed is None else args.seed
-    result, record = replay(settings, seed, args.only, progress=not args.no_progress)
+        settings, seed = settings or campaign.CampaignSettings(), 0 if args.seed is None else args.seed
+    result, record = campaign.replay(settings, seed, args.only, progress=not args.no_progress)
     matches = source.same_run(args.only, record) if source is not None else None
     summary = dict(result.summary())
-    row = {k: v[0] for k, v in record_columns([record]).items()}
-    summary["campaign"] = to_jsonable({"seed": seed, "index": args.only, "settings": settings, "record": row,
+    row = {k: v[0] for k, v in campaign.record_columns([record]).items()}
+    summary["campaign"] = report.to_jsonable({"seed": seed, "index": args.only, "settings": settings, "record": row,
                                        "matches_stored_record": matches})
     written = result.save(args.out, csv=args.csv, summary=summary)
     h = result.health
@@ -168,18 +167,18 @@ def run(args) -> int:
     if args.source is not None or args.csv:
         raise CLIError("--from and --csv apply to --only")
     seed, n_stored = 0 if args.seed is None else args.seed, None
-    if settings is None and args.seed is None and holds_campaign(out):  # continue DIR with its settings and seed
-        settings, seed, n_stored = stored_settings(out)  # run_campaign verifies the directory
+    if settings is None and args.seed is None and campaign_store.holds_campaign(out):  # continue DIR as it was
+        settings, seed, n_stored = campaign.stored_settings(out)  # run_campaign verifies the directory
     runs = args.runs if args.runs is not None else n_stored if n_stored is not None else 100
     with executor_from_args(args) as executor:
-        campaign = run_campaign(settings, runs, seed=seed, out=out, executor=executor, chunk=args.chunk,
-                                progress=not args.no_progress, recompute_damaged=args.recompute_damaged)
-    summary = campaign_summary(campaign)
-    print(markdown_table(summary_rows(summary)))
-    recomputed = (f"; repaired the damaged directory (see the warning above), {campaign.n_recomputed} runs "
-                  f"recomputed" if campaign.repairs else "")
-    print(f"{len(campaign)} runs ({campaign.n_computed} computed{recomputed}) in {campaign.wall_time_s:.1f} s on "
-          f"{campaign.executor}; wrote {out}")
+        result = campaign.run_campaign(settings, runs, seed=seed, out=out, executor=executor, chunk=args.chunk,
+                                       progress=not args.no_progress, recompute_damaged=args.recompute_damaged)
+    summary = campaign.campaign_summary(result)
+    print(report.markdown_table(campaign.summary_rows(summary)))
+    recomputed = (f"; repaired the damaged directory (see the warning above), {result.n_recomputed} runs "
+                  f"recomputed" if result.repairs else "")
+    print(f"{len(result)} runs ({result.n_computed} computed{recomputed}) in {result.wall_time_s:.1f} s on "
+          f"{result.executor}; wrote {out}")
     torque = summary["torque"]
     if not torque["held"]:
         print(f"cmdlib campaign: error: the controller's input exceeded the torque limit by "

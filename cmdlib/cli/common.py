@@ -58,6 +58,11 @@ TWIP_STATE_NAMES = ("x", "y", "phi", "theta_p", "v", "phi_dot", "theta_p_dot")
 MAX_N_C = 200
 #: ``cmdlib.controller.INPUT_LIMIT_TOL``: torque excess (N m) before the clip that fails a run.
 INPUT_LIMIT_TOL = 1e-9
+#: ``cmdlib.analysis.campaign.PLANTS``, ``MAX_RUNS`` and ``MAX_DURATION`` (s): the campaign's plants,
+#: and the bounds of the randomised runs' count and length (campaign and Monte Carlo).
+CAMPAIGN_PLANTS = ("nonlinear", "experiment")
+MAX_RUNS = 10**6
+MAX_DURATION = 600.0
 
 
 def scenario_states(name: str) -> tuple:

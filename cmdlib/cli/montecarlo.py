@@ -14,12 +14,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cmdlib.analysis.campaign import MAX_DURATION, MAX_RUNS
-from cmdlib.analysis.montecarlo import monte_carlo
-from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, CLIError, add_executor_arguments, bounded_int,
-                               check_output_file, executor_from_args, finite_float)
-from cmdlib.closedloop import SCENARIOS
-from cmdlib.report import write_json
+from cmdlib import lazy
+from cmdlib.cli.common import (EXIT_FAILED_CHECK, EXIT_OK, MAX_DURATION, MAX_RUNS, SCENARIO_NAMES, CLIError,
+                               add_executor_arguments, bounded_int, check_output_file, executor_from_args,
+                               finite_float)
+
+montecarlo = lazy.module("cmdlib.analysis.montecarlo")
+report = lazy.module("cmdlib.report")
 
 __all__ = ["add_parser", "run"]
 
@@ -38,7 +39,7 @@ def add_parser(subparsers) -> None:
                    help="parameter mismatch half-widths in percent (default 0 10 20 30 40)")
     p.add_argument("--noise-scales", type=finite_float, nargs="+", default=[1.0], metavar="K",
                    help="multipliers of the default measurement noise (default 1)")
-    p.add_argument("--scenario", default="step-y", choices=tuple(SCENARIOS), help="scenario (default step-y)")
+    p.add_argument("--scenario", default="step-y", choices=SCENARIO_NAMES, help="scenario (default step-y)")
     p.add_argument("--duration", type=finite_float, default=6.0,
                    help=f"run length in s, at most {MAX_DURATION:g} (default 6)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
@@ -75,14 +76,14 @@ def run(args) -> int:
     """
     _check(args)
     with executor_from_args(args) as executor:
-        study = monte_carlo(args.levels, args.runs, noise_scales=args.noise_scales, seed=args.seed,
+        study = montecarlo.monte_carlo(args.levels, args.runs, noise_scales=args.noise_scales, seed=args.seed,
                             executor=executor, progress=not args.no_progress, cache=not args.no_cache,
                             refresh=args.refresh, scenario=args.scenario, duration=args.duration)
     print(study.to_markdown())
     print(f"{len(study.results)} runs ({study.n_computed} computed, the rest cached) in {study.wall_time_s:.1f} s "
           f"on {study.executor}")
     if args.json is not None:
-        write_json(args.json, study.to_json())
+        report.write_json(args.json, study.to_json())
         print(f"wrote {args.json}")
     worst, n_runs = study.input_violation()
     if n_runs:
