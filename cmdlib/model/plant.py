@@ -1,7 +1,8 @@
 """The nonlinear model (11) evaluated numerically: its matrices, the energy, the plant ``f(x, u)``.
 
 Every function here evaluates the generated code of :mod:`cmdlib.model.codegen` with the
-parameter vector of a :class:`~cmdlib.params.RobotParams` (Table I when omitted).
+parameter vector of a :class:`~cmdlib.params.RobotParams` (Table I when ``params`` is omitted);
+``zeta`` and ``zeta_dot`` are the (4,) reduced coordinates ``(x, y, phi, theta_p)`` and their rates.
 """
 
 from __future__ import annotations
@@ -34,50 +35,19 @@ def _check_coriolis(coriolis):
 
 
 def mass_matrix(zeta, params=None):
-    """Inertia matrix ``M(zeta)`` of (11).
-
-    Parameters
-    ----------
-    zeta : (4,) array_like
-    params : RobotParams, optional
-        Table I when omitted.
-
-    Returns
-    -------
-    M : (4, 4) ndarray
-    """
+    """Inertia matrix ``M(zeta)`` of (11), (4, 4)."""
     return numeric_functions().mass_matrix(np.asarray(zeta, float), _pvec(params))
 
 
 def coriolis_matrix(zeta, zeta_dot, params=None):
-    """Reduced Coriolis matrix ``C(zeta, zeta_dot)`` of (11), by projection.
-
-    Parameters
-    ----------
-    zeta, zeta_dot : (4,) array_like
-    params : RobotParams, optional
-
-    Returns
-    -------
-    C : (4, 4) ndarray
-        Satisfies ``M' - 2C`` skew-symmetric.
-    """
+    """Reduced Coriolis matrix ``C(zeta, zeta_dot)`` of (11), (4, 4), by projection: ``M' - 2C`` is skew."""
     return numeric_functions().coriolis_matrix(np.asarray(zeta, float), np.asarray(zeta_dot, float), _pvec(params))
 
 
 def paper_christoffel_C(zeta, zeta_dot, params=None):
-    """The Christoffel matrix of the reduced ``M(zeta)`` (the paper's wording of (11)).
+    """The (4, 4) Christoffel matrix of the reduced ``M(zeta)`` (the paper's wording of (11)).
 
     Not the reduced dynamics of the nonholonomic system; kept for comparison.
-
-    Parameters
-    ----------
-    zeta, zeta_dot : (4,) array_like
-    params : RobotParams, optional
-
-    Returns
-    -------
-    C : (4, 4) ndarray
     """
     return numeric_functions().paper_christoffel_C(
         np.asarray(zeta, float), np.asarray(zeta_dot, float), _pvec(params)
@@ -85,49 +55,20 @@ def paper_christoffel_C(zeta, zeta_dot, params=None):
 
 
 def gravity_vector(zeta, params=None):
-    """Gravity vector ``G(zeta)`` of (11).
-
-    Parameters
-    ----------
-    zeta : (4,) array_like
-    params : RobotParams, optional
-
-    Returns
-    -------
-    G : (4,) ndarray
-    """
+    """Gravity vector ``G(zeta)`` of (11), (4,)."""
     return numeric_functions().gravity_vector(np.asarray(zeta, float), _pvec(params))
 
 
 def input_map(zeta, params=None):
-    """Input map ``H(zeta)`` of (11): generalised forces ``H tau``.
+    """Input map ``H(zeta)`` (4, 4) of (11): generalised forces ``H tau``.
 
-    Parameters
-    ----------
-    zeta : (4,) array_like
-    params : RobotParams, optional
-
-    Returns
-    -------
-    H : (4, 4) ndarray
-        Rank 3: the torque pattern ``(1, -l_1/l_2, l_1/l_2, -1)`` moves nothing.
+    Rank 3: the torque pattern ``(1, -l_1/l_2, l_1/l_2, -1)`` moves nothing.
     """
     return numeric_functions().input_map(np.asarray(zeta, float), _pvec(params))
 
 
 def energy(x, params=None):
-    """Total mechanical energy ``K + U`` at state ``x`` (``K = zeta'^T M zeta' / 2``, ``U`` of (9)).
-
-    Parameters
-    ----------
-    x : (8,) array_like
-        State in the paper's order.
-    params : RobotParams, optional
-
-    Returns
-    -------
-    float
-    """
+    """Total mechanical energy ``K + U`` at the (8,) state ``x`` (``K = zeta'^T M zeta' / 2``, ``U`` of (9))."""
     nf = numeric_functions()
     p = _pvec(params)
     zeta, zd = state_to_zeta(x)
@@ -176,18 +117,7 @@ class Plant:
         self.generalised_force = generalised_force
 
     def __call__(self, x, u):
-        """State derivative.
-
-        Parameters
-        ----------
-        x : (8,) array_like
-        u : (4,) array_like
-            Wheel torques, N m.
-
-        Returns
-        -------
-        xdot : (8,) ndarray
-        """
+        """State derivative (8,) at the state ``x`` (8,) and the wheel torques ``u`` (4,), N m."""
         x0, y0, phi, th, vx, vy, phid, thd = x
         c, s = np.cos(phi), np.sin(phi)
         zd = (c * vx - s * vy, s * vx + c * vy, phid, thd)
@@ -205,19 +135,7 @@ class Plant:
         ])
 
     def rhs(self, t, x, u):
-        """``f(x, u)`` with a time argument, for ``scipy.integrate.solve_ivp``.
-
-        Parameters
-        ----------
-        t : float
-            Unused (the plant is time invariant).
-        x : (8,) array_like
-        u : (4,) array_like
-
-        Returns
-        -------
-        xdot : (8,) ndarray
-        """
+        """``f(x, u)`` with an (unused) time argument, for ``scipy.integrate.solve_ivp``."""
         return self(x, u)
 
 
@@ -227,16 +145,11 @@ def plant(params: RobotParams | None = None, *, coriolis: str = "projected",
 
     Parameters
     ----------
-    params : RobotParams, optional
     coriolis : {"projected", "paper"}
         See :class:`Plant`.
     friction : ViscousFriction or CoulombFriction, optional
         Friction (:mod:`cmdlib.model.friction`) as the plant's ``generalised_force``;
         ``None`` (default): the paper's frictionless model.
-
-    Returns
-    -------
-    Plant
     """
     pr = params if params is not None else TABLE_I
     force = None if friction is None else FrictionForce(friction, pr)
@@ -254,7 +167,6 @@ def full_model_accelerations(q, qd, tau, params=None):
     q, qd : (8,) array_like
         ``[x, y, phi, theta_p, theta_1..4]`` and their rates (global frame).
     tau : (4,) array_like
-    params : RobotParams, optional
 
     Returns
     -------
@@ -286,10 +198,8 @@ def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eva
         Constant wheel torques, N m.
     t_end : float
         Final time, s.
-    params : RobotParams, optional
     coriolis : {"projected", "paper"}
-        ``"projected"``: the reduced dynamics (default). ``"paper"``: ``C`` taken as the
-        Christoffel matrix of the reduced ``M`` as (11)'s wording suggests.
+        See :class:`Plant`.
     t_eval : (k,) array_like, optional
         Output times; default 201 points.
     rtol, atol : float
