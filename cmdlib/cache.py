@@ -55,24 +55,9 @@ import numpy as np
 
 from cmdlib.report import atomic_write
 
-__all__ = [
-    "CACHE_DIR_ENV",
-    "CORE_SOURCES",
-    "code_version",
-    "SNAPSHOT_ROOT",
-    "snapshot",
-    "package_version",
-    "FORMAT_VERSION",
-    "CacheDirError",
-    "cache_key",
-    "cache_root",
-    "cached",
-    "canonical_settings",
-    "clear_cache",
-    "decode_value",
-    "encode_value",
-    "source_version",
-]
+__all__ = ["CACHE_DIR_ENV", "CORE_SOURCES", "code_version", "SNAPSHOT_ROOT", "snapshot", "package_version",
+           "FORMAT_VERSION", "CacheDirError", "cache_key", "cache_root", "cached", "canonical_settings",
+           "clear_cache", "decode_value", "encode_value", "source_version"]
 
 CACHE_DIR_ENV = "CMDLIB_CACHE_DIR"
 """Name of the environment variable that overrides the cache root."""
@@ -114,24 +99,9 @@ def canonical_settings(settings: Any) -> Any:
     dict, so user dicts cannot be confused with encoded values.  Floats are encoded exactly by
     their shortest round-trip ``repr``; numpy ``float64``/``complex128``/integer/bool scalars
     like the builtins, other widths like 0-d arrays; arrays by dtype, shape and the SHA-256 of
-    their C-ordered bytes; enums and dataclasses by class name and value (every field).
-
-    Parameters
-    ----------
-    settings : object
-        ``None``, ``bool``, ``int``, ``float``, ``complex``, ``str``, ``list``, ``tuple``, ``dict``
-        with ``str`` keys (order irrelevant), numpy scalars and arrays, enum members and
-        dataclass instances, nested freely.
-
-    Returns
-    -------
-    object
-        Nested lists/dicts of JSON scalars.
-
-    Raises
-    ------
-    TypeError
-        For any other type (functions, sets, object arrays, ...), naming it.
+    their C-ordered bytes; enums and dataclasses by class name and value (every field); dict
+    key order is irrelevant.  Any other type (functions, sets, object arrays, ...) is a
+    :class:`TypeError` naming it.
     """
     if settings is None or isinstance(settings, (bool, str)):
         return settings
@@ -153,18 +123,13 @@ def canonical_settings(settings: Any) -> Any:
         return {"__complex__": [float.__repr__(settings.real), float.__repr__(settings.imag)]}
     if isinstance(settings, np.ndarray):
         if settings.dtype.hasobject:
-            raise TypeError(
-                f"settings: numpy arrays of dtype object cannot be hashed, got shape {settings.shape}"
-            )
+            raise TypeError(f"settings: numpy arrays of dtype object cannot be hashed, got shape {settings.shape}")
         # tobytes() is C-ordered whatever the memory layout (and keeps 0-d shape)
         digest = hashlib.sha256(settings.tobytes(order="C")).hexdigest()
         return {"__ndarray__": {"dtype": settings.dtype.str, "shape": list(settings.shape), "sha256": digest}}
     if dataclasses.is_dataclass(settings) and not isinstance(settings, type):
         cls = type(settings)
-        fields = {
-            field.name: canonical_settings(getattr(settings, field.name))
-            for field in dataclasses.fields(settings)
-        }
+        fields = {f.name: canonical_settings(getattr(settings, f.name)) for f in dataclasses.fields(settings)}
         return {"__dataclass__": [f"{cls.__module__}.{cls.__qualname__}", fields]}
     if isinstance(settings, tuple):
         return {"__tuple__": [canonical_settings(item) for item in settings]}
@@ -174,15 +139,11 @@ def canonical_settings(settings: Any) -> Any:
         out = {}
         for key, value in settings.items():
             if not isinstance(key, str):
-                raise TypeError(
-                    f"settings: dict keys must be str, got {type(key).__name__} key {key!r}"
-                )
+                raise TypeError(f"settings: dict keys must be str, got {type(key).__name__} key {key!r}")
             out[key] = canonical_settings(value)
         return {"__dict__": out}
-    raise TypeError(
-        f"settings: cannot build a cache key from a value of type "
-        f"{type(settings).__module__}.{type(settings).__qualname__}"
-    )
+    raise TypeError(f"settings: cannot build a cache key from a value of type "
+                    f"{type(settings).__module__}.{type(settings).__qualname__}")
 
 
 def _canonical_json(obj: Any) -> str:
@@ -191,10 +152,8 @@ def _canonical_json(obj: Any) -> str:
 
 def _check_namespace(namespace: str) -> None:
     if not isinstance(namespace, str) or not _NAMESPACE_RE.fullmatch(namespace) or ".." in namespace:
-        raise ValueError(
-            "namespace must be a non-empty name of letters, digits, '_', '-', '.' "
-            f"(no '..', not starting with '.' or '-'), got {namespace!r}"
-        )
+        raise ValueError("namespace must be a non-empty name of letters, digits, '_', '-', '.' "
+                         f"(no '..', not starting with '.' or '-'), got {namespace!r}")
 
 
 def _check_version(version: str) -> None:
@@ -213,28 +172,11 @@ def _identity(namespace: str, settings: Any, version: str) -> tuple[str, Any]:
 
 
 def cache_key(namespace: str, settings: Any, *, version: str = "1") -> str:
-    """Hash a namespace, settings and code version into a cache key.
+    """The 32 hex digits that key ``settings`` (:func:`canonical_settings`) under ``namespace`` and
+    ``version``, stable across processes, platforms and hash seeds (module docstring).
 
-    Parameters
-    ----------
-    namespace : str
-        Kind of computation, e.g. ``"mcas"``: letters, digits, ``_``, ``-`` and ``.``.
-    settings : object
-        Everything the result depends on (:func:`canonical_settings`).
-    version : str, optional
-        Code-version string.
-
-    Returns
-    -------
-    str
-        32 hex digits, stable across processes, platforms and hash seeds (module docstring).
-
-    Raises
-    ------
-    ValueError
-        If ``namespace`` or ``version`` is malformed.
-    TypeError
-        If ``settings`` contains an unsupported type.
+    ValueError for a malformed ``namespace`` (letters, digits, ``_``, ``-``, ``.``) or
+    ``version``; TypeError for an unsupported type in ``settings``.
     """
     return _identity(namespace, settings, version)[0]
 
@@ -334,10 +276,8 @@ def _class_ref(cls: type, where: str) -> str:
     except (_Invalid, ImportError, AttributeError):
         found = None
     if found is not cls:
-        raise TypeError(
-            f"cannot cache {where}: {_type_name(cls)} is not a class defined at module level in a "
-            "cmdlib module, and only cmdlib dataclasses and enums are decoded"
-        )
+        raise TypeError(f"cannot cache {where}: {_type_name(cls)} is not a class defined at module level in a "
+                        "cmdlib module, and only cmdlib dataclasses and enums are decoded")
     return ref
 
 
@@ -405,10 +345,7 @@ class _Encoder:
 def encode_value(value: Any) -> tuple[Any, dict[str, np.ndarray]]:
     """Encode a value as a JSON structure plus the arrays it references.
 
-    Parameters
-    ----------
-    value : object
-        A value of the types listed in the module docstring, nested freely.
+    ``value``: the types listed in the module docstring, nested freely.
 
     Returns
     -------
@@ -551,24 +488,11 @@ def _check_root(path: Path, variable: str | None = None) -> Path:
 
 
 def cache_root(root: str | os.PathLike[str] | None = None) -> Path:
-    """Return the cache root directory (not created).
+    """The cache root directory (not created): ``root`` if given, else ``$CMDLIB_CACHE_DIR`` if set
+    and non-empty, else ``<repository>/data/cache``.
 
-    Parameters
-    ----------
-    root : path-like, optional
-        Explicit root; wins over everything else.
-
-    Returns
-    -------
-    pathlib.Path
-        ``root`` if given, else ``$CMDLIB_CACHE_DIR`` if set and non-empty,
-        else ``<repository>/data/cache``.
-
-    Raises
-    ------
-    CacheDirError
-        If the root, or its nearest existing ancestor, exists and is not a directory
-        (one line naming the variable or the root and the path).
+    Raises :class:`CacheDirError` (one line naming the variable or the root and the path) if the
+    root, or its nearest existing ancestor, exists and is not a directory.
     """
     if root is not None:
         return _check_root(Path(root))
@@ -657,16 +581,9 @@ def _write_entry(path: Path, entry: dict[str, Any], arrays: Mapping[str, np.ndar
                          path, _one_line(exc))
 
 
-def cached(
-    namespace: str,
-    settings: Any,
-    compute: Callable[[], Any],
-    *,
-    root: str | os.PathLike[str] | None = None,
-    version: str = "1",
-    refresh: bool = False,
-    check: Callable[[Any], Any] | None = None,
-) -> Any:
+def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: str | os.PathLike[str] | None = None,
+           version: str = "1", refresh: bool = False, check: Callable[[Any], Any] | None = None) -> Any:
+
     """Return ``compute()``, loading it from the on-disk cache when a valid entry is stored.
 
     Parameters
@@ -678,8 +595,6 @@ def cached(
         function of these only.
     compute : callable
         Called with no arguments on a miss (an entry that fails a check is one, with a warning).
-    root : path-like, optional
-        Cache root; default :func:`cache_root`.
     version : str, optional
         Code-version string, part of the key (:func:`source_version`).
     refresh : bool, optional
@@ -697,13 +612,10 @@ def cached(
 
     Raises
     ------
-    CacheDirError
-        If the cache root is not a directory.
     TypeError
         If the computed value cannot be encoded (naming its position and type), or
-        ``settings`` cannot be hashed.
-    Exception
-        Whatever ``compute`` raises; nothing is written in that case.
+        ``settings`` cannot be hashed; :class:`CacheDirError` as :func:`cache_root`; whatever
+        ``compute`` raises (nothing is written then).
     """
     key, canonical = _identity(namespace, settings, version)
     path = cache_root(root) / namespace / f"{key}{_SUFFIX}"
@@ -721,23 +633,11 @@ def cached(
 
 
 def clear_cache(namespace: str | None = None, *, root: str | os.PathLike[str] | None = None) -> int:
-    """Delete cached results.
+    """Delete the cached results of ``namespace`` (default: all) and return how many files went.
 
     Only files this module writes (``<key>.cache`` and leftover ``.<key>.*.tmp``, and the
     ``<key>.npz``, ``<key>.pkl`` and ``<key>.json`` of the previous format) are removed,
     then empty namespace directories; anything else under the root is left alone.
-
-    Parameters
-    ----------
-    namespace : str, optional
-        Clear only this namespace; default all namespaces.
-    root : path-like, optional
-        Cache root; default :func:`cache_root`.
-
-    Returns
-    -------
-    int
-        Number of files removed.
     """
     base = cache_root(root)
     if namespace is not None:
