@@ -56,7 +56,6 @@ MAX_STEPS = 1_000_000
 METHODS = ("DOP853", "RK45", "RK23", "Radau", "BDF", "LSODA")
 
 
-
 @runtime_checkable
 class ControllerStep(Protocol):
     """What a controller step returns (the fields of :class:`cmdlib.controller.StepResult`)."""
@@ -176,14 +175,13 @@ def _propagator(plant, design, robot, Ts, Ts_design, integrator: dict):
         else:
             A, B = robot.discretise(Ts)
         return _LinearPlant(A, B), "linear"
-    if isinstance(plant, str):
-        if plant != "nonlinear":
-            raise ValueError(f"plant must be 'nonlinear', 'linear' or an object with .rhs, got {plant!r}")
+    if isinstance(plant, str) and plant == "nonlinear":
         rhs, name = robot.plant().rhs, "nonlinear"
-    elif callable(getattr(plant, "rhs", None)):
+    elif not isinstance(plant, str) and callable(getattr(plant, "rhs", None)):
         rhs, name = plant.rhs, type(plant).__name__
     else:
         raise ValueError(f"plant must be 'nonlinear', 'linear' or an object with .rhs, got {plant!r}")
+
     stepper = _SolveIVPStepper if integrator["solve_ivp"] else _DirectStepper
     return stepper(rhs, integrator["rtol"], integrator["atol"], integrator["method"]), name
 
@@ -415,25 +413,10 @@ def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, T
     return series, n, x, fall, timing
 
 
-def simulate(
-    controller: Controller,
-    x0,
-    reference,
-    duration: float,
-    *,
-    plant="nonlinear",
-    params=None,
-    Ts: float | None = None,
-    reference_Ts: float | None = None,
-    preview: bool = True,
-    progress: bool = False,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    method: str = "DOP853",
-    solve_ivp: bool = False,
-    name: str | None = None,
-    fall_angle: float = FALL_THETA_P,
-) -> SimulationResult:
+def simulate(controller: Controller, x0, reference, duration: float, *, plant="nonlinear", params=None,
+             Ts: float | None = None, reference_Ts: float | None = None, preview: bool = True, progress: bool = False,
+             rtol: float = 1e-8, atol: float = 1e-10, method: str = "DOP853", solve_ivp: bool = False,
+             name: str | None = None, fall_angle: float = FALL_THETA_P) -> SimulationResult:
     """Run the sample-and-hold closed loop of Section IV (module docstring).
 
     Parameters

@@ -53,17 +53,9 @@ def input_violation(result: Trajectory, limit: float | None = None) -> float:
     hard input constraint (37) held without the clip.  The applied input is clipped to the limit,
     so :func:`max_abs_input` alone cannot show a violation.
 
-    Parameters
-    ----------
-    result : Trajectory
-        With ``excess`` (N,) and ``settings["torque_limit"]``.
-    limit : float, optional
-        Measure against another torque limit, N m (default: the controller's own, against which
-        ``excess`` was recorded): ``max_k (excess_k + torque_limit) - limit``.
-
-    Returns
-    -------
-    float
+    ``limit`` measures against another torque limit, N m (default: the controller's own,
+    ``settings["torque_limit"]``, against which ``excess`` was recorded):
+    ``max_k (excess_k + torque_limit) - limit``.
     """
     worst = float(np.max(result.excess))
     if limit is None:
@@ -75,28 +67,17 @@ def input_violation(result: Trajectory, limit: float | None = None) -> float:
 
 
 def output_violation(result: Trajectory, limits: Mapping[str, float] | None = None) -> dict:
-    """``max_k |x_i,k| - limit_i`` per softly constrained state of (37).
+    """``{name: max_k |x_i,k| - limit_i}`` per softly constrained state of (37), positive = violated
+    by that much (rad, m/s, rad/s).
 
-    Parameters
-    ----------
-    result : Trajectory
-    limits : mapping, optional
-        ``{"theta_p": .., "v_x": .., "v_y": .., "phi_dot": ..}`` (default: the
-        controller's). States without a limit are left out.
-
-    Returns
-    -------
-    dict
-        ``{name: violation}``; positive = violated by that much (rad, m/s, rad/s).
+    ``limits``: ``{"theta_p": .., "v_x": .., "v_y": .., "phi_dot": ..}`` (default: the
+    controller's); states without a limit are left out.
     """
     if limits is None:
         limits = result.settings.get("output_limits") or {}
-    out = {}
-    for name, i in CONSTRAINED_STATES.items():
-        lim = limits.get(name)
-        if lim is not None:
-            out[name] = float(np.max(np.abs(result.x[:, i])) - float(lim))
-    return out
+    return {name: float(np.max(np.abs(result.x[:, i])) - float(limits[name]))
+            for name, i in CONSTRAINED_STATES.items() if limits.get(name) is not None}
+
 
 
 @dataclass(frozen=True)
@@ -127,21 +108,7 @@ def stopping_distance_and_time(result: Trajectory, *, axis: str = "y") -> Stoppi
     with ``p(t*)`` from the sampled position before the crossing plus the trapezoidal
     integral of the interpolated velocity up to ``t*``. The MAS entry time is
     :func:`mas_entry_time`. (The body-frame v_y equals dy/dt while phi = 0, as in this run.)
-
-    Parameters
-    ----------
-    result : Trajectory
-    axis : {"y", "x"}
-        Axis of the initial velocity.
-
-    Returns
-    -------
-    StoppingMeasure
-
-    Raises
-    ------
-    ValueError
-        If the initial velocity along ``axis`` is zero.
+    ValueError if the initial velocity along ``axis`` ("y" or "x") is zero.
     """
     if axis not in _VELOCITY_OF_AXIS:
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
@@ -164,15 +131,9 @@ def stopping_distance_and_time(result: Trajectory, *, axis: str = "y") -> Stoppi
         dist = float(pp[k - 1] + 0.5 * v[k - 1] * dt)
         r = (result.ref[:, ip] - result.x[0, ip]) * sgn
         overs = float(max(0.0, -np.min(pp[k:] - r[k:])))
-    return StoppingMeasure(
-        axis=axis,
-        v0=v0,
-        stopping_distance=dist,
-        stopping_time=t_stop,
-        max_excursion=float(np.max(np.abs(p))),
-        return_overshoot=overs,
-        mas_entry_time=mas_entry_time(result),
-    )
+    return StoppingMeasure(axis=axis, v0=v0, stopping_distance=dist, stopping_time=t_stop,
+                           max_excursion=float(np.max(np.abs(p))), return_overshoot=overs,
+                           mas_entry_time=mas_entry_time(result))
 
 
 def mas_entry_time(result: Trajectory) -> float | None:
@@ -207,21 +168,7 @@ def overshoot(result: Trajectory, axis: str) -> float:
 
     With ``r_0`` and ``r_end`` the first and last reference values, the overshoot is
     ``max(0, max_k (p_k - r_end) sign(r_end - r_0))`` (m or rad), taken over the samples at
-    and after the step.
-
-    Parameters
-    ----------
-    result : Trajectory
-    axis : {"x", "y", "phi"}
-
-    Returns
-    -------
-    float
-
-    Raises
-    ------
-    ValueError
-        If the reference does not change along ``axis``.
+    and after the step; ValueError if the reference does not change along ``axis``.
     """
     if axis not in AXES:
         raise ValueError(f"axis must be one of {sorted(AXES)}, got {axis!r}")

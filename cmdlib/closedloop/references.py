@@ -108,27 +108,9 @@ def step_reference(axis: str, t_step: float = SCENARIO["step_time"], amplitude: 
     """Step of one reference component from 0 to ``amplitude`` at ``t_step`` (Figs 7, 8).
 
     ``r_k = amplitude e_axis`` for ``k T_s >= t_step`` (the first sample at or after the
-    step time: ``k_step = ceil(t_step / T_s)``), else 0.
-
-    Parameters
-    ----------
-    axis : {"x", "y", "phi"}
-    t_step : float
-        Step time, s, ``>= 0``.
-    amplitude : float
-        Step size, m (x, y) or rad (phi).
-    Ts : float
-        Sample time, s.
-
-    Returns
-    -------
-    Reference
-
-    Raises
-    ------
-    ValueError
-        Naming the argument: an unknown axis, a negative or non-finite step time, a
-        non-finite amplitude, ``Ts <= 0``.
+    step time: ``k_step = ceil(t_step / T_s)``), else 0; ``amplitude`` in m (x, y) or rad (phi).
+    ValueError naming the argument for an unknown axis, a negative or non-finite step time, a
+    non-finite amplitude or ``Ts <= 0``.
     """
     if axis not in AXES:
         raise ValueError(f"axis must be one of {sorted(AXES)}, got {axis!r}")
@@ -162,10 +144,6 @@ def lemniscate_reference(a: float = SCENARIO["figure8_a"], lap_time: float = SCE
         Size parameter (m), duration of one lap and sample time (s).
     laps : int
         Number of laps, ``>= 1``.
-
-    Returns
-    -------
-    Reference
     """
     a = check_pos("a", a)
     Ts = check_pos("Ts", Ts)
@@ -222,13 +200,10 @@ def waypoint_reference(waypoints: Any, Ts: float, dwell: float | Sequence[float]
         Sample time of the reference (the controller's T_s), s.
     dwell : float or (n,) sequence of float
         Time each waypoint is held before the next becomes active, s (> 0, at least one
-        sample).  The last waypoint's dwell sets where the sampled array ends.
-
-    Returns
-    -------
-    Reference
-        ``values`` of shape (sum_i round(dwell_i / Ts), 3), ``Ts = Ts``, name "waypoints".
+        sample).  The last waypoint's dwell sets where the sampled array ends: the values
+        have shape (sum_i round(dwell_i / Ts), 3).
     """
+
     W = np.asarray(waypoints, dtype=float)
     if W.ndim != 2 or W.shape[1] != N_Y or W.shape[0] < 1:
         raise ValueError(f"waypoints must have shape (n, 3) with n >= 1, got {W.shape}")

@@ -18,17 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from cmdlib.closedloop.metrics import (
-    cross_coupling_peak,
-    final_tracking_error,
-    input_violation,
-    longest_run,
-    mas_entry_time,
-    max_abs_input,
-    overshoot,
-    stopping_distance_and_time,
-    tracking_error,
-)
+from cmdlib.closedloop.metrics import (cross_coupling_peak, final_tracking_error, input_violation, longest_run,
+                                       mas_entry_time, max_abs_input, overshoot, stopping_distance_and_time,
+                                       tracking_error)
 from cmdlib.closedloop.references import AXES
 from cmdlib.model import INPUT_NAMES, N_Y, OUTPUT_NAMES, OUTPUT_STATE_INDICES, REFERENCE_NAMES, STATE_NAMES
 from cmdlib.report import atomic_write, to_jsonable, write_json, write_text
@@ -40,10 +32,8 @@ FELL_STATUS = "fell"
 #: File names of a run directory written by :meth:`SimulationResult.save`.
 NPZ_NAME, CSV_NAME, SUMMARY_NAME = "timeseries.npz", "timeseries.csv", "summary.json"
 
-_SERIES = (
-    "t", "x", "u", "ref", "c0", "c_inf", "slack", "J", "solve_time", "step_time",
-    "iterations", "status", "success", "in_mas", "safe_action", "clipped", "excess",
-)
+_SERIES = ("t", "x", "u", "ref", "c0", "c_inf", "slack", "J", "solve_time", "step_time",
+           "iterations", "status", "success", "in_mas", "safe_action", "clipped", "excess")
 #: Which model's names size the state and input series: ``"x"`` (and ``x_end``) the state, the others the inputs.
 _WIDTH_OF = {"x": "state_names", "u": "input_names", "c0": "input_names", "c_inf": "input_names"}
 
@@ -208,20 +198,8 @@ class SimulationResult:
         """The same run with other per-step times (e.g. the minimum over replays of its steps,
         :mod:`cmdlib.analysis.timing`), so trajectories and times belong together.
 
-        Parameters
-        ----------
-        step_time, solve_time : (N,) array_like
-            Whole controller step time and QP solve time per instant, s (finite, >= 0).
-
-        Returns
-        -------
-        SimulationResult
-            Every other field unchanged.
-
-        Raises
-        ------
-        ValueError
-            Naming the argument, for a wrong shape, a negative or a non-finite time.
+        ``step_time`` and ``solve_time`` are (N,) whole-step and QP times, s, finite and >= 0
+        (else a ValueError naming the argument); every other field is unchanged.
         """
         times = {}
         for name, value in (("step_time", step_time), ("solve_time", solve_time)):
@@ -300,20 +278,8 @@ class SimulationResult:
         ``timeseries.csv`` is removed when this run writes none; ``summary.json`` lists the
         files under ``"files"``.
 
-        Parameters
-        ----------
-        directory : str or Path
-            Created if missing.
-        csv : bool
-            Also write ``timeseries.csv``.
-        summary : mapping, optional
-            The summary to write (default :meth:`summary`), e.g. with a scenario's figure
-            and paper values added.
-
-        Returns
-        -------
-        dict
-            File name -> path of every file written.
+        ``directory`` is created if missing; ``summary`` (default :meth:`summary`) may add, e.g.,
+        a scenario's figure and paper values.  Returns file name -> path of every file written.
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
@@ -344,26 +310,13 @@ class SimulationResult:
         """
         s = self.settings
         health = self.health
-        out = {
-            "scenario": s.get("scenario"),
-            "n_samples": self.n_samples,
-            "duration": float(self.t[-1]),
-            "Ts": s.get("Ts"),
-            "n_c": s.get("n_c"),
-            "n_r": s.get("n_r"),
-            "backend": s.get("backend"),
-            "plant": s.get("plant"),
-            "preview": s.get("preview"),
-            "health": health,
-            "torque_limit": s.get("torque_limit"),
-            "max_abs_input": max_abs_input(self),
-            "input_violation": input_violation(self),
-            "max_abs_output": {n: float(np.max(np.abs(self.x[:, i]))) for n, i in self.constrained_states.items()},
-            "output_violation": self._output_violation(),
-            **self._tracking_summary(),
-            **self._solver_summary(health.n_qp_failures),
-            "timing": dict(self.timing),
-        }
+        out = {"scenario": s.get("scenario"), "n_samples": self.n_samples, "duration": float(self.t[-1]),
+               **{k: s.get(k) for k in ("Ts", "n_c", "n_r", "backend", "plant", "preview")},
+               "health": health, "torque_limit": s.get("torque_limit"), "max_abs_input": max_abs_input(self),
+               "input_violation": input_violation(self),
+               "max_abs_output": {n: float(np.max(np.abs(self.x[:, i]))) for n, i in self.constrained_states.items()},
+               "output_violation": self._output_violation(), **self._tracking_summary(),
+               **self._solver_summary(health.n_qp_failures), "timing": dict(self.timing)}
         return to_jsonable(out)
 
     def _output_violation(self) -> dict:
@@ -385,33 +338,21 @@ class SimulationResult:
         stopping = None
         if "v_y" in self.state_names and abs(self.x[0, self.state_names.index("v_y")]) > 1e-9:
             stopping = dataclasses.asdict(stopping_distance_and_time(self, axis="y"))
-        return {
-            "final_tracking_error": fe.tolist(),
-            "final_position_error": float(np.hypot(fe[0], fe[1])),
-            "final_heading_error": float(abs(fe[2])),
-            "rms_tracking_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),
-            "max_tracking_error": np.max(np.abs(e), axis=0).tolist(),
-            "mas_entry_time": mas_entry_time(self),
-            "cross_coupling_peak": cross_coupling_peak(self),
-            "overshoot": overs,
-            "overshoot_relative": overs_rel,
-            "stopping": stopping,
-        }
+        return {"final_tracking_error": fe.tolist(), "final_position_error": float(np.hypot(fe[0], fe[1])),
+                "final_heading_error": float(abs(fe[2])), "rms_tracking_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),
+                "max_tracking_error": np.max(np.abs(e), axis=0).tolist(), "mas_entry_time": mas_entry_time(self),
+                "cross_coupling_peak": cross_coupling_peak(self), "overshoot": overs, "overshoot_relative": overs_rel,
+                "stopping": stopping}
 
     def _solver_summary(self, n_failed_solves: int) -> dict:
         """The controller part of :meth:`summary` (times, iterations, failures)."""
         k_peak = int(np.argmax(self.step_time))
-        return {
-            "solve_time_median": float(np.median(self.solve_time)),
-            "solve_time_max": float(np.max(self.solve_time)),
-            "step_time_median": float(np.median(self.step_time)),
-            "step_time_max": float(self.step_time[k_peak]),
-            "step_time_peak_at": float(self.t[k_peak]),
-            "step_time_max_after_first": float(np.max(self.step_time[1:])) if self.n_samples > 1 else None,
-            "iterations_max": int(np.max(self.iterations)),
-            "n_failed_solves": n_failed_solves,
-            "n_safe_actions": int(np.sum(self.safe_action)),
-            "n_clipped": int(np.sum(self.clipped)),
-            "n_steps_in_mas": int(np.sum(self.in_mas)),
-            "max_slack": float(np.max(np.abs(self.slack))) if self.slack.size else 0.0,
-        }
+        return {"solve_time_median": float(np.median(self.solve_time)),
+                "solve_time_max": float(np.max(self.solve_time)), "step_time_median": float(np.median(self.step_time)),
+                "step_time_max": float(self.step_time[k_peak]), "step_time_peak_at": float(self.t[k_peak]),
+                "step_time_max_after_first": float(np.max(self.step_time[1:])) if self.n_samples > 1 else None,
+                "iterations_max": int(np.max(self.iterations)), "n_failed_solves": n_failed_solves,
+                "n_safe_actions": int(np.sum(self.safe_action)), "n_clipped": int(np.sum(self.clipped)),
+                "n_steps_in_mas": int(np.sum(self.in_mas)),
+                "max_slack": float(np.max(np.abs(self.slack))) if self.slack.size else 0.0}
+

@@ -6,28 +6,8 @@ controller-settings overrides and the figure it reproduces, every number from
 :data:`cmdlib.paper.TIMING` (the values the paper reports).  :func:`run_scenario` designs the
 controller (through the on-disk cache of :func:`cmdlib.controller.design_controller`), runs
 :func:`cmdlib.closedloop.simulate` and returns the :class:`cmdlib.closedloop.SimulationResult`;
-:func:`scenario_summary` is its summary with the figure and the paper's values.
-
-=================  =========  ===========================================================
-name               figure     scenario
-=================  =========  ===========================================================
-``step-y``         Fig 7      x0 = 0, r_y steps 0 -> 1 m at t = 2 s, 6 s, preview on
-``step-x``         Fig 8      the same with the step in r_x
-``step-phi``       (text)     the same with a 1 rad step in r_phi ("very similar", omitted)
-``disturbance-vy`` Fig 9      reference at the origin, initial v_y = 2 m/s, 6 s
-``regulation-vy1`` (text)     reference at the origin, initial v_y = 1 m/s, 6 s: stopping
-                              distance 0.53 m and 0.56 s to enter the MAS (Section IV-C)
-``figure8``        Figs 10-11 one 10 s lap of the lemniscate (a = 1 m), phi = 0, from the
-                              origin; n_c = 10
-``figure8-nc28``   Fig 10     ``figure8`` with n_c = n_r = 28 as a settings override
-``heading-step``   (beyond)   heading step to ``phi`` at 0.5 s, then 1 m steps in r_x at 3 s
-                              and r_y at 6 s, 16 s, with the heading-aware controller of
-                              :mod:`cmdlib.controller.heading` (option ``phi``, default 1.5 rad)
-``twip-step-       (beyond)   the two-wheeled pendulum (:mod:`cmdlib.model.twip`, the
-forward``                     conclusion): r_y (its forward direction) steps 0 -> 1 m at 2 s, 6 s
-``twip-step-       (beyond)   the two-wheeled pendulum: r_phi steps 0 -> 1 rad at 2 s, 6 s
-heading``
-=================  =========  ===========================================================
+:func:`scenario_summary` is its summary with the figure and the paper's values;
+:func:`scenario_rows` lists the scenarios (name, figure, description) as a table.
 
 The TWIP scenarios run :class:`~cmdlib.controller.DualModeMPC` of
 :class:`cmdlib.controller.TwipSettings` on :data:`cmdlib.model.TWIP_MODEL` (its controllable
@@ -165,20 +145,9 @@ def _horizon_text(n_c: int, n_r: int) -> str:
 
 
 def heading_step_reference(phi: float = HEADING_STEP["phi"], *, Ts: float = SIMULATION["Ts"]) -> Reference:
-    """The heading-step reference: r_phi steps to ``phi``, then r_x and r_y step by 1 m (:data:`HEADING_STEP`).
+    """The heading-step reference: r_phi steps to ``phi`` (rad), then r_x and r_y by 1 m (:data:`HEADING_STEP`).
 
     Each step takes effect at the first sample at or after its time (as :func:`step_reference`).
-
-    Parameters
-    ----------
-    phi : float
-        Heading after the first step, rad (finite).
-    Ts : float
-        Sample time, s.
-
-    Returns
-    -------
-    Reference
     """
     h = HEADING_STEP
     phi = float(phi)
@@ -291,23 +260,11 @@ def get_scenario(name: str) -> Scenario:
 
 
 def scenario_settings(name: str, *, n_c: int | None = None, settings=None):
-    """Controller settings of a scenario.
+    """Controller settings of the scenario ``name``.
 
-    Parameters
-    ----------
-    name : str
-        Scenario name.
-    n_c : int, optional
-        Horizon override: sets ``n_c = n_r = n_c`` and clips ``n_i`` to ``n_c``; applied
-        after the scenario's own overrides.
-    settings : ControllerSettings, optional
-        Base settings (default the scenario's ``base_settings()``:
-        :func:`cmdlib.controller.paper_settings`, or :func:`cmdlib.controller.twip_settings`
-        for a TWIP scenario).
-
-    Returns
-    -------
-    ControllerSettings
+    ``settings`` (default the scenario's ``base_settings()``: :func:`cmdlib.controller.paper_settings`,
+    or :func:`cmdlib.controller.twip_settings` for a TWIP scenario) with the scenario's overrides,
+    then the horizon override ``n_c``: ``n_c = n_r = n_c``, ``n_i`` clipped to ``n_c``.
     """
     sc = get_scenario(name)
     s = sc.base_settings() if settings is None else settings
@@ -323,36 +280,21 @@ def scenario_settings(name: str, *, n_c: int | None = None, settings=None):
     return dataclasses.replace(s, **overrides) if overrides else s
 
 
-def run_scenario(
-    name: str,
-    *,
-    n_c: int | None = None,
-    backend: str = "daqp",
-    plant: str = "nonlinear",
-    settings=None,
-    params=None,
-    design=None,
-    preview: bool = True,
-    progress: bool = False,
-    options=None,
-    x0=None,
-    make_controller=None,
-) -> SimulationResult:
+def run_scenario(name: str, *, n_c: int | None = None, backend: str = "daqp", plant: str = "nonlinear",
+                 settings=None, params=None, design=None, preview: bool = True, progress: bool = False,
+                 options=None, x0=None, make_controller=None) -> SimulationResult:
     """Design the controller for a scenario and run its closed loop.
 
     Parameters
     ----------
-    name : str
-        One of :func:`scenario_names`.
-    n_c : int, optional
-        Horizon override (``n_c = n_r``), see :func:`scenario_settings`.
+    name, n_c, settings
+        The scenario and its settings, see :func:`scenario_settings`.
     backend : str
         QP backend of :class:`cmdlib.controller.DualModeMPC`.
     plant : {"nonlinear", "linear"}
         Plant of :func:`cmdlib.closedloop.simulate`.
-    settings : ControllerSettings, optional
-        Base settings (default :func:`cmdlib.controller.paper_settings`).
-    params : RobotParams or model value, optional
+    params
+ : RobotParams or model value, optional
         Robot parameters for the design and the plant (Table I; the scenario's ``model`` for a
         TWIP scenario).
     design : ControllerDesign, optional
@@ -415,10 +357,7 @@ def scenario_summary(result: SimulationResult) -> dict:
     the scenario's own (``--nc``) the description gives both horizons and ``paper`` is empty
     (the paper's values are for the scenario's horizon; ``paper_horizon`` names it).
 
-    Parameters
-    ----------
-    result : SimulationResult
-        A run of :func:`run_scenario` (``settings["scenario"]`` names the scenario).
+    ``result`` is a run of :func:`run_scenario` (``settings["scenario"]`` names the scenario).
 
     Returns
     -------
@@ -443,10 +382,5 @@ def scenario_summary(result: SimulationResult) -> dict:
 
 
 def scenario_rows() -> list[dict]:
-    """The scenarios as table rows ``{"scenario", "figure", "description"}`` (for :func:`cmdlib.report.markdown_table`).
-
-    Returns
-    -------
-    list of dict
-    """
+    """The scenarios as rows ``{"scenario", "figure", "description"}`` for :func:`cmdlib.report.markdown_table`."""
     return [{"scenario": s.name, "figure": s.figure, "description": s.describe()} for s in SCENARIOS.values()]
