@@ -52,24 +52,12 @@ def _check_blocks(blocks: Any, n_c: int | None) -> tuple[int, ...]:
 
 
 def make_blocks(n_c: int, n_blocks: int, *, shape: str = "increasing") -> tuple[int, ...]:
-    """Block lengths for move blocking (Section VI): ``n_blocks`` lengths summing to ``n_c``.
+    """Block lengths for move blocking (Section VI): ``1 <= n_blocks <= n_c`` lengths summing to ``n_c``.
 
-    Parameters
-    ----------
-    n_c : int
-        Control horizon, >= 1.
-    n_blocks : int
-        Number of blocks, ``1 <= n_blocks <= n_c``.
-    shape : {"increasing", "uniform"}
-        "uniform": lengths differ by at most one (longer blocks last).  "increasing": every
-        block has length >= 1 and the remaining ``n_c - n_blocks`` steps are shared in
-        proportion to the block index (0, 1, ..., n_blocks - 1), by largest remainder, so
-        the near future keeps single-step moves and the far future is coarse.
-
-    Returns
-    -------
-    tuple of int
-        Non-decreasing for "uniform"; sums to ``n_c``.
+    ``shape="uniform"``: lengths differ by at most one (longer blocks last).  ``"increasing"``:
+    every block has length >= 1 and the remaining ``n_c - n_blocks`` steps are shared in
+    proportion to the block index (0, 1, ..., n_blocks - 1), by largest remainder, so the near
+    future keeps single-step moves and the far future is coarse.
     """
     for name, v in (("n_c", n_c), ("n_blocks", n_blocks)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -94,19 +82,10 @@ def make_blocks(n_c: int, n_blocks: int, *, shape: str = "increasing") -> tuple[
 
 
 def blocking_matrix(blocks: Sequence[int], size: int = N_U) -> np.ndarray:
-    """0/1 expansion E with c_hat = E v (Section VI move blocking).
+    """0/1 expansion E with c_hat = E v (Section VI move blocking) of the block lengths (l_1, ..., l_{n_b}).
 
-    Parameters
-    ----------
-    blocks : sequence of int
-        Block lengths (l_1, ..., l_{n_b}), each >= 1.
-    size : int
-        Size of one move (4 wheel torques).
-
-    Returns
-    -------
-    E : (size * sum(blocks), size * n_b) ndarray
-        ``E_0 kron I_size`` with ``E_0[i, j] = 1`` iff step i lies in block j.
+    ``E = E_0 kron I_size``, (size * sum(blocks), size * n_b), with ``E_0[i, j] = 1`` iff step i
+    lies in block j; ``size`` is that of one move (4 wheel torques).
     """
     blocks = _check_blocks(blocks, None)
     step_block = np.repeat(np.arange(len(blocks)), blocks)
@@ -139,32 +118,14 @@ class BlockedDesign:
         return self.reduced.n_w
 
     def expand(self, w_reduced: Any) -> np.ndarray:
-        """Full decision vector w = T w' of the base QP.
-
-        Parameters
-        ----------
-        w_reduced : (n_w',) array_like
-
-        Returns
-        -------
-        w : (n_w,) ndarray
-        """
+        """Full decision vector w = T w' (n_w,) of the base QP from ``w_reduced`` (n_w',)."""
         w_reduced = np.asarray(w_reduced, dtype=float)
         if w_reduced.shape != (self.T.shape[1],):
             raise ValueError(f"w_reduced must have shape ({self.T.shape[1]},), got {w_reduced.shape}")
         return self.T @ w_reduced
 
     def block_means(self, c_hat: Any) -> np.ndarray:
-        """Least-squares v for a full sequence: v = (E'E)^-1 E' c_hat (the block means).
-
-        Parameters
-        ----------
-        c_hat : (4 n_c,) array_like
-
-        Returns
-        -------
-        v : (4 n_b,) ndarray
-        """
+        """Least-squares v (4 n_b,) for a full sequence ``c_hat`` (4 n_c,): v = (E'E)^-1 E' c_hat, the block means."""
         c_hat = np.asarray(c_hat, dtype=float)
         counts = np.repeat(np.asarray(self.blocks, dtype=float), N_U)
         return (self.E.T @ c_hat) / counts
@@ -175,23 +136,9 @@ def blocked_design(design: ControllerDesign, blocks: Sequence[int]) -> BlockedDe
 
     The QP (36) is transformed exactly (module docstring): H' = T' H T, F_w' = F_w T with
     T = blkdiag(E, I); F_x, F_r, t, the MAS (38) and the control law (32) are unchanged.
-
-    Parameters
-    ----------
-    design : ControllerDesign
-        Full-horizon design from :func:`cmdlib.controller.design_controller`.
-    blocks : sequence of int
-        Block lengths, each >= 1, summing to ``design.n_c``; ``(1,) * n_c`` is no blocking.
-
-    Returns
-    -------
-    BlockedDesign
-
-    Raises
-    ------
-    ValueError
-        Blocks that do not sum to n_c, or a transformed Hessian that is not positive
-        definite (cannot happen for a valid design: E has full column rank).
+    ``blocks``: lengths >= 1 summing to ``design.n_c`` (``(1,) * n_c`` is no blocking), else a
+    ValueError, as for a transformed Hessian that is not positive definite (which a valid design
+    cannot give: E has full column rank).
     """
     if not isinstance(design, ControllerDesign):
         raise ValueError(f"design must be a ControllerDesign, got {type(design).__name__}")
@@ -225,22 +172,8 @@ class BlockedMPC(DualModeMPC):
     The per-step work of :class:`cmdlib.controller.DualModeMPC` (right-hand side, QP solve
     with :mod:`cmdlib.qp`, control law (32), torque check) runs unchanged on the reduced
     design; only the safe action and the reported perturbation sequence are mapped between
-    v and c_hat = E v.
-
-    Parameters
-    ----------
-    blocked : BlockedDesign
-        From :func:`blocked_design`.
-    backend : str
-        QP backend of :func:`cmdlib.qp.make_qp_solver`.
-    solver_options : dict, optional
-        Backend settings.
-
-    Attributes
-    ----------
-    design : ControllerDesign
-        ``blocked.reduced`` (what :func:`cmdlib.closedloop.simulate` reads).
-    blocked : BlockedDesign
+    v and c_hat = E v.  ``backend`` and ``solver_options`` are those of :class:`DualModeMPC`;
+    ``design`` is ``blocked.reduced`` (what :func:`cmdlib.closedloop.simulate` reads).
     """
 
     def __init__(self, blocked: BlockedDesign, *, backend: str = "daqp",
@@ -259,20 +192,7 @@ class BlockedMPC(DualModeMPC):
         return self.blocked.block_means(c_hat)
 
     def step(self, x: Any, r_preview: Any) -> StepResult:
-        """One step of the blocked controller; ``c_hat`` of the result is E v (4 n_c,).
-
-        Parameters
-        ----------
-        x : (8,) array_like
-            Measured state.
-        r_preview : (n_r + 1, 3) or (3,) array_like
-            Reference preview (18).
-
-        Returns
-        -------
-        StepResult
-            As :meth:`DualModeMPC.step`; ``c_hat`` is the expanded full sequence.
-        """
+        """:meth:`DualModeMPC.step` of the blocked QP; ``c_hat`` of the result is the full sequence E v (4 n_c,)."""
         res = super().step(x, r_preview)
         c_hat = self.blocked.E @ res.c_hat
         c_hat.flags.writeable = False
@@ -280,18 +200,8 @@ class BlockedMPC(DualModeMPC):
 
 
 def make_controller(design: ControllerDesign | BlockedDesign, *, backend: str = "daqp") -> DualModeMPC:
-    """The online controller for a design: :class:`BlockedMPC` or :class:`DualModeMPC`.
+    """The online controller for a design: :class:`BlockedMPC` or :class:`DualModeMPC`."""
 
-    Parameters
-    ----------
-    design : ControllerDesign or BlockedDesign
-    backend : str
-        QP backend.
-
-    Returns
-    -------
-    DualModeMPC
-    """
     if isinstance(design, BlockedDesign):
         return BlockedMPC(design, backend=backend)
     return DualModeMPC(design, backend=backend)

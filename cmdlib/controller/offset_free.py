@@ -36,19 +36,10 @@ __all__ = ["input_disturbance_basis", "DisturbanceObserver", "offset_free_design
 
 
 def input_disturbance_basis(B: Any, *, tol: float = 1e-9) -> np.ndarray:
-    """Orthonormal basis V of the row space of B: the torque patterns that act (Section V).
+    """Orthonormal basis V (m, rank B) of the row space of B (n, m): the torque patterns that act (Section V).
 
-    Parameters
-    ----------
-    B : (n, m) array_like
-        Input matrix (continuous or discrete; the row space is the same for ZOH).
-    tol : float
-        Relative singular-value threshold.
-
-    Returns
-    -------
-    V : (m, rank B) ndarray
-        ``B = B V V'``; for the robot (4, 3).
+    ``B = B V V'``; for the robot (4, 3).  B may be continuous or discrete (the row space is the
+    same for ZOH); ``tol`` is the relative singular-value threshold.
     """
     B = np.asarray(B, dtype=float)
     _, sv, Vt = np.linalg.svd(B)
@@ -105,19 +96,9 @@ class DisturbanceObserver:
 def offset_free_design(settings: Any = None, *, margin: float = 0.01, params: Any = None) -> ControllerDesign:
     """Design for :class:`OffsetFreeMPC`: the torque limit tightened by ``margin``.
 
-    Parameters
-    ----------
-    settings : ControllerSettings, optional
-        Default :func:`cmdlib.controller.paper_settings`; ``limits.torque`` is the true limit.
-    margin : float
-        delta, N m, ``0 < margin < limits.torque``: the budget of the disturbance correction.
-    params : RobotParams, optional
-        Robot parameters (Table I).
-
-    Returns
-    -------
-    ControllerDesign
-        With ``settings.limits.torque = torque - margin`` (MAS cached as usual).
+    ``settings`` (default :func:`cmdlib.controller.paper_settings`) hold the true limit
+    ``limits.torque``; ``margin`` (delta, N m, ``0 < margin < limits.torque``) is the budget of
+    the disturbance correction.  The design has ``settings.limits.torque = torque - margin``.
     """
     s = paper_settings() if settings is None else settings
     tau = s.limits.torque
@@ -195,19 +176,8 @@ class OffsetFreeMPC:
     def step(self, x: Any, r_preview: Any) -> StepResult:
         """Estimate d, run the MPC on the effective input, apply u = u_tilde - V d_hat.
 
-        Parameters
-        ----------
-        x : (8,) array_like
-            Measured state.
-        r_preview : (n_r + 1, 3) or (3,) array_like
-            Reference preview (18).
-
-        Returns
-        -------
-        StepResult
-            The wrapped step with ``u`` replaced by the applied torque; ``excess`` stays the
-            wrapped MPC's, against its limit tau - margin (<= 0 there and |V d_hat| <= margin give
-            |u| <= tau).
+        The wrapped step (:meth:`DualModeMPC.step`) with ``u`` replaced by the applied torque;
+        ``excess`` stays the wrapped MPC's (class notes).
         """
         d = self.observer.update(x)
         corr = self.V @ d
@@ -241,10 +211,8 @@ def offset_free_controller(settings: Any = None, *, margin: float = 0.01, time_c
 
     Parameters
     ----------
-    settings : ControllerSettings, optional
-        Default :func:`cmdlib.controller.paper_settings`; ``limits.torque`` is the true limit.
-    margin : float
-        delta, N m (:func:`offset_free_design`).
+    settings, margin
+        As :func:`offset_free_design`.
     time_constant : float
         Observer error time constant, s (:func:`observer_gain` at ``period``).
     period : float, optional
@@ -253,13 +221,8 @@ def offset_free_controller(settings: Any = None, *, margin: float = 0.01, time_c
         Computation delay of the loop, samples.
     params : RobotParams or Model, optional
         The prediction model of the design and of the observer (Table I).
-    backend : str
-        QP backend.
-
-    Returns
-    -------
-    OffsetFreeMPC
     """
+
     design = offset_free_design(settings, margin=margin, params=params)
     period = design.settings.Ts if period is None else period
     A_obs, B_obs = as_model(params).discretise(period)

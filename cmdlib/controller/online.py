@@ -246,10 +246,6 @@ class DualModeMPC:
             [r_{k+1}, ..., r_{k+n_r+1}] (18); a (3,) vector is a constant preview.  The pose
             references ``[r_x, r_y, r_phi]`` (for a CMD design, ``n_y = 3`` columns; a subsystem
             design reads its reference columns, ``(r_y, r_phi)`` for the TWIP).
-
-        Returns
-        -------
-        StepResult
         """
         t0 = time.perf_counter()
         d = self.design
