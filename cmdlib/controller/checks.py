@@ -31,22 +31,9 @@ __all__ = ["closed_loop_cost", "UnconstrainedLawCheck", "check_unconstrained_law
 def closed_loop_cost(design: ControllerDesign, x: Any, u: Any, r_next: Any, x_end: Any) -> float:
     """Sum of the stage costs (21) along a run (:func:`cmdlib.controller.cost.stage_costs`).
 
-    Parameters
-    ----------
-    design : ControllerDesign
-        Supplies M_x, M_u, Q and R.
-    x : (N, 8) array_like
-        States x_0 .. x_{N-1}.
-    u : (N, 4) array_like
-        Inputs u_0 .. u_{N-1}.
-    r_next : (N, 3) array_like
-        Targets r_1 .. r_N (the reference one step ahead).
-    x_end : (8,) array_like
-        State x_N after the last input.
-
-    Returns
-    -------
-    float
+    ``x`` (N, 8) holds x_0 .. x_{N-1}, ``u`` (N, 4) u_0 .. u_{N-1}, ``r_next`` (N, 3) the targets
+    r_1 .. r_N, ``x_end`` (8,) the state x_N after the last input; ``design`` supplies M_x, M_u,
+    Q and R.
     """
     x = np.asarray(x, dtype=float)
     x_next = np.vstack([x[1:], np.asarray(x_end, dtype=float).reshape(1, N_X)])
@@ -75,20 +62,8 @@ def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_s
     :class:`DualModeMPC` of the same design and backend that never skips it), whose optimum
     must be :math:`w = 0`, and the controller's input must be :math:`-K x + P \\underline r`.
 
-    Parameters
-    ----------
-    controller : DualModeMPC
-        Stepped once per sample (its previous solution changes).
-    n_samples : int
-        Number of random states, >= 1.
-    x_scale, preview_step_scale : float
-        Standard deviations, > 0.
-    seed : int
-        Seed of :func:`numpy.random.default_rng`.
-
-    Returns
-    -------
-    UnconstrainedLawCheck
+    The controller is stepped once per sample (its previous solution changes); ``seed`` seeds
+    :func:`numpy.random.default_rng`.
     """
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
         raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
@@ -118,18 +93,14 @@ def check_unconstrained_law(controller: DualModeMPC, n_samples: int = 20, *, x_s
 def equation_checks(design: ControllerDesign, r: Any = (0.3, -0.2, 0.5), *, seed: int = 0) -> dict[str, float]:
     """A design against independent routes and the printed equations (Section III chapter).
 
-    Parameters
-    ----------
-    design : ControllerDesign
-    r : (3,) array_like
-        Reference of the held steady state and of the constant preview.
-    seed : int
-        Seed of the random state of the constant-preview check.
+    ``r`` (3,) is the reference of the held steady state and of the constant preview, ``seed``
+    that of the random state of the constant-preview check.
 
     Returns
     -------
     dict
-        ``K_minus_dare``: max |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and
+        ``K_minus_dare``
+: max |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and
         ``steady_state_20``: max |Psi0 Z - Z| at the held steady state ``Z = [M_x r; 0; 0; r ...]``
         with the reference term's sign of (34) (used, D3) and as printed in (20);
         ``unit_eigenvalues``: eigenvalues of Psi0 on the unit circle; ``S_xc_relative``: max

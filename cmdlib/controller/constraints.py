@@ -41,24 +41,10 @@ def constraint_rows(K: np.ndarray, P: np.ndarray, Psi: np.ndarray, lay: ZLayout,
     :math:`G_y = E_y \\Psi`), bounded by the output limits (departure 8).  The slack columns of
     (37) are attached after the MAS (:func:`qp_data`).
 
-    Parameters
-    ----------
-    K, P : (4, 8), (4, 3 (n_r + 1)) ndarray
-        Gain (13) and feedforward (32).
-    Psi : (n_z, n_z) ndarray
-        Prediction model (34)-(35) in feedforward coordinates.
-    lay : ZLayout
-        With the model's sizes, output indices and names (``lay.model``).
-    limits : Limits or TwipLimits
-        The limits of ``lay.model.output_names``.
-    output_start : {0, 1}
-
-    Returns
-    -------
-    G : (16, n_z) ndarray
-        ``2 (n_u + n_outputs)`` rows (16 for the CMD).
-    f : (16,) ndarray
-        ``[tau] * 2 n_u`` then the output limits twice.
+    ``K`` (4, 8) is the gain (13), ``P`` (4, 3 (n_r + 1)) the feedforward (32), ``Psi`` the model
+    (34)-(35); ``lay.model`` gives the sizes and the outputs whose ``limits`` apply.  Returns
+    ``G`` (16, n_z), ``2 (n_u + n_outputs)`` rows, and ``f``: ``[tau] * 2 n_u``, then the output
+    limits twice.
     """
     mod = lay.model
     G_u = np.zeros((mod.n_u, lay.n_z))
@@ -108,29 +94,9 @@ def terminal_set(Psi: np.ndarray, G: np.ndarray, f: np.ndarray, settings: Contro
     :class:`cmdlib.sets.MASNotConverged`, unless ``accept_outer`` is true: then it is
     returned with ``converged=False``, logged, and never cached as the MAS.
 
-    Parameters
-    ----------
-    Psi, G, f : ndarray
-        Prediction model (34)-(35) and constraint rows (37).
-    settings : ControllerSettings
-        ``mas_eps`` and ``mas_tol``.
-    key : MASKey, optional
-        Cache the set on disk under this key (:func:`cmdlib.cache.cached`); None computes it.
-        A set that did not converge is never cached; a stored set that is not made of the rows
-        of ``Psi``, ``G``, ``f`` (:meth:`~cmdlib.sets.MASResult.check_rows`) is a miss.
-    root : path-like, optional
-        Cache root (default :func:`cmdlib.cache.cache_root`).
-    accept_outer : bool
-        Accept a non-converged set (see above).
-
-    Returns
-    -------
-    MASResult
-
-    Raises
-    ------
-    MASNotConverged
-        The Gilbert-Tan iteration stopped at its cap and ``accept_outer`` is false.
+    ``key`` caches the set on disk (:func:`cmdlib.cache.cached`, under ``root``); None computes
+    it.  A stored set that is not made of the rows of ``Psi``, ``G``, ``f``
+    (:meth:`~cmdlib.sets.MASResult.check_rows`) is a miss.
     """
     def compute() -> MASResult:
         mas = maximal_admissible_set(Psi, G, f, eps=settings.mas_eps, tol=settings.mas_tol,
@@ -163,14 +129,6 @@ def slack_columns(mas: MASResult, settings: ControllerSettings,
     included); "individual": one slack per output row; "none": no slack.  Columns no row uses
     are trimmed (III-G); predicted step 0 is the current state with ``output_start = 0``
     (departure 8 of :mod:`cmdlib.controller`).
-
-    Parameters
-    ----------
-    mas : MASResult
-        The set (38) from :func:`terminal_set`.
-    settings : ControllerSettings
-        ``n_i``, the slack weights and ``output_start``.
-    scheme : {"shared", "individual", "none"}
 
     Returns
     -------
@@ -230,15 +188,15 @@ class QPData:
     slack_labels: tuple[str, ...]  # label of each slack column, e.g. "theta_p[1]", "v_y[inf]"
     slack_weights: np.ndarray  # (n_s,) diagonal of S_s (36)
     H: np.ndarray  # (n_w, n_w) hessian blkdiag(S_c, W S_cinf, S_s) (36), positive definite
-    F_w: np.ndarray  # (m, n_w) constraint matrices
-    F_x: np.ndarray  # (m, n_w) constraint matrices
-    F_r: np.ndarray  # (m, n_w) constraint matrices
+    F_w: np.ndarray  # (m, n_w)
+    F_x: np.ndarray  # (m, n_x)
+    F_r: np.ndarray  # (m, n_y (n_r + 1))
     t: np.ndarray  # (m,) right-hand side of the MAS
     w_c_hat: slice  # slices of the decision vector w = [c_hat; c_inf; s]
-    w_c_inf: slice  # slices of the decision vector w = [c_hat; c_inf; s]
-    w_s: slice  # slices of the decision vector w = [c_hat; c_inf; s]
-    n_s: int  # number of slacks and of decision variables n_w
-    dof: int  # number of slacks and of decision variables n_w
+    w_c_inf: slice
+    w_s: slice
+    n_s: int  # number of slacks
+    dof: int  # number of decision variables n_w
 
 
 def qp_data(S_c: np.ndarray, S_cinf: np.ndarray, mas: MASResult, lay: ZLayout,
@@ -251,28 +209,11 @@ def qp_data(S_c: np.ndarray, S_cinf: np.ndarray, mas: MASResult, lay: ZLayout,
     :math:`w = [\\hat{\\underline c}; c_\\infty; \\underline s]`; each softened row gets its slack
     with coefficient -1 (37).  :math:`H = \\mathrm{blkdiag}(S_c, W S_{c_\\infty}, S_s)` (36).
 
-    Parameters
-    ----------
-    S_c : (4 n_c, 4 n_c) ndarray
-        Block of the cost (28).
-    S_cinf : (4, 4) ndarray
-        Per-step cost of c_inf (36).
-    mas : MASResult
-        From :func:`terminal_set`.
-    lay : ZLayout
-    settings : ControllerSettings
-        Slack scheme and weights, ``c_inf_weight`` (W).
-
-    Returns
-    -------
-    QPData
-        All arrays read-only.
-
-    Raises
-    ------
-    ValueError
-        If H is not positive definite.
+    ``S_c`` is the block of the cost (28), ``S_cinf`` the per-step cost of c_inf (36); the
+    settings give the slack scheme, its weights and ``c_inf_weight`` (W).  All arrays of the
+    result are read-only; ValueError if H is not positive definite.
     """
+
     F = np.asarray(mas.F, dtype=float)
     t = np.array(mas.t, dtype=float)
     col_of_row, labels, weights = slack_columns(mas, settings, settings.slack)

@@ -6,6 +6,11 @@ coordinates (:func:`cost_matrix`, departure 5), the preview feedforward L_r, P o
 (:func:`feedforward`), the prediction model in feedforward coordinates (34)-(35)
 (:func:`feedforward_model`, departure 6) and the weight of c_inf in (36) (:func:`c_inf_cost`,
 departure 7).
+
+Arguments are named as in the paper: the closed loop ``Phi`` (16), the input matrix ``B`` (12),
+the gain ``K`` (13), the steady-state maps ``M_x``, ``M_u`` (15), the weights ``Q``, ``R`` (21)
+and the control and preview horizons ``n_c``, ``n_r``; shapes are the CMD's
+(``n_x, n_u, n_y = 8, 4, 3``; another model's from its layout).
 """
 
 from __future__ import annotations
@@ -31,18 +36,8 @@ def deviation_coordinates(M_x: np.ndarray, n_c: int, n_r: int, n_u: int = N_U) -
 
     :math:`\\tilde x = x - M_x \\bar r`, :math:`\\delta r_i = r_i - \\bar r` (i = 1..n_r), with
     :math:`\\bar r` the held last preview block (departure 5).  On the c_inf = 0 subspace
-    the model is strictly stable in these coordinates.
-
-    Parameters
-    ----------
-    M_x : (8, 3) ndarray
-        Steady-state map (15).
-    n_c, n_r, n_u : int
-        Control and preview horizons, number of inputs.
-
-    Returns
-    -------
-    T_dev : (8 + 4 n_c + 3 n_r, 8 + 4 n_c + 3 (n_r + 1)) ndarray
+    the model is strictly stable in these coordinates.  ``T_dev`` is
+    (8 + 4 n_c + 3 n_r, 8 + 4 n_c + 3 (n_r + 1)).
     """
     n_x, n_y = M_x.shape
     n_c4, n_dr = n_u * n_c, n_y * n_r
@@ -82,19 +77,8 @@ def stage_cost_rows(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, M_x: np.ndarr
     .. math::  x_{k+1} - M_x r_{k+1} = E_x z_k = \\Phi (\\tilde x - M_x \\delta r_1) + B c_1,
                \\qquad u_k - M_u r_{k+1} = E_u z_k = -K (\\tilde x - M_x \\delta r_1) + c_1,
 
-    so :math:`l_k = |E_x z_k|_Q^2 + |E_u z_k|_R^2`.
-
-    Parameters
-    ----------
-    Phi, B, K, M_x : ndarray
-        Closed loop (16), input matrix (12), gain (13), steady-state map (15).
-    n_c, n_r : int
-        Control and preview horizons.
-
-    Returns
-    -------
-    E_x : (8, 8 + 4 n_c + 3 n_r) ndarray
-    E_u : (4, 8 + 4 n_c + 3 n_r) ndarray
+    so :math:`l_k = |E_x z_k|_Q^2 + |E_u z_k|_R^2`; ``E_x`` is (8, 8 + 4 n_c + 3 n_r), ``E_u``
+    (4, 8 + 4 n_c + 3 n_r).
     """
     D_c1 = block_selector(n_c, B.shape[1], 0)
     Dd1 = _first_deviation_selector(n_r, M_x.shape[1])
@@ -117,10 +101,6 @@ def stage_costs(x_next: np.ndarray, u: np.ndarray, r_next: np.ndarray, M_x: np.n
         Inputs :math:`u_k`.
     r_next : (N, 3) array_like
         The reference each step targets, :math:`r_{k+1}` (departure 1).
-    M_x, M_u : (8, 3), (4, 3) ndarray
-        Steady-state maps (15).
-    Q, R : (8, 8), (4, 4) ndarray
-        Weights of (21).
 
     Returns
     -------
@@ -143,15 +123,6 @@ def cost_matrix(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, M_x: np.ndarray, 
     discrete Lyapunov solve in the strictly stable deviation coordinates
     (:func:`deviation_coordinates`, departure 5) and mapped back,
     :math:`S = T_{dev}^T S_{dev} T_{dev}`.
-
-    Parameters
-    ----------
-    Phi, B, K, M_x : ndarray
-        Closed loop (16), input matrix (12), gain (13), steady-state map (15).
-    Q, R : (8, 8), (4, 4) ndarray
-        Weights of (21).
-    n_c, n_r : int
-        Control and preview horizons.
 
     Returns
     -------
@@ -193,14 +164,7 @@ def feedforward(S_c: np.ndarray, S_cr: np.ndarray, K: np.ndarray, M_x: np.ndarra
     (:math:`S_{xc} = 0`); (32): :math:`u = -K x + P \\underline r + \\hat c_0` with
     :math:`P = (K M_x + M_u) D_{r1} + D_{c1} L_r`.
 
-    Parameters
-    ----------
-    S_c, S_cr : ndarray
-        Blocks of (28) (:func:`cost_blocks`); S_c must be positive definite.
-    K, M_x, M_u : ndarray
-        Gain (13) and steady-state maps (15).
-    n_c, n_r : int
-        Control and preview horizons.
+    ``S_c``, ``S_cr`` are the blocks of (28) (:func:`cost_blocks`), S_c positive definite.
 
     Returns
     -------
@@ -221,13 +185,8 @@ def feedforward_model(Psi0: np.ndarray, L_r: np.ndarray, Phi: np.ndarray, B: np.
     and :math:`\\Psi = T \\Psi_0 T^{-1}`; the :math:`\\hat{\\underline c}` row keeps the term
     :math:`(D_c L_r - L_r D_r)` that (34) omits (departure 6).
 
-    Parameters
-    ----------
-    Psi0, L_r : ndarray
-        From :func:`cmdlib.controller.design.prediction_model` and :func:`feedforward`.
-    Phi, B, M_x : ndarray
-        Closed loop (16), input matrix (12), steady-state map (15).
-    lay : ZLayout
+    ``Psi0`` and ``L_r`` come from :func:`cmdlib.controller.design.prediction_model` and
+    :func:`feedforward`.
 
     Returns
     -------
@@ -252,19 +211,9 @@ def c_inf_cost(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, Q: np.ndarray, R: 
 
     A constant perturbation moves the steady state by :math:`N c_\\infty`,
     :math:`N = (I - \\Phi)^{-1} B`, and the input by :math:`(I - K N) c_\\infty`; so
-    :math:`S_{c_\\infty} = N^T Q N + (I - K N)^T R (I - K N)`.
-
-    Parameters
-    ----------
-    Phi, B, K : ndarray
-        Closed loop (16), input matrix (12), gain (13).
-    Q, R : (8, 8), (4, 4) ndarray
-        Weights of (21).
-
-    Returns
-    -------
-    S_cinf : (4, 4) ndarray
+    :math:`S_{c_\\infty} = N^T Q N + (I - K N)^T R (I - K N)`, (4, 4).
     """
+
     N = np.linalg.solve(np.eye(B.shape[0]) - Phi, B)
     IKN = np.eye(B.shape[1]) - K @ N
     S_cinf = N.T @ Q @ N + IKN.T @ R @ IKN

@@ -82,18 +82,9 @@ def _pbh_defect(A: np.ndarray, M: np.ndarray, *, rows: bool) -> list[complex]:
 def check_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, layout: ModelLayout = CMD_LAYOUT) -> None:
     """Check that the LQR gain of (13) exists: (A, B) stabilisable, (Q^(1/2), A) detectable.
 
-    Parameters
-    ----------
-    A, B : (8, 8), (8, 4) ndarray
-        Discrete model (12) (``(n_x, n_x)``, ``(n_x, n_u)`` of ``layout``).
-    Q : (8, 8) ndarray
-        State weight of (21).
-    layout : ModelLayout
-
-    Raises
-    ------
-    ValueError
-        Wrong shapes, non-finite entries, or a mode with |lambda| >= 1 failing the PBH test.
+    ``A``, ``B`` are the discrete model (12), ``(n_x, n_x)``, ``(n_x, n_u)`` of ``layout``, ``Q``
+    the state weight of (21).  ValueError for wrong shapes, non-finite entries, or a mode with
+    |lambda| >= 1 failing the PBH test.
     """
     n_x, n_u = layout.n_x, layout.n_u
     if A.shape != (n_x, n_x) or B.shape != (n_x, n_u):
@@ -122,24 +113,8 @@ def output_matrix(layout: ModelLayout = CMD_LAYOUT) -> np.ndarray:
 def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unconstrained optimal feedback K of the dual-mode law (13) and Phi = A - B K of (16).
 
-    Parameters
-    ----------
-    A, B : (8, 8), (8, 4) ndarray
-        Discrete model (12).
-    Q, R : (8, 8), (4, 4) ndarray
-        Weights of (21).
-
-    Returns
-    -------
-    K : (4, 8) ndarray
-        Infinite-horizon LQR gain (``control.dlqr``).
-    Phi : (8, 8) ndarray
-        Closed loop :math:`A - BK`, Schur stable.
-
-    Raises
-    ------
-    ValueError
-        If the returned closed loop is not Schur stable.
+    ``K`` (4, 8) is the infinite-horizon LQR gain (``control.dlqr``) of the model (12) with the
+    weights of (21); ValueError if the closed loop ``Phi`` (8, 8) is not Schur stable.
     """
     import control
 
@@ -155,20 +130,9 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tupl
 def steady_state_maps(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state maps of (14)-(15): x_ss = M_x r, u_ss = M_u r.
 
-    Parameters
-    ----------
-    A, B : (n, n), (n, m) ndarray
-    C : (p, n) ndarray
-
-    Returns
-    -------
-    M_x, M_u : (n, p), (m, p) ndarray
-        The first p columns of the pseudo-inverse of :math:`[[C, 0], [A - I, B]]` (14).
-
-    Raises
-    ------
-    ValueError
-        If the residual exceeds 1e-9: some output C x = r is not a reachable steady state.
+    ``M_x`` (n, p), ``M_u`` (m, p) are the first p columns of the pseudo-inverse of
+    :math:`[[C, 0], [A - I, B]]` (14) for ``A`` (n, n), ``B`` (n, m), ``C`` (p, n).  ValueError if
+    the residual exceeds 1e-9: some output C x = r is not a reachable steady state.
     """
     n_x, n_u = B.shape
     n_y = C.shape[0]
@@ -192,18 +156,7 @@ def prediction_model(Phi: np.ndarray, B: np.ndarray, M_x: np.ndarray, lay: ZLayo
                0 & D_c & E_c & 0 \\\\ 0 & 0 & I & 0 \\\\ 0 & 0 & 0 & D_r \\end{bmatrix}
 
     with the shifts :math:`D_c` (19, :math:`n_c` blocks: departure 2) and :math:`D_r` (18), and
-    the reference term with the sign of (34) (departure 3).
-
-    Parameters
-    ----------
-    Phi, B, M_x : (8, 8), (8, 4), (8, 3) ndarray
-        Closed loop (16), input matrix (12), steady-state map (15).
-    lay : ZLayout
-        Horizons and whether the c_inf block is present.
-
-    Returns
-    -------
-    Psi0 : (lay.n_z, lay.n_z) ndarray
+    the reference term with the sign of (34) (departure 3); (lay.n_z, lay.n_z).
     """
     n_c, n_r = lay.n_c, lay.n_r
     n_x, n_u, n_y = lay.model.n_x, lay.model.n_u, lay.model.n_y
@@ -228,21 +181,9 @@ def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = 
     the code that computes Psi, G, f and the set; the key is made of exactly these, never of
     float intermediates (whose last bits depend on the BLAS thread count).
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-    params : RobotParams or cmdlib.model.Model, optional
-        Robot parameters of the linearised model (Table I when None), or a model value
-        (parameters and friction, e.g. :data:`cmdlib.model.PROTOTYPE_MODEL`).
-    A, B : array_like, optional
-        The model given directly to :func:`design_controller` (then ``params`` is unused).
-
-    Returns
-    -------
-    MASKey
-        The MAS fields and the model; ``version`` the :func:`cmdlib.cache.source_version` of
-        the design modules, :mod:`cmdlib.sets` (and :mod:`cmdlib.model`, :mod:`cmdlib.params`
-        for a linearised model).
+    ``params``, ``A``, ``B`` as for :func:`design_controller`.  The key holds the MAS fields and
+    the model; its ``version`` is the :func:`cmdlib.cache.source_version` of the design modules,
+    :mod:`cmdlib.sets` (and :mod:`cmdlib.model`, :mod:`cmdlib.params` for a linearised model).
     """
     fields = {name: getattr(settings, name) for name in MAS_SETTING_FIELDS}
     modules = [sys.modules[__name__], constraints, cost, layout, settings_module, sets]
@@ -338,17 +279,8 @@ class ControllerDesign:
     def predicted_cost(self, x: Any, r_preview: Any, c: Any = None) -> float:
         """Predicted cost J = z' S z of (28) for c_inf = 0 (exact sum of the stage costs (21)).
 
-        Parameters
-        ----------
-        x : (8,) array_like
-        r_preview : (n_r + 1, 3) or (3 (n_r + 1),) array_like
-            Preview vector (18).
-        c : (4 n_c,) array_like, optional
-            Perturbations; default the unconstrained optimum L_r r (30).
-
-        Returns
-        -------
-        float
+        ``x`` (8,), the preview (18) ``r_preview`` (n_r + 1, 3) or flat, the perturbations ``c``
+        (4 n_c,), by default the unconstrained optimum L_r r (30).
         """
         r = np.asarray(r_preview, dtype=float).ravel()
         if r.shape != (self.L_r.shape[1],):
@@ -471,11 +403,8 @@ def design_controller(settings: ControllerSettings | None = None, params: Any = 
         Design with the outer approximation when the MAS iteration does not converge
         (``design.mas.converged`` False) instead of raising.
 
-    Returns
-    -------
-    ControllerDesign
-
     Raises
+
     ------
     ValueError
         Unstabilisable (A, B), Q not detecting the unstable modes, an unreachable steady

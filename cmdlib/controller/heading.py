@@ -43,25 +43,8 @@ def body_frame_problem(x: Any, r_preview: Any, n_blocks: int) -> tuple[np.ndarra
     :math:`\hat x = x` with :math:`(x, y, \phi)` set to zero, and
     :math:`\hat r_i = (R(\phi)^T (p^r_i - p),\ \phi^r_i - \phi)` with :math:`p, \phi` the
     measured position and heading (module docstring).  The velocities are body-frame already.
-
-    Parameters
-    ----------
-    x : (8,) array_like
-        Measured state in the paper's order.
-    r_preview : (n_blocks, 3) or (3,) array_like
-        World-frame preview ``[r_{k+1}; ...]``; a (3,) vector is a constant preview.
-    n_blocks : int
-        Number of preview blocks of the controller (``n_r + 1``).
-
-    Returns
-    -------
-    x_hat : (8,) ndarray
-    r_hat : (n_blocks, 3) ndarray
-
-    Raises
-    ------
-    ValueError
-        For a state or preview of the wrong shape.
+    ``x`` (8,) is the measured state, ``r_preview`` the world-frame preview, (n_blocks, 3) with
+    ``n_blocks = n_r + 1``, or (3,) for a constant one (ValueError for other shapes).
     """
     x = np.asarray(x, dtype=float)
     if x.shape != (N_X,):
@@ -83,12 +66,9 @@ def body_frame_problem(x: Any, r_preview: Any, n_blocks: int) -> tuple[np.ndarra
 class HeadingAwareMPC:
     """A dual-mode MPC that tracks at any heading (module docstring).
 
-    Parameters
-    ----------
-    controller : DualModeMPC
-        Wrapped unchanged (a :class:`~cmdlib.controller.BlockedMPC` works too; not a controller
-        with its own position estimate, which would see the frame change at every step); each
-        step it gets the body-frame problem of :func:`body_frame_problem`.
+    ``controller`` is wrapped unchanged (a :class:`~cmdlib.controller.BlockedMPC` works too; not
+    a controller with its own position estimate, which would see the frame change at every
+    step); each step it gets the body-frame problem of :func:`body_frame_problem`.
     """
 
     def __init__(self, controller: DualModeMPC) -> None:
@@ -112,19 +92,8 @@ class HeadingAwareMPC:
         self.controller.reset()
 
     def step(self, x: Any, r_preview: Any) -> StepResult:
-        """The input for the measured state ``x`` and the world-frame preview ``r_preview``.
+        """The wrapped controller's step on the body-frame problem of the measured state ``x`` and
+        the world-frame preview ``r_preview`` (``u`` is frame-free)."""
 
-        Parameters
-        ----------
-        x : (8,) array_like
-            Measured state (world position and heading, body-frame velocities).
-        r_preview : (n_r + 1, 3) or (3,) array_like
-            ``[r_{k+1}; ...; r_{k+n_r+1}]`` in the world frame.
-
-        Returns
-        -------
-        StepResult
-            Of the wrapped controller on the body-frame problem (``u`` is frame-free).
-        """
         x_hat, r_hat = body_frame_problem(x, r_preview, self._n_blocks)
         return self.controller.step(x_hat, r_hat)

@@ -120,16 +120,8 @@ TWIP_LAYOUT = model_layout(TWIP_MODEL)
 class ZLayout:
     """Index slices of the slack-free autonomous state Z = [x; c; c_inf; r] (35).
 
-    Parameters
-    ----------
-    n_c, n_r : int
-        Control and preview horizons; ``c`` has ``n_c`` blocks of 4 and ``r`` has
-        ``n_r + 1`` blocks of 3.
-    use_c_inf : bool
-        Whether the c_inf block (4) is present.
-    model : ModelLayout
-        Sizes of the model (:data:`CMD_LAYOUT` by default): blocks of ``n_u`` in ``c`` and
-        ``c_inf``, of ``n_y`` in ``r``, and ``x`` of ``n_x``.
+    ``x`` has ``model.n_x`` entries, ``c`` ``n_c`` blocks of ``n_u``, ``c_inf`` one (if
+    ``use_c_inf``), ``r`` ``n_r + 1`` blocks of ``n_y`` (8, 4, 3 for :data:`CMD_LAYOUT`).
     """
 
     n_c: int
@@ -168,13 +160,7 @@ class ZLayout:
         return self.r.stop
 
     def blocks(self) -> list[dict]:
-        """The blocks of Z in order, for a table.
-
-        Returns
-        -------
-        list of dict
-            ``{"block of Z", "indices", "size"}`` for x, c, c_inf (if present) and r.
-        """
+        """The blocks of Z in order, for a table: ``{"block of Z", "indices", "size"}`` for x, c, c_inf and r."""
         named = [("x", self.x), (f"c ({self.n_c} blocks of {self.model.n_u})", self.c)]
         if self.use_c_inf:
             named.append(("c_inf", self.c_inf))
@@ -184,19 +170,10 @@ class ZLayout:
 
 
 def block_selector(n_blocks: int, size: int, index: int) -> np.ndarray:
-    """Selector of one block of a stacked vector: :math:`D_{c1}`, :math:`D_{r1}` of (20).
+    """Selector (size, n_blocks * size) of block ``index`` of ``n_blocks`` blocks of ``size`` entries.
 
-    Parameters
-    ----------
-    n_blocks, size : int
-        The stacked vector has ``n_blocks`` blocks of ``size`` entries.
-    index : int
-        Block to select (0 is the first: ``D_c1``, ``D_r1``; ``n_blocks - 1`` transposed is
-        ``E_c`` of (35)).
-
-    Returns
-    -------
-    (size, n_blocks * size) ndarray
+    ``index = 0`` gives :math:`D_{c1}`, :math:`D_{r1}` of (20); ``n_blocks - 1``, transposed,
+    :math:`E_c` of (35).
     """
     E = np.zeros((size, n_blocks * size))
     E[:, index * size:(index + 1) * size] = np.eye(size)
@@ -204,19 +181,9 @@ def block_selector(n_blocks: int, size: int, index: int) -> np.ndarray:
 
 
 def shift_matrix(n_blocks: int, size: int, hold_last: bool) -> np.ndarray:
-    """Block up-shift: :math:`D_c` of (19) (last block zero) or :math:`D_r` of (18) (last held).
+    """Block up-shift of ``n_blocks`` blocks of ``size``: :math:`D_c` of (19) (last block zero) or,
+    with ``hold_last``, :math:`D_r` of (18) (last held)."""
 
-    Parameters
-    ----------
-    n_blocks, size : int
-        ``n_blocks`` blocks of ``size`` entries.
-    hold_last : bool
-        True for :math:`D_r` (the last reference is held), False for :math:`D_c`.
-
-    Returns
-    -------
-    (n_blocks * size, n_blocks * size) ndarray
-    """
     D = np.eye(n_blocks * size, k=size)
     if hold_last:
         D[-size:, -size:] = np.eye(size)

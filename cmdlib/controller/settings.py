@@ -69,6 +69,16 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, _NUMBER) and not isinstance(value, bool)
 
 
+def _positive_number(name: str, value: Any) -> float:
+    """``value`` as a float if it is a finite number > 0, else a ValueError naming ``name``."""
+    if not _is_number(value):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return float(value)
+
+
+
 def _check_n_c(n_c: Any) -> int:
     """Validated control horizon, ``1 <= n_c <= MAX_N_C``."""
     if isinstance(n_c, bool) or not isinstance(n_c, (int, np.integer)):
@@ -239,11 +249,7 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         setv = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
 
-        if not _is_number(self.Ts):
-            raise ValueError(f"Ts must be a number, got {self.Ts!r}")
-        if not np.isfinite(self.Ts) or self.Ts <= 0:
-            raise ValueError(f"Ts must be > 0, got {self.Ts!r}")
-        setv("Ts", float(self.Ts))
+        setv("Ts", _positive_number("Ts", self.Ts))
         setv("n_c", _check_n_c(self.n_c))
         if self.n_r is not None:
             if isinstance(self.n_r, bool) or not isinstance(self.n_r, (int, np.integer)):
@@ -276,12 +282,7 @@ class ControllerSettings:
             setv(name, w)
 
         for name in ("c_inf_weight", "mas_tol"):
-            v = getattr(self, name)
-            if not _is_number(v):
-                raise ValueError(f"{name} must be a number, got {v!r}")
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be > 0, got {v!r}")
-            setv(name, float(v))
+            setv(name, _positive_number(name, getattr(self, name)))
         if not _is_number(self.mas_eps):
             raise ValueError(f"mas_eps must be a number, got {self.mas_eps!r}")
         if not 0 < self.mas_eps < 1:
@@ -317,11 +318,8 @@ class ControllerSettings:
 def paper_settings() -> ControllerSettings:
     """Settings of the simulation figures (Figs 7-11 at n_c = 10, :data:`cmdlib.paper.SIMULATION`).
 
-    Returns
-    -------
-    ControllerSettings
-        T_s = 0.035 s, n_c = n_r = 10, Q = diag(1, 1, 1, 0, 0, 0, 0, 0.01), R = 0.2 I_4,
-        shared slacks with n_i = (3, 1, 3, 1), W = 500.
+    T_s = 0.035 s, n_c = n_r = 10, Q = diag(1, 1, 1, 0, 0, 0, 0, 0.01), R = 0.2 I_4, shared
+    slacks with n_i = (3, 1, 3, 1), W = 500.
 
     Examples
     --------
@@ -349,15 +347,8 @@ def _figure_settings(n_c: int, weights: Any) -> ControllerSettings:
 def fig5_settings(n_c: int) -> ControllerSettings:
     """Settings of Fig. 5: Q = diag(1, 1, 1, 0, 0, 0, 0, 0), R = 0.1 I_4 (Section III-E).
 
-    Parameters
-    ----------
-    n_c : int
-        Control horizon (the figure uses 1, 2, 4, 8, 16: :data:`cmdlib.paper.FIGURE_N_C`).
-
-    Returns
-    -------
-    ControllerSettings
-        Q and R of :data:`cmdlib.paper.FIG5`, ``n_i`` capped at ``n_c``, the rest default.
+    Q and R of :data:`cmdlib.paper.FIG5`, ``n_i`` capped at the control horizon ``n_c`` (the
+    figure's are :data:`cmdlib.paper.FIGURE_N_C`), the rest default.
     """
     return _figure_settings(n_c, FIG5)
 
@@ -365,15 +356,7 @@ def fig5_settings(n_c: int) -> ControllerSettings:
 def fig6_settings(n_c: int) -> ControllerSettings:
     """Settings of Fig. 6: Q = diag(1, 1, 1, 0, 0, 0, 0, 0.01), R = 0.2 I_4 (Section III-H).
 
-    Parameters
-    ----------
-    n_c : int
-        Control horizon.
-
-    Returns
-    -------
-    ControllerSettings
-        Q and R of :data:`cmdlib.paper.FIG6`, ``n_i`` capped at ``n_c``, the rest default.
+    Q and R of :data:`cmdlib.paper.FIG6`, ``n_i`` capped at ``n_c``, the rest default.
     """
     return _figure_settings(n_c, FIG6)
 

@@ -46,20 +46,9 @@ FINGERPRINT_RTOL = 1e-9
 def relative_point(z: np.ndarray, pose: np.ndarray, n_state: int) -> np.ndarray:
     """``z = [x; r_1; ...; r_{n_r+1}]`` with the current pose subtracted (see the module docstring).
 
-    Parameters
-    ----------
-    z : (n_z,) array_like
-        The stacked point of :meth:`cmdlib.controller.DualModeMPC.parameter`.
-    pose : (n_y,) int ndarray
-        Positions in the state part of ``z`` of the tracked pose states, in the order of the
-        preview columns (:func:`pose_positions`).
-    n_state : int
-        Length of the state part of ``z``.
-
-    Returns
-    -------
-    (n_z,) ndarray
-        A new array: the pose states are 0 and each preview block is the error to be tracked.
+    ``z`` is the point of :meth:`cmdlib.controller.DualModeMPC.parameter`, ``pose`` the positions
+    of the tracked pose states in its first ``n_state`` entries (:func:`pose_positions`).  In the
+    new array the pose states are 0 and each preview block is the error to be tracked.
     """
     q = np.array(z, dtype=float)
     current = q[pose].copy()
@@ -99,8 +88,8 @@ class StartTable:
             raise ValueError(f"scale must be a positive ({self.points.shape[1]},) array")
         if self.active.ndim != 2 or self.active.shape[0] != T or self.active.dtype != np.bool_:
             raise ValueError(f"active must be a bool ({T}, m) array, got {self.active.dtype} {self.active.shape}")
-        # the scan runs in float32: it reads half the memory (0.18 -> 0.12 ms at n_c = 28 from a cold
-        # cache); a near tie may pick the other point, whose exact distance is then reported
+        # the scan runs in float32 (half the memory read); a near tie may pick the other point,
+        # whose exact distance is then reported
         object.__setattr__(self, "_p32", np.ascontiguousarray(self.points, dtype=np.float32))
         object.__setattr__(self, "_sq32", np.einsum("ij,ij->i", self.points, self.points).astype(np.float32))
 
@@ -162,24 +151,9 @@ def start_table(design: ControllerDesign, states: np.ndarray, previews: Sequence
     are left out, since the first step needs no hint there, and so are points whose QP is
     infeasible (no working set to store; the controller applies its safe action there).
 
-    Parameters
-    ----------
-    design : ControllerDesign
-    states : (T, n) array_like
-        States in the model's full state (as :meth:`DualModeMPC.step` takes them).
-    previews : sequence of (n_r + 1, 3) array_like
-        One preview per state.
-    source : str
-        Recorded in the table.
-
-    Returns
-    -------
-    StartTable
-
-    Raises
-    ------
-    ValueError
-        If the numbers of states and previews differ, or no point has a feasible QP to store.
+    ``states`` (T, n) are full model states (as :meth:`DualModeMPC.step` takes them), with one
+    (n_r + 1, 3) preview each; ValueError if the counts differ or no point has a feasible QP to
+    store.
     """
     states = np.asarray(states, dtype=float)
     if states.ndim != 2 or states.shape[0] != len(previews):
@@ -222,21 +196,13 @@ def start_table(design: ControllerDesign, states: np.ndarray, previews: Sequence
 def coverage_radius(distance: np.ndarray, cold: np.ndarray, hinted: np.ndarray, bins: int = RADIUS_BINS) -> float:
     """Radius within which the nearest neighbour's working set saves iterations (module docstring).
 
-    Parameters
-    ----------
-    distance : (T,) ndarray
-        Distance of each stored point to its nearest other stored point.
-    cold, hinted : (T,) ndarray
-        Iterations of its QP from the empty set and from that neighbour's working set.
-    bins : int
-        Bins of equal count, by distance.
-
-    Returns
-    -------
-    float
-        Upper edge of the last helping bin counted from the nearest (0 if the first does not help):
-        a bin helps when both the mean and the maximum of ``hinted`` are below those of ``cold``.
+    ``distance`` (T,) from each stored point to its nearest other one; ``cold``, ``hinted`` (T,)
+    the iterations of its QP from the empty set and from that neighbour's working set.  Returns
+    the upper edge of the last helping bin of ``bins`` equal-count bins by distance, counted from
+    the nearest (0 if the first does not help): a bin helps when both the mean and the maximum of
+    ``hinted`` are below those of ``cold``.
     """
+
     order = np.argsort(distance, kind="stable")
     radius = 0.0
     for chunk in np.array_split(order, bins):
