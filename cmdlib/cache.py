@@ -583,7 +583,6 @@ def _write_entry(path: Path, entry: dict[str, Any], arrays: Mapping[str, np.ndar
 
 def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: str | os.PathLike[str] | None = None,
            version: str = "1", refresh: bool = False, check: Callable[[Any], Any] | None = None) -> Any:
-
     """Return ``compute()``, loading it from the on-disk cache when a valid entry is stored.
 
     Parameters

@@ -96,19 +96,9 @@ def test_remove_redundant_keeps_the_same_set():
     assert small.volume() == pytest.approx(8.0 - 1.0 / 6.0, rel=1e-9)  # the cut corner
 
 
-def test_fix_gives_the_slice():
-    poly = random_polytope(3, 25, 4)
-    sl = poly.fix({1: 0.2})
-    assert sl.dim == 2
-    P = np.random.default_rng(5).uniform(-1.5, 1.5, (3000, 2))
-    full = np.column_stack([P[:, 0], np.full(len(P), 0.2), P[:, 1]])
-    np.testing.assert_array_equal(sl.contains(P, tol=0.0), poly.contains(full, tol=0.0))
-    with pytest.raises(ValueError, match="distinct coordinates"):
-        poly.fix({3: 0.0})
-    with pytest.raises(ValueError, match="no free coordinate"):
-        poly.fix({0: 0.0, 1: 0.0, 2: 0.0})
+def test_project_needs_two_distinct_axes():
     with pytest.raises(ValueError, match="axes"):
-        poly.project((1, 1))
+        random_polytope(3, 25, 4).project((1, 1))
 
 
 def test_chebyshev_centre_and_maximise():

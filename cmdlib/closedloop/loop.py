@@ -181,7 +181,6 @@ def _propagator(plant, design, robot, Ts, Ts_design, integrator: dict):
         rhs, name = plant.rhs, type(plant).__name__
     else:
         raise ValueError(f"plant must be 'nonlinear', 'linear' or an object with .rhs, got {plant!r}")
-
     stepper = _SolveIVPStepper if integrator["solve_ivp"] else _DirectStepper
     return stepper(rhs, integrator["rtol"], integrator["atol"], integrator["method"]), name
 

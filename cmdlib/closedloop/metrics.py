@@ -79,7 +79,6 @@ def output_violation(result: Trajectory, limits: Mapping[str, float] | None = No
             for name, i in CONSTRAINED_STATES.items() if limits.get(name) is not None}
 
 
-
 @dataclass(frozen=True)
 class StoppingMeasure:
     """Stopping figures of a regulation run from an initial velocity (paper Section IV-C)."""

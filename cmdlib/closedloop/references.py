@@ -203,7 +203,6 @@ def waypoint_reference(waypoints: Any, Ts: float, dwell: float | Sequence[float]
         sample).  The last waypoint's dwell sets where the sampled array ends: the values
         have shape (sum_i round(dwell_i / Ts), 3).
     """
-
     W = np.asarray(waypoints, dtype=float)
     if W.ndim != 2 or W.shape[1] != N_Y or W.shape[0] < 1:
         raise ValueError(f"waypoints must have shape (n, 3) with n >= 1, got {W.shape}")

@@ -355,4 +355,3 @@ class SimulationResult:
                 "n_safe_actions": int(np.sum(self.safe_action)), "n_clipped": int(np.sum(self.clipped)),
                 "n_steps_in_mas": int(np.sum(self.in_mas)),
                 "max_slack": float(np.max(np.abs(self.slack))) if self.slack.size else 0.0}
-

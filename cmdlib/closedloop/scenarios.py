@@ -293,8 +293,7 @@ def run_scenario(name: str, *, n_c: int | None = None, backend: str = "daqp", pl
         QP backend of :class:`cmdlib.controller.DualModeMPC`.
     plant : {"nonlinear", "linear"}
         Plant of :func:`cmdlib.closedloop.simulate`.
-    params
- : RobotParams or model value, optional
+    params : RobotParams or model value, optional
         Robot parameters for the design and the plant (Table I; the scenario's ``model`` for a
         TWIP scenario).
     design : ControllerDesign, optional

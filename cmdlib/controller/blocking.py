@@ -201,7 +201,6 @@ class BlockedMPC(DualModeMPC):
 
 def make_controller(design: ControllerDesign | BlockedDesign, *, backend: str = "daqp") -> DualModeMPC:
     """The online controller for a design: :class:`BlockedMPC` or :class:`DualModeMPC`."""
-
     if isinstance(design, BlockedDesign):
         return BlockedMPC(design, backend=backend)
     return DualModeMPC(design, backend=backend)

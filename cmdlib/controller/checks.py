@@ -99,8 +99,7 @@ def equation_checks(design: ControllerDesign, r: Any = (0.3, -0.2, 0.5), *, seed
     Returns
     -------
     dict
-        ``K_minus_dare``
-: max |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and
+        ``K_minus_dare``: max |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and
         ``steady_state_20``: max |Psi0 Z - Z| at the held steady state ``Z = [M_x r; 0; 0; r ...]``
         with the reference term's sign of (34) (used, D3) and as printed in (20);
         ``unit_eigenvalues``: eigenvalues of Psi0 on the unit circle; ``S_xc_relative``: max

@@ -213,7 +213,6 @@ def qp_data(S_c: np.ndarray, S_cinf: np.ndarray, mas: MASResult, lay: ZLayout,
     settings give the slack scheme, its weights and ``c_inf_weight`` (W).  All arrays of the
     result are read-only; ValueError if H is not positive definite.
     """
-
     F = np.asarray(mas.F, dtype=float)
     t = np.array(mas.t, dtype=float)
     col_of_row, labels, weights = slack_columns(mas, settings, settings.slack)

@@ -213,7 +213,6 @@ def c_inf_cost(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, Q: np.ndarray, R: 
     :math:`N = (I - \\Phi)^{-1} B`, and the input by :math:`(I - K N) c_\\infty`; so
     :math:`S_{c_\\infty} = N^T Q N + (I - K N)^T R (I - K N)`, (4, 4).
     """
-
     N = np.linalg.solve(np.eye(B.shape[0]) - Phi, B)
     IKN = np.eye(B.shape[1]) - K @ N
     S_cinf = N.T @ Q @ N + IKN.T @ R @ IKN

@@ -404,7 +404,6 @@ def design_controller(settings: ControllerSettings | None = None, params: Any = 
         (``design.mas.converged`` False) instead of raising.
 
     Raises
-
     ------
     ValueError
         Unstabilisable (A, B), Q not detecting the unstable modes, an unreachable steady

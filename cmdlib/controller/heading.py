@@ -94,6 +94,5 @@ class HeadingAwareMPC:
     def step(self, x: Any, r_preview: Any) -> StepResult:
         """The wrapped controller's step on the body-frame problem of the measured state ``x`` and
         the world-frame preview ``r_preview`` (``u`` is frame-free)."""
-
         x_hat, r_hat = body_frame_problem(x, r_preview, self._n_blocks)
         return self.controller.step(x_hat, r_hat)

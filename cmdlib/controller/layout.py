@@ -183,7 +183,6 @@ def block_selector(n_blocks: int, size: int, index: int) -> np.ndarray:
 def shift_matrix(n_blocks: int, size: int, hold_last: bool) -> np.ndarray:
     """Block up-shift of ``n_blocks`` blocks of ``size``: :math:`D_c` of (19) (last block zero) or,
     with ``hold_last``, :math:`D_r` of (18) (last held)."""
-
     D = np.eye(n_blocks * size, k=size)
     if hold_last:
         D[-size:, -size:] = np.eye(size)

@@ -222,7 +222,6 @@ def offset_free_controller(settings: Any = None, *, margin: float = 0.01, time_c
     params : RobotParams or Model, optional
         The prediction model of the design and of the observer (Table I).
     """
-
     design = offset_free_design(settings, margin=margin, params=params)
     period = design.settings.Ts if period is None else period
     A_obs, B_obs = as_model(params).discretise(period)

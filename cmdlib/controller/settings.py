@@ -78,7 +78,6 @@ def _positive_number(name: str, value: Any) -> float:
     return float(value)
 
 
-
 def _check_n_c(n_c: Any) -> int:
     """Validated control horizon, ``1 <= n_c <= MAX_N_C``."""
     if isinstance(n_c, bool) or not isinstance(n_c, (int, np.integer)):

@@ -202,7 +202,6 @@ def coverage_radius(distance: np.ndarray, cold: np.ndarray, hinted: np.ndarray, 
     the nearest (0 if the first does not help): a bin helps when both the mean and the maximum of
     ``hinted`` are below those of ``cold``.
     """
-
     order = np.argsort(distance, kind="stable")
     radius = 0.0
     for chunk in np.array_split(order, bins):

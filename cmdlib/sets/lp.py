@@ -46,11 +46,7 @@ class LPResult:
     unbounded: bool  # true iff the objective is unbounded above on a non-empty feasible set
 
 
-# ----------------------------------------------------------------------------------------
-# HiGHS models
-# ----------------------------------------------------------------------------------------
-
-
+# ---------------------------------------------------------------------------------------- HiGHS models
 def _new_highs():
     h = _Highs()
     h.setOptionValue("output_flag", False)
@@ -108,10 +104,8 @@ class SupportLP:
         self._b[self.n_rows:self.n_rows + k] = b
         self._active[self.n_rows:self.n_rows + k] = True
         starts, rows_idx, values = _csr(A)
-        self._h.addCols(
-            k, np.asarray(b, dtype=float), np.zeros(k), np.full(k, _INF),
-            int(values.size), starts, rows_idx, values,
-        )
+        self._h.addCols(k, np.asarray(b, dtype=float), np.zeros(k), np.full(k, _INF), int(values.size), starts,
+                        rows_idx, values)
         self.n_rows += k
 
     def set_active(self, k: int, active: bool) -> None:
@@ -169,10 +163,8 @@ class SupportLP:
             return "optimal", value, z, None
         if status == "unbounded":
             return "unbounded", math.inf, None, None
-        raise RuntimeError(
-            f"HiGHS support LP failed: {reason} (warm dual model), then {status} (fresh primal "
-            f"model); {self.n} variables, {int(act.sum())} rows"
-        )
+        raise RuntimeError(f"HiGHS support LP failed: {reason} (warm dual model), then {status} (fresh primal "
+                           f"model); {self.n} variables, {int(act.sum())} rows")
 
 
 class PrimalLP:
@@ -261,19 +253,12 @@ class PrimalLP:
         return self._h.modelStatusToString(status).lower(), math.nan, None, solves
 
 
-# ----------------------------------------------------------------------------------------
-# Public LP
-# ----------------------------------------------------------------------------------------
-
-
+# ---------------------------------------------------------------------------------------- public LP
 def _parse_bounds(bounds, n: int):
     """(lower, upper) arrays from per-variable ``(lo, hi)`` pairs (``None`` = no bound)."""
     if bounds is None:
         return np.full(n, -np.inf), np.full(n, np.inf)
-    bnd = np.array(
-        [[-np.inf if lo is None else lo, np.inf if hi is None else hi] for lo, hi in bounds],
-        dtype=float,
-    )
+    bnd = np.array([[-np.inf if lo is None else lo, np.inf if hi is None else hi] for lo, hi in bounds], dtype=float)
     if bnd.shape != (n, 2):
         raise ValueError(f"bounds must have shape ({n}, 2), got {bnd.shape}")
     if np.any(np.isnan(bnd)):
@@ -292,25 +277,11 @@ def maximise_linear(c, A, b, *, bounds=None) -> LPResult:
     Equation (39) of the paper, the implied-constraint LP: the largest feasible value of one
     state with the others fixed (fold the fixed states into ``b`` and maximise the free one).
 
-    Parameters
-    ----------
-    c : (n,) array_like
-    A : (m, n) array_like
-        ``m`` may be 0.
-    b : (m,) array_like
-    bounds : (n, 2) array_like, optional
-        Per-variable ``(lower, upper)``, ``None`` or infinite for none; default every variable
-        free (unlike ``scipy.optimize.linprog``, whose default is z >= 0).
-
-    Returns
-    -------
-    LPResult
-        ``value`` is ``+inf`` if unbounded and ``-inf`` if infeasible; ``status`` says which.
-
-    Raises
-    ------
-    ValueError
-        For inconsistent shapes, non-finite data or a lower bound above an upper bound.
+    ``A`` (m, n) may have m = 0 rows; ``bounds`` (n, 2) are per-variable ``(lower, upper)``,
+    ``None`` or infinite for none, by default every variable free (unlike
+    ``scipy.optimize.linprog``, whose default is z >= 0).  The result's ``value`` is ``+inf`` if
+    unbounded and ``-inf`` if infeasible (``status`` says which).  ValueError for inconsistent
+    shapes, non-finite data or a lower bound above an upper bound.
     """
     c = np.asarray(c, dtype=float)
     if c.ndim != 1:
@@ -328,13 +299,7 @@ def maximise_linear(c, A, b, *, bounds=None) -> LPResult:
         status, value, z = _maximise_reduced(c, A, b)
     else:
         status, value, z, _ = PrimalLP(A, b, lower, upper).maximise(c)
-    return LPResult(
-        value=value,
-        argmax=z,
-        status=status,
-        success=status == "optimal",
-        unbounded=status == "unbounded",
-    )
+    return LPResult(value=value, argmax=z, status=status, success=status == "optimal", unbounded=status == "unbounded")
 
 
 def _maximise_reduced(c: np.ndarray, A: np.ndarray, b: np.ndarray):

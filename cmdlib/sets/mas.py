@@ -34,25 +34,17 @@ class MASNotConverged(RuntimeError):
     The rows found so far describe an outer approximation of the maximal admissible set (a
     superset: states in it may still violate a constraint later), which is not invariant and
     must not be used as the terminal set. Pass ``accept_outer=True`` to
-    :func:`maximal_admissible_set` to get it anyway (with ``converged=False``).
-
-    Attributes
-    ----------
-    max_steps : int
-        The step budget that was reached.
-    n_rows : int
-        Rows kept when the iteration stopped.
+    :func:`maximal_admissible_set` to get it anyway (with ``converged=False``).  ``max_steps`` is
+    the step budget reached, ``n_rows`` the rows kept when the iteration stopped.
     """
 
     def __init__(self, max_steps: int, n_rows: int):
         self.max_steps = int(max_steps)
         self.n_rows = int(n_rows)
-        super().__init__(
-            f"maximal_admissible_set did not converge within max_steps={self.max_steps} "
-            f"({self.n_rows} rows, still adding rows at the last step): the set is only an outer "
-            "approximation of the maximal admissible set; raise max_steps or eps, or pass "
-            "accept_outer=True to use it anyway"
-        )
+        super().__init__(f"maximal_admissible_set did not converge within max_steps={self.max_steps} "
+                         f"({self.n_rows} rows, still adding rows at the last step): the set is only an outer "
+                         "approximation of the maximal admissible set; raise max_steps or eps, or pass "
+                         "accept_outer=True to use it anyway")
 
     def __reduce__(self):
         return type(self), (self.max_steps, self.n_rows)
@@ -101,15 +93,7 @@ class MASResult:
         row recomputed: ``F = G[row] Psi^step`` (``G[row] Pi`` for the steady-state rows) and
         ``t = f[row]`` (``(1 - eps) f[row]``), to ``rtol`` of the row's largest entry.  It does
         not show that no row is missing (that takes the LPs of :func:`maximal_admissible_set`).
-
-        Parameters
-        ----------
-        Psi : (nz, nz) ndarray
-        G : (p, nz) ndarray
-        f : (p,) ndarray
-        eps : float
-            The steady-state tightening the set was computed with.
-        rtol : float
+        ``eps`` is the steady-state tightening the set was computed with.
         """
         nz, p = Psi.shape[0], G.shape[0]
         arrays = {"F": (self.F, "f", 2), "t": (self.t, "f", 1), "step": (self.step, "i", 1), "row": (self.row, "i", 1)}
@@ -146,23 +130,10 @@ def limit_projector(Psi) -> np.ndarray:
     ``Pi`` is the spectral projector onto the eigenspace of the eigenvalue 1, computed exactly
     from the right and left null spaces ``V``, ``W`` of ``Psi - I``:
     ``Pi = V (W' V)^{-1} W'``. In the controller, the held final preview block and the constant
-    perturbation ``c_inf`` of (35) give ``Psi`` such unit eigenvalues.
-
-    Parameters
-    ----------
-    Psi : (nz, nz) array_like
-
-    Returns
-    -------
-    (nz, nz) ndarray
-        ``Pi`` (the zero matrix if ``Psi`` is Schur stable).
-
-    Raises
-    ------
-    ValueError
-        If ``Psi`` is not square, if the eigenvalue 1 is not semisimple (a Jordan block:
-        ``Psi^j`` grows linearly), or if any other eigenvalue has modulus ``>= 1``
-        (``Psi^j`` diverges or oscillates).
+    perturbation ``c_inf`` of (35) give ``Psi`` such unit eigenvalues; ``Pi`` is zero for a Schur
+    stable ``Psi``.  ValueError if ``Psi`` is not square, if the eigenvalue 1 is not semisimple (a
+    Jordan block: ``Psi^j`` grows linearly), or if any other eigenvalue has modulus ``>= 1``
+    (``Psi^j`` diverges or oscillates).
     """
     Psi = _square(Psi)
     nz = Psi.shape[0]
@@ -176,21 +147,17 @@ def limit_projector(Psi) -> np.ndarray:
         W = U[:, nz - k:]  # left null space
         WV = W.T @ V
         if np.linalg.cond(WV) > 1e8:
-            raise ValueError(
-                "Psi has a non-semisimple eigenvalue 1 (a Jordan block): Psi^j grows without "
-                "bound, so no maximal admissible set exists"
-            )
+            raise ValueError("Psi has a non-semisimple eigenvalue 1 (a Jordan block): Psi^j grows without "
+                             "bound, so no maximal admissible set exists")
         Pi = V @ np.linalg.solve(WV, W.T)
     eigs = np.linalg.eigvals(Psi - Pi)
     worst = int(np.argmax(np.abs(eigs)))
     rho = float(np.abs(eigs[worst]))
     if rho >= 1.0 - 1e-10:
         lam = eigs[worst]
-        raise ValueError(
-            f"Psi^j does not converge: eigenvalue {lam:.6g} with modulus {rho:.6g} >= 1 besides "
-            "a semisimple eigenvalue 1 (Psi must be Schur stable apart from semisimple unit "
-            "eigenvalues)"
-        )
+        raise ValueError(f"Psi^j does not converge: eigenvalue {lam:.6g} with modulus {rho:.6g} >= 1 besides "
+                         "a semisimple eigenvalue 1 (Psi must be Schur stable apart from semisimple unit "
+                         "eigenvalues)")
     return Pi
 
 
@@ -250,18 +217,9 @@ def _final_removal(builder: MASBuilder, tol: float):
                            order, rng)
 
 
-def maximal_admissible_set(
-    Psi,
-    G,
-    f,
-    *,
-    eps: float = DEFAULT_EPS,
-    tol: float = 1e-9,
-    max_steps: int = 1000,
-    remove_redundant: bool = True,
-    progress: bool = False,
-    accept_outer: bool = False,
-) -> MASResult:
+def maximal_admissible_set(Psi, G, f, *, eps: float = DEFAULT_EPS, tol: float = 1e-9, max_steps: int = 1000,
+                           remove_redundant: bool = True, progress: bool = False,
+                           accept_outer: bool = False) -> MASResult:
     """Maximal admissible set of ``Z+ = Psi Z`` under ``G Psi^j Z <= f`` for all ``j >= 0``.
 
     Equation (38) of the paper without a hand-picked ``n_con``: Gilbert & Tan's algorithm (the
@@ -304,10 +262,6 @@ def maximal_admissible_set(
         If the iteration reaches ``max_steps`` still adding rows, return the rows found so far
         (an outer approximation, ``converged=False``) instead of raising.
 
-    Returns
-    -------
-    MASResult
-
     Raises
     ------
     MASNotConverged
@@ -343,15 +297,7 @@ def maximal_admissible_set(
         n_lps += removal_lps
     idx = np.nonzero(keep)[0]
     idx = idx[np.lexsort((np.arange(idx.size), store.step[idx] == -1))]  # steady-state rows last
-    return MASResult(
-        F=store.raw[idx].copy(),
-        t=store.rhs[idx].copy(),
-        step=store.step[idx].copy(),
-        row=store.row[idx].copy(),
-        determinedness=int(determinedness),
-        converged=converged,
-        n_lps=int(n_lps),
-        eps=eps,
-        build_time_s=time.perf_counter() - t_start,
-        n_rows_before_removal=int(n_before),
-    )
+    return MASResult(F=store.raw[idx].copy(), t=store.rhs[idx].copy(), step=store.step[idx].copy(),
+                     row=store.row[idx].copy(), determinedness=int(determinedness), converged=converged,
+                     n_lps=int(n_lps), eps=eps, build_time_s=time.perf_counter() - t_start,
+                     n_rows_before_removal=int(n_before))

@@ -1,7 +1,7 @@
 """A polyhedron ``{z : A z <= b}`` as one immutable value (its H-representation), the one polytope type.
 
 :class:`Polytope` gathers the operations of :mod:`cmdlib.sets` on one set: membership, support
-LPs, fixing coordinates, exact 2-D projections (:func:`cmdlib.sets.section_polygon`) and the grid
+LPs, exact 2-D projections (:func:`cmdlib.sets.section_polygon`) and the grid
 method that checks them, volume, Chebyshev centre and redundancy removal.
 :attr:`cmdlib.sets.MASResult.polytope` is the maximal admissible set in this form and
 :func:`cmdlib.analysis.feasibility.feasibility_polyhedron` the QP's feasible set.
@@ -10,7 +10,6 @@ method that checks them, volume, Chebyshev centre and redundancy removal.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,8 +73,7 @@ class Polytope:
         lo = np.asarray(lower, dtype=float)
         hi = np.asarray(upper, dtype=float)
         if lo.ndim != 1 or lo.shape != hi.shape:
-            raise ValueError(
-                f"lower and upper must be 1-D of one shape, got {lo.shape} and {hi.shape}")
+            raise ValueError(f"lower and upper must be 1-D of one shape, got {lo.shape} and {hi.shape}")
         eye = np.eye(lo.size)
         return cls(np.vstack([eye, -eye]), np.concatenate([hi, -lo]))
 
@@ -107,21 +105,6 @@ class Polytope:
         """``max c'z`` over the set (:func:`cmdlib.sets.maximise_linear`)."""
         return maximise_linear(c, self.A, self.b)
 
-    def fix(self, fixed: Mapping[int, float]) -> "Polytope":
-        """The set of the remaining coordinates with ``z[i] = fixed[i]`` (kept in their order)."""
-        idx = sorted(int(i) for i in fixed)
-        fixed_set = set(idx)
-        if len(fixed_set) != len(fixed) or any(i < 0 or i >= self.dim for i in idx):
-            raise ValueError(
-                f"fixed must map distinct coordinates in 0..{self.dim - 1}, got {dict(fixed)}")
-        if len(idx) == self.dim:
-            raise ValueError(f"fixed leaves no free coordinate (all {self.dim} are fixed)")
-        values = np.array([fixed[i] for i in idx], dtype=float)
-        if not np.all(np.isfinite(values)):
-            raise ValueError(f"fixed values must be finite, got {dict(fixed)}")
-        rest = [i for i in range(self.dim) if i not in fixed_set]
-        return Polytope(self.A[:, rest], self.b - self.A[:, idx] @ values)
-
     def _leading(self, axes) -> np.ndarray:
         """``A`` with the columns ``axes = (i, j)`` first, the others after in order (C-contiguous)."""
         try:
@@ -129,17 +112,15 @@ class Polytope:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"axes must be two coordinate indices, got {axes!r}") from exc
         if i == j or not (0 <= i < self.dim and 0 <= j < self.dim):
-            raise ValueError(
-                f"axes must be two distinct coordinates in 0..{self.dim - 1}, got {axes!r}")
+            raise ValueError(f"axes must be two distinct coordinates in 0..{self.dim - 1}, got {axes!r}")
         order = [i, j] + [k for k in range(self.dim) if k not in (i, j)]
         return np.ascontiguousarray(self.A[:, order])  # the layout of A, so the LPs see the same bits
 
     def project(self, axes=(0, 1), *, tol: float = 1e-6, box=None, max_lps: int = 2000) -> Section:
         """Exact projection onto the coordinates ``axes = (i, j)`` (:func:`section_polygon`).
 
-        The other coordinates are projected out (free variables); fix some first with
-        :meth:`fix` for a cross-section through a point. ``tol``, ``box`` and ``max_lps`` are
-        those of :func:`~cmdlib.sets.section_polygon`.
+        The other coordinates are projected out (free variables). ``tol``, ``box`` and ``max_lps``
+        are those of :func:`~cmdlib.sets.section_polygon`.
         """
         return section_polygon(self._leading(axes), self.b, tol=tol, box=box, max_lps=max_lps)
 

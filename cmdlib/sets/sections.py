@@ -48,7 +48,6 @@ class GridSection:
     p1: np.ndarray  # (N,) grid values of the first section coordinate
     # (N,) min and max of the second coordinate at each p1 (-inf/+inf if unbounded); NaN exactly where feasible is False
     lo: np.ndarray
-    # (N,) min and max of the second coordinate at each p1 (-inf/+inf if unbounded); NaN exactly where feasible is False
     hi: np.ndarray
     feasible: np.ndarray  # (N,) whether the slice at p1 is non-empty
     n_lps: int  # LPs solved
@@ -58,8 +57,7 @@ def _section_data(A, b):
     """Validate (A, b) of a section and reduce the free columns to their row space."""
     A = as_matrix(A, "A")
     if A.shape[1] < 2:
-        raise ValueError(
-            f"A must have at least 2 columns (the section coordinates), got shape {A.shape}")
+        raise ValueError(f"A must have at least 2 columns (the section coordinates), got shape {A.shape}")
     b = as_vector(b, "b", A.shape[0])
     A_free = A[:, 2:]
     Q = row_space_basis(A_free) if A_free.shape[1] else np.zeros((0, 0))
@@ -106,10 +104,8 @@ def _clip_to_box(A_red, b, box_arr, supports: _Supports, first):
     """Axis supports of the section clipped to ``box``, or None if the clipped section is empty."""
     bad = next(d for d, (kind, _, _) in zip(_AXES, first) if kind != "optimal")
     if box_arr is None:
-        raise ValueError(
-            f"the section is unbounded in direction ({bad[0]:g}, {bad[1]:g}): pass "
-            "box=((lo1, hi1), (lo2, hi2)) to clip it"
-        )
+        raise ValueError(f"the section is unbounded in direction ({bad[0]:g}, {bad[1]:g}): pass "
+                         "box=((lo1, hi1), (lo2, hi2)) to clip it")
     B = np.zeros((4, supports.n_var))
     B[0, 0], B[1, 0], B[2, 1], B[3, 1] = 1.0, -1.0, 1.0, -1.0
     b_box = np.array([box_arr[0, 1], -box_arr[0, 0], box_arr[1, 1], -box_arr[1, 0]])
@@ -186,10 +182,6 @@ def section_polygon(A, b, *, tol: float = 1e-6, box=None, max_lps: int = 2000) -
     max_lps : int
         LP budget; ``converged`` is False if it runs out first.
 
-    Returns
-    -------
-    Section
-
     Raises
     ------
     ValueError
@@ -214,16 +206,8 @@ def section_polygon(A, b, *, tol: float = 1e-6, box=None, max_lps: int = 2000) -
             return _empty_section(supports.n_lps, tol, False)
     points, max_gap, converged = _refine(first, supports, tol, max_lps)
     vertices = convex_hull(points, tol)
-    return Section(
-        vertices=vertices,
-        n_lps=int(supports.n_lps),
-        tol=tol,
-        converged=converged,
-        empty=False,
-        area=polygon_area(vertices),
-        bounded=bounded,
-        max_gap=float(max_gap),
-    )
+    return Section(vertices=vertices, n_lps=int(supports.n_lps), tol=tol, converged=converged, empty=False,
+                   area=polygon_area(vertices), bounded=bounded, max_gap=float(max_gap))
 
 
 def grid_section(A, b, p1_values) -> GridSection:
@@ -231,21 +215,8 @@ def grid_section(A, b, p1_values) -> GridSection:
 
     For each grid value of p1, two LPs over ``(p2, z)`` subject to ``A [p1; p2; z] <= b`` give
     the range of p2 (Section III-H; the paper sweeps v_y on a 0.01 grid). One persistent HiGHS
-    model is reused, only its right-hand side changes. Used to check :func:`section_polygon`.
-
-    Parameters
-    ----------
-    A : (m, 2 + n_free) array_like
-        As in :func:`section_polygon`.
-    b : (m,) array_like
-    p1_values : (N,) array_like
-        Grid of the first section coordinate.
-
-    Returns
-    -------
-    GridSection
-        ``lo``/``hi`` are NaN exactly where the slice is infeasible (``feasible`` False) and
-        infinite where it is unbounded.
+    model is reused, only its right-hand side changes. Used to check :func:`section_polygon`
+    (``A``, ``b`` as there; ``p1_values`` (N,) the grid).
     """
     A_red, b = _section_data(A, b)
     p1 = np.asarray(p1_values, dtype=float)
