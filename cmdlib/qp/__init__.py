@@ -20,25 +20,14 @@ from cmdlib.qp.base import STATUSES, QPSolution, QPSolver
 from cmdlib.qp.clarabel import ClarabelSettings, ClarabelSolver, CvxpyClarabelSolver
 from cmdlib.qp.daqp import DAQPColdSolver, DAQPSettings, DAQPWarmSolver
 
-__all__ = [
-    "BACKENDS",
-    "STATUSES",
-    "ClarabelSettings",
-    "DAQPSettings",
-    "QPSolution",
-    "QPSolver",
-    "make_qp_solver",
-]
+__all__ = ["BACKENDS", "STATUSES", "ClarabelSettings", "DAQPSettings", "QPSolution", "QPSolver", "make_qp_solver"]
 
 #: Valid backend names of :func:`make_qp_solver`.
 BACKENDS = ("daqp", "daqp-cold", "clarabel", "cvxpy-clarabel")
 
-_SOLVER_CLASSES = {
-    "daqp": (DAQPWarmSolver, DAQPSettings),
-    "daqp-cold": (DAQPColdSolver, DAQPSettings),
-    "clarabel": (ClarabelSolver, ClarabelSettings),
-    "cvxpy-clarabel": (CvxpyClarabelSolver, ClarabelSettings),
-}
+_SOLVER_CLASSES = {"daqp": (DAQPWarmSolver, DAQPSettings), "daqp-cold": (DAQPColdSolver, DAQPSettings),
+                   "clarabel": (ClarabelSolver, ClarabelSettings),
+                   "cvxpy-clarabel": (CvxpyClarabelSolver, ClarabelSettings)}
 
 
 def make_qp_solver(H, A, *, backend: str, **options) -> QPSolver:
@@ -57,10 +46,6 @@ def make_qp_solver(H, A, *, backend: str, **options) -> QPSolver:
     **options
         Fields of :class:`DAQPSettings` or :class:`ClarabelSettings`.
 
-    Returns
-    -------
-    QPSolver
-
     Raises
     ------
     ValueError
@@ -73,8 +58,6 @@ def make_qp_solver(H, A, *, backend: str, **options) -> QPSolver:
     valid = [fld.name for fld in dataclasses.fields(settings_cls)]
     unknown = sorted(set(options) - set(valid))
     if unknown:
-        raise ValueError(
-            f"unknown option(s) {', '.join(unknown)} for backend {backend!r}; "
-            f"valid options: {', '.join(valid)}"
-        )
+        raise ValueError(f"unknown option(s) {', '.join(unknown)} for backend {backend!r}; "
+                         f"valid options: {', '.join(valid)}")
     return cls(H, A, settings_cls(**options))

@@ -24,16 +24,8 @@ import numpy as np
 __all__ = ["STATUSES", "Outcome", "QPSolution", "QPSolver", "validate_problem", "check_positive", "check_count"]
 
 #: Normalised statuses of :class:`QPSolution` (``success`` iff ``"optimal"``).
-STATUSES = (
-    "optimal",
-    "optimal_inaccurate",
-    "infeasible",
-    "unbounded",
-    "iteration_limit",
-    "time_limit",
-    "numerical_error",
-    "verification_failed",
-)
+STATUSES = ("optimal", "optimal_inaccurate", "infeasible", "unbounded", "iteration_limit", "time_limit",
+            "numerical_error", "verification_failed")
 
 # Absolute tolerance on b for rows of A that are identically zero (0 <= b_i).
 _ZERO_ROW_TOL = 1e-9
@@ -119,29 +111,13 @@ class QPSolver(abc.ABC):
     # -- public API ---------------------------------------------------------
 
     def solve(self, b, *, f=None, start=None) -> QPSolution:
-        """Solve the QP for the right-hand side ``b`` (and linear term ``f``).
+        """Solve the QP for the finite right-hand side ``b`` (m,) of (38), linear term ``f`` (n,) or zero.
 
-        Parameters
-        ----------
-        b : (m,) array_like
-            Constraint right-hand side of (38); must be finite.
-        f : (n,) array_like, optional
-            Linear cost term (zero when omitted).
-        start : (m,) bool ndarray, optional
-            Rows to start from as the working set, in place of the previous solve's (a hint for
-            an active-set backend: it changes the iterations, never the solution; the backends
-            without a warm start ignore it).
-
-        Returns
-        -------
-        QPSolution
-            ``success`` is true only for a solution the backend reported (and,
-            for DAQP, this module verified) optimal.
-
-        Raises
-        ------
-        ValueError
-            If ``b`` or ``f`` has the wrong shape or a non-finite entry.
+        ``start`` (m,) bool: rows to start from as the working set, in place of the previous
+        solve's (a hint for an active-set backend: it changes the iterations, never the solution;
+        the backends without a warm start ignore it).  ``success`` is true only for a solution the
+        backend reported (and, for DAQP, this module verified) optimal.  ValueError if ``b`` or
+        ``f`` has the wrong shape or a non-finite entry.
         """
         t0 = time.perf_counter()
         bad_row = self._load(b, f)

@@ -31,17 +31,10 @@ __all__ = ["DAQPSettings", "DAQPWarmSolver", "DAQPColdSolver"]
 _VERIFY_ABS_TOL = 1e-9
 
 # DAQP exit flags (daqp/include/constants.h) -> (text, normalised status).
-_DAQP_EXITFLAGS = {
-    2: ("soft optimal", "optimal"),
-    1: ("optimal", "optimal"),
-    -1: ("infeasible", "infeasible"),
-    -2: ("cycling", "numerical_error"),
-    -3: ("unbounded", "unbounded"),
-    -4: ("iteration limit", "iteration_limit"),
-    -5: ("nonconvex", "numerical_error"),
-    -6: ("overdetermined initial active set", "numerical_error"),
-    -7: ("time limit", "time_limit"),
-}
+_DAQP_EXITFLAGS = {2: ("soft optimal", "optimal"), 1: ("optimal", "optimal"), -1: ("infeasible", "infeasible"),
+                   -2: ("cycling", "numerical_error"), -3: ("unbounded", "unbounded"),
+                   -4: ("iteration limit", "iteration_limit"), -5: ("nonconvex", "numerical_error"),
+                   -6: ("overdetermined initial active set", "numerical_error"), -7: ("time limit", "time_limit")}
 
 
 @dataclass(frozen=True)
@@ -68,12 +61,8 @@ class DAQPSettings:
 
     def daqp_dict(self) -> dict:
         """The settings understood by DAQP itself, as a dict."""
-        return {
-            "primal_tol": float(self.primal_tol),
-            "dual_tol": float(self.dual_tol),
-            "iter_limit": int(self.iter_limit),
-            "eps_prox": float(self.eps_prox),
-        }
+        return {"primal_tol": float(self.primal_tol), "dual_tol": float(self.dual_tol),
+                "iter_limit": int(self.iter_limit), "eps_prox": float(self.eps_prox)}
 
 
 # Raw status text per DAQP exit flag, formatted once.
@@ -174,8 +163,7 @@ class _DAQPBase(QPSolver):
         if self.settings.verify:
             why = self._check(x, lam, fval)
             if why:
-                return self._failed("verification_failed", f"{raw}; {why}", iterations,
-                                    fallback)
+                return self._failed("verification_failed", f"{raw}; {why}", iterations, fallback)
         self._lam = lam
         return (x, fval, "optimal", raw, iterations, fallback)
 
@@ -183,14 +171,13 @@ class _DAQPBase(QPSolver):
 class DAQPWarmSolver(_DAQPBase):
     """``"daqp"``: persistent, warm-started ``daqp.Model`` (updates bupper only).
 
-    The workspace (factorisations of ``2H`` and ``A R^{-1}``) is set up once, at
-    construction, so that its cost is a design-time cost and not the first
-    control step's.  Each solve calls ``update(bupper=b)`` (and ``f`` when it
-    changes) and re-solves from the previous working set, or from the rows of ``start`` when
-    the caller passes them (``update(sense=...)``, DAQP's ACTIVE flag).  Any failure of the
-    warm attempt (negative return of ``update``, a non-positive exit flag, a failed
-    verification) triggers a
-    fresh ``setup`` and a cold solve, reported in :attr:`QPSolution.fallback`.
+    The workspace (factorisations of ``2H`` and ``A R^{-1}``) is set up once, at construction,
+    so that its cost is a design-time cost and not the first control step's.  Each solve calls
+    ``update(bupper=b)`` (and ``f`` when it changes) and re-solves from the previous working set,
+    or from the rows of ``start`` when the caller passes them (``update(sense=...)``, DAQP's
+    ACTIVE flag).  Any failure of the warm attempt (negative return of ``update``, a
+    non-positive exit flag, a failed verification) triggers a fresh ``setup`` and a cold solve,
+    reported in :attr:`QPSolution.fallback`.
     """
 
     backend = "daqp"
@@ -254,8 +241,7 @@ class DAQPWarmSolver(_DAQPBase):
         x, fval, exitflag, info = self._model.solve()
         if fallback:
             fallback += "; workspace rebuilt and solved cold"
-        return self._outcome(x, exitflag, info["lam"], iterations + info["iterations"],
-                             fallback)
+        return self._outcome(x, exitflag, info["lam"], iterations + info["iterations"], fallback)
 
 
 class DAQPColdSolver(_DAQPBase):
@@ -270,8 +256,6 @@ class DAQPColdSolver(_DAQPBase):
 
     def _solve_loaded(self) -> Outcome:
         sense = self._sense if self._start is None else self._start_flags()
-        x, fval, exitflag, info = daqp.solve(
-            self._H2, self._f, self._A, self._b, self._blower, sense,
-            **self._daqp_settings,
-        )
+        x, fval, exitflag, info = daqp.solve(self._H2, self._f, self._A, self._b, self._blower, sense,
+                                             **self._daqp_settings)
         return self._outcome(x, exitflag, info["lam"], info["iterations"])
