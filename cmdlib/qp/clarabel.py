@@ -18,32 +18,18 @@ from cmdlib.qp.base import Outcome, QPSolver, check_count, check_positive
 __all__ = ["ClarabelSettings", "ClarabelSolver", "CvxpyClarabelSolver"]
 
 # Clarabel SolverStatus names -> normalised status.
-_CLARABEL_STATUSES = {
-    "Solved": "optimal",
-    "AlmostSolved": "optimal_inaccurate",
-    "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible",
-    "DualInfeasible": "unbounded",
-    "AlmostDualInfeasible": "unbounded",
-    "MaxIterations": "iteration_limit",
-    "MaxTime": "time_limit",
-    "NumericalError": "numerical_error",
-    "InsufficientProgress": "numerical_error",
-    "CallbackTerminated": "numerical_error",
-    "Unsolved": "numerical_error",
-}
+_CLARABEL_STATUSES = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
+                      "AlmostPrimalInfeasible": "infeasible", "DualInfeasible": "unbounded",
+                      "AlmostDualInfeasible": "unbounded", "MaxIterations": "iteration_limit",
+                      "MaxTime": "time_limit", "NumericalError": "numerical_error",
+                      "InsufficientProgress": "numerical_error", "CallbackTerminated": "numerical_error",
+                      "Unsolved": "numerical_error"}
 
 # cvxpy problem statuses -> normalised status.
-_CVXPY_STATUSES = {
-    "optimal": "optimal",
-    "optimal_inaccurate": "optimal_inaccurate",
-    "infeasible": "infeasible",
-    "infeasible_inaccurate": "infeasible",
-    "unbounded": "unbounded",
-    "unbounded_inaccurate": "unbounded",
-    "user_limit": "iteration_limit",
-    "solver_error": "numerical_error",
-}
+_CVXPY_STATUSES = {"optimal": "optimal", "optimal_inaccurate": "optimal_inaccurate", "infeasible": "infeasible",
+                   "infeasible_inaccurate": "infeasible", "unbounded": "unbounded",
+                   "unbounded_inaccurate": "unbounded", "user_limit": "iteration_limit",
+                   "solver_error": "numerical_error"}
 
 
 @dataclass(frozen=True)
