@@ -59,26 +59,8 @@ SETTINGS_NAMES = tuple(SETTINGS)
 
 
 def named_design(settings: str = "paper", n_c: int = 10, params: str = "table1") -> ControllerDesign:
-    """The design an export names: ``settings`` at ``n_c = n_r = n_c`` for robot ``params``.
-
-    Parameters
-    ----------
-    settings : str
-        One of :data:`SETTINGS_NAMES`.
-    n_c : int
-        Control horizon (``n_r = n_c``).
-    params : {"table1", "prototype"}
-        Robot parameters.
-
-    Returns
-    -------
-    ControllerDesign
-
-    Raises
-    ------
-    ValueError
-        Unknown settings or params name, or a bad horizon.
-    """
+    """The design an export names: ``settings`` (:data:`SETTINGS_NAMES`) at ``n_c = n_r = n_c`` for
+    robot ``params`` (:data:`PARAMS`); ValueError for an unknown name or a bad horizon."""
     if settings not in SETTINGS:
         raise ValueError(f"unknown settings {settings!r}; valid: {', '.join(SETTINGS_NAMES)}")
     if params not in PARAMS:
@@ -96,25 +78,11 @@ def _tool(name: str, env: str) -> str:
 
 
 def build(out_dir: str | os.PathLike, target: str = "lib") -> Path:
-    """``make target`` in an exported directory; the path of the product.
+    """``make target`` in a directory of :func:`cmdlib.export.export_controller`; the path of the product.
 
-    Parameters
-    ----------
-    out_dir : path-like
-        A directory written by :func:`cmdlib.export.export_controller`.
-    target : {"lib", "replay", "footprint", "all"}
-
-    Returns
-    -------
-    pathlib.Path
-        ``libcmd_mpc.so``, ``replay``, ``footprint.txt`` (or the directory for ``all``).
-
-    Raises
-    ------
-    ValueError
-        No compiler or make.
-    RuntimeError
-        The build failed (the compiler's last line in the message).
+    ``target`` ``"lib"``, ``"replay"``, ``"footprint"`` gives ``libcmd_mpc.so``, ``replay``,
+    ``footprint.txt``; ``"all"`` the directory.  ValueError without a compiler or make,
+    RuntimeError (with the compiler's last line) if the build fails.
     """
     out_dir = Path(out_dir)
     read_manifest(out_dir)
@@ -157,21 +125,11 @@ def _load_private(lib: Path) -> ctypes.CDLL:
 class CompiledMPC:
     """The exported C step as a closed-loop controller (same ``reset``/``step`` as :class:`DualModeMPC`).
 
-    Parameters
-    ----------
-    out_dir : path-like
-        A directory written by :func:`cmdlib.export.export_controller`; its library is built
-        (``make lib``) if needed.
-    design : ControllerDesign, optional
-        The design the directory was exported from (checked by its fingerprint).  Without it the
-        design is remade from the directory's recipe (:func:`named_design`).
-
-    Raises
-    ------
-    ValueError
-        Not an exported directory, a design of another QP, no recipe and no design, no compiler.
-    RuntimeError
-        The build or ``cmd_mpc_init`` failed.
+    ``out_dir`` is a directory of :func:`cmdlib.export.export_controller` (its library is built
+    if needed); ``design`` the design it was exported from (checked by its fingerprint), by
+    default remade from the directory's recipe (:func:`named_design`).  ValueError for a
+    directory that is not an export, a design of another QP, no recipe and no design, or no
+    compiler; RuntimeError if the build or ``cmd_mpc_init`` fails.
 
     Notes
     -----
@@ -258,22 +216,8 @@ class CompiledMPC:
     def step(self, x: Any, r_preview: Any) -> StepResult:
         """The C step for state ``x`` and preview ``r_preview`` (as :meth:`DualModeMPC.step`).
 
-        Parameters
-        ----------
-        x : (8,) array_like
-            The model's full state.
-        r_preview : (n_r + 1, 3) or (3,) array_like
-            The pose preview ``[r_x, r_y, r_phi]`` per step (a (3,) vector: constant).
-
-        Returns
-        -------
-        StepResult
-
-        Raises
-        ------
-        ValueError
-            A wrong shape, or a non-finite state or preview (the C step returned ``CMD_BAD_INPUT``
-            and its previous torques).
+        ValueError for a wrong shape, or a non-finite state or preview (the C step returned
+        ``CMD_BAD_INPUT`` and its previous torques).
         """
         xs, rs = self._arrays(x, r_preview)
         u = np.empty(self._n_u, dtype=self._dtype)
@@ -326,25 +270,12 @@ def _hex_rows(rows: np.ndarray) -> str:
 
 def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: int = 1,
                  run_length: int | None = None) -> ReplayResult:
-    """Run the ``replay`` driver of an exported directory on recorded states and previews.
+    """Run the ``replay`` driver of an exported directory (built if needed) on recorded states and previews.
 
-    Parameters
-    ----------
-    out_dir : path-like
-        An exported directory (its driver is built if needed).
-    X : (N, n_state) array_like
-        States, one per step.
-    previews : (N, n_r + 1, 3) array_like
-        The preview of each step.
-    repeats : int
-        Replays of the whole trace, each from a reset controller (a step's time is then the
-        minimum over its repeats: :attr:`ReplayResult.step_time`).
-    run_length : int, optional
-        Reset also before every ``run_length``-th step (default: one run).
-
-    Returns
-    -------
-    ReplayResult
+    ``X`` (N, n_state) holds one state per step, ``previews`` (N, n_r + 1, 3) its preview; the
+    trace is replayed ``repeats`` times, each from a reset controller (a step's time is then the
+    minimum over its repeats: :attr:`ReplayResult.step_time`), and reset also before every
+    ``run_length``-th step (default: one run).
     """
     m = read_manifest(out_dir)["sizes"]
     X = np.asarray(X, dtype=float)
@@ -436,18 +367,8 @@ def compiled_controller(design: ControllerDesign, *, precision: str = "double", 
     """A :class:`CompiledMPC` of ``design``, exported and built once into ``<cache root>/export``.
 
     The build directory is keyed by the design's QP data, the precision, the start table, the
-    DAQP version and the sources of the export, so a change of any of them builds afresh.
-
-    Parameters
-    ----------
-    design : ControllerDesign
-    precision : {"double", "single"}
-    start_table : StartTable, optional
-
-    Returns
-    -------
-    CompiledMPC
-        A new controller (its own copy of the library's state) on the cached build.
+    DAQP version and the sources of the export, so a change of any of them builds afresh.  Each
+    call returns a new controller (its own copy of the library's state) on the cached build.
     """
     if precision not in writer.PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(writer.PRECISIONS)}, got {precision!r}")

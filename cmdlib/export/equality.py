@@ -102,26 +102,9 @@ class RunComparison:
 
 def compare_closed_loops(python, compiled, x0, reference, duration: float, *, name: str = "",
                          fall_angle: float | None = None) -> RunComparison:
-    """Run one closed loop with each controller and compare them step by step.
-
-    Parameters
-    ----------
-    python : DualModeMPC
-    compiled : CompiledMPC
-        Of the same design.
-    x0 : (8,) array_like
-    reference : Reference
-    duration : float
-        s.
-    name : str
-        Recorded.
-    fall_angle : float, optional
-        Passed to :func:`cmdlib.closedloop.simulate`.
-
-    Returns
-    -------
-    RunComparison
-    """
+    """Run one closed loop with each controller (a :class:`DualModeMPC` and a :class:`CompiledMPC` of
+    the same design) and compare them step by step; ``x0``, ``reference``, ``duration`` and
+    ``fall_angle`` are those of :func:`cmdlib.closedloop.simulate`."""
     extra = {} if fall_angle is None else {"fall_angle": fall_angle}
     log = logging.getLogger(simulate.__module__)
     level = log.level
@@ -154,20 +137,8 @@ def _controllers(design, precision: str):
 
 def compare_scenarios(precision: str = "double", *, scenarios: Sequence = EQUALITY_SCENARIOS,
                       duration: float | None = None) -> list[RunComparison]:
-    """The paper's scenarios with the Python and the C step (:data:`EQUALITY_SCENARIOS`).
-
-    Parameters
-    ----------
-    precision : {"double", "single"}
-    scenarios : sequence of (str, int)
-        (scenario, n_c) pairs.
-    duration : float, optional
-        Shorter runs (s; default each scenario's own duration).
-
-    Returns
-    -------
-    list of RunComparison
-    """
+    """The ``(scenario, n_c)`` pairs ``scenarios`` with the Python and the C step, each run for its own
+    duration or ``duration`` (s) if shorter."""
     out = []
     for name, n_c in scenarios:
         sc = get_scenario(name)
@@ -182,19 +153,8 @@ def compare_campaign(runs: int, precision: str = "double", *, start: int = 0,
                      settings: CampaignSettings | None = None) -> list[RunComparison]:
     """Draws ``start .. start + runs - 1`` of the committed campaign (seed 0) with the Python and the C step.
 
-    Parameters
-    ----------
-    runs : int
-        Number of draws.
-    precision : {"double", "single"}
-    start : int
-        First draw.
-    settings : CampaignSettings, optional
-        The campaign's distribution (default: the committed campaign's, ``CampaignSettings()``).
-
-    Returns
-    -------
-    list of RunComparison
+    ``settings`` is the campaign's distribution (default: the committed campaign's,
+    ``CampaignSettings()``).
     """
     check_count("runs", runs)
     settings = CampaignSettings() if settings is None else settings
@@ -224,18 +184,10 @@ def equality_summary(rows: Sequence[RunComparison]) -> dict:
 
 
 def deployment_report(runs: int = 200) -> dict:
-    """Equality (scenarios and ``runs`` campaign draws, double and single) and footprint of the builds.
+    """Equality (scenarios and ``runs`` campaign draws per precision) and footprint of the builds.
 
-    Parameters
-    ----------
-    runs : int
-        Campaign draws compared per precision.
-
-    Returns
-    -------
-    dict
-        ``{"equality": {precision: {"scenarios", "campaign", "rows"}}, "footprint": [...], "daqp_version",
-        "machine"}``; JSON-ready (:func:`cmdlib.report.write_json`).
+    ``{"equality": {precision: {"scenarios", "campaign", "rows"}}, "footprint": [...], "daqp_version",
+    "machine"}``, JSON-ready (:func:`cmdlib.report.write_json`).
     """
     check_count("runs", runs)
     equality = {}
