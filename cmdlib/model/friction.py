@@ -44,12 +44,8 @@ class ViscousFriction:
     """The authors' three viscous friction coefficients (N m s/rad) and the roller radius ``r_r`` (m).
 
     ``roller_self_damping`` adds the roller's own damping that the committed code loses (module
-    docstring); ``False`` (default) reproduces the committed model.
-
-    Raises
-    ------
-    ValueError
-        A negative or non-finite coefficient, or a radius that is not in ``(0, r_w)`` at use.
+    docstring); ``False`` (default) reproduces the committed model.  ValueError for a negative or
+    non-finite coefficient, or a radius that is not in ``(0, r_w)`` at use.
     """
 
     k_vw: float       # wheel-pendulum (axle)
@@ -93,11 +89,7 @@ class CoulombFriction:
     over ``roller_radius`` (m); ``roller_smoothing_speed`` is the contact speed ``v_s`` (m/s)
     and ``axle_smoothing_rate`` the axle rate (rad/s) of the ``tanh``. The defaults are the
     stand-in's assumptions (``notebooks/05_experiment.md``), not measurements of the prototype.
-
-    Raises
-    ------
-    ValueError
-        Negative or non-finite values, or a non-positive radius or smoothing.
+    ValueError for negative or non-finite values, or a non-positive radius or smoothing.
     """
 
     roller_coulomb_torque: float = 2e-3
@@ -173,14 +165,8 @@ class CoulombFriction:
 
 
 class FrictionForce:
-    """A friction law as the ``generalised_force`` ``Q(zeta, zeta', tau)`` of :class:`cmdlib.model.Plant`.
-
-    Parameters
-    ----------
-    friction : ViscousFriction or CoulombFriction
-    params : RobotParams, optional
-        The plant's parameters (Table I when omitted).
-    """
+    """A friction law as the ``generalised_force`` ``Q(zeta, zeta', tau)`` of :class:`cmdlib.model.Plant`
+    with the plant's ``params`` (Table I when omitted)."""
 
     def __init__(self, friction: ViscousFriction | CoulombFriction, params: RobotParams | None = None):
         if not isinstance(friction, (ViscousFriction, CoulombFriction)):
@@ -204,11 +190,8 @@ def roller_rate_map(params: RobotParams, r_r: float) -> np.ndarray:
     """Roller spin rates from body velocities, ``omega = W [v_x, v_y, phi', theta_p']``.
 
     The rolling constraint of ``model_derivation.m`` (the contact point moves along the
-    free-rolling direction with the roller) and (1) give ``omega_i = v_x / (r_r sin(alpha_i))``.
-
-    Returns
-    -------
-    W : (4, 4) ndarray
+    free-rolling direction with the roller) and (1) give ``omega_i = v_x / (r_r sin(alpha_i))``;
+    ``W`` is (4, 4).
     """
     W = np.zeros((4, 4))
     W[:, 0] = 1.0 / (r_r * np.sin(np.asarray(params.alpha)))
@@ -221,12 +204,8 @@ def body_damping_matrix(friction: ViscousFriction, params: RobotParams) -> np.nd
     The sum of the axle term ``k_vw r^T r`` (``r = L - e_theta_p``), the wheel-ground term
     ``K_rw L^T L``, the committed roller reaction (``k_vr cos(alpha_i) omega_i`` on wheel
     ``i`` and ``k_vr / (r_r - r_w) sum_j sin(alpha_j) omega_j`` along ``b_x``; not symmetric)
-    and, with ``roller_self_damping``, ``k_vr W^T W``.
-
-    Raises
-    ------
-    ValueError
-        If ``r_r`` is not smaller than the wheel radius.
+    and, with ``roller_self_damping``, ``k_vr W^T W``.  ValueError unless ``r_r`` is smaller than
+    the wheel radius.
     """
     if params.r_w <= friction.r_r:
         raise ValueError(f"r_r must be smaller than the wheel radius r_w = {params.r_w!r}, got {friction.r_r!r}")

@@ -32,8 +32,6 @@ def linearise(params: RobotParams | None = None, *, friction: ViscousFriction | 
 
     Parameters
     ----------
-    params : RobotParams, optional
-        Table I when omitted.
     friction : ViscousFriction, optional
         Viscous friction ``Q = -D(phi) zeta'`` added to (11) (the authors' prototype model,
         :mod:`cmdlib.model.friction`): its Jacobian ``-M(0)^{-1} D(0)`` joins the velocity
@@ -61,18 +59,8 @@ def linearise(params: RobotParams | None = None, *, friction: ViscousFriction | 
 def discretise(A, B, Ts: float = SIMULATION["Ts"]):
     """Zero-order-hold discretisation of ``(A, B)``: the prediction model (12) of the paper.
 
-    Parameters
-    ----------
-    A : (n, n) array_like
-    B : (n, m) array_like
-    Ts : float
-        Sample period, s (default: the paper's, :data:`cmdlib.paper.SIMULATION` ``["Ts"]``).
-
-    Returns
-    -------
-    Ad : (n, n) ndarray
-    Bd : (n, m) ndarray
-        ``Ad = e^{A Ts}``, ``Bd = int_0^Ts e^{A s} ds B``.
+    ``Ad = e^{A Ts}``, ``Bd = int_0^Ts e^{A s} ds B`` for ``A`` (n, n), ``B`` (n, m) and the sample
+    period ``Ts`` (s; default the paper's, :data:`cmdlib.paper.SIMULATION` ``["Ts"]``).
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)

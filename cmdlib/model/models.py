@@ -82,15 +82,7 @@ class Model:
 class TwipModel:
     """The two-wheeled inverted pendulum of :mod:`cmdlib.model.twip`.
 
-    Parameters
-    ----------
-    name : str
-    params : TwipParams
-        :data:`cmdlib.params.TWIP_TABLE_I` by default.
-
-    Notes
-    -----
-    State ``[x, y, phi, theta_p, v, phi_dot, theta_p_dot]``, input ``[tau_1, tau_2]``. The
+    ``params`` default to :data:`cmdlib.params.TWIP_TABLE_I`.  State ``[x, y, phi, theta_p, v, phi_dot, theta_p_dot]``, input ``[tau_1, tau_2]``. The
     lateral position ``x`` (state 0) is uncontrollable in :meth:`linearise`; a linear MPC
     predicts the other six states and tracks ``(y, phi)`` (:data:`reference_state_indices`).
     """

@@ -42,19 +42,8 @@ PURE_MOTIONS = {
 
 
 def state_to_zeta(x):
-    """Split a state into ``zeta`` and global ``zeta_dot``.
-
-    Parameters
-    ----------
-    x : (8,) array_like
-        State ``[x, y, phi, theta_p, v_x, v_y, phi_dot, theta_p_dot]`` with body-frame
-        velocities.
-
-    Returns
-    -------
-    zeta, zeta_dot : (4,) ndarray
-        ``[x, y, phi, theta_p]`` and ``[x', y', phi', theta_p']`` (global frame).
-    """
+    """Split a state ``x`` (8,) with body-frame velocities into ``zeta = [x, y, phi, theta_p]`` and the
+    global-frame ``zeta_dot = [x', y', phi', theta_p']``, both (4,)."""
     x = np.asarray(x, dtype=float)
     c, s = np.cos(x[2]), np.sin(x[2])
     zd = np.array([c * x[4] - s * x[5], s * x[4] + c * x[5], x[6], x[7]])
@@ -62,16 +51,7 @@ def state_to_zeta(x):
 
 
 def zeta_to_state(zeta, zeta_dot):
-    """Inverse of :func:`state_to_zeta`.
-
-    Parameters
-    ----------
-    zeta, zeta_dot : (4,) array_like
-
-    Returns
-    -------
-    x : (8,) ndarray
-    """
+    """Inverse of :func:`state_to_zeta`: the (8,) state of ``zeta``, ``zeta_dot`` (4,)."""
     zeta = np.asarray(zeta, dtype=float)
     zd = np.asarray(zeta_dot, dtype=float)
     c, s = np.cos(zeta[2]), np.sin(zeta[2])
@@ -84,17 +64,8 @@ def inverse_kinematics(x, params: RobotParams | None = None):
     The symbolic form of the same equation, used by the derivation, is
     :func:`cmdlib.model.symbolic.null_space_basis`.
 
-    Parameters
-    ----------
-    x : (8,) array_like
-        State in the paper's order (velocities in the body frame).
-    params : RobotParams, optional
-
-    Returns
-    -------
-    theta_dot : (4,) ndarray
-        ``theta_i' = -(1/r_w) [cos(alpha_i + phi) x' + sin(alpha_i + phi) y'] / sin(alpha_i)
-        - l_i phi' / r_w``, rad/s.
+    Returns ``theta_i' = -(1/r_w) [cos(alpha_i + phi) x' + sin(alpha_i + phi) y'] / sin(alpha_i)
+    - l_i phi' / r_w`` (4,), rad/s, at the state ``x`` (8,) in the paper's order.
     """
     pr = params if params is not None else TABLE_I
     x = np.asarray(x, dtype=float)
@@ -109,16 +80,8 @@ def inverse_kinematics(x, params: RobotParams | None = None):
 def pure_motion_wheel_speeds(params: RobotParams | None = None) -> list[dict]:
     """Wheel speeds (2) of the unit body motions :data:`PURE_MOTIONS`, as table rows.
 
-    Parameters
-    ----------
-    params : RobotParams, optional
-        Table I when omitted.
-
-    Returns
-    -------
-    list of dict
-        One row per motion: ``{"motion": name, "wheel 1": theta_1', ..., "wheel 4": theta_4'}``
-        in rad/s (for :func:`cmdlib.report.markdown_table`).
+    One row per motion: ``{"motion": name, "wheel 1": theta_1', ..., "wheel 4": theta_4'}`` in
+    rad/s (for :func:`cmdlib.report.markdown_table`).
     """
     rows = []
     for name, x in PURE_MOTIONS.items():

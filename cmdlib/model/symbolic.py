@@ -34,7 +34,7 @@ __all__ = [
     "kinetic_energy", "potential_energy", "generalised_force_map", "christoffel_matrix",
     "lagrange_equations", "reduced_model", "derive_symbolic", "generalised_force_balance",
     "paper_coriolis_matrix", "linearisation_terms", "constraint_drift",
-    "reduced_model_expressions",
+    "reduced_model_expressions", "project_model",
 ]
 
 
@@ -89,25 +89,25 @@ class Coordinates:
 class SymbolicModel:
     """Result of the symbolic derivation (sympy objects)."""
 
-    q: object  # (8,) generalised coordinates and velocities of (3)
-    qd: object  # (8,) generalised coordinates and velocities of (3)
-    zeta: object  # (4,) reduced coordinates [x, y, phi, theta_p] and velocities
-    zeta_dot: object  # (4,) reduced coordinates [x, y, phi, theta_p] and velocities
+    q: object  # (8,) generalised coordinates of (3)
+    qd: object  # (8,) and their velocities
+    zeta: object  # (4,) reduced coordinates [x, y, phi, theta_p]
+    zeta_dot: object  # (4,) and their velocities
     tau: object  # (4,) wheel torques
     p: tuple  # parameter symbols in the order of :data:`cmdlib.params.PARAM_NAMES`
-    K: object  # kinetic energy (5)+(7) and potential energy (9) in (q, qd)
-    U: object  # kinetic energy (5)+(7) and potential energy (9) in (q, qd)
-    M_q: object  # (8, 8) full inertia matrix and Christoffel Coriolis matrix
-    C_q: object  # (8, 8) full inertia matrix and Christoffel Coriolis matrix
+    K: object  # kinetic energy (5)+(7) in (q, qd)
+    U: object  # potential energy (9)
+    M_q: object  # (8, 8) full inertia matrix
+    C_q: object  # (8, 8) its Christoffel Coriolis matrix
     g_q: object  # (8,) full gravity vector dU/dq
     E: object  # (8, 4) generalised force map (10): Q = E tau
     # (4, 8) pfaffian constraint matrix over all eight coordinates (the paper's (4) with the wheel columns r_w I_4)
     A_c: object
     Lam: object  # (8, 4) null-space basis of A_c: q' = Lam zeta'
-    M: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
-    C: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
-    G: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
-    H: object  # reduced model (11): (4, 4), (4, 4), (4,), (4, 4)
+    M: object  # reduced model (11): M, C (4, 4), G (4,), H (4, 4)
+    C: object
+    G: object
+    H: object
 
 
 def coordinates() -> Coordinates:
@@ -331,33 +331,33 @@ def reduced_model(c: Coordinates, M_q, C_q, g_q, E, Lam):
     return M, C, G, H
 
 
-@functools.lru_cache(maxsize=1)
-def derive_symbolic() -> SymbolicModel:
-    """Derive the CMD model of Section II symbolically (equations (1)-(11)).
-
-    Returns
-    -------
-    SymbolicModel
-        All intermediate and final symbolic objects; see the class docstring.
-
-    Notes
-    -----
-    Takes a few seconds. The reduced Coriolis matrix is obtained by projecting the full
-    eight-coordinate equations onto the constraint null space, not as the Christoffel
-    matrix of the reduced ``M`` (see the module docstring).
-    """
-    c = coordinates()
+def project_model(c: Coordinates, constraints) -> SymbolicModel:
+    """Energies, forces and Lagrange equations (3)-(10) of ``c``, projected to (11) by
+    ``constraints(c) -> (A_c, Lambda)`` (the CMD's (1) here, the TWIP's in :mod:`cmdlib.model.twip`)."""
     K = kinetic_energy(c)
     U = potential_energy(c)
     M_q, C_q, g_q = lagrange_equations(c, K, U)
     E = generalised_force_map(c)
-    M4, A_c = constraint_matrix(c)
-    Lam = null_space_basis(c, M4, A_c)
+    A_c, Lam = constraints(c)
     M, C, G, H = reduced_model(c, M_q, C_q, g_q, E, Lam)
-    return SymbolicModel(
-        q=c.q, qd=c.qd, zeta=c.zeta, zeta_dot=c.zeta_dot, tau=c.tau, p=c.p, K=K, U=U,
-        M_q=M_q, C_q=C_q, g_q=g_q, E=E, A_c=A_c, Lam=Lam, M=M, C=C, G=G, H=H,
-    )
+    return SymbolicModel(q=c.q, qd=c.qd, zeta=c.zeta, zeta_dot=c.zeta_dot, tau=c.tau, p=c.p, K=K, U=U,
+                         M_q=M_q, C_q=C_q, g_q=g_q, E=E, A_c=A_c, Lam=Lam, M=M, C=C, G=G, H=H)
+
+
+def _cmd_constraints(c: Coordinates):
+    M4, A_c = constraint_matrix(c)
+    return A_c, null_space_basis(c, M4, A_c)
+
+
+@functools.lru_cache(maxsize=1)
+def derive_symbolic() -> SymbolicModel:
+    """Derive the CMD model of Section II symbolically (equations (1)-(11)), in a few seconds.
+
+    The reduced Coriolis matrix is obtained by projecting the full eight-coordinate equations
+    onto the constraint null space, not as the Christoffel matrix of the reduced ``M`` (see the
+    module docstring).
+    """
+    return project_model(coordinates(), _cmd_constraints)
 
 
 def generalised_force_balance(sm: SymbolicModel):

@@ -89,11 +89,7 @@ def twip_constraint_matrix(c: symbolic.Coordinates):
 
     Rows 1-2: wheel ``i`` rolls without slip, ``-sin(phi) x' + cos(phi) y' + l_i phi' +
     r_w theta_i' = 0`` ((1) with ``alpha_i = pi/2``). Row 3: no sideways slip,
-    ``cos(phi) x' + sin(phi) y' = 0`` (one row for both wheels).
-
-    Returns
-    -------
-    A_c : (3, 6) sympy Matrix
+    ``cos(phi) x' + sin(phi) y' = 0`` (one row for both wheels).  ``A_c`` is (3, 6).
     """
     import sympy as sp
 
@@ -110,11 +106,7 @@ def twip_null_space_basis(c: symbolic.Coordinates, A_c):
     """The reduction of zeta: ``q' = Lambda(phi) nu`` with ``nu = [v, phi', theta_p']`` (``A_c Lambda = 0``).
 
     ``x' = -sin(phi) v``, ``y' = cos(phi) v``, ``theta_i' = -(v + l_i phi') / r_w``; the TWIP's
-    counterpart of the inverse kinematics (2), checked symbolically.
-
-    Returns
-    -------
-    Lam : (6, 3) sympy Matrix
+    counterpart of the inverse kinematics (2), checked symbolically.  ``Lam`` is (6, 3).
     """
     import sympy as sp
 
@@ -133,24 +125,14 @@ def twip_null_space_basis(c: symbolic.Coordinates, A_c):
 def derive_twip_symbolic() -> symbolic.SymbolicModel:
     """Derive the TWIP model symbolically: (3)-(11) of Section II with the constraints redefined.
 
-    Returns
-    -------
-    cmdlib.model.symbolic.SymbolicModel
-        ``zeta_dot`` is ``nu`` (3), ``A_c`` is (3, 6), ``Lam`` (6, 3), ``M``, ``C`` (3, 3),
-        ``G`` (3,), ``H`` (3, 2).
+    ``zeta_dot`` is ``nu`` (3), ``A_c`` is (3, 6), ``Lam`` (6, 3), ``M``, ``C`` (3, 3), ``G`` (3,),
+    ``H`` (3, 2).
     """
-    c = twip_coordinates()
-    K = symbolic.kinetic_energy(c)
-    U = symbolic.potential_energy(c)
-    M_q, C_q, g_q = symbolic.lagrange_equations(c, K, U)
-    E = symbolic.generalised_force_map(c)
-    A_c = twip_constraint_matrix(c)
-    Lam = twip_null_space_basis(c, A_c)
-    M, C, G, H = symbolic.reduced_model(c, M_q, C_q, g_q, E, Lam)
-    return symbolic.SymbolicModel(
-        q=c.q, qd=c.qd, zeta=c.zeta, zeta_dot=c.zeta_dot, tau=c.tau, p=c.p, K=K, U=U,
-        M_q=M_q, C_q=C_q, g_q=g_q, E=E, A_c=A_c, Lam=Lam, M=M, C=C, G=G, H=H,
-    )
+    def constraints(c):
+        A_c = twip_constraint_matrix(c)
+        return A_c, twip_null_space_basis(c, A_c)
+
+    return symbolic.project_model(twip_coordinates(), constraints)
 
 
 # ----------------------------------------------------------------------------
@@ -205,14 +187,8 @@ def twip_cache_path() -> Path:
 
 @functools.lru_cache(maxsize=1)
 def twip_numeric_functions() -> types.ModuleType:
-    """The generated TWIP functions, from the cache only if the file has :data:`TWIP_GENERATED_SHA256`.
-
-    Returns
-    -------
-    module
-        See :func:`generate_twip_source`; loaded by :func:`cmdlib.model.codegen.verified_module`
-        (a file with another digest is never executed).
-    """
+    """The generated TWIP functions (:func:`generate_twip_source`), loaded by
+    :func:`cmdlib.model.codegen.verified_module`: a cached file runs only with :data:`TWIP_GENERATED_SHA256`."""
     return codegen.verified_module(twip_cache_path(), TWIP_GENERATED_SHA256, twip_generated_source,
                                    "TWIP_GENERATED_SHA256 in cmdlib.model.twip")
 
@@ -225,35 +201,14 @@ def _pvec(params):
 
 
 def twip_configuration_rates(x) -> np.ndarray:
-    """``zeta' = [x', y', phi', theta_p']`` of a TWIP state: the top rows of ``Lambda(phi) nu``.
-
-    Parameters
-    ----------
-    x : (7,) array_like
-        State in the order of :data:`TWIP_STATE_NAMES`.
-
-    Returns
-    -------
-    (4,) ndarray
-        ``[-sin(phi) v, cos(phi) v, phi_dot, theta_p_dot]``.
-    """
+    """``zeta' = [-sin(phi) v, cos(phi) v, phi_dot, theta_p_dot]`` of a TWIP state ``x`` (7,): the top
+    rows of ``Lambda(phi) nu``."""
     x = np.asarray(x, dtype=float)
     return np.array([-np.sin(x[2]) * x[4], np.cos(x[2]) * x[4], x[5], x[6]])
 
 
 def twip_wheel_rates(x, params: TwipParams | None = None) -> np.ndarray:
-    """Wheel rates ``theta_i' = -(v + l_i phi') / r_w``: the bottom rows of ``Lambda nu``.
-
-    Parameters
-    ----------
-    x : (7,) array_like
-    params : TwipParams, optional
-
-    Returns
-    -------
-    (2,) ndarray
-        rad/s.
-    """
+    """Wheel rates ``theta_i' = -(v + l_i phi') / r_w`` (2,), rad/s: the bottom rows of ``Lambda nu``."""
     pr = params if params is not None else TWIP_TABLE_I
     x = np.asarray(x, dtype=float)
     return -(x[4] + np.asarray(pr.l) * x[5]) / pr.r_w
@@ -278,8 +233,6 @@ class TwipPlant:
 
     Parameters
     ----------
-    params : TwipParams, optional
-        :data:`cmdlib.params.TWIP_TABLE_I` when omitted.
     generalised_force : callable, optional
         ``Q(zeta, nu, tau) -> (3,)`` added to the right-hand side of (11) (friction,
         disturbances); ``None``: frictionless.
