@@ -2,8 +2,7 @@
 
 numpy's and scipy's wheels each bundle an OpenBLAS (with prefixed symbol names).  A matrix
 product computed with two threads can differ in its last bits from the one computed with one
-(the summation order differs): a controller design computed in a two-thread process differed by
-up to 5e-16 in its QP rows from the same design computed with one thread.
+(the summation order differs), and so can a controller design's QP rows.
 :func:`cmdlib.controller.design_controller` therefore runs under :class:`single_blas_thread`, so a
 design is the same bits whatever the thread settings of the process that computes it (and a
 design loaded from the cache equals one computed afresh).  threadpoolctl is not a dependency.

@@ -87,11 +87,7 @@ class _Invalid(Exception):
     """A stored entry that must not be used (the reason is the message)."""
 
 
-# ---------------------------------------------------------------------------
-# canonical form of settings
-# ---------------------------------------------------------------------------
-
-
+# --------------------------------------------------------------------------- canonical form of settings
 def canonical_settings(settings: Any) -> Any:
     """Convert settings to a JSON-serialisable canonical form, injective on the supported types.
 
@@ -246,11 +242,7 @@ def package_version() -> str:
                     for p in sorted(_PACKAGE_DIR.rglob("*.py"))})
 
 
-# ---------------------------------------------------------------------------
-# schema codec: values <-> (JSON structure, arrays)
-# ---------------------------------------------------------------------------
-
-
+# ------------------------------------------------------------------- schema codec: values <-> (JSON structure, arrays)
 def _type_name(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__}"
 
@@ -470,11 +462,7 @@ def decode_value(structure: Any, arrays: Mapping[str, np.ndarray]) -> Any:
         raise ValueError(f"cannot decode cached value: {exc}") from exc
 
 
-# ---------------------------------------------------------------------------
-# storage
-# ---------------------------------------------------------------------------
-
-
+# --------------------------------------------------------------------------- storage
 def _check_root(path: Path, variable: str | None = None) -> Path:
     """``path``, unless it or its nearest existing ancestor is not a directory."""
     for probe in (path, *path.parents):

@@ -22,19 +22,10 @@ __all__ = ["attach", "module"]
 def attach(package: str, names: Mapping[str, str]) -> tuple[Callable[[str], Any], Callable[[], list]]:
     """Module-level ``__getattr__`` and ``__dir__`` of a package whose names live in its modules.
 
-    Parameters
-    ----------
-    package : str
-        The package's ``__name__``.
-    names : mapping of str to str
-        Public name -> ``"module:attribute"`` (the name is that attribute of the module) or
-        ``"module"`` (the name is the module itself).  A resolved name is stored in the
-        package's namespace, so it is looked up once.
-
-    Returns
-    -------
-    __getattr__, __dir__ : callable
-        To assign at the package's top level.
+    ``names`` maps each public name to ``"module:attribute"`` (the name is that attribute of the
+    module) or ``"module"`` (the name is the module itself).  A resolved name is stored in the
+    package's namespace, so it is looked up once.  Assign the two functions at the package's
+    top level.
     """
     names = dict(names)
 
@@ -78,15 +69,7 @@ def module(name: str) -> Any:
 
     Assign it at the top of a module (``closedloop = lazy.module("cmdlib.closedloop")``) and use
     it like the module; ``monkeypatch.setattr(stand_in, name, value)`` patches the real module.
-
-    Parameters
-    ----------
-    name : str
-        Absolute module name.
-
-    Returns
-    -------
-    object
-        The stand-in (not a module object: ``isinstance(x, types.ModuleType)`` is false).
+    ``name`` is absolute; the stand-in is not a module object (``isinstance(x, types.ModuleType)``
+    is false).
     """
     return _Deferred(name)

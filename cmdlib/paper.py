@@ -1,7 +1,8 @@
 """The paper as data: its claims, the settings behind its figures, and where each setting comes from.
 
 Watson, Gladwin, Prescott, Conran, *Dual-mode Model Predictive Control of an Omnidirectional
-Wheeled Inverted Pendulum*, IEEE/ASME Transactions on Mechatronics 24(6), 2964-2975, 2019, doi:10.1109/TMECH.2019.2943708.
+Wheeled Inverted Pendulum*, IEEE/ASME Transactions on Mechatronics 24(6), 2964-2975, 2019,
+doi:10.1109/TMECH.2019.2943708.
 
 This is the only module in which a number printed in the paper, or a setting the paper leaves
 out, is typed.  Everything that shows or uses a paper number (the scoreboard, the figure
@@ -22,27 +23,21 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 __all__ = ["CITATION", "AUTHOR_REPOSITORY", "TABLE_I", "SIMULATION", "FIG5", "FIG6", "FIGURE_N_C",
-           "EXPECTED_VIOLATION", "SECTION_V_Y_RANGE", "SECTION_V_Y_STEP", "SECTION_THROUGH_THETA_P_DOT", "SCENARIO", "TIMING", "PaperClaim", "CLAIMS",
-           "SettingSource", "SETTING_SOURCES", "AUTHOR_VELOCITY_OCTAGON"]
+           "EXPECTED_VIOLATION", "SECTION_V_Y_RANGE", "SECTION_V_Y_STEP", "SECTION_THROUGH_THETA_P_DOT",
+           "SCENARIO", "TIMING", "PaperClaim", "CLAIMS", "SettingSource", "SETTING_SOURCES", "AUTHOR_VELOCITY_OCTAGON"]
 
 #: Bibliographic data of the reproduced paper.
 CITATION = MappingProxyType({
     "authors": "M. T. Watson, D. T. Gladwin, T. J. Prescott, S. O. Conran",
     "title": "Dual-mode Model Predictive Control of an Omnidirectional Wheeled Inverted Pendulum",
-    "journal": "IEEE/ASME Transactions on Mechatronics",
-    "volume": 24,
-    "number": 6,
-    "pages": "2964-2975",
-    "year": 2019,
-    "doi": "10.1109/TMECH.2019.2943708",
+    "journal": "IEEE/ASME Transactions on Mechatronics", "volume": 24, "number": 6, "pages": "2964-2975",
+    "year": 2019, "doi": "10.1109/TMECH.2019.2943708",
 })
 
 #: The first author's public research code, the source of the settings the paper omits.
 AUTHOR_REPOSITORY = "matthew-t-watson/CollinearMecanumDrive"
 
-# ---------------------------------------------------------------------------
-# Section II, Table I
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Section II, Table I
 #: Table I of the paper: physical parameters of the Collinear Mecanum Drive (SI units, rad).
 TABLE_I = MappingProxyType({
     "alpha": (-math.pi / 4, math.pi / 4, math.pi / 4, -math.pi / 4),
@@ -56,9 +51,7 @@ TABLE_I = MappingProxyType({
     "h_p": 0.055,
 })
 
-# ---------------------------------------------------------------------------
-# Controller settings behind the figures
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Controller settings behind the figures
 #: Controller of the simulation figures (Figs 7-11, n_c = 10).  Order of Q: (x, y, phi, theta_p,
 #: v_x, v_y, phi_dot, theta_p_dot); of the slack weights and n_i: (theta_p, v_x, v_y, phi_dot).
 SIMULATION = MappingProxyType({
@@ -94,9 +87,7 @@ SECTION_V_Y_STEP = 0.01
 #: theta_p_dot of the hatched sections of Figs 5-6 (rad/s).
 SECTION_THROUGH_THETA_P_DOT = 4.0
 
-# ---------------------------------------------------------------------------
-# Scenarios (Figs 4, 7-15)
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Scenarios (Figs 4, 7-15)
 #: The manoeuvres of Sections IV-V.
 SCENARIO = MappingProxyType({
     "step_time": 2.0,            # s, reference step of Figs 7-8 (and the phi step)
@@ -125,9 +116,7 @@ TIMING = MappingProxyType({
 AUTHOR_VELOCITY_OCTAGON = tuple((math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)) for k in range(8))
 
 
-# ---------------------------------------------------------------------------
-# Claims
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Claims
 @dataclass(frozen=True)
 class PaperClaim:
     """One number (or statement) the paper reports."""
@@ -206,9 +195,7 @@ _CLAIMS = (
 CLAIMS = MappingProxyType({c.key: c for c in _CLAIMS})
 
 
-# ---------------------------------------------------------------------------
-# Sources of the settings
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Sources of the settings
 @dataclass(frozen=True)
 class SettingSource:
     """A setting, its value and where it comes from (the paper or the authors' code)."""

@@ -68,10 +68,8 @@ def _validate(obj, tuple_sizes: dict) -> None:
         if v <= 0:
             raise ValueError(f"I_p[{i}] must be > 0 (pendulum inertia must be positive definite), got {v!r}")
     for name in ("I_wx", "I_wyz"):
-        if getattr(obj, name) <= 0:
-            raise ValueError(
-                f"{name} must be > 0 (wheel inertia must be positive definite), got {getattr(obj, name)!r}"
-            )
+        if (v := getattr(obj, name)) <= 0:
+            raise ValueError(f"{name} must be > 0 (wheel inertia must be positive definite), got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -137,37 +135,17 @@ class RobotParams:
         _validate(self, {"alpha": 4, "l": 4, "I_p": 3})
         for i, a in enumerate(self.alpha):
             if abs(math.sin(a)) < 1e-9:
-                raise ValueError(
-                    f"alpha[{i}] must have sin(alpha) != 0 (constraint (1) divides by it), got {a!r}"
-                )
+                raise ValueError(f"alpha[{i}] must have sin(alpha) != 0 (constraint (1) divides by it), got {a!r}")
 
     # ------------------------------------------------------------------
     def as_vector(self) -> np.ndarray:
-        """Parameters as the flat vector the generated model functions take.
-
-        Returns
-        -------
-        p : (18,) ndarray
-            ``[alpha_1..4, l_1..4, r_w, m_p, m_w, I_px, I_py, I_pz, I_wx, I_wyz, h_p, g]``
-            (the order of :data:`PARAM_NAMES`).
-        """
-        return np.array(
-            [*self.alpha, *self.l, self.r_w, self.m_p, self.m_w, *self.I_p, self.I_wx, self.I_wyz, self.h_p, self.g],
-            dtype=float,
-        )
+        """Parameters as the flat (18,) vector the generated model functions take, in the order of
+        :data:`PARAM_NAMES`: ``[alpha_1..4, l_1..4, r_w, m_p, m_w, I_px, I_py, I_pz, I_wx, I_wyz, h_p, g]``."""
+        return np.array([*self.alpha, *self.l, self.r_w, self.m_p, self.m_w, *self.I_p, self.I_wx, self.I_wyz,
+                         self.h_p, self.g], dtype=float)
 
     def scaled(self, factors: dict) -> "RobotParams":
-        """Return a copy with some fields multiplied by factors.
-
-        Parameters
-        ----------
-        factors : dict
-            ``{field_name: factor}``; tuple fields are scaled elementwise.
-
-        Returns
-        -------
-        RobotParams
-        """
+        """A copy with the fields of ``factors`` ``{field_name: factor}`` multiplied (tuples elementwise)."""
         changes = {}
         for name, k in factors.items():
             if name not in {f.name for f in dataclasses.fields(self)}:
@@ -179,10 +157,7 @@ class RobotParams:
     def table(self) -> list[dict]:
         """Table I for display: rows ``{"parameter", "value", "unit"}`` (for :func:`cmdlib.report.markdown_table`).
 
-        Returns
-        -------
-        list of dict
-            ``parameter`` is the symbol in LaTeX math (``$m_p$``), ``value`` the formatted value.
+        ``parameter`` is the symbol in LaTeX math (``$m_p$``), ``value`` the formatted value.
         """
         rows = [
             (r"\alpha_1, \alpha_4", f"{self.alpha[0]:.4f}, {self.alpha[3]:.4f}", "rad"),
@@ -201,10 +176,8 @@ class RobotParams:
 
 
 #: Names of the entries of :meth:`RobotParams.as_vector`.
-PARAM_NAMES = (
-    "alpha_1", "alpha_2", "alpha_3", "alpha_4", "l_1", "l_2", "l_3", "l_4", "r_w", "m_p", "m_w",
-    "I_px", "I_py", "I_pz", "I_wx", "I_wyz", "h_p", "g",
-)
+PARAM_NAMES = ("alpha_1", "alpha_2", "alpha_3", "alpha_4", "l_1", "l_2", "l_3", "l_4", "r_w", "m_p", "m_w",
+               "I_px", "I_py", "I_pz", "I_wx", "I_wyz", "h_p", "g")
 
 #: Table I of the paper as a :class:`RobotParams` value (the same as ``RobotParams()``).
 TABLE_I = RobotParams()
@@ -220,17 +193,8 @@ class TwipParams:
     ``I_wyz``, ``r_w``), placed at the CMD's outer wheel offsets ``l_1 = 0.105 m`` and
     ``l_4 = -0.105 m`` (a track of 0.21 m).
 
-    Parameters
-    ----------
-    l : (2,) tuple of float
-        Offsets of wheels 1 and 2 along the axle ``b_x``, m; they must differ.
-    r_w, m_p, m_w, I_p, I_wx, I_wyz, h_p, g
-        As in :class:`RobotParams`.
-
-    Raises
-    ------
-    ValueError
-        As :class:`RobotParams`, and for two wheels at the same offset.
+    ``l`` holds the offsets of wheels 1 and 2 along the axle ``b_x``, m, which must differ; the
+    other fields and the checks are those of :class:`RobotParams`.
     """
 
     l: tuple = (paper.TABLE_I["l"][0], paper.TABLE_I["l"][3])
@@ -249,18 +213,10 @@ class TwipParams:
             raise ValueError(f"l must hold two different wheel offsets (else yaw has no input), got {self.l!r}")
 
     def as_vector(self) -> np.ndarray:
-        """Parameters as the flat vector the generated TWIP functions take.
-
-        Returns
-        -------
-        p : (12,) ndarray
-            ``[l_1, l_2, r_w, m_p, m_w, I_px, I_py, I_pz, I_wx, I_wyz, h_p, g]``
-            (the order of :data:`TWIP_PARAM_NAMES`).
-        """
-        return np.array(
-            [*self.l, self.r_w, self.m_p, self.m_w, *self.I_p, self.I_wx, self.I_wyz, self.h_p, self.g],
-            dtype=float,
-        )
+        """Parameters as the flat (12,) vector the generated TWIP functions take, in the order of
+        :data:`TWIP_PARAM_NAMES`: ``[l_1, l_2, r_w, m_p, m_w, I_px, I_py, I_pz, I_wx, I_wyz, h_p, g]``."""
+        return np.array([*self.l, self.r_w, self.m_p, self.m_w, *self.I_p, self.I_wx, self.I_wyz, self.h_p, self.g],
+                        dtype=float)
 
 
 #: Names of the entries of :meth:`TwipParams.as_vector`.

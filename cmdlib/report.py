@@ -23,9 +23,7 @@ __all__ = ["to_jsonable", "json_text", "atomic_write", "write_bytes", "write_tex
            "markdown_table", "round_floats"]
 
 
-# ---------------------------------------------------------------------------
-# JSON
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- JSON
 def to_jsonable(obj: Any) -> Any:
     """Plain JSON data from numpy scalars and arrays, tuples, dataclasses and mappings.
 
@@ -93,9 +91,7 @@ def json_text(obj: Any, *, records_per_line: bool = False, digits: int | None = 
     return block(data, "") + "\n"
 
 
-# ---------------------------------------------------------------------------
-# Atomic files
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- atomic files
 def _fsync_dir(directory: Path) -> None:
     try:
         fd = os.open(directory, os.O_RDONLY)
@@ -162,9 +158,7 @@ def write_json(path: str | os.PathLike[str], obj: Any, *, records_per_line: bool
     return write_text(path, json_text(obj, records_per_line=records_per_line, digits=digits))
 
 
-# ---------------------------------------------------------------------------
-# Tables
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- tables
 def _cell_text(value: Any, spec: str | None) -> str:
     if spec is not None and isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool):
         return format(value, spec)
@@ -193,10 +187,7 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], headers: Mapping[str, str]
         Column key -> format spec such as ``".3g"`` for numbers (default: floats ``.4g``,
         ``None`` as ``-``, everything else ``str``).
 
-    Returns
-    -------
-    str
-        The table, or ``""`` for no rows.  ``|`` in a cell is escaped so it cannot split it.
+    ``""`` for no rows; ``|`` in a cell is escaped so it cannot split it.
     """
     if not rows:
         return ""

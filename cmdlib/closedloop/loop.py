@@ -102,9 +102,7 @@ class Controller(Protocol):
         """The input for the measured state ``x`` and the preview ``(n_r + 1, 3)``."""
 
 
-# ---------------------------------------------------------------------------
-# Plant propagation
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Plant propagation
 class _DirectStepper:
     """Integrate ``x' = f(x, u)`` over one hold interval by stepping a scipy ``OdeSolver``
     class directly, proposing the whole interval as the first step."""
@@ -185,9 +183,7 @@ def _propagator(plant, design, robot, Ts, Ts_design, integrator: dict):
     return stepper(rhs, integrator["rtol"], integrator["atol"], integrator["method"]), name
 
 
-# ---------------------------------------------------------------------------
-# Arguments
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Arguments
 def _initial_state(x0, state_names: tuple) -> np.ndarray:
     """``x0`` as a finite real vector of the model's state (``state_names``), else one ValueError naming ``x0``."""
     arr = np.asarray(x0)
@@ -237,9 +233,7 @@ def _fall_angle(fall_angle) -> float:
     return v
 
 
-# ---------------------------------------------------------------------------
-# The series of one run
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- The series of one run
 class _Series:
     """Preallocated time series of a run, filled one instant at a time."""
 
@@ -367,9 +361,7 @@ def _report(result: SimulationResult, held: _HeldBack) -> None:
                        result.settings.get("scenario") or "simulate", "; ".join(parts))
 
 
-# ---------------------------------------------------------------------------
-# The loop
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- The loop
 def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, Ts, fall_angle, progress, name,
          robot):
     """Run the loop; ``(series, n rows, x_end, fall (time, reason) or None, timing)``."""
