@@ -205,23 +205,9 @@ def verified_module(path: Path, digest: str, generate, digest_name: str) -> type
 
     The one loader of generated model code (the CMD's :func:`numeric_functions` and the
     TWIP's :func:`cmdlib.model.twip.twip_numeric_functions`); see the module docstring.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Cache file.
-    digest : str
-        SHA-256 recorded in the package source for this version of the derivation.
-    generate : callable
-        ``() -> str``, the source from the symbolic derivation (seconds).
-    digest_name : str
-        Where ``digest`` is recorded, for the warning when the generated text differs.
-
-    Returns
-    -------
-    module
-        ``__file__`` is ``path``, or ``"<generated cmdlib model>"`` when the code lives only
-        in memory (cache not writable, or generated text without the recorded digest).
+    ``digest_name`` says where ``digest`` is recorded, for the warning when the generated text
+    differs.  The module's ``__file__`` is ``path``, or ``"<generated cmdlib model>"`` when the
+    code lives only in memory (cache not writable, or generated text without the recorded digest).
     """
     source = _read_verified(path, digest)
     if source is not None:
@@ -240,24 +226,8 @@ def verified_module(path: Path, digest: str, generate, digest_name: str) -> type
 
 @functools.lru_cache(maxsize=1)
 def numeric_functions() -> types.ModuleType:
-    """The generated numeric model functions, from the verified on-disk cache.
-
-    Returns
-    -------
-    module
-        A module with ``reduced_terms``, ``reduced_terms_pre``, ``reduced_terms_fast``,
-        ``mass_matrix``, ``coriolis_matrix``, ``paper_christoffel_C``, ``gravity_vector``,
-        ``input_map``, ``potential``, ``linear_terms`` and ``full_terms``; each takes the
-        parameter vector :meth:`cmdlib.params.RobotParams.as_vector` as its last argument.
-        ``__file__`` is the cache file, or ``"<generated cmdlib model>"`` when the code
-        lives only in memory.
-
-    Notes
-    -----
-    A cached file is executed only if its SHA-256 is :data:`GENERATED_SHA256` (see the
-    module docstring). Otherwise the code is regenerated from the symbolic derivation (a
-    few seconds) and, when it has the recorded digest, written atomically to
-    :func:`cache_path`. Set ``CMDLIB_CACHE_DIR`` to move the cache.
-    """
+    """The generated numeric model functions of :func:`generate_source`, loaded by
+    :func:`verified_module` from :func:`cache_path` (module docstring; ``CMDLIB_CACHE_DIR`` moves
+    the cache)."""
     return verified_module(cache_path(), GENERATED_SHA256, generated_source,
                            "GENERATED_SHA256 in cmdlib.model.codegen")

@@ -30,18 +30,9 @@ __all__ = ["Model", "TwipModel", "TABLE_I_MODEL", "PROTOTYPE_MODEL", "TWIP_MODEL
 class Model:
     """The Collinear Mecanum Drive of Section II with given parameters and friction.
 
-    Parameters
-    ----------
-    name : str
-        A short identifier (``"table_i"``, ``"prototype"``, or any for a variant).
-    params : RobotParams
-        Table I by default.
-    friction : ViscousFriction, optional
-        ``None``: the paper's frictionless generalised forces (10).
-
-    Notes
-    -----
-    State, input, output and reference names are those of :mod:`cmdlib.model.state`.
+    ``name`` is a short identifier (``"table_i"``, ``"prototype"``, or any for a variant);
+    ``friction`` ``None`` gives the paper's frictionless generalised forces (10).  State, input,
+    output and reference names are those of :mod:`cmdlib.model.state`.
     """
 
     name: str = "table_i"
@@ -82,9 +73,10 @@ class Model:
 class TwipModel:
     """The two-wheeled inverted pendulum of :mod:`cmdlib.model.twip`.
 
-    ``params`` default to :data:`cmdlib.params.TWIP_TABLE_I`.  State ``[x, y, phi, theta_p, v, phi_dot, theta_p_dot]``, input ``[tau_1, tau_2]``. The
-    lateral position ``x`` (state 0) is uncontrollable in :meth:`linearise`; a linear MPC
-    predicts the other six states and tracks ``(y, phi)`` (:data:`reference_state_indices`).
+    ``params`` default to :data:`cmdlib.params.TWIP_TABLE_I`.  State ``[x, y, phi, theta_p, v,
+    phi_dot, theta_p_dot]``, input ``[tau_1, tau_2]``.  The lateral position ``x`` (state 0) is
+    uncontrollable in :meth:`linearise`; a linear MPC predicts the other six states and tracks
+    ``(y, phi)`` (:data:`reference_state_indices`).
     """
 
     name: str = "twip"

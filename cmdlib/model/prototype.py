@@ -11,8 +11,8 @@ friction coefficients (:mod:`cmdlib.model.friction`).
 :data:`PROTOTYPE_PARAMS` and :data:`PROTOTYPE_FRICTION` are those values;
 ``cmdlib.model.linearise(PROTOTYPE_PARAMS, friction=PROTOTYPE_FRICTION)`` reproduces the
 authors' linearisation at rest (``data/author_model/linearisation.json``,
-:func:`reference_linearisation`): every entry of ``A`` and ``B`` agrees to rounding, 1e-16 of
-the largest entry (``tests/test_prototype.py`` allows 1e-12). The rollers of their model are massless, so
+:func:`reference_linearisation`): every entry of ``A`` and ``B`` agrees to rounding
+(``tests/test_prototype.py``). The rollers of their model are massless, so
 their spin rates follow from the rolling constraint and they enter only through the
 friction forces, which cmdlib projects the same way; the one term of the committed
 ``Q_fric`` that does not reach their linearisation (the roller's own damping, written in
@@ -42,29 +42,16 @@ PROTOTYPE_SOURCE = f"{AUTHOR_REPOSITORY}, model_derivation.m (function substitut
 
 _M_TOTAL, _M_W = 3.22, 0.145  # total mass and one wheel, kg, as committed
 
-#: The prototype's parameters as committed in ``model_derivation.m`` of
-#: ``matthew-t-watson/CollinearMecanumDrive``: m_p = 3.22 - 4 x 0.145 kg,
-#: h_p = 4 x 0.145 x 0.07 / (3.22 - 4 x 0.145) + 0.07 m, r_w = 0.0595 / 2 m, pendulum
-#: inertia (0.0315, 0.0534, 0.0271) kg m^2 ("measured in pendulum experiment"),
-#: I_wx = 5.12e-5, I_wyz = 1.1e-4 kg m^2, alpha = (pi/4, -pi/4, pi/4, -pi/4),
-#: l = (-0.105, -0.063, 0.063, 0.105) m, g = 9.81 m s^-2.
-PROTOTYPE_PARAMS = RobotParams(
-    alpha=(np.pi / 4, -np.pi / 4, np.pi / 4, -np.pi / 4),
-    l=(-0.105, -0.063, 0.063, 0.105),
-    r_w=0.0595 / 2,
-    m_p=_M_TOTAL - 4 * _M_W,
-    m_w=_M_W,
-    I_p=(0.0315, 0.0534, 0.0271),
-    I_wx=5.12e-5,
-    I_wyz=0.00011,
-    h_p=4 * _M_W * 0.07 / (_M_TOTAL - 4 * _M_W) + 0.07,
-    g=GRAVITY,
-)
+#: The prototype's parameters as committed in ``model_derivation.m`` (:data:`PROTOTYPE_SOURCE`): the
+#: body mass is the total less four wheels, the centre of mass 0.07 m above the axle corrected for
+#: the wheels, the pendulum inertia "measured in pendulum experiment".
+PROTOTYPE_PARAMS = RobotParams(alpha=(np.pi / 4, -np.pi / 4, np.pi / 4, -np.pi / 4), l=(-0.105, -0.063, 0.063, 0.105),
+                               r_w=0.0595 / 2, m_p=_M_TOTAL - 4 * _M_W, m_w=_M_W, I_p=(0.0315, 0.0534, 0.0271),
+                               I_wx=5.12e-5, I_wyz=0.00011, h_p=4 * _M_W * 0.07 / (_M_TOTAL - 4 * _M_W) + 0.07,
+                               g=GRAVITY)
 
-#: The prototype's viscous friction as committed in ``model_derivation.m`` of
-#: ``matthew-t-watson/CollinearMecanumDrive``: k_vw = 2.33e-5 (wheel-pendulum),
-#: K_rw = 1.97e-4 (wheel-ground), k_vr = 1.01e-4 N m s/rad (rollers), roller radius
-#: r_r = 0.0055 m; the committed model (no roller self-damping, :mod:`cmdlib.model.friction`).
+#: The prototype's viscous friction as committed in ``model_derivation.m`` (wheel-pendulum k_vw,
+#: wheel-ground K_rw, rollers k_vr, N m s/rad; roller radius m), without roller self-damping.
 PROTOTYPE_FRICTION = ViscousFriction(k_vw=2.33e-5, K_rw=1.97e-4, k_vr=1.01e-4, r_r=0.0055)
 
 #: The authors' linearisation at rest, copied from their repository (see its README).
@@ -72,24 +59,13 @@ REFERENCE_LINEARISATION = Path(__file__).resolve().parents[2] / "data" / "author
 
 
 def reference_linearisation(path: str | Path | None = None) -> dict:
-    """The authors' continuous-time linearisation at rest, from ``data/author_model/linearisation.json``.
+    """The authors' continuous-time linearisation at rest, from ``data/author_model/linearisation.json``
+    (or ``path``, a file of the same form).
 
-    Parameters
-    ----------
-    path : path-like, optional
-        Another file of the same form; :data:`REFERENCE_LINEARISATION` by default.
-
-    Returns
-    -------
-    dict
-        ``A`` (8, 8) and ``B`` (8, 4) ndarrays in cmdlib's state and input order,
-        ``facts`` (eigenvalues of A, singular values of B, the unstable pole without
-        friction), ``parameters`` and ``source`` as in the file.
-
-    Raises
-    ------
-    ValueError
-        A file whose state or input order is not cmdlib's, or whose matrices have the wrong shape.
+    ``A`` (8, 8) and ``B`` (8, 4) ndarrays in cmdlib's state and input order, ``facts``
+    (eigenvalues of A, singular values of B, the unstable pole without friction), ``parameters``
+    and ``source`` as in the file.  ValueError for a file whose state or input order is not
+    cmdlib's, or whose matrices have the wrong shape.
     """
     data = json.loads(Path(REFERENCE_LINEARISATION if path is None else path).read_text())
     if tuple(data["state_order"]) != STATE_NAMES or tuple(data["input_order"]) != INPUT_NAMES:
@@ -104,18 +80,8 @@ def reference_linearisation(path: str | Path | None = None) -> dict:
 def linearisation_differences(A, B, A_ref, B_ref, *, threshold: float = 0.0) -> list[dict]:
     """Entries of ``(A, B)`` that differ from a reference by more than ``threshold``, as table rows.
 
-    Parameters
-    ----------
-    A, B, A_ref, B_ref : array_like
-        (8, 8) and (8, 4).
-    threshold : float
-        Absolute difference above which an entry is listed.
-
-    Returns
-    -------
-    list of dict
-        ``{"matrix", "row", "column", "value", "reference", "difference"}`` with the state
-        and input names, largest difference first (for :func:`cmdlib.report.markdown_table`).
+    Rows ``{"matrix", "row", "column", "value", "reference", "difference"}`` with the state and
+    input names, largest difference first (for :func:`cmdlib.report.markdown_table`).
     """
     rows = []
     for name, M, R, cols in (("A", A, A_ref, STATE_NAMES), ("B", B, B_ref, INPUT_NAMES)):
