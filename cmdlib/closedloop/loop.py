@@ -56,7 +56,6 @@ MAX_STEPS = 1_000_000
 METHODS = ("DOP853", "RK45", "RK23", "Radau", "BDF", "LSODA")
 
 
-
 @runtime_checkable
 class ControllerStep(Protocol):
     """What a controller step returns (the fields of :class:`cmdlib.controller.StepResult`)."""
@@ -103,9 +102,7 @@ class Controller(Protocol):
         """The input for the measured state ``x`` and the preview ``(n_r + 1, 3)``."""
 
 
-# ---------------------------------------------------------------------------
-# Plant propagation
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Plant propagation
 class _DirectStepper:
     """Integrate ``x' = f(x, u)`` over one hold interval by stepping a scipy ``OdeSolver``
     class directly, proposing the whole interval as the first step."""
@@ -176,11 +173,9 @@ def _propagator(plant, design, robot, Ts, Ts_design, integrator: dict):
         else:
             A, B = robot.discretise(Ts)
         return _LinearPlant(A, B), "linear"
-    if isinstance(plant, str):
-        if plant != "nonlinear":
-            raise ValueError(f"plant must be 'nonlinear', 'linear' or an object with .rhs, got {plant!r}")
+    if isinstance(plant, str) and plant == "nonlinear":
         rhs, name = robot.plant().rhs, "nonlinear"
-    elif callable(getattr(plant, "rhs", None)):
+    elif not isinstance(plant, str) and callable(getattr(plant, "rhs", None)):
         rhs, name = plant.rhs, type(plant).__name__
     else:
         raise ValueError(f"plant must be 'nonlinear', 'linear' or an object with .rhs, got {plant!r}")
@@ -188,9 +183,7 @@ def _propagator(plant, design, robot, Ts, Ts_design, integrator: dict):
     return stepper(rhs, integrator["rtol"], integrator["atol"], integrator["method"]), name
 
 
-# ---------------------------------------------------------------------------
-# Arguments
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- Arguments
 def _initial_state(x0, state_names: tuple) -> np.ndarray:
     """``x0`` as a finite real vector of the model's state (``state_names``), else one ValueError naming ``x0``."""
     arr = np.asarray(x0)
@@ -240,9 +233,7 @@ def _fall_angle(fall_angle) -> float:
     return v
 
 
-# ---------------------------------------------------------------------------
-# The series of one run
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- The series of one run
 class _Series:
     """Preallocated time series of a run, filled one instant at a time."""
 
@@ -370,9 +361,7 @@ def _report(result: SimulationResult, held: _HeldBack) -> None:
                        result.settings.get("scenario") or "simulate", "; ".join(parts))
 
 
-# ---------------------------------------------------------------------------
-# The loop
-# ---------------------------------------------------------------------------
+# --------------------------------------------------------------------------- The loop
 def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, Ts, fall_angle, progress, name,
          robot):
     """Run the loop; ``(series, n rows, x_end, fall (time, reason) or None, timing)``."""
@@ -415,25 +404,10 @@ def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, T
     return series, n, x, fall, timing
 
 
-def simulate(
-    controller: Controller,
-    x0,
-    reference,
-    duration: float,
-    *,
-    plant="nonlinear",
-    params=None,
-    Ts: float | None = None,
-    reference_Ts: float | None = None,
-    preview: bool = True,
-    progress: bool = False,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    method: str = "DOP853",
-    solve_ivp: bool = False,
-    name: str | None = None,
-    fall_angle: float = FALL_THETA_P,
-) -> SimulationResult:
+def simulate(controller: Controller, x0, reference, duration: float, *, plant="nonlinear", params=None,
+             Ts: float | None = None, reference_Ts: float | None = None, preview: bool = True, progress: bool = False,
+             rtol: float = 1e-8, atol: float = 1e-10, method: str = "DOP853", solve_ivp: bool = False,
+             name: str | None = None, fall_angle: float = FALL_THETA_P) -> SimulationResult:
     """Run the sample-and-hold closed loop of Section IV (module docstring).
 
     Parameters
