@@ -18,7 +18,6 @@ dependencies:
   - matplotlib>=3.8
   - tqdm>=4.66
   - shapely>=2.0
-  - networkx>=3.0
   # test extra
   - pytest>=8
   - pytest-xdist>=3.5

@@ -35,7 +35,7 @@ LAYERS = {
     "cli": 7, "__main__": 7,
 }
 #: Third-party libraries a function may import lazily (optional or slow to import).
-LAZY_OK = {"cvxpy", "ipywidgets", "tqdm", "IPython", "distributed", "dask", "shapely", "networkx",
+LAZY_OK = {"cvxpy", "ipywidgets", "tqdm", "IPython", "distributed", "dask", "shapely",
            "matplotlib", "sympy", "control"}
 MAX_MODULE_LINES = 800
 MAX_FUNCTION_LINES = 80
