@@ -106,10 +106,6 @@ def blocking_study(designs: Mapping[str, ControllerDesign | BlockedDesign], *, s
     backend : str
     repeats : int
         Timing replays per controller (:func:`replay_step_times`).
-
-    Returns
-    -------
-    BlockingStudy
     """
     sc = get_scenario(scenario)
     rows, results = [], {}

@@ -136,10 +136,6 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
     progress : callable, optional
         Called with the number of points recorded so far.
 
-    Returns
-    -------
-    ChainSamples
-
     Raises
     ------
     ValueError
@@ -196,8 +192,7 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
 def lag_autocorrelation(values: np.ndarray, chain: np.ndarray, lag: int = 1) -> float:
     """Correlation of ``values`` (one per point of :func:`hit_and_run`) with themselves ``lag`` records later
     on the same ``chain`` (:attr:`ChainSamples.chain`); NaN for too few pairs or constant values."""
-    values = np.asarray(values, dtype=float)
-    chain = np.asarray(chain)
+    values, chain = np.asarray(values, dtype=float), np.asarray(chain)
     a, c = [], []
     for k in np.unique(chain):
         v = values[chain == k]
@@ -280,6 +275,12 @@ def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSe
 
 
 # -- The scenario bound -------------------------------------------------------
+def _unit_interval(name: str, value: float) -> float:
+    if not (0 < value < 1):
+        raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+    return value
+
+
 def scenario_epsilon(n_samples: int, beta: float = DEFAULT_BETA) -> float:
     """Violation level of the scenario bound for the maximum: ``ln(1/beta) / N``.
 
@@ -288,18 +289,13 @@ def scenario_epsilon(n_samples: int, beta: float = DEFAULT_BETA) -> float:
     """
     if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
         raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
-    if not (0 < beta < 1):
-        raise ValueError(f"beta must be in (0, 1), got {beta!r}")
-    return math.log(1.0 / beta) / n_samples
+    return math.log(1.0 / _unit_interval("beta", beta)) / n_samples
 
 
 def scenario_sample_size(epsilon: float, beta: float = DEFAULT_BETA) -> int:
     """Samples needed for the scenario bound of the maximum: ``N = ceil(ln(1/beta) / epsilon)``."""
-    if not (0 < epsilon < 1):
-        raise ValueError(f"epsilon must be in (0, 1), got {epsilon!r}")
-    if not (0 < beta < 1):
-        raise ValueError(f"beta must be in (0, 1), got {beta!r}")
-    return math.ceil(math.log(1.0 / beta) / epsilon)
+    epsilon = _unit_interval("epsilon", epsilon)
+    return math.ceil(math.log(1.0 / _unit_interval("beta", beta)) / epsilon)
 
 
 def effective_sample_size(n_samples: int, rho: float) -> float:
@@ -334,7 +330,6 @@ class StepProbe:
     def __init__(self, fs: FeasibleSet, backend: str = "daqp", start_table=None) -> None:
         self.fs, self.backend, self.start_table = fs, backend, start_table
         self.mpc = DualModeMPC(fs.design, backend=backend, start_table=start_table)
-        self._A, self._B = fs.design.A, fs.design.B
 
     def cold(self, z: np.ndarray):
         """StepResult of a reset controller stepped at ``z``."""
@@ -345,7 +340,7 @@ class StepProbe:
     def successor(self, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The warm step's point after the input ``u`` at ``z``: ``(A x + B u, shifted preview)``."""
         x, r = self.fs.split(z)
-        return self._A @ x + self._B @ u, np.vstack([r[1:], r[-1:]])
+        return self.fs.design.A @ x + self.fs.design.B @ u, np.vstack([r[1:], r[-1:]])
 
     def pair(self, z: np.ndarray):
         """(cold, warm) StepResults: the cold step, then a step from the predicted next state."""
@@ -399,7 +394,6 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
 
     Parameters
     ----------
-    probe : StepProbe
     starts : (k, n_z) ndarray
         Starting points (e.g. the worst samples).
     start : {"cold", "warm"}
@@ -416,8 +410,7 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
     """
     if start not in ("cold", "warm"):
         raise ValueError(f"start must be 'cold' or 'warm', got {start!r}")
-    fs = probe.fs
-    lo, hi = fs.z_lower, fs.z_upper
+    lo, hi = probe.fs.z_lower, probe.fs.z_upper
     scale = 0.5 * (hi - lo) if scale is None else np.asarray(scale, dtype=float)
     rng = np.random.default_rng(seed)
     best_z, best_f, start_best, per_start, evals = None, -1, -1, [], 0
@@ -648,15 +641,12 @@ def comparison_rows(reports, records, backend: str = "daqp") -> list[dict[str, A
     rows = []
     for r in reports:
         n_c = int(r["n_c"])
-        own = [rec for rec in records if rec["nc"] == n_c and rec["backend"] == backend]
-        worst = max(own, key=lambda rec: rec["max_ms"]) if own else None
-        peak = TIMING["peak_s"].get(n_c)
-        target = TARGET_STEP_S.get(n_c)
-        warm, cold = r["bound"]["warm"]["ms"], r["bound"]["cold"]["ms"]
-        rows.append({"n_c": n_c, "scenario max ms": None if worst is None else worst["max_ms"],
-                     "worst scenario": None if worst is None else worst["scenario"],
-                     "certified warm ms": warm, "certified cold ms": cold,
-                     "warm / scenario": None if worst is None else warm / worst["max_ms"],
+        worst = max((rec for rec in records if rec["nc"] == n_c and rec["backend"] == backend),
+                    key=lambda rec: rec["max_ms"], default={"max_ms": None, "scenario": None})
+        peak, target, warm = TIMING["peak_s"].get(n_c), TARGET_STEP_S.get(n_c), r["bound"]["warm"]["ms"]
+        rows.append({"n_c": n_c, "scenario max ms": worst["max_ms"], "worst scenario": worst["scenario"],
+                     "certified warm ms": warm, "certified cold ms": r["bound"]["cold"]["ms"],
+                     "warm / scenario": None if worst["max_ms"] is None else warm / worst["max_ms"],
                      "target ms": None if target is None else 1e3 * target,
                      "paper ms": None if peak is None else 1e3 * peak})
     return rows

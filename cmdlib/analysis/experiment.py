@@ -83,13 +83,10 @@ def prototype_settings(*, seed: int = 0, friction: CoulombFriction | None = None
     computation delay, a 10 ms update (:data:`cmdlib.paper.SCENARIO` ``experiment_period``) of
     the 35 ms controller, Table I plant (or ``mismatch``).
     """
-    return ExperimentSettings(
-        mismatch=ParameterMismatch() if mismatch is None else mismatch,
-        noise=MeasurementNoise(PROTOTYPE_NOISE_STD, seed=seed).scaled(noise_scale),
-        friction=CoulombFriction() if friction is None else friction,
-        delay_samples=1,
-        update_period=SCENARIO["experiment_period"],
-    )
+    return ExperimentSettings(mismatch=ParameterMismatch() if mismatch is None else mismatch,
+                              noise=MeasurementNoise(PROTOTYPE_NOISE_STD, seed=seed).scaled(noise_scale),
+                              friction=CoulombFriction() if friction is None else friction, delay_samples=1,
+                              update_period=SCENARIO["experiment_period"])
 
 
 def settings_rows(settings: ExperimentSettings) -> list:
@@ -167,10 +164,7 @@ class ExperimentController:
         self.controller.reset()
         self._rng = self.noise.rng()
         self._queue = collections.deque(np.zeros(4) for _ in range(self.delay_samples))
-        self._measured = []
-        self._true = []
-        self._applied = []
-        self._success = []
+        self._measured, self._true, self._applied, self._success = [], [], [], []
 
     @property
     def measured(self) -> np.ndarray:
@@ -224,18 +218,10 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
         A name of :func:`cmdlib.closedloop.scenario_names` (:data:`FIGURE_SCENARIOS`).
     settings : ExperimentSettings, optional
         Default ``ExperimentSettings()``: everything off, the nominal simulation.
-    n_c : int, optional
-        Horizon override (``n_c = n_r``).
-    backend : str
-        QP backend.
-    design : ControllerDesign, optional
-        A design for the scenario's settings to reuse.
-    duration : float, optional
-        Run length, s (default: the scenario's).
+    n_c, design, duration : optional
+        Horizon override (``n_c = n_r``); a design for the scenario's settings to reuse; run length, s.
     fall_angle : float, optional
         Stop with :class:`RobotFell` once ``|theta_p|`` exceeds it (default: never).
-    progress : bool
-        tqdm progress bar.
     controller_out : list, optional
         Receives the :class:`ExperimentController` used (its ``history()`` after a :class:`RobotFell`).
     controller : optional
@@ -272,21 +258,11 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
                                       fall_angle=fall_angle)
     if controller_out is not None:
         controller_out.append(controller)
-    result = simulate(
-        controller,
-        sc.initial_state(),
-        sc.make_reference(cs.Ts),
-        sc.duration if duration is None else float(duration),
-        plant=plant,
-        params=params,
-        Ts=cs.Ts if settings.update_period is None else settings.update_period,
-        reference_Ts=cs.Ts,
-        progress=progress,
-        name=scenario,
-    )
-    run_settings = dict(result.settings)
-    run_settings["experiment"] = to_jsonable(settings)
-    return dataclasses.replace(result, settings=run_settings)
+    result = simulate(controller, sc.initial_state(), sc.make_reference(cs.Ts),
+                      sc.duration if duration is None else float(duration), plant=plant, params=params,
+                      Ts=cs.Ts if settings.update_period is None else settings.update_period, reference_Ts=cs.Ts,
+                      progress=progress, name=scenario)
+    return dataclasses.replace(result, settings={**result.settings, "experiment": to_jsonable(settings)})
 
 
 def figure_runs(settings: ExperimentSettings, figures=tuple(FIGURE_SCENARIOS)) -> dict:
@@ -300,11 +276,15 @@ def figure_runs(settings: ExperimentSettings, figures=tuple(FIGURE_SCENARIOS)) -
             for fig in figures}
 
 
+def _axis_index(axis: str) -> int:
+    if axis not in ("x", "y", "phi"):
+        raise ValueError(f"axis must be 'x', 'y' or 'phi', got {axis!r}")
+    return ("x", "y", "phi").index(axis)
+
+
 def steady_state_offset(result, axis: str = "x", *, window: float = 0.5) -> float:
     """Mean tracking error ``C x - r`` along ``axis`` (x, y: m; phi: rad) over the last ``window`` s."""
-    i = {"x": 0, "y": 1, "phi": 2}.get(axis)
-    if i is None:
-        raise ValueError(f"axis must be 'x', 'y' or 'phi', got {axis!r}")
+    i = _axis_index(axis)
     window = check_pos("window", window)
     sel = result.t >= result.t[-1] - window - 1e-12
     return float(np.mean(result.x[sel, i] - result.ref[sel, i]))
@@ -349,11 +329,8 @@ def saturation_time(result, *, tol: float = 1e-9) -> dict:
     """How long the input sits on the torque limit (Fig 14: "saturate the input for a large
     number of timesteps"); saturated: some ``|tau_i| >= limit - tol``.
 
-    Returns
-    -------
-    dict
-        ``total_s`` (time with some wheel saturated), ``longest_s`` (longest unbroken stretch),
-        ``samples`` (number of saturated instants), ``longest_samples``.
+    Returns ``total_s`` (time with some wheel saturated), ``longest_s`` (longest unbroken stretch),
+    ``samples`` (number of saturated instants) and ``longest_samples``.
     """
     lim = result.settings.get("torque_limit")
     if lim is None:
@@ -371,9 +348,7 @@ def tracking_lag(result, axis: str = "y", *, max_lag: float = 1.5, resolution: f
     The delay ``d`` in ``[0, max_lag]`` on a grid of ``resolution`` (s) that minimises the mean
     squared difference between ``p(t)`` and the interpolated ``r(t - d)`` over ``t >= max_lag``.
     """
-    i = {"x": 0, "y": 1, "phi": 2}.get(axis)
-    if i is None:
-        raise ValueError(f"axis must be 'x', 'y' or 'phi', got {axis!r}")
+    i = _axis_index(axis)
     max_lag = check_pos("max_lag", max_lag)
     t, p, r = result.t, result.x[:, i], result.ref[:, i]
     sel = t >= max_lag
@@ -385,19 +360,8 @@ def tracking_lag(result, axis: str = "y", *, max_lag: float = 1.5, resolution: f
 
 
 def settling_time(t, settled) -> float | None:
-    """First instant from which ``settled`` holds at every later sample (``t[0]`` if always).
-
-    Parameters
-    ----------
-    t : (N,) array_like
-    settled : (N,) array_like of bool
-        E.g. ``abs(x - r_x) <= band``.
-
-    Returns
-    -------
-    float or None
-        ``None`` if the last sample is not settled.
-    """
+    """First instant of ``t`` (N,) from which ``settled`` (N,) bool, e.g. ``abs(x - r_x) <= band``, holds at
+    every later sample (``t[0]`` if always; ``None`` if the last sample is not settled)."""
     ok = np.asarray(settled, dtype=bool)
     if not ok[-1]:
         return None

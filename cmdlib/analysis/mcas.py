@@ -81,10 +81,6 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
         Half-width (scaled units) of the box that clips an unbounded section.
     max_lps : int
         LP budget of the refinement.
-
-    Returns
-    -------
-    MCASSection
     """
     t0 = time.perf_counter()
     axes = tuple(axes)

@@ -145,10 +145,6 @@ def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=No
         See :class:`NiRunSpec`.
     executor, max_workers, progress, refresh
         See :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Returns
-    -------
-    list of NiRun
     """
     base = paper_settings() if base is None else base
     specs = [NiRunSpec(dataclasses.replace(base, n_i=(int(n), min(1, int(n)), int(n), min(1, int(n)))),

@@ -187,10 +187,6 @@ def run_sweep(func: Callable[[Any], Any], settings_list: Sequence[Any], *, execu
     desc : str, optional
         Progress-bar label (default: the function's name).
 
-    Returns
-    -------
-    SweepResult
-
     Raises
     ------
     ValueError

@@ -212,10 +212,6 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
     skip_qp_in_mas, start_table
         Passed to the controller.
 
-    Returns
-    -------
-    BackendTiming
-
     Raises
     ------
     ValueError

@@ -64,10 +64,6 @@ def build_parser(command: str | None = None) -> ArgumentParser:
     ----------
     command : str, optional
         The command whose parser :func:`add_parser` of its module builds.
-
-    Returns
-    -------
-    ArgumentParser
     """
     parser = ArgumentParser(
         prog="cmdlib",
