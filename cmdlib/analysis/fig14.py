@@ -138,14 +138,10 @@ def fig14_comparison(model: Model, **kwargs) -> dict:
 def fig14_rows(runs: Mapping[str, dict], *, after: Sequence[float] = (4.0, 8.0, 12.0),
                band: float = 2e-3) -> list[dict]:
     """The offsets ``x - r_x`` (mm) ``after`` the step (s), the settling time into ``band`` (m; None: not
-    settled by the end) and the torques of each run of :func:`fig14_comparison` (variant -> run).
-
-    Returns
-    -------
-    list of dict
-        Keys ``controller``, ``offset <a> s after the step (mm)``, ``settling time (s, <band> mm
-        band)``, ``design torque limit (N m)``, ``max |tau| (N m)``, ``within the limit`` (the MPC's
-        input needed no clip and the applied torque kept the plant's limit).
+    settled by the end) and the torques of each run of :func:`fig14_comparison` (variant -> run): rows
+    ``controller``, ``offset <a> s after the step (mm)``, ``settling time (s, <band> mm band)``, ``design
+    torque limit (N m)``, ``max |tau| (N m)``, ``within the limit`` (the MPC's input needed no clip and
+    the applied torque kept the plant's limit).
     """
     band = check_pos("band", band)
     rows = []
@@ -158,7 +154,7 @@ def fig14_rows(runs: Mapping[str, dict], *, after: Sequence[float] = (4.0, 8.0, 
         settled = settling_time(t, np.abs(e) <= band)
         row[f"settling time (s, {band * 1e3:g} mm band)"] = (None if settled is None
                                                               else max(settled - run["step_time"], 0.0))
-        peak = float(np.max(run["max_abs_u"]))     # within: the MPC kept its limit before the clip, the plant's held
+        peak = float(np.max(run["max_abs_u"]))
         row.update({"design torque limit (N m)": run["design_torque"], "max |tau| (N m)": peak,
                     "within the limit": run["input_violation"] <= INPUT_LIMIT_TOL
                     and peak <= run["torque_limit"] + INPUT_LIMIT_TOL})
@@ -172,12 +168,8 @@ def offset_free_study(time_constants: Sequence[float], *, scenario: str = "step-
     experiment-like plant ``settings`` (default :func:`cmdlib.analysis.experiment.prototype_settings`).
 
     Every controller runs on the design tightened by ``margin`` (N m,
-    :func:`cmdlib.controller.offset_free_design`), so the observer is the only difference.
-
-    Returns
-    -------
-    dict
-        ``{"plain MPC": (result, controller), "observer, time constant <tc> s": ...}`` in that order.
+    :func:`cmdlib.controller.offset_free_design`), so the observer is the only difference.  Returns
+    ``{"plain MPC": (result, controller), "observer, time constant <tc> s": ...}`` in that order.
     """
     es = prototype_settings() if settings is None else settings
     cs = scenario_settings(scenario)

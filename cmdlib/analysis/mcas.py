@@ -49,12 +49,10 @@ class MCASSection:
 
     def report(self) -> dict:
         """JSON-able dict of everything but the vertices."""
-        return {
-            "axes": list(self.axes), "through": dict(self.through), "slack": self.slack,
-            "area": self.area, "n_vertices": int(self.vertices.shape[0]), "n_lps": self.n_lps,
-            "tol": self.tol, "scale": list(self.scale), "converged": self.converged, "empty": self.empty,
-            "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s,
-        }
+        return {"axes": list(self.axes), "through": dict(self.through), "slack": self.slack, "area": self.area,
+                "n_vertices": int(self.vertices.shape[0]), "n_lps": self.n_lps, "tol": self.tol,
+                "scale": list(self.scale), "converged": self.converged, "empty": self.empty,
+                "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s}
 
 
 def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: Any = None,
@@ -65,7 +63,6 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
 
     Parameters
     ----------
-    design : ControllerDesign
     axes : (2,) sequence of str
         The two states, e.g. ``("v_y", "theta_p")`` as in Figs 5-6.
     through : mapping or (name, value) pairs, optional

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from cmdlib import closedloop
+from cmdlib.analysis.experiment import settling_time
 from cmdlib.analysis.feasibility import state_index
 from cmdlib.cache import code_version
 from cmdlib.analysis.sweep import run_sweep
@@ -40,7 +41,6 @@ _N_X = len(STATE_NAMES)
 
 
 def _version() -> str:
-    """Cache version of the runs: this module, the closed loop and the controller's dependencies."""
     return code_version(sys.modules[__name__], closedloop)
 
 
@@ -82,7 +82,6 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
 
     Parameters
     ----------
-    result : cmdlib.closedloop.SimulationResult
     tol : float
         Allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP tolerances,
         below what the figures resolve).
@@ -90,11 +89,7 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
         The softly constrained states checked (default all four).
     final : bool
         False: the first instant with every state within its limit; True: the first instant
-        from which they stay there to the end.
-
-    Returns
-    -------
-    float or None
+        from which they stay there to the end (:func:`~cmdlib.analysis.experiment.settling_time`).
         None if that never happens.
     """
     limits = result.settings.get("output_limits") or {}
@@ -104,13 +99,10 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
         if name not in limits:
             raise ValueError(f"result has no limit for {name!r}; limits: {sorted(limits)}")
         ok &= np.abs(result.x[:, state_index(name)]) <= float(limits[name]) + tol
-    if not final:
-        good = np.flatnonzero(ok)
-        return float(result.t[good[0]]) if good.size else None
-    if not ok[-1]:
-        return None
-    bad = np.flatnonzero(~ok)
-    return float(result.t[0 if bad.size == 0 else bad[-1] + 1])
+    if final:
+        return settling_time(result.t, ok)
+    good = np.flatnonzero(ok)
+    return float(result.t[good[0]]) if good.size else None
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,7 +130,6 @@ def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=No
 
     Parameters
     ----------
-    n_i_values : sequence of int
     base : ControllerSettings, optional
         Default :func:`cmdlib.controller.paper_settings` (n_c = 10).
     v_y_factor, duration, plant, backend
@@ -152,20 +143,14 @@ def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=No
              for n in n_i_values]
     sweep = run_sweep(simulate_ni_run, specs, executor=executor, max_workers=max_workers, progress=progress,
                       cache_namespace=_NS_NI, version=_version(), refresh=refresh, desc="Fig 4 runs")
-    out = []
-    for n, res in zip(n_i_values, sweep):
-        out.append(NiRun(n_i=int(n), result=res, recovery_time=constraint_recovery_time(res),
-                         final_recovery_time=constraint_recovery_time(res, final=True),
-                         peak={"theta_p": float(np.max(np.abs(res.state("theta_p")))),
-                               "v_y": float(np.max(np.abs(res.state("v_y"))))}))
-    return out
+    return [NiRun(n_i=int(n), result=res, recovery_time=constraint_recovery_time(res),
+                  final_recovery_time=constraint_recovery_time(res, final=True),
+                  peak={s: float(np.max(np.abs(res.state(s)))) for s in ("theta_p", "v_y")})
+            for n, res in zip(n_i_values, sweep)]
 
 
 def ni_table(runs: Sequence[NiRun]) -> list[dict]:
-    """The Fig 4 comparison as table rows: recovery time, peaks, slacks, failed solves.
-
-    One row per :class:`NiRun` of ``runs``.
-    """
+    """The Fig 4 comparison, one row per :class:`NiRun`: recovery time, peaks, slacks, failed solves."""
     return [{"n_i": r.n_i, "constraints re-established at (s)": r.recovery_time,
              "and kept from (s)": r.final_recovery_time,
              "peak |theta_p| (rad)": r.peak["theta_p"], "peak |v_y| (m/s)": r.peak["v_y"],

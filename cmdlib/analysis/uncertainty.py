@@ -47,7 +47,6 @@ class ParameterMismatch:
     ----------
     percent : float
         Half-width of the draw, percent, ``0 <= percent < 100`` (0: the plant is Table I).
-    seed : int
 
     Raises
     ------
@@ -76,28 +75,14 @@ class ParameterMismatch:
                 for n in TABLE_I_FIELDS}
 
     def apply(self, params: RobotParams | None = None) -> RobotParams:
-        """The plant's parameters.
-
-        Parameters
-        ----------
-        params : RobotParams, optional
-            Nominal parameters (Table I when omitted).
-
-        Returns
-        -------
-        RobotParams
-            ``params`` itself when every factor is 1, else a copy with each field multiplied
-            (elementwise) by :meth:`total_factors`.
-        """
+        """The plant's parameters: ``params`` (Table I when omitted) itself when every factor is 1, else a
+        copy with each field multiplied (elementwise) by :meth:`total_factors`."""
         params = RobotParams() if params is None else params
         factors = self.total_factors()
         if all(np.all(np.asarray(f) == 1.0) for f in factors.values()):
             return params
-        changes = {}
-        for n, k in factors.items():
-            v = getattr(params, n)
-            changes[n] = tuple(a * b for a, b in zip(v, k)) if isinstance(v, tuple) else v * k
-        return dataclasses.replace(params, **changes)
+        scale = lambda v, k: tuple(a * b for a, b in zip(v, k)) if isinstance(v, tuple) else v * k  # noqa: E731
+        return dataclasses.replace(params, **{n: scale(getattr(params, n), k) for n, k in factors.items()})
 
 
 @dataclass(frozen=True)
@@ -110,7 +95,6 @@ class MeasurementNoise:
     std : (8,) tuple of float
         Standard deviation per state in the paper's order; zeros (the default) switch the noise
         off (:data:`PROTOTYPE_NOISE_STD`: the prototype's).
-    seed : int
 
     Raises
     ------
