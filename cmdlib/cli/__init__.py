@@ -56,19 +56,10 @@ USAGE_ERRORS = (CLIError, ValueError, TypeError)
 
 
 def build_parser(command: str | None = None) -> ArgumentParser:
-    """The top-level parser: every command of :data:`COMMANDS`, with the options of ``command``.
-
-    The other commands are listed with their help line only (their modules are not imported).
-
-    Parameters
-    ----------
-    command : str, optional
-        The command whose parser :func:`add_parser` of its module builds.
-    """
-    parser = ArgumentParser(
-        prog="cmdlib",
-        description="Dual-mode MPC workbench for the Collinear Mecanum Drive (Watson et al. 2019).",
-    )
+    """The top-level parser: every command of :data:`COMMANDS`, with the options of ``command`` (built by
+    the ``add_parser`` of its module); the others are listed with their help line only (not imported)."""
+    parser = ArgumentParser(prog="cmdlib",
+                            description="Dual-mode MPC workbench for the Collinear Mecanum Drive (Watson et al. 2019).")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_line) in COMMANDS.items():
         if name == command:
@@ -101,18 +92,8 @@ def _run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Entry point of ``python -m cmdlib``.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        Arguments without the program name (default ``sys.argv[1:]``).
-
-    Returns
-    -------
-    int
-        Exit status (see the module docstring).
-    """
+    """Entry point of ``python -m cmdlib``: the exit status (module docstring) of ``argv``, the arguments
+    without the program name (default ``sys.argv[1:]``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     command = argv[0] if argv and argv[0] in COMMANDS else None
     try:

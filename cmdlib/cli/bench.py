@@ -60,10 +60,8 @@ _CONFIG_FIELDS = (("nc", "n_c"), ("backends", "backends"), ("scenarios", "scenar
 
 def add_parser(subparsers) -> None:
     """Register ``bench`` on the subcommand parsers of :func:`cmdlib.cli.build_parser`."""
-    p = subparsers.add_parser(
-        "bench",
-        description="Real-time benchmark of the controller (Section IV timing); see cmdlib.analysis.timing.",
-    )
+    p = subparsers.add_parser("bench", description="Real-time benchmark of the controller (Section IV timing); "
+                                                   "see cmdlib.analysis.timing.")
     add_arguments(p)
     p.set_defaults(func=run)
 
@@ -118,12 +116,10 @@ def config_from_args(args):
             over[key] = tuple(value) if isinstance(value, list) else value
     if "n_c" in over and base.design_n_c is not None:
         over["design_n_c"] = tuple(n for n in base.design_n_c if n in over["n_c"]) or None
-    if args.no_one_off:
-        over["one_off"] = False
-    if getattr(args, "no_skip_in_mas", False):
-        over["skip_qp_in_mas"] = False
-    if getattr(args, "start_table", False):
-        over["start_table"] = True
+    for dest, key, value in (("no_one_off", "one_off", False), ("no_skip_in_mas", "skip_qp_in_mas", False),
+                             ("start_table", "start_table", True)):
+        if getattr(args, dest, False):
+            over[key] = value
     if getattr(args, "c", False):
         extra = tuple(b for b in C_BACKENDS if b not in over.get("backends", base.backends))
         over["backends"] = tuple(over.get("backends", base.backends)) + extra
@@ -189,13 +185,8 @@ def _pinned_child(args) -> int:
 
 
 def run(args) -> int:
-    """Runner of ``python -m cmdlib bench``: 0, or 1 if a case or a solve failed.
-
-    Raises
-    ------
-    CLIError
-        ``--report`` with ``--no-report``, a value given twice, or an output path that cannot be written.
-    """
+    """Runner of ``python -m cmdlib bench``: 0, or 1 if a case or a solve failed; :class:`CLIError` for
+    ``--report`` with ``--no-report``, a value given twice, or an output path that cannot be written."""
     if args.report is not None and args.no_report:
         raise CLIError("--report and --no-report exclude each other")
     for option, values in (("--nc", args.nc), ("--backends", args.backends), ("--scenarios", args.scenarios)):

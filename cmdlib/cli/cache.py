@@ -20,9 +20,7 @@ CACHE_REBUILDERS = (("sections", lazy.module("cmdlib.analysis.sections")),
 
 def add_parser(subparsers) -> None:
     """Register the ``cache`` subcommand."""
-    p = subparsers.add_parser(
-        "cache",
-        description="Recompute the cached sweeps and studies of the notebooks.")
+    p = subparsers.add_parser("cache", description="Recompute the cached sweeps and studies of the notebooks.")
     p.add_argument("action", choices=("rebuild",), help="rebuild: recompute and overwrite every cached result")
     p.add_argument("--missing-only", action="store_true", help="only compute results that are not cached yet")
     add_executor_arguments(p)

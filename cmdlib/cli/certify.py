@@ -39,11 +39,9 @@ _FORMATS = {"epsilon": ".3g", "epsilon (ESS)": ".3g", "beta": ".0e", "ms/iterati
 
 def add_parser(subparsers) -> None:
     """Register ``certify`` on the subcommand parsers of :func:`cmdlib.cli.build_parser`."""
-    p = subparsers.add_parser(
-        "certify",
-        description="Certify the worst-case DAQP iterations and step time of the controller over the "
-                    "states and previews where its QP is feasible; see cmdlib.analysis.certify.",
-    )
+    p = subparsers.add_parser("certify", description="Certify the worst-case DAQP iterations and step time of the "
+                              "controller over the states and previews where its QP is feasible; see "
+                              "cmdlib.analysis.certify.")
     p.add_argument("--nc", type=bounded_int(1, MAX_N_C), required=True, metavar="N",
                    help="horizon n_c = n_r of the certified controller")
     p.add_argument("--samples", type=positive_int, required=True, metavar="M",
@@ -72,8 +70,7 @@ class _Progress:
     """tqdm bars on stderr, one per stage of :func:`certify`."""
 
     def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled
-        self.bars = {}
+        self.enabled, self.bars = enabled, {}
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         if not self.enabled:
@@ -91,15 +88,8 @@ class _Progress:
 
 
 def run(args) -> int:
-    """Runner of ``python -m cmdlib certify`` (see the module docstring); returns 0.
-
-    Raises
-    ------
-    CLIError
-        ``--beta`` outside (0, 1), or an output path that cannot be written (checked before any work).
-    ValueError
-        From the library.
-    """
+    """Runner of ``python -m cmdlib certify`` (module docstring); returns 0.  :class:`CLIError` for ``--beta``
+    outside (0, 1) or an output path that cannot be written, before any work."""
     if not 0 < args.beta < 1:
         raise CLIError(f"--beta must be in (0, 1), got {args.beta:g}")
     check_output_file(args.json, "--json")
@@ -118,7 +108,6 @@ def run(args) -> int:
     if args.json is not None:
         print(f"wrote {report.write_json(args.json, result)}")
     if args.plot is not None:
-        fig = plots_certify.plot_worst_cases(result).figure
-        fig.savefig(args.plot, dpi=120, bbox_inches="tight")
+        plots_certify.plot_worst_cases(result).figure.savefig(args.plot, dpi=120, bbox_inches="tight")
         print(f"wrote {args.plot}")
     return EXIT_OK

@@ -57,13 +57,7 @@ def _check_compiler() -> None:
 
 
 def run(args) -> int:
-    """Write the directory (or the report) and print one line.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """Write the directory (or the report) and print one line; returns 0."""
     if args.report is not None:
         check_output_file(args.report, "--report")
         _check_compiler()

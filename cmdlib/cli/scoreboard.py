@@ -37,13 +37,7 @@ def add_parser(subparsers) -> None:
 
 
 def run(args) -> int:
-    """Compute the scoreboard, print it, optionally write the JSON.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """Compute the scoreboard, print it, optionally write the JSON; returns 0."""
     check_output_file(args.json, "--json")
     claims = scoreboard.compute_scoreboard(repeats=args.repeats, progress=sys.stderr.isatty())
     claims = scoreboard.with_causes(claims, attribution.claim_causes())

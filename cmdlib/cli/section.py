@@ -28,11 +28,8 @@ SLACK_MODES = ("free", "zero")
 
 def add_parser(subparsers) -> None:
     """Register the ``section`` subcommand."""
-    p = subparsers.add_parser(
-        "section",
-        description="Cross-section of the MCAS of Sections III-D/III-H (Figs 5-6); see "
-                    'cmdlib.analysis.mcas. Writes {"vertices": [[v_y, theta_p], ...], ...report}.',
-    )
+    p = subparsers.add_parser("section", description="Cross-section of the MCAS of Sections III-D/III-H (Figs 5-6); "
+                              'see cmdlib.analysis.mcas. Writes {"vertices": [[v_y, theta_p], ...], ...report}.')
     p.add_argument("--settings", required=True, choices=FIGURES, help="controller settings of the figure")
     p.add_argument("--nc", type=bounded_int(1, MAX_N_C), required=True, metavar="N", help="control horizon n_c")
     p.add_argument("--through", action="append", default=[], metavar="STATE=VALUE",
@@ -46,13 +43,8 @@ def add_parser(subparsers) -> None:
 
 
 def parse_through(items: Sequence[str]) -> dict:
-    """Parse ``["theta_p_dot=4", ...]`` (the ``--through`` options) into ``{state: value}``.
-
-    Raises
-    ------
-    CLIError
-        For a malformed item, an unknown state, a non-finite value, a state given twice or a section axis.
-    """
+    """Parse ``["theta_p_dot=4", ...]`` (the ``--through`` options) into ``{state: value}``; :class:`CLIError`
+    for a malformed item, an unknown state, a non-finite value, a state given twice or a section axis."""
     out = parse_assignments(items, "--through", STATE_NAMES)
     for name in out:
         if name in _AXES:

@@ -56,19 +56,16 @@ class _HelpWithScenarios(argparse.Action):
         parser.exit()
 
 
-
 def compiled_controller(design):
     """The design's exported C step (``--controller c``): :func:`cmdlib.export.compiled_controller`."""
     return export.compiled_controller(design)
 
+
 def add_parser(subparsers) -> None:
     """Register ``simulate`` and its options."""
-    p = subparsers.add_parser(
-        "simulate", add_help=False,
-        description="Run a Section IV scenario on the nonlinear (or linear) plant.",
-        epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = subparsers.add_parser("simulate", add_help=False, epilog=_EPILOG,
+                              formatter_class=argparse.RawDescriptionHelpFormatter,
+                              description="Run a Section IV scenario on the nonlinear (or linear) plant.")
     p.add_argument("-h", "--help", action=_HelpWithScenarios, help="show this help message and exit")
     p.add_argument("scenario", metavar="SCENARIO", choices=SCENARIO_NAMES, help="scenario name (listed below)")
     p.add_argument("--nc", type=bounded_int(1, MAX_N_C), default=None, metavar="N",
