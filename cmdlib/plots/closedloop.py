@@ -25,15 +25,14 @@ _POSITION_LABEL = {"x": r"$x$ (m)", "y": r"$y$ (m)", "phi": r"$\phi$ (rad)"}
 _OUTPUT_LIMIT_OF_STATE = dict(zip(OUTPUT_STATE_INDICES, OUTPUT_NAMES))
 
 
-
 def _response(result, axis, axes):
     names = ("tau", "c0", "c_inf", "J", "position", "theta_p", "velocity", "t_exec")
     fig, ax = axes_grid(axes, names, 4, 2, (7.2, 7.5))
     t = result.t
     limits = result.settings.get("output_limits") or {}
     wheels = [rf"$\tau_{j + 1}$" for j in range(4)]
-    art = {}
-    art["tau"] = draw_series(ax["tau"], t, result.u, wheels, "steps-post") + limit_lines(ax["tau"], result.settings.get("torque_limit"))
+    art = {"tau": draw_series(ax["tau"], t, result.u, wheels, "steps-post")
+           + limit_lines(ax["tau"], result.settings.get("torque_limit"))}
     ax["tau"].set_ylabel(r"$\tau$ (N m)")
     ax["tau"].legend(ncol=2, loc="best")
     art["c0"] = draw_series(ax["c0"], t, result.c0, [rf"$c_{{0,{j + 1}}}$" for j in range(4)], "steps-post")
@@ -43,9 +42,8 @@ def _response(result, axis, axes):
     art["J"] = draw_series(ax["J"], t, result.J, None)
     ax["J"].set_ylabel(r"$J$")
     i = _AXIS_INDEX[axis]
-    art["position"] = draw_series(ax["position"], t, result.x[:, i], None) + [
-        ax["position"].plot(t, result.ref[:, i], drawstyle="steps-post", **REFERENCE)[0]
-    ]
+    art["position"] = draw_series(ax["position"], t, result.x[:, i], None) + ax["position"].plot(
+        t, result.ref[:, i], drawstyle="steps-post", **REFERENCE)
     ax["position"].set_ylabel(_POSITION_LABEL[axis])
     art["theta_p"] = draw_series(ax["theta_p"], t, result.x[:, 3], None) + limit_lines(ax["theta_p"], limits.get("theta_p"))
     ax["theta_p"].set_ylabel(r"$\theta_p$ (rad)")
@@ -135,10 +133,8 @@ def plot_exec_time(result, ax=None) -> Drawn:
 
     if ax is None:
         fig, ax = plt.subplots(figsize=(5.5, 2.0))
-    lines = [
-        ax.plot(result.t, 1e3 * result.step_time, label="step", **SERIES[0])[0],
-        ax.plot(result.t, 1e3 * result.solve_time, label="QP solve", **SERIES[1])[0],
-    ]
+    lines = [ax.plot(result.t, 1e3 * result.step_time, label="step", **SERIES[0])[0],
+             ax.plot(result.t, 1e3 * result.solve_time, label="QP solve", **SERIES[1])[0]]
     ax.set_ylabel(r"$t_{exec}$ (ms)")
     ax.set_ylim(bottom=0)
     ax.legend(loc="upper right")

@@ -6,13 +6,11 @@ dashed, constraints dot-dashed (the conventions of :mod:`cmdlib.plots`).
 
 from __future__ import annotations
 
-import numpy as np
-
 from cmdlib.analysis.montecarlo import MonteCarloStudy
 from cmdlib.closedloop import scenario_settings
 
 from .closedloop import plot_exec_time
-from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, limit_lines
+from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, axes_grid, limit_lines
 
 __all__ = ["FIGURE_PANELS", "plot_figure_panels", "plot_beside", "plot_offset_zoom", "plot_monte_carlo"]
 
@@ -39,37 +37,15 @@ _PANEL_LABEL = {
 
 
 def plot_figure_panels(result, figure: int, *, axes=None):
-    """One run in the panel layout of the paper's Fig 12, 13, 14 or 15 (:data:`FIGURE_PANELS`).
-
-    Parameters
-    ----------
-    result : SimulationResult
-    figure : {12, 13, 14, 15}
-    axes : sequence of Axes, optional
-        One per panel of ``FIGURE_PANELS[figure]``; a new two-column figure if omitted.
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        ``axes``/``artists`` keyed by panel name; the four wheels differ in colour and line style.
-    """
-    import matplotlib.pyplot as plt
-
+    """One run in the panel layout of the paper's Fig 12, 13, 14 or 15 (:data:`FIGURE_PANELS`) on ``axes``,
+    one per panel of ``FIGURE_PANELS[figure]`` (a new two-column figure if omitted); ``axes``/``artists``
+    keyed by panel name, the four wheels in different colours and line styles."""
     if figure not in FIGURE_PANELS:
         raise ValueError(f"figure must be one of {sorted(FIGURE_PANELS)}, got {figure!r}")
     names = FIGURE_PANELS[figure]
     nrows = len(names) // 2
-    if axes is None:
-        fig, grid = plt.subplots(nrows, 2, sharex=True, figsize=(_BLOCK_WIDTH_IN, _ROW_HEIGHT_IN * nrows + 0.3))
-        axes = grid.ravel()
-    axes = list(np.ravel(np.asarray(axes, dtype=object)))
-    if len(axes) != len(names):
-        raise ValueError(f"axes must hold {len(names)} Axes ({', '.join(names)}), got {len(axes)}")
-    ax = dict(zip(names, axes))
-    t = result.t
-    limits = result.settings.get("output_limits") or {}
-    art = {}
-
+    fig, ax = axes_grid(axes, names, nrows, 2, (_BLOCK_WIDTH_IN, _ROW_HEIGHT_IN * nrows + 0.3))
+    t, limits, art = result.t, result.settings.get("output_limits") or {}, {}
     for name in names:
         a = ax[name]
         if name == "t_exec":
@@ -93,9 +69,9 @@ def plot_figure_panels(result, figure: int, *, axes=None):
             else:
                 art[name] += limit_lines(a, limits.get(name))
         a.set_ylabel(_PANEL_LABEL[name])
-    for a in axes[-2:]:
-        a.set_xlabel("t (s)")
-    return Drawn(axes[0].figure, ax, art)
+    for name in names[-2:]:
+        ax[name].set_xlabel("t (s)")
+    return Drawn(fig, ax, art)
 
 
 def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Section IV)", "experiment-like plant"),
@@ -105,20 +81,8 @@ def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Sectio
     The y-limits of each panel are shared between the blocks (except the wall-clock t_exec).
     Stacked (the default), each block is as wide as the book's content column
     (:data:`cmdlib.plots.style.BOOK_CONTENT_WIDTH_PX`), so its labels keep their size;
-    ``stacked=False`` puts the blocks side by side.
-
-    Parameters
-    ----------
-    nominal, experiment : SimulationResult
-    figure : {12, 13, 14, 15}
-    labels : (str, str)
-        Block headings.
-    stacked : bool
-
-    Returns
-    -------
-    tuple of cmdlib.plots.Drawn
-        ``(nominal block, experiment block)``.
+    ``stacked=False`` puts the blocks side by side.  ``labels`` are the block headings.  Returns the
+    :class:`cmdlib.plots.Drawn` of each block, ``(nominal, experiment)``.
     """
     import matplotlib.pyplot as plt
 
@@ -141,10 +105,9 @@ def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Sectio
         if name == "t_exec":  # wall-clock times of two different runs: not shared
             continue
         b = drawn[1].axes[name]
-        lo = min(a.get_ylim()[0], b.get_ylim()[0])
-        hi = max(a.get_ylim()[1], b.get_ylim()[1])
-        a.set_ylim(lo, hi)
-        b.set_ylim(lo, hi)
+        (lo_a, hi_a), (lo_b, hi_b) = a.get_ylim(), b.get_ylim()
+        for c in (a, b):
+            c.set_ylim(min(lo_a, lo_b), max(hi_a, hi_b))
     return tuple(drawn)
 
 
@@ -169,26 +132,15 @@ def plot_offset_zoom(nominal, experiment, band: float, *, axis: str = "x", t_sta
 
 
 def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
-    """Robustness against mismatch level, one line per noise scale (``axes``: 4 Axes, optional).
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panels "fraction_ok", "worst_input" (the largest torque the controller asked for, before
-        the safety clip: the limit plus ``worst_input_violation``; the limit dot-dashed),
-        "worst_output_violation", "mean_final_position_error" (over the upright runs, m).
-    """
-    import matplotlib.pyplot as plt
-
+    """Robustness against mismatch level, one line per noise scale (``axes``: 4 Axes, optional): panels
+    "fraction_ok", "worst_input" (the largest torque the controller asked for, before the safety clip: the
+    limit plus ``worst_input_violation``; the limit dot-dashed), "worst_output_violation",
+    "mean_final_position_error" (over the upright runs, m)."""
     names = ("fraction_ok", "worst_input", "worst_output_violation", "mean_final_position_error")
     ylabels = ("upright and feasible (fraction)", r"worst $|\tau|$ before the clip (N m)", "worst output violation / limit",
                "final position error (m)")
-    if axes is None:
-        fig, grid = plt.subplots(2, 2, figsize=(7.2, 4.8), sharex=True)
-        axes = grid.ravel()
-    axes = list(np.ravel(np.asarray(axes, dtype=object)))
-    if len(axes) != 4:
-        raise ValueError(f"axes must hold 4 Axes, got {len(axes)}")
+    fig, panels = axes_grid(axes, names, 2, 2, (7.2, 4.8))
+    axes = list(panels.values())
     torque = {scenario_settings(r.case.scenario).limits.torque for r in study.results}
     if len(torque) != 1:
         raise ValueError(f"the runs must share one torque limit, got {sorted(torque)}")
@@ -202,7 +154,7 @@ def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
         for ax, n in zip(axes, names):
             art[n] += ax.plot(lev, [r[n] for r in sel], marker="o", label=f"noise x {ns:g}",
                               **SERIES[j % len(SERIES)])
-    for ax, n, lab in zip(axes, names, ylabels):
+    for ax, lab in zip(axes, ylabels):
         ax.set_ylabel(lab)
     for ax in axes[2:]:
         ax.set_xlabel("parameter mismatch (+- %)")
@@ -210,6 +162,6 @@ def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
     art["worst_input"].append(axes[1].axhline(limit, **CONSTRAINT))
     axes[1].set_ylim(0.0, max(1.2 * limit, 1.05 * max(r["worst_input"] for r in rows)))
     axes[0].legend(loc="lower left")
-    return Drawn(axes[0].figure, dict(zip(names, axes)), art)
+    return Drawn(fig, panels, art)
 
 

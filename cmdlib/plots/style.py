@@ -26,24 +26,10 @@ __all__ = ["STYLE", "SERIES", "REFERENCE", "CONSTRAINT", "FIG10_REFERENCE", "STA
            "label_height_px", "glue_figure"]
 
 #: rcParams applied by :func:`apply_style`.
-STYLE = {
-    "figure.dpi": 110,
-    "savefig.dpi": 200,
-    "font.size": 9,
-    "axes.labelsize": 9,
-    "axes.titlesize": 9,
-    "legend.fontsize": 8,
-    "xtick.labelsize": 8,
-    "ytick.labelsize": 8,
-    "lines.linewidth": 1.2,
-    "axes.grid": True,
-    "grid.color": "0.85",
-    "grid.linewidth": 0.6,
-    "axes.spines.top": False,
-    "axes.spines.right": False,
-    "legend.frameon": False,
-    "figure.constrained_layout.use": True,
-}
+STYLE = {"figure.dpi": 110, "savefig.dpi": 200, "font.size": 9, "axes.labelsize": 9, "axes.titlesize": 9,
+         "legend.fontsize": 8, "xtick.labelsize": 8, "ytick.labelsize": 8, "lines.linewidth": 1.2, "axes.grid": True,
+         "grid.color": "0.85", "grid.linewidth": 0.6, "axes.spines.top": False, "axes.spines.right": False,
+         "legend.frameon": False, "figure.constrained_layout.use": True}
 
 #: Styles of successive series in one panel (the four wheels, two controllers, ...):
 #: colour and line style both change, none of them dashed or dot-dashed.
@@ -61,17 +47,14 @@ CONSTRAINT = {"color": "0.45", "linestyle": "-.", "linewidth": 0.9}
 FIG10_REFERENCE = {"color": "#e6b400", "linestyle": "--", "linewidth": 2.0}
 
 #: Width of the book's content column in CSS pixels (sphinx-book-theme in a 1280 px wide window, as
-#: book/check.py opens the pages):
-#: wider images are shown scaled down to it.
+#: book/check.py opens the pages): wider images are shown scaled down to it.
 BOOK_CONTENT_WIDTH_PX = 688
 #: Smallest axis-label height, in displayed pixels, a figure of the book may have.
 MIN_LABEL_HEIGHT_PX = 10.0
 
 #: Axis labels of the eight states in the paper's order.
-STATE_LABELS = (
-    r"$x$ (m)", r"$y$ (m)", r"$\phi$ (rad)", r"$\theta_p$ (rad)",
-    r"$v_x$ (m/s)", r"$v_y$ (m/s)", r"$\dot\phi$ (rad/s)", r"$\dot\theta_p$ (rad/s)",
-)
+STATE_LABELS = (r"$x$ (m)", r"$y$ (m)", r"$\phi$ (rad)", r"$\theta_p$ (rad)",
+                r"$v_x$ (m/s)", r"$v_y$ (m/s)", r"$\dot\phi$ (rad/s)", r"$\dot\theta_p$ (rad/s)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,13 +74,8 @@ def apply_style() -> None:
 
 
 def axes_grid(axes, names, nrows, ncols, figsize):
-    """Axes for the named panels: the caller's (any iterable of len(names)) or a new grid.
-
-    Returns
-    -------
-    (Figure, dict)
-        The figure and panel name -> ``Axes``.
-    """
+    """``(figure, {panel name: Axes})`` for the named panels: the caller's ``axes`` (any iterable of
+    ``len(names)``) or a new grid."""
     import matplotlib.pyplot as plt
 
     if axes is None:
@@ -124,31 +102,18 @@ def limit_lines(ax, limit):
 def draw_series(ax, t, Y, labels, drawstyle="default"):
     """Columns of ``Y`` against ``t`` in the :data:`SERIES` styles; returns the lines."""
     Y = np.atleast_2d(np.asarray(Y).T).T
-    return [
-        ax.plot(t, Y[:, j], drawstyle=drawstyle, label=labels[j] if labels else None, **SERIES[j % len(SERIES)])[0]
-        for j in range(Y.shape[1])
-    ]
+    return [ax.plot(t, Y[:, j], drawstyle=drawstyle, label=labels[j] if labels else None, **SERIES[j % len(SERIES)])[0]
+            for j in range(Y.shape[1])]
 
 
 def _figure_of(drawn):
     """The root Figure of a Drawn, a Figure or a SubFigure (whose ``.figure`` is its root)."""
-    fig = drawn.figure if isinstance(drawn, Drawn) else drawn
-    return fig.figure
+    return (drawn.figure if isinstance(drawn, Drawn) else drawn).figure
 
 
 def figure_png(drawn) -> tuple[bytes, tuple[int, int]]:
-    """The figure as the book shows it: a PNG at its ``dpi``, cropped to its content.
-
-    Parameters
-    ----------
-    drawn : Drawn, Figure or SubFigure
-        A sub-figure's whole figure is rendered.
-
-    Returns
-    -------
-    (bytes, (int, int))
-        The PNG and its size (width, height) in pixels.
-    """
+    """The figure of ``drawn`` (a Drawn, Figure or SubFigure: its whole figure) as the book shows it: the
+    PNG at its ``dpi``, cropped to its content, and its size (width, height) in pixels."""
     fig = _figure_of(drawn)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=fig.dpi, bbox_inches="tight")
@@ -161,17 +126,7 @@ def label_height_px(drawn, content_width_px: float = BOOK_CONTENT_WIDTH_PX) -> f
     """Height of the smallest axis label (x or y) as displayed in a column ``content_width_px`` wide.
 
     The font size in points times ``dpi / 72`` is its height in the PNG of :func:`figure_png`;
-    an image wider than the column is scaled down to it.
-
-    Parameters
-    ----------
-    drawn : Drawn or matplotlib.figure.Figure
-    content_width_px : float
-
-    Returns
-    -------
-    float
-        Pixels (``inf`` if no visible axes has a label).
+    an image wider than the column is scaled down to it.  Pixels; ``inf`` if no visible axes has a label.
     """
     fig = _figure_of(drawn)
     _, (width, _) = figure_png(fig)
@@ -189,12 +144,6 @@ def glue_figure(name: str, drawn) -> None:
     places it as a numbered, captioned, referenceable figure, and JupyterLab shows it in the
     cell. The figure is then closed (the inline backend would show it a second time). Tag the
     cell ``remove-output`` so the book shows the figure only where the directive puts it.
-
-    Parameters
-    ----------
-    name : str
-        The glue key (``{glue:figure} name``).
-    drawn : Drawn or matplotlib.figure.Figure
     """
     import matplotlib.pyplot as plt
     from IPython.display import display
@@ -226,8 +175,7 @@ def offline_jshtml(html: str) -> str:
     ValueError
         If an outside link or an unknown icon is left (a changed matplotlib template).
     """
-    html = _CDN_LINK.sub("", html)
-    html = _ICON.sub(lambda m: _ICONS.get(m.group(1), m.group(0)), html)
+    html = _ICON.sub(lambda m: _ICONS.get(m.group(1), m.group(0)), _CDN_LINK.sub("", html))
     left = re.findall(r"https?://[^\s\"'>]+|<i class=\"fa [^\"]*\">", html)
     if left:
         raise ValueError(f"to_jshtml output still needs {left[0]!r}: update offline_jshtml")

@@ -40,7 +40,7 @@ def _axes(ax, figsize):
 
 
 def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False,
-                    ax=None, log_scale: bool = True) -> Drawn:
+                    ax=None) -> Drawn:
     """Per-step time along one closed loop, ms (the t_exec panel of Fig. 7): lines for the every-step
     backends (``backends``, default all), markers for the subset ones, the closed loop's own
     ``step_time`` in grey with ``in_situ``; ``artists`` keyed by backend (and ``"in-situ"``)."""
@@ -61,12 +61,8 @@ def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, i
             style.pop("linestyle")
             art[name] = ax.plot(t[tm.steps], 1e3 * tm.per_step, linestyle="none", marker=markers[j % 4],
                                 markersize=3, label=name, **style)
-    if log_scale:
-        _log_time_axis(ax)
-    else:
-        ax.set_ylim(bottom=0)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("step time (ms)")
+    _log_time_axis(ax)
+    ax.set(xlabel="t (s)", ylabel="step time (ms)")
     ax.legend(loc="upper right", ncols=2)
     return Drawn(ax.figure, {"step_time": ax}, art)
 
@@ -82,14 +78,12 @@ def plot_iteration_cost(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKE
         tms = [c.timings[backend] for c in cases if c.n_c == nc and backend in c.timings]
         it = np.concatenate([tm.iterations[tm.qp_solved] for tm in tms])
         t = np.concatenate([tm.per_step[tm.qp_solved] for tm in tms])
-        f = fits[nc]
-        key = f"n_c={nc}"
+        f, key = fits[nc], f"n_c={nc}"
         art[key] = ax.plot(it, 1e3 * t, linestyle="none", marker="o", markersize=2.5, color=style["color"],
                            label=f"$n_c = {nc}$: {f['fixed_ms']:.3f} ms + {f['per_iteration_us']:.1f} us/iteration")
         grid = np.array([0.0, float(it.max())])
         art[key] += ax.plot(grid, f["fixed_ms"] + 1e-3 * f["per_iteration_us"] * grid, **style)
-    ax.set_xlabel(f"{backend} iterations")
-    ax.set_ylabel("step time (ms)")
+    ax.set(xlabel=f"{backend} iterations", ylabel="step time (ms)")
     ax.legend(loc="upper left")
     return Drawn(ax.figure, {"iterations": ax}, art)
 
@@ -115,8 +109,7 @@ def plot_scaling(pooled: Sequence[Mapping], *, ax=None) -> Drawn:
                            label=f"paper ({TIMING['solver']})")
     art["budget"] = [ax.axhline(1e3 * TIMING["loop_period_s"], **CONSTRAINT)]
     _log_time_axis(ax)
-    ax.set_xlabel("$n_c$")
-    ax.set_ylabel("step time (ms)")
+    ax.set(xlabel="$n_c$", ylabel="step time (ms)")
     ax.legend(loc="upper left", ncols=2)
     return Drawn(ax.figure, {"scaling": ax}, art)
 
@@ -152,8 +145,7 @@ def plot_loop_budget(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND,
     art["paper"] = [ax.axhline(1e3 * v, **PAPER_LINE) for v in sorted(paper)]
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter("{x:g}")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("step time (ms)")
+    ax.set(xlabel="t (s)", ylabel="step time (ms)")
     ax.legend(loc="center right")
     return Drawn(ax.figure, {"step_time": ax}, art)
 
@@ -170,7 +162,6 @@ def plot_horizon_comparison(results: Sequence) -> Drawn:
         e = tracking_error(res)
         lines += ax_e.plot(res.t, np.hypot(e[:, 0], e[:, 1]), label=f"$n_c = {res.settings['n_c']}$",
                            **SERIES[j % len(SERIES)])
-    ax_e.set_xlabel("t (s)")
-    ax_e.set_ylabel("position error (m)")
+    ax_e.set(xlabel="t (s)", ylabel="position error (m)")
     ax_e.legend(loc="upper right")
     return Drawn(fig, {"xy": ax_xy, "error": ax_e}, {**xy.artists, "error": lines})
