@@ -10,17 +10,9 @@ import numpy as np
 from cmdlib.analysis.attribution import tolerance_edge
 from cmdlib.paper import CLAIMS, SIMULATION
 
-from .style import REFERENCE, SERIES, Drawn
+from .style import REFERENCE, SERIES, Drawn, axes_grid, axes_or_new
 
 __all__ = ["plot_covering_torque", "plot_rows_sweep", "plot_torque_searches", "plot_fig14_comparison"]
-
-
-def _axes(ax, figsize):
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=figsize)
-    return ax
 
 
 def _log_x(ax):
@@ -46,7 +38,7 @@ def plot_covering_torque(rows, *, ax=None) -> Drawn:
     is the smallest listed ``n_c`` whose covering torque is at most ``tau``. The paper's
     ``n_c = 8`` is dashed, the paper's torque limit dot-dashed.
     """
-    ax = _axes(ax, (5.0, 3.2))
+    ax = axes_or_new(ax, (5.0, 3.2))
     art = []
     for style, conf in zip(SERIES, dict.fromkeys(r["configuration"] for r in rows)):
         pts = sorted((r["smallest covering tau_bar (N m)"], r["n_c"]) for r in rows
@@ -57,8 +49,7 @@ def plot_covering_torque(rows, *, ax=None) -> Drawn:
     art += [ax.axhline(CLAIMS["fig5_min_nc"].value, **REFERENCE),
             ax.axvline(SIMULATION["torque"], color="0.45", linestyle="-.", linewidth=0.9)]
     _log_x(ax)
-    ax.set_xlabel(r"torque limit $\bar\tau$ (N m)")
-    ax.set_ylabel("smallest covering $n_c$")
+    ax.set(xlabel=r"torque limit $\bar\tau$ (N m)", ylabel="smallest covering $n_c$")
     ax.legend(loc="upper right")
     return Drawn(ax.figure, {"covering": ax}, {"covering": art})
 
@@ -66,14 +57,13 @@ def plot_covering_torque(rows, *, ax=None) -> Drawn:
 def plot_rows_sweep(rows, *, ax=None) -> Drawn:
     """MAS output rows against the torque limit per configuration (:func:`cmdlib.analysis.attribution.rows_sweep`),
     with the paper's "about 90" and its tolerance band."""
-    ax = _axes(ax, (5.0, 3.2))
+    ax = axes_or_new(ax, (5.0, 3.2))
     art = _band(ax, "mas_output_rows")
     for style, conf in zip(SERIES, dict.fromkeys(r["configuration"] for r in rows)):
         pts = sorted((r["tau_bar (N m)"], r["output rows"]) for r in rows if r["configuration"] == conf)
         art += ax.plot(*zip(*pts), marker="o", ms=3, label=conf, **style)
     _log_x(ax)
-    ax.set_xlabel(r"torque limit $\bar\tau$ (N m)")
-    ax.set_ylabel("MAS output rows ($n_c = 10$)")
+    ax.set(xlabel=r"torque limit $\bar\tau$ (N m)", ylabel="MAS output rows ($n_c = 10$)")
     ax.legend(loc="best")
     return Drawn(ax.figure, {"rows": ax}, {"rows": art})
 
@@ -81,20 +71,11 @@ def plot_rows_sweep(rows, *, ax=None) -> Drawn:
 def plot_torque_searches(study, *, claims=None, axes=None) -> Drawn:
     """Every value each torque search of ``study`` evaluated, with the claim's band, one panel per search label
     of ``claims`` (default: those without a counting convention), on ``axes`` or a new figure."""
-    import matplotlib.pyplot as plt
-
     labels = [k for k in study.searches if " | " not in k] if claims is None else list(claims)
-    if axes is None:
-        ncols = 3
-        nrows = -(-len(labels) // ncols)
-        _, grid = plt.subplots(nrows, ncols, figsize=(10, 2.6 * nrows), squeeze=False)
-        flat = list(grid.ravel())
-        for a in flat[len(labels):]:
-            a.set_visible(False)
-    else:
-        flat = list(np.ravel(np.asarray(axes, dtype=object)))
-    panels, art = {}, {}
-    for ax, label in zip(flat, labels):
+    nrows = -(-len(labels) // 3)
+    fig, panels = axes_grid(axes, labels, nrows, 3, (10, 2.6 * nrows), sharex=False)
+    art = {}
+    for label, ax in panels.items():
         s = study.searches[label]
         pts = sorted((t, v) for t, v in dict(s.evaluations).items() if v is not None)
         art[label] = _band(ax, s.claim)
@@ -105,21 +86,17 @@ def plot_torque_searches(study, *, claims=None, axes=None) -> Drawn:
         art[label].append(ax.axvline(s.nominal, color="0.45", linestyle="-.", linewidth=0.9))
         _log_x(ax)
         ax.set_title(CLAIMS[s.claim].text, fontsize=8)
-        ax.set_xlabel(r"$\bar\tau$ (N m)")
-        ax.set_ylabel(CLAIMS[s.claim].unit or "count")
-        panels[label] = ax
-    return Drawn(flat[0].figure, panels, art)
+        ax.set(xlabel=r"$\bar\tau$ (N m)", ylabel=CLAIMS[s.claim].unit or "count")
+    return Drawn(fig, panels, art)
 
 
 def plot_fig14_comparison(runs, *, ax=None, ylim: float = 10.0) -> Drawn:
     """x - r_x (mm) of the four controllers of :func:`cmdlib.analysis.fig14.fig14_comparison`."""
-    ax = _axes(ax, (7.0, 3.2))
+    ax = axes_or_new(ax, (7.0, 3.2))
     art = []
     for style, (name, run) in zip(SERIES, runs.items()):
         art += ax.plot(run["t"], 1e3 * np.asarray(run["error"]), label=name, **style)
     art.append(ax.axhline(0.0, **REFERENCE))
-    ax.set_ylim(-ylim, ylim)
-    ax.set_xlabel("$t$ (s)")
-    ax.set_ylabel("$x - r_x$ (mm)")
+    ax.set(ylim=(-ylim, ylim), xlabel="$t$ (s)", ylabel="$x - r_x$ (mm)")
     ax.legend(loc="upper right", ncols=2)
     return Drawn(ax.figure, {"error": ax}, {"error": art})

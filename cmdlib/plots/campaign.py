@@ -10,7 +10,7 @@ import numpy as np
 from cmdlib.analysis.campaign import Campaign
 from cmdlib.analysis.mcas import MCASSection
 from cmdlib.model import STATE_NAMES
-from cmdlib.plots.style import CONSTRAINT, SERIES, STATE_LABELS, Drawn
+from cmdlib.plots.style import CONSTRAINT, SERIES, STATE_LABELS, Drawn, axes_or_new
 
 __all__ = ["plot_final_errors", "plot_initial_states", "plot_torque", "INITIAL_PANELS"]
 
@@ -41,22 +41,11 @@ def _log_bins(values: np.ndarray, floor: float, n: int = 40) -> np.ndarray:
 
 
 def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) -> Drawn:
-    """Histograms of the final position error ``|(e_x, e_y)|`` (mm) and heading error (mrad).
+    """Histograms of the final position error ``|(e_x, e_y)|`` (mm) and heading error (mrad) on 2 ``axes``:
+    panels "position", "heading".
 
     Runs that fell have no final error and are left out. Errors below ``floor_mm`` (mm or mrad)
     are counted in the first bin; both axes are logarithmic.
-
-    Parameters
-    ----------
-    campaign : Campaign
-    floor_mm : float
-        Smallest error drawn, mm (position) and mrad (heading).
-    axes : sequence of 2 Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels "position", "heading".
     """
     ax_pos, ax_head = _axes(axes, 2, (7.0, 2.6))
     fell = campaign.columns["fell"]
@@ -87,23 +76,13 @@ def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] 
                         axes=None) -> Drawn:
     """The initial states of every run, the falls (x) and the runs that started outside the MCAS (o).
 
-    Parameters
-    ----------
-    campaign : Campaign
-    sections : mapping, optional
-        Panel name of :data:`INITIAL_PANELS` -> the MCAS section in that plane
-        (:func:`cmdlib.analysis.mcas.mcas_section` with the same two states), drawn filled
-        behind the points; the axes then show the whole section.  A section fixes the other
-        states at zero, while each run has all four drawn at once, so a point inside the
-        section can still start outside the MCAS: the open circles come from each run's own
-        first QP (``started_feasible``).
-    axes : sequence of 2 Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels ``"v_y-theta_p"`` and ``"v_x-phi_dot"``; artists "all", "fell", "outside",
-        "section" and "box" (the range of the draw, dashed) of each.
+    Panels ``"v_y-theta_p"`` and ``"v_x-phi_dot"`` (2 ``axes``, optional); artists "all", "fell",
+    "outside", "section" and "box" (the range of the draw, dashed) of each.  ``sections`` maps a panel
+    name of :data:`INITIAL_PANELS` to the MCAS section in that plane
+    (:func:`cmdlib.analysis.mcas.mcas_section` with the same two states), drawn filled behind the
+    points; the axes then show the whole section.  A section fixes the other states at zero, while
+    each run has all four drawn at once, so a point inside the section can still start outside the
+    MCAS: the open circles come from each run's own first QP (``started_feasible``).
     """
     flat = _axes(axes, len(INITIAL_PANELS), (7.2, 3.4))
     c = campaign.columns
@@ -140,19 +119,10 @@ def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
     """The controller's largest ``|tau|`` of every run before the safety clip, against the hard limit.
 
     A run drawn above the limit (dot-dashed) needed the clip: its applied input was moved to
-    the limit (``input_violation`` of its record is the excess).  The axis is logarithmic.
-
-    Parameters
-    ----------
-    campaign : Campaign
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panel "torque"; artists "runs", "clipped" (the runs that needed the clip, x) and "limit".
+    the limit (``input_violation`` of its record is the excess).  The axis is logarithmic.  Panel
+    "torque"; artists "runs", "clipped" (the runs that needed the clip, x) and "limit".
     """
-    (ax,) = _axes(None if ax is None else [ax], 1, (7.0, 2.4))
+    ax = axes_or_new(ax, (7.0, 2.4))
     c, limit = campaign.columns, campaign.torque_limit
     before = np.maximum(limit + c["input_violation"], 1e-6)
     runs = ax.scatter(c["index"], before, marker=".", s=3, linewidths=0, color=SERIES[0]["color"],

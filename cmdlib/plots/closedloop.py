@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from cmdlib.model import OUTPUT_NAMES, OUTPUT_STATE_INDICES, STATE_NAMES
-from cmdlib.plots.style import (FIG10_REFERENCE, REFERENCE, SERIES, STATE_LABELS, Drawn, axes_grid,
+from cmdlib.plots.style import (FIG10_REFERENCE, REFERENCE, SERIES, STATE_LABELS, Drawn, axes_grid, axes_or_new,
                                 draw_series, limit_lines)
 
 __all__ = ["plot_step_response", "plot_regulation", "plot_xy_trajectory", "plot_state_traces", "plot_exec_time",
@@ -85,26 +85,19 @@ def plot_xy_trajectory(results, labels=None, *, ax=None) -> Drawn:
     The first result's reference is yellow and dashed, the results follow :data:`SERIES`
     (``labels`` default ``"n_c = <n_c>"``); ``artists["reference"]`` and ``artists[label]``.
     """
-    import matplotlib.pyplot as plt
-
-    if hasattr(results, "x"):
-        results = [results]
-    results = list(results)
+    results = [results] if hasattr(results, "x") else list(results)
     if labels is None:
         labels = [rf"$n_c = {r.settings.get('n_c')}$" for r in results]
     if len(labels) != len(results):
         raise ValueError(f"labels must have one entry per result ({len(results)}), got {len(labels)}")
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(5.5, 3.0))
-    fig = ax.figure
+    ax = axes_or_new(ax, (5.5, 3.0))
     art = {"reference": [ax.plot(results[0].ref[:, 0], results[0].ref[:, 1], label="reference", **FIG10_REFERENCE)[0]]}
     for j, (res, lab) in enumerate(zip(results, labels)):
         art[lab] = [ax.plot(res.x[:, 0], res.x[:, 1], label=lab, **SERIES[j % len(SERIES)])[0]]
-    ax.set_xlabel(r"$x$ (m)")
-    ax.set_ylabel(r"$y$ (m)")
+    ax.set(xlabel=r"$x$ (m)", ylabel=r"$y$ (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="upper right")
-    return Drawn(fig, {"xy": ax}, art)
+    return Drawn(ax.figure, {"xy": ax}, art)
 
 
 def plot_state_traces(result, *, axes=None) -> Drawn:
@@ -129,14 +122,10 @@ def plot_state_traces(result, *, axes=None) -> Drawn:
 def plot_exec_time(result, ax=None) -> Drawn:
     """Controller execution time per step in ms (the t_exec panel of Fig 7): the whole step (solid)
     and the QP solve (dotted), ``artists["t_exec"] = [step line, solve line]``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(5.5, 2.0))
+    ax = axes_or_new(ax, (5.5, 2.0))
     lines = [ax.plot(result.t, 1e3 * result.step_time, label="step", **SERIES[0])[0],
              ax.plot(result.t, 1e3 * result.solve_time, label="QP solve", **SERIES[1])[0]]
-    ax.set_ylabel(r"$t_{exec}$ (ms)")
-    ax.set_ylim(bottom=0)
+    ax.set(ylabel=r"$t_{exec}$ (ms)", ylim=(0, None))
     ax.legend(loc="upper right")
     return Drawn(ax.figure, {"t_exec": ax}, {"t_exec": lines})
 
@@ -144,15 +133,11 @@ def plot_exec_time(result, ax=None) -> Drawn:
 def plot_state_comparison(t, trajectories, states=("theta_p", "v_y"), *, axes=None) -> Drawn:
     """Chosen ``states`` (one panel each) of several ``trajectories`` ``{label: (n, 8)}`` on the time
     grid ``t`` (Section II): the first solid, the others in the next :data:`SERIES` styles."""
-    import matplotlib.pyplot as plt
-
     states = list(states)
     unknown = [s for s in states if s not in STATE_NAMES]
     if unknown:
         raise ValueError(f"states must be among {STATE_NAMES}, got {unknown}")
-    if axes is None:
-        _, axes = plt.subplots(1, len(states), figsize=(7.2, 2.6), squeeze=False)
-    fig, ax = axes_grid(axes, states, 1, len(states), None)
+    fig, ax = axes_grid(axes, states, 1, len(states), (7.2, 2.6), sharex=False)
     art = {name: [] for name in states}
     for j, (label, X) in enumerate(trajectories.items()):
         X = np.asarray(X, dtype=float)
@@ -169,11 +154,7 @@ def plot_path_difference(t, x_a, x_b, labels=("a", "b"), *, axes=None) -> Drawn:
     """Two state trajectories ``x_a``, ``x_b`` (n, 8) on ``t``: panel ``"path"`` (y against x, ``x_a``
     solid, ``x_b`` dotted) and ``"difference"`` (``max_i |x_a,i - x_b,i|``, logarithmic, from the
     second sample on)."""
-    import matplotlib.pyplot as plt
-
-    if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(7.2, 2.8), squeeze=False)
-    fig, ax = axes_grid(axes, ("path", "difference"), 1, 2, None)
+    fig, ax = axes_grid(axes, ("path", "difference"), 1, 2, (7.2, 2.8), sharex=False)
     x_a, x_b, t = np.asarray(x_a, dtype=float), np.asarray(x_b, dtype=float), np.asarray(t, dtype=float)
     art = {"path": [ax["path"].plot(x_a[:, 0], x_a[:, 1], label=labels[0], **SERIES[0])[0],
                     ax["path"].plot(x_b[:, 0], x_b[:, 1], label=labels[1], **SERIES[1])[0]]}
@@ -187,20 +168,17 @@ def plot_path_difference(t, x_a, x_b, labels=("a", "b"), *, axes=None) -> Drawn:
 def plot_preview_gains(design, *, wheel: int = 0, ax=None) -> Drawn:
     """The preview feedforward gains P of (32) from each previewed block to wheel ``wheel`` (row of
     ``design.P``): panel ``"P"``, one line per reference component against j = 1 .. n_r + 1."""
-    import matplotlib.pyplot as plt
-
     P = np.asarray(design.P, dtype=float)
     blocks = P.shape[1] // 3
     if not 0 <= wheel < P.shape[0]:
         raise ValueError(f"wheel must be in 0..{P.shape[0] - 1}, got {wheel!r}")
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7.2, 2.6))
+    ax = axes_or_new(ax, (7.2, 2.6))
     gains = P[wheel].reshape(blocks, 3)
     j = np.arange(1, blocks + 1)
     lines = [ax.plot(j, gains[:, c], marker="o", label=name, **SERIES[c])[0]
              for c, name in enumerate((r"$r_x$", r"$r_y$", r"$r_\phi$"))]
-    ax.set_xlabel(r"preview block $j$ (reference $r_{k+j}$)")
-    ax.set_ylabel(rf"$P$ entry, wheel {wheel + 1}" + "\n(N m / m, N m / rad)")
+    ax.set(xlabel=r"preview block $j$ (reference $r_{k+j}$)",
+           ylabel=rf"$P$ entry, wheel {wheel + 1}" + "\n(N m / m, N m / rad)")
     ax.legend(ncol=3)
     return Drawn(ax.figure, {"P": ax}, {"P": lines})
 
@@ -209,16 +187,12 @@ def plot_run_comparison(runs, *, axis: str = "y", xlim=None, axes=None) -> Drawn
     """Several closed loops ``{label: SimulationResult}`` of one scenario: panels ``"position"``
     (along ``axis``, the first run's reference dashed) and ``"c_inf"`` (its first entry), in the
     time window ``xlim``."""
-    import matplotlib.pyplot as plt
-
     if axis not in _AXIS_INDEX:
         raise ValueError(f"axis must be one of {sorted(_AXIS_INDEX)}, got {axis!r}")
     runs = dict(runs)
     if not runs:
         raise ValueError("runs must hold at least one result")
-    if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(7.2, 2.6), sharex=True, squeeze=False)
-    fig, ax = axes_grid(axes, ("position", "c_inf"), 1, 2, None)
+    fig, ax = axes_grid(axes, ("position", "c_inf"), 1, 2, (7.2, 2.6))
     i = _AXIS_INDEX[axis]
     art = {"position": [], "c_inf": []}
     for j, (label, res) in enumerate(runs.items()):

@@ -10,7 +10,7 @@ from cmdlib.analysis.montecarlo import MonteCarloStudy
 from cmdlib.closedloop import scenario_settings
 
 from .closedloop import plot_exec_time
-from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, axes_grid, limit_lines
+from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, axes_grid, axes_or_new, limit_lines
 
 __all__ = ["FIGURE_PANELS", "plot_figure_panels", "plot_beside", "plot_offset_zoom", "plot_monte_carlo"]
 
@@ -116,13 +116,10 @@ def plot_offset_zoom(nominal, experiment, band: float, *, axis: str = "x", t_sta
     """The tracking error (mm) along ``axis`` ("x" or "y") of two runs from ``t_start`` (s), zoomed to
     ``+- band`` (m, :func:`cmdlib.analysis.fig14.friction_band`; Fig 14); returns a
     :class:`cmdlib.plots.Drawn` with panel ``"error"``."""
-    import matplotlib.pyplot as plt
-
     i = {"x": 0, "y": 1}.get(axis)
     if i is None:
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
-    if ax is None:
-        _, ax = plt.subplots(figsize=(6.0, 2.2))
+    ax = axes_or_new(ax, (6.0, 2.2))
     lines = [ax.plot(res.t, 1e3 * (res.x[:, i] - res.ref[:, i]), label=label, **SERIES[j])[0]
              for j, (res, label) in enumerate(zip((nominal, experiment), labels))]
     ax.set(xlim=(t_start, float(max(nominal.t[-1], experiment.t[-1]))), ylim=(-1e3 * band, 1e3 * band),

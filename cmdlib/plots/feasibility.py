@@ -11,7 +11,7 @@ from cmdlib.analysis.mcas import MCASSection
 from cmdlib.analysis.ni_study import NiRun
 from cmdlib.analysis.sections import FigureSections
 from cmdlib.paper import EXPECTED_VIOLATION, SECTION_THROUGH_THETA_P_DOT
-from cmdlib.plots.style import CONSTRAINT, SERIES, Drawn
+from cmdlib.plots.style import CONSTRAINT, SERIES, Drawn, axes_or_new, limit_lines
 
 __all__ = ["HATCHED_LABEL", "plot_sections", "plot_figure_sections", "plot_ni_comparison"]
 
@@ -20,34 +20,18 @@ HATCHED_LABEL = rf"through $\dot\theta_p = {SECTION_THROUGH_THETA_P_DOT:g}$ rad/
 
 
 def plot_sections(origin: Sequence[MCASSection], through: Sequence[MCASSection] | None = None, *,
-                  labels: Sequence[str] | None = None, box: Mapping[str, float] | None = EXPECTED_VIOLATION,
-                  legend_title: str = r"$n_c$", hatched_label: str = HATCHED_LABEL,
-                  ax=None):
+                  labels: Sequence[str] | None = None, box: Mapping[str, float] | None = EXPECTED_VIOLATION, ax=None):
     """Cross-sections of the MCAS in the layout of Figs 5-6.
 
     Sections through the origin filled in front, those through theta_p_dot = 4 rad/s hatched
-    behind; larger horizons first; grey levels and hatches differ per horizon (greyscale-safe);
-    the expected violation box (``box`` half-widths, None: not drawn) dashed.
-
-    Parameters
-    ----------
-    origin, through : sequence of cmdlib.analysis.mcas.MCASSection
-        One per horizon, in the order of ``labels`` (default ``"1", "2", ...``); ``through`` optional.
-    labels : sequence of str, optional
-    box : mapping, optional
-    legend_title, hatched_label : str
-    ax : Axes, optional
-
-    Returns
-    -------
-    cmdlib.plots.style.Drawn
-        ``artists["solid"]``, ``artists["hatched"]``, ``artists["box"]``.
+    behind (``through``, optional); one per horizon, in the order of ``labels`` (default ``"1", "2",
+    ..."``), larger horizons first; grey levels and hatches differ per horizon (greyscale-safe);
+    the expected violation box (``box`` half-widths, None: not drawn) dashed.  Artists ``"solid"``,
+    ``"hatched"`` and ``"box"``.
     """
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Patch, Polygon
 
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7.0, 3.6))
+    ax = axes_or_new(ax, (7.0, 3.6))
     n = len(origin)
     labels = [str(k + 1) for k in range(n)] if labels is None else list(labels)
     if len(labels) != n or (through is not None and len(through) != n):
@@ -81,18 +65,16 @@ def plot_sections(origin: Sequence[MCASSection], through: Sequence[MCASSection] 
     if allv:
         V = np.vstack(allv)
         pad = 0.05 * np.ptp(V, axis=0)
-        ax.set_xlim(V[:, 0].min() - pad[0], V[:, 0].max() + pad[0])
-        ax.set_ylim(V[:, 1].min() - pad[1], V[:, 1].max() + pad[1])
-    ax.set_xlabel(r"$v_y$ (m/s)")
-    ax.set_ylabel(r"$\theta_p$ (rad)")
+        ax.set(xlim=(V[:, 0].min() - pad[0], V[:, 0].max() + pad[0]),
+               ylim=(V[:, 1].min() - pad[1], V[:, 1].max() + pad[1]))
+    ax.set(xlabel=r"$v_y$ (m/s)", ylabel=r"$\theta_p$ (rad)")
     handles = list(solid)
     if hatched:
-        handles.append(Patch(fill=False, hatch="////", edgecolor="0.3", linewidth=0.6,
-                             label=hatched_label))
+        handles.append(Patch(fill=False, hatch="////", edgecolor="0.3", linewidth=0.6, label=HATCHED_LABEL))
     if box_art:
         box_art[0].set_label("expected violation set")
         handles.append(box_art[0])
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1, title=legend_title)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1, title=r"$n_c$")
     return Drawn(ax.figure, {"section": ax}, {"solid": solid, "hatched": hatched, "box": box_art})
 
 
@@ -113,12 +95,9 @@ def plot_ni_comparison(runs: Sequence[NiRun], *, axes=None):
     if runs:
         limits = runs[0].result.settings.get("output_limits") or {}
         for name in ("theta_p", "v_y"):
-            if name in limits:
-                lim = float(limits[name])
-                art[name] += [ax[name].axhline(lim, **CONSTRAINT), ax[name].axhline(-lim, **CONSTRAINT)]
+            art[name] += limit_lines(ax[name], limits.get(name))
     ax["theta_p"].set_ylabel(r"$\theta_p$ (rad)")
-    ax["v_y"].set_ylabel(r"$v_y$ (m/s)")
-    ax["v_y"].set_xlabel("t (s)")
+    ax["v_y"].set(ylabel=r"$v_y$ (m/s)", xlabel="t (s)")
     ax["theta_p"].legend(loc="best")
     return Drawn(ax["theta_p"].figure, ax, art)
 

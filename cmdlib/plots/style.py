@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["STYLE", "SERIES", "REFERENCE", "CONSTRAINT", "FIG10_REFERENCE", "STATE_LABELS", "BOOK_CONTENT_WIDTH_PX",
-           "MIN_LABEL_HEIGHT_PX", "Drawn", "apply_style", "offline_jshtml", "axes_grid", "limit_lines", "draw_series", "figure_png",
+           "MIN_LABEL_HEIGHT_PX", "Drawn", "apply_style", "offline_jshtml", "axes_or_new", "axes_grid", "limit_lines", "draw_series", "figure_png",
            "label_height_px", "glue_figure"]
 
 #: rcParams applied by :func:`apply_style`.
@@ -73,13 +73,20 @@ def apply_style() -> None:
     mpl.rcParams.update(STYLE)
 
 
-def axes_grid(axes, names, nrows, ncols, figsize):
+def axes_or_new(ax, figsize):
+    """``ax``, or the Axes of a new figure of ``figsize`` (inches) if it is None."""
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(figsize=figsize)[1] if ax is None else ax
+
+
+def axes_grid(axes, names, nrows, ncols, figsize, *, sharex=True):
     """``(figure, {panel name: Axes})`` for the named panels: the caller's ``axes`` (any iterable of
     ``len(names)``) or a new grid."""
     import matplotlib.pyplot as plt
 
     if axes is None:
-        fig, grid = plt.subplots(nrows, ncols, sharex=True, figsize=figsize, squeeze=False)
+        fig, grid = plt.subplots(nrows, ncols, sharex=sharex, figsize=figsize, squeeze=False)
         flat = list(grid.ravel())
         for ax in flat[len(names):]:
             ax.set_visible(False)

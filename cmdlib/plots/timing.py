@@ -14,7 +14,7 @@ from cmdlib.analysis.timing import DEFAULT_BACKEND, BenchCase, iteration_cost
 from cmdlib.closedloop import tracking_error
 from cmdlib.paper import TIMING
 from cmdlib.plots.closedloop import plot_xy_trajectory
-from cmdlib.plots.style import CONSTRAINT, SERIES, Drawn
+from cmdlib.plots.style import CONSTRAINT, SERIES, Drawn, axes_or_new
 
 __all__ = ["plot_step_times", "plot_iteration_cost", "plot_scaling", "plot_traces", "plot_loop_budget",
            "plot_horizon_comparison"]
@@ -33,18 +33,12 @@ def _log_time_axis(ax) -> None:
     ax.yaxis.set_minor_formatter(NullFormatter())
 
 
-def _axes(ax, figsize):
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(figsize=figsize)[1] if ax is None else ax
-
-
 def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False,
                     ax=None) -> Drawn:
     """Per-step time along one closed loop, ms (the t_exec panel of Fig. 7): lines for the every-step
     backends (``backends``, default all), markers for the subset ones, the closed loop's own
     ``step_time`` in grey with ``in_situ``; ``artists`` keyed by backend (and ``"in-situ"``)."""
-    ax = _axes(ax, (6.0, 2.6))
+    ax = axes_or_new(ax, (6.0, 2.6))
     t = np.asarray(case.closed_loop.t)
     markers = ("o", "s", "^", "D")
     art = {}
@@ -70,7 +64,7 @@ def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, i
 def plot_iteration_cost(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND, *, ax=None) -> Drawn:
     """Per-step time against solver iterations (a marker per QP step) and the fit of
     :func:`~cmdlib.analysis.timing.iteration_cost`, per n_c (``artists`` keyed ``"n_c=<n>"``)."""
-    ax = _axes(ax, (6.0, 2.8))
+    ax = axes_or_new(ax, (6.0, 2.8))
     fits = {r["nc"]: r for r in iteration_cost(cases, backend)}
     art = {}
     for j, nc in enumerate(fits):
@@ -92,7 +86,7 @@ def plot_scaling(pooled: Sequence[Mapping], *, ax=None) -> Drawn:
     """Worst (line), 99th percentile (x) and median QP step (dot) of the ``pooled`` records against n_c per
     backend, with the paper's figures (stars, :data:`cmdlib.paper.TIMING`) and its 10 ms loop
     (``artists`` keyed by backend, ``"paper"`` and ``"budget"``)."""
-    ax = _axes(ax, (6.0, 3.0))
+    ax = axes_or_new(ax, (6.0, 3.0))
     art = {}
     names = list(dict.fromkeys(r["backend"] for r in pooled))
     for j, name in enumerate(names):
@@ -134,7 +128,7 @@ def plot_traces(runs: Mapping[str, BenchCase], backend: str = DEFAULT_BACKEND) -
 def plot_loop_budget(cases: Sequence[BenchCase], backend: str = DEFAULT_BACKEND, *, ax=None) -> Drawn:
     """Replayed step times of several cases (one line each, by n_c) against the paper's 10 ms loop
     (``"budget"``) and its t_exec where it timed the same scenario and n_c (``"paper"``)."""
-    ax = _axes(ax, (6.0, 2.4))
+    ax = axes_or_new(ax, (6.0, 2.4))
     art = {}
     for j, case in enumerate(cases):
         tm = case.timings[backend]
