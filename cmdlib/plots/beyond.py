@@ -13,33 +13,17 @@ import numpy as np
 from cmdlib.controller import OffsetFreeMPC
 
 from .closedloop import plot_xy_trajectory
-from .style import Drawn
+from .style import Drawn, axes_grid
 
 __all__ = ["plot_waypoint_run", "plot_offset_free"]
 
 
 def plot_waypoint_run(result, waypoints, *, axes=None):
-    """A run through sparse waypoints: the path with the waypoints, and velocities and torque.
-
-    Parameters
-    ----------
-    result : SimulationResult
-        A run with a :func:`cmdlib.closedloop.waypoint_reference`.
-    waypoints : (n, 3) array_like
-    axes : sequence of 2 Axes, optional
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panels ``"path"`` (x-y path, waypoints as squares) and ``"velocity"`` (``v_x`` solid,
-        ``v_y`` dashed, ten times the largest wheel torque in grey, the unit velocity limits
-        dotted).
-    """
-    import matplotlib.pyplot as plt
-
-    if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(9, 3.2))
-    path, vel = list(np.ravel(np.asarray(axes, dtype=object)))
+    """A run with a :func:`cmdlib.closedloop.waypoint_reference` through the ``waypoints`` (n, 3) on 2
+    ``axes`` (optional): panels ``"path"`` (x-y path, waypoints as squares) and ``"velocity"`` (``v_x``
+    solid, ``v_y`` dashed, ten times the largest wheel torque in grey, the unit velocity limits dotted)."""
+    fig, ax = axes_grid(axes, ("path", "velocity"), 1, 2, (9, 3.2), sharex=False)
+    path, vel = ax["path"], ax["velocity"]
     W = np.asarray(waypoints, dtype=float)
     art = {"path": [a for lines in plot_xy_trajectory(result, labels=["closed loop"], ax=path).artists.values()
                     for a in lines]}
@@ -51,43 +35,25 @@ def plot_waypoint_run(result, waypoints, *, axes=None):
                        vel.axhline(1.0, color="0.3", lw=0.6, ls=":"), vel.axhline(-1.0, color="0.3", lw=0.6, ls=":")]
     vel.set_xlabel("$t$ (s)")
     vel.legend(loc="lower left", ncols=3, fontsize="small")
-    return Drawn(path.figure, {"path": path, "velocity": vel}, art)
+    return Drawn(fig, ax, art)
 
 
 def plot_offset_free(runs: Mapping[str, tuple], *, axis: str = "x", ylim: float = 15.0, axes=None):
-    """Tracking error and disturbance estimate of the runs of :func:`cmdlib.analysis.fig14.offset_free_study`.
-
-    Parameters
-    ----------
-    runs : mapping label -> (SimulationResult, controller)
-    axis : {"x", "y"}
-    ylim : float
-        Half-height of the error panel, mm.
-    axes : sequence of 2 Axes, optional
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panels ``"error"`` (mm) and ``"estimate"`` (``||V d_hat||_inf``, mN m, for the runs
-        whose controller has an observer).
-    """
-    import matplotlib.pyplot as plt
-
+    """Tracking error along ``axis`` ("x" or "y") and disturbance estimate of the runs (label ->
+    (SimulationResult, controller)) of :func:`cmdlib.analysis.fig14.offset_free_study` on 2 ``axes``
+    (optional): panels ``"error"`` (mm, within ``+- ylim``) and ``"estimate"`` (``||V d_hat||_inf``, mN m,
+    for the runs whose controller has an observer)."""
     i = {"x": 0, "y": 1}.get(axis)
     if i is None:
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
-    if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(9, 3.0))
-    err, est = list(np.ravel(np.asarray(axes, dtype=object)))
+    fig, ax = axes_grid(axes, ("error", "estimate"), 1, 2, (9, 3.0), sharex=False)
+    err, est = ax["error"], ax["estimate"]
     art = {"error": [], "estimate": []}
     for (name, (res, ctrl)), style in zip(runs.items(), ("k-", "k--", "k:", "0.5", "0.7")):
         art["error"] += err.plot(res.t, 1e3 * (res.x[:, i] - res.ref[:, i]), style, label=name)
         if isinstance(ctrl, OffsetFreeMPC):
             art["estimate"] += est.plot(res.t, 1e3 * np.abs(ctrl.estimates @ ctrl.V.T).max(axis=1), style, label=name)
-    err.set_ylim(-ylim, ylim)
-    err.set_xlabel("$t$ (s)")
-    err.set_ylabel(f"${axis} - r_{axis}$ (mm)")
+    err.set(ylim=(-ylim, ylim), xlabel="$t$ (s)", ylabel=f"${axis} - r_{axis}$ (mm)")
     err.legend(loc="upper right", fontsize="small")
-    est.set_xlabel("$t$ (s)")
-    est.set_ylabel(r"$\|V \hat d\|_\infty$ (mN m)")
-    return Drawn(err.figure, {"error": err, "estimate": est}, art)
+    est.set(xlabel="$t$ (s)", ylabel=r"$\|V \hat d\|_\infty$ (mN m)")
+    return Drawn(fig, ax, art)

@@ -19,13 +19,8 @@ _V_Y, _THETA_P = STATE_NAMES.index("v_y"), STATE_NAMES.index("theta_p")
 
 
 def worst_case_coordinates(report: Mapping, start: str = "cold") -> dict[str, np.ndarray]:
-    """The plotted coordinates of the report's worst points, sorted by increasing ``start`` count.
-
-    Returns
-    -------
-    dict
-        ``v_y``, ``theta_p``, ``ex`` (x - r_x), ``ey`` (y - r_y), ``iterations``.
-    """
+    """The plotted coordinates of the report's worst points, sorted by increasing ``start`` count:
+    ``v_y``, ``theta_p``, ``ex`` (x - r_x), ``ey`` (y - r_y), ``iterations``."""
     if start not in ("cold", "warm"):
         raise ValueError(f"start must be 'cold' or 'warm', got {start!r}")
     pts = list(report["worst_points"])
@@ -40,9 +35,8 @@ def worst_case_coordinates(report: Mapping, start: str = "cold") -> dict[str, np
 
 
 def _box_outline(ax, half_x: float, half_y: float):
-    xs = [-half_x, half_x, half_x, -half_x, -half_x]
-    ys = [-half_y, -half_y, half_y, half_y, -half_y]
-    return ax.plot(xs, ys, color="0.45", linestyle="-.", linewidth=0.9)
+    return ax.plot([-half_x, half_x, half_x, -half_x, -half_x], [-half_y, -half_y, half_y, half_y, -half_y],
+                   color="0.45", linestyle="-.", linewidth=0.9)
 
 
 def plot_worst_cases(report: Mapping, *, figsize=(7.0, 5.4)) -> Drawn:
@@ -64,8 +58,7 @@ def plot_worst_cases(report: Mapping, *, figsize=(7.0, 5.4)) -> Drawn:
             ax = grid[row, col]
             sc = ax.scatter(c[xk], c[yk], c=c["iterations"], s=9, cmap="viridis", linewidths=0)
             lines = _box_outline(ax, box["v_y"], box["theta_p"]) if kind == "velocity" else []
-            ax.set_xlabel(xl)
-            ax.set_ylabel(yl)
+            ax.set(xlabel=xl, ylabel=yl)
             ax.set_title(f"{start} start, $n_c = {report['n_c']}$ ({len(c['iterations'])} worst samples)")
             fig.colorbar(sc, ax=ax, label=f"{start} iterations")
             axes[f"{start}-{kind}"] = ax
@@ -79,14 +72,12 @@ def plot_calibration(report: Mapping, *, ax=None) -> Drawn:
 
     ax = plt.subplots(figsize=(5.0, 3.0), layout="constrained")[1] if ax is None else ax
     cal, tm = report["calibration"], report["timing"]
-    it = np.asarray(cal["iterations"], dtype=float)
-    ms = np.asarray(cal["min_ms"], dtype=float)
+    it, ms = np.asarray(cal["iterations"], dtype=float), np.asarray(cal["min_ms"], dtype=float)
     pts = ax.plot(it, ms, linestyle="none", marker="o", markersize=2.5, color=SERIES[0]["color"],
                   label="fastest of the timed runs")
     grid = np.array([0.0, max(float(it.max()), float(report["bound"]["cold"]["iterations"]))])
     line = ax.plot(grid, tm["intercept_ms"] + tm["per_iteration_ms"] * grid, color=SERIES[1]["color"],
                    label=f"{tm['intercept_ms']:.3f} ms + {1e3 * tm['per_iteration_ms']:.2f} us/iteration")
-    ax.set_xlabel("DAQP iterations")
-    ax.set_ylabel("step time (ms)")
+    ax.set(xlabel="DAQP iterations", ylabel="step time (ms)")
     ax.legend(loc="upper left")
     return Drawn(ax.figure, {"calibration": ax}, {"calibration": pts + line})

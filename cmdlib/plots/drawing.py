@@ -18,18 +18,8 @@ def draw_conventions(params: RobotParams | None = None, *, axes=None):
     Left: top view (frame B, wheels 1-4 at ``l_i b_x``, roller angles ``alpha_i``,
     ``phi`` about ``e_z``). Right: side view along ``b_x`` (positive ``theta_p``
     leans the pendulum towards ``-b_y``; positive ``tau_i`` spins wheel ``i``
-    positively about ``b_x`` and reacts on the pendulum).
-
-    Parameters
-    ----------
-    params : RobotParams, optional
-        Table I when omitted (sets the wheel offsets and heights).
-    axes : (2,) sequence of matplotlib Axes, optional
-        Created when omitted.
-
-    Returns
-    -------
-    axes : (2,) sequence of Axes
+    positively about ``b_x`` and reacts on the pendulum).  ``params`` (Table I when omitted) sets the
+    wheel offsets and heights; returns the two ``axes`` (created when omitted).
     """
     import matplotlib.pyplot as plt
     from matplotlib.patches import Arc, FancyArrowPatch, Rectangle
@@ -59,11 +49,8 @@ def draw_conventions(params: RobotParams | None = None, *, axes=None):
     top.annotate(r"$+\phi$", (-0.03, 0.03), fontsize=10, ha="center")
     top.plot(0, 0, "ko", ms=4)
     top.set_aspect("equal")
-    top.set_xlim(-0.16, 0.16)
-    top.set_ylim(-0.08, 0.09)
-    top.set_xlabel("top view: wheels 1-4 at $l_i b_x$; roller axes at $\\alpha_i$")
-    top.set_xticks([])
-    top.set_yticks([])
+    top.set(xlim=(-0.16, 0.16), ylim=(-0.08, 0.09), xticks=[], yticks=[],
+            xlabel="top view: wheels 1-4 at $l_i b_x$; roller axes at $\\alpha_i$")
 
     # --- side view, looking along -b_x (b_y to the right, up = b_z)
     th = 0.35
@@ -81,9 +68,6 @@ def draw_conventions(params: RobotParams | None = None, *, axes=None):
     side.annotate(r"$+\tau_i$ on wheel, $-\tau_i$ on pendulum", (0.0, -0.045), ha="center", fontsize=9)
     side.plot([-0.12, 0.12], [-p.r_w, -p.r_w], "k-", lw=1)
     side.set_aspect("equal")
-    side.set_xlim(-0.13, 0.13)
-    side.set_ylim(-0.06, 0.16)
-    side.set_xlabel(r"side view along $b_x$: $\theta_p > 0$ leans towards $-b_y$")
-    side.set_xticks([])
-    side.set_yticks([])
+    side.set(xlim=(-0.13, 0.13), ylim=(-0.06, 0.16), xticks=[], yticks=[],
+             xlabel=r"side view along $b_x$: $\theta_p > 0$ leans towards $-b_y$")
     return axes
