@@ -133,21 +133,9 @@ def feasibility_polyhedron(design, free_states: Sequence[str] = (), *, through: 
     preview at ``reference`` (default the origin), plus a free step ``a`` along
     ``reference_direction`` if given. Coordinates: ``free_states`` in order, ``a``, then
     ``c_hat, c_inf`` (no slacks: ``"zero"`` removes them, ``"free"`` drops their rows). Rows that
-    depend on no variable are dropped.
-
-    Parameters
-    ----------
-    design : ControllerDesign
-    free_states : sequence of str
-    through : mapping or (name, value) pairs, optional
-    reference, reference_direction : (3,) or (n_r + 1, 3) array_like, optional
-        Preview vector (18) and the step's direction; a (3,) vector is constant.
-    slack : {"free", "zero"}
-
-    Returns
-    -------
-    cmdlib.sets.Polytope or None
-        None when a dropped row fails: the QP is infeasible whatever the free variables.
+    depend on no variable are dropped; None when one of them fails (the QP is infeasible whatever
+    the free variables).  ``reference`` and ``reference_direction`` are (3,) (constant) or
+    (n_r + 1, 3) previews (18); ``through`` a mapping or (name, value) pairs.
 
     Raises
     ------
@@ -296,9 +284,7 @@ def max_step_translation(design, axis: str = "y", *, preview: bool = True, x: An
                                   reference_direction=_step_direction(design, axis, preview))
     if poly is None:
         raise RuntimeError("max_step_translation: the QP is infeasible at x for every step")
-    c = np.zeros(poly.dim)
-    c[0] = 1.0
-    res = _lp(poly, c, "max_step_translation")
+    res = _lp(poly, np.eye(poly.dim)[0], "max_step_translation")
     return StepTranslationLimit(axis, bool(preview), float(res.value), res.status == "unbounded", res.status,
                                 bool(design.layout.use_c_inf), slack, design.n_c)
 
@@ -357,15 +343,13 @@ def bisect(holds: Callable[[Any], bool], good, bad, *, tol: float = 0.0, scale: 
         good, bad = (mid, bad) if holds(mid) else (good, mid)
 
 
-def expected_set_covered(design, *, through: Any = None, slack: str = "free",
-                         half_widths: Mapping[str, float] | None = None) -> bool:
+def expected_set_covered(design, *, through: Any = None, slack: str = "free") -> bool:
     """Whether the QP is feasible on the whole expected violation set (Section III-H): the one coverage test.
 
-    The box (``half_widths``, default :data:`cmdlib.paper.EXPECTED_VIOLATION`; other states at
-    ``through``) is covered iff its corners are (the set is convex): one exact LP per corner.
+    The box :data:`cmdlib.paper.EXPECTED_VIOLATION` (other states at ``through``) is covered iff its
+    corners are (the set is convex): one exact LP per corner.
     """
-    widths = dict(EXPECTED_VIOLATION if half_widths is None else half_widths)
-    base = dict(through_pairs(through))
+    widths, base = dict(EXPECTED_VIOLATION), dict(through_pairs(through))
     names = list(widths)
     for signs in np.array(np.meshgrid(*[[-1.0, 1.0]] * len(names))).T.reshape(-1, len(names)):
         point = base | {n: s * widths[n] for n, s in zip(names, signs)}

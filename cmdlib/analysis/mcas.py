@@ -49,10 +49,12 @@ class MCASSection:
 
     def report(self) -> dict:
         """JSON-able dict of everything but the vertices."""
-        return {"axes": list(self.axes), "through": dict(self.through), "slack": self.slack, "area": self.area,
-                "n_vertices": int(self.vertices.shape[0]), "n_lps": self.n_lps, "tol": self.tol,
-                "scale": list(self.scale), "converged": self.converged, "empty": self.empty,
-                "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s}
+        return {
+            "axes": list(self.axes), "through": dict(self.through), "slack": self.slack,
+            "area": self.area, "n_vertices": int(self.vertices.shape[0]), "n_lps": self.n_lps,
+            "tol": self.tol, "scale": list(self.scale), "converged": self.converged, "empty": self.empty,
+            "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s,
+        }
 
 
 def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: Any = None,
@@ -63,6 +65,7 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
 
     Parameters
     ----------
+    design : ControllerDesign
     axes : (2,) sequence of str
         The two states, e.g. ``("v_y", "theta_p")`` as in Figs 5-6.
     through : mapping or (name, value) pairs, optional
@@ -78,6 +81,10 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
         Half-width (scaled units) of the box that clips an unbounded section.
     max_lps : int
         LP budget of the refinement.
+
+    Returns
+    -------
+    MCASSection
     """
     t0 = time.perf_counter()
     axes = tuple(axes)
