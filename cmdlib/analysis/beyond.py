@@ -27,16 +27,8 @@ from cmdlib.validate import check_count
 
 from .timing import replay
 
-__all__ = [
-    "BlockingRow",
-    "BlockingStudy",
-    "replay_step_times",
-    "blocking_study",
-    "blocking_designs",
-    "blocking_findings",
-    "InputDisturbancePlant",
-    "final_error_rows",
-]
+__all__ = ["BlockingRow", "BlockingStudy", "replay_step_times", "blocking_study", "blocking_designs",
+           "blocking_findings", "InputDisturbancePlant", "final_error_rows"]
 
 
 @dataclass(frozen=True)
@@ -95,18 +87,9 @@ def replay_step_times(design: ControllerDesign | BlockedDesign, result: Simulati
 
 def blocking_study(designs: Mapping[str, ControllerDesign | BlockedDesign], *, scenario: str = "figure8",
                    plant: str = "nonlinear", backend: str = "daqp", repeats: int = 3) -> BlockingStudy:
-    """Run a scenario with several (blocked or full) designs and tabulate them (Section VI).
-
-    Parameters
-    ----------
-    designs : mapping label -> ControllerDesign or BlockedDesign
-    scenario : str
-        Its initial state, reference and duration are used (default the figure-of-8).
-    plant : {"nonlinear", "linear"}
-    backend : str
-    repeats : int
-        Timing replays per controller (:func:`replay_step_times`).
-    """
+    """Run ``scenario`` (its initial state, reference and duration) with several (blocked or full) designs,
+    by label, and tabulate them (Section VI); ``repeats`` timing replays per controller
+    (:func:`replay_step_times`)."""
     sc = get_scenario(scenario)
     rows, results = [], {}
     for label, design in designs.items():
@@ -165,9 +148,7 @@ class InputDisturbancePlant:
     N m; :func:`cmdlib.closedloop.simulate` integrates its ``rhs(t, x, u)``."""
 
     def __init__(self, A: Any, B: Any, d: Any) -> None:
-        self.A = np.array(A, dtype=float)
-        self.B = np.array(B, dtype=float)
-        self.d = np.array(d, dtype=float)
+        self.A, self.B, self.d = (np.array(v, dtype=float) for v in (A, B, d))
         if self.d.shape != (self.B.shape[1],):
             raise ValueError(f"d must have shape ({self.B.shape[1]},), got {self.d.shape}")
 

@@ -25,18 +25,8 @@ from cmdlib.closedloop import SimulationResult, final_tracking_error, overshoot,
 from cmdlib.controller import ControllerDesign, ControllerSettings, design_controller
 from cmdlib.model import OUTPUT_NAMES
 
-__all__ = [
-    "D8_CASES",
-    "PAPER_DOF",
-    "cinf_weight_runs",
-    "cinf_weight_rows",
-    "output_start_runs",
-    "output_start_rows",
-    "mas_eps_rows",
-    "dof_rows",
-    "slack_ordering_rows",
-    "plant_summaries",
-]
+__all__ = ["D8_CASES", "PAPER_DOF", "cinf_weight_runs", "cinf_weight_rows", "output_start_runs", "output_start_rows",
+           "mas_eps_rows", "dof_rows", "slack_ordering_rows", "plant_summaries"]
 
 #: (scenario, output state) pairs of the D8 comparison: each step and the state it pushes.
 D8_CASES = (("step-x", "v_x"), ("step-phi", "phi_dot"), ("step-y", "v_y"))
@@ -121,21 +111,17 @@ def mas_eps_rows(settings: ControllerSettings, eps: Sequence[float] = (1e-2, 1e-
     return rows
 
 
-def dof_rows(settings: ControllerSettings, *, design: ControllerDesign | None = None,
-             schemes: Sequence[str] = ("none", "shared", "individual")) -> list[dict[str, Any]]:
-    """Degrees of freedom of each slack scheme, built and counted (III-G).
+def dof_rows(settings: ControllerSettings, *, design: ControllerDesign | None = None) -> list[dict[str, Any]]:
+    """Degrees of freedom of each slack scheme (none, shared, individual), built and counted (III-G).
 
     Per scheme: perturbation, :math:`c_\\infty` and slack columns, the DoF of the built design,
     the count of ``design.dof_by_scheme()`` (default: the design of ``settings``) and the paper's
     statement.
     """
     counts = (design if design is not None else design_controller(settings)).dof_by_scheme()
-    rows = []
-    for name in schemes:
-        d = design_controller(dataclasses.replace(settings, slack=name))
-        rows.append({"scheme": name, "c_hat": 4 * d.n_c, "c_inf": d.layout.n_cinf, "slacks n_s": d.n_s,
-                     "DoF": d.dof, "dof_by_scheme()": counts[name], "paper": PAPER_DOF.get(name, "")})
-    return rows
+    designs = {name: design_controller(dataclasses.replace(settings, slack=name)) for name in PAPER_DOF}
+    return [{"scheme": name, "c_hat": 4 * d.n_c, "c_inf": d.layout.n_cinf, "slacks n_s": d.n_s, "DoF": d.dof,
+             "dof_by_scheme()": counts[name], "paper": PAPER_DOF[name]} for name, d in designs.items()]
 
 
 def slack_ordering_rows(orderings: Mapping[str, ControllerSettings],

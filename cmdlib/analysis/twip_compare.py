@@ -141,19 +141,9 @@ def sideways_comparison(distance: float = SIDEWAYS["distance"], *, cmd_design=No
     """The CMD and the TWIP move ``distance`` (m) along the world ``x``, the wheel axis at the start.
 
     The CMD with one step ``r = (distance, 0, 0)``; the TWIP turns to ``-pi/2``, drives and turns
-    back (module docstring). Each leg runs for ``duration`` (s) and must settle in it.
-
-    Parameters
-    ----------
-    distance : float
-    cmd_design, twip_design : ControllerDesign, optional
-        Default ``design_controller(paper_settings())`` and ``design_controller(twip_settings(), TWIP_MODEL)``.
-    duration : float
-
-    Returns
-    -------
-    (SidewaysRun, SidewaysRun)
-        The CMD's (one leg) and the TWIP's (three legs); :meth:`SidewaysRun.row` are table rows.
+    back (module docstring). Each leg runs for ``duration`` (s) and must settle in it.  The designs
+    default to ``design_controller(paper_settings())`` and ``design_controller(twip_settings(), TWIP_MODEL)``.
+    Returns the CMD's run (one leg) and the TWIP's (three legs); :meth:`SidewaysRun.row` are table rows.
     """
     cmd_design = design_controller(paper_settings()) if cmd_design is None else cmd_design
     twip_design = design_controller(twip_settings(), TWIP_MODEL) if twip_design is None else twip_design
