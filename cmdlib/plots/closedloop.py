@@ -16,44 +16,59 @@ from cmdlib.model import OUTPUT_NAMES, OUTPUT_STATE_INDICES, STATE_NAMES
 from cmdlib.plots.style import (FIG10_REFERENCE, REFERENCE, SERIES, STATE_LABELS, Drawn, axes_grid, axes_or_new,
                                 draw_series, limit_lines)
 
-__all__ = ["plot_step_response", "plot_regulation", "plot_xy_trajectory", "plot_state_traces", "plot_exec_time",
-           "plot_state_comparison", "plot_path_difference", "plot_preview_gains", "plot_run_comparison"]
+__all__ = ["draw_panels", "plot_step_response", "plot_regulation", "plot_xy_trajectory", "plot_state_traces",
+           "plot_exec_time", "plot_state_comparison", "plot_path_difference", "plot_preview_gains", "plot_run_comparison"]
 
 _AXIS_INDEX = {"x": 0, "y": 1, "phi": 2}
-_VELOCITY = {"x": ("v_x", 4, r"$v_x$ (m/s)"), "y": ("v_y", 5, r"$v_y$ (m/s)"), "phi": ("phi_dot", 6, r"$\dot\phi$ (rad/s)")}
+_VELOCITY = {"x": "v_x", "y": "v_y", "phi": "phi_dot"}
 _POSITION_LABEL = {"x": r"$x$ (m)", "y": r"$y$ (m)", "phi": r"$\phi$ (rad)"}
 _OUTPUT_LIMIT_OF_STATE = dict(zip(OUTPUT_STATE_INDICES, OUTPUT_NAMES))
+#: Panels of the four wheels: result field, legend label of wheel %d, axis label.
+_WHEEL_PANELS = {"tau": ("u", r"\tau_{%d}", r"$\tau$ (N m)"), "c0": ("c0", r"c_{0,%d}", r"$c_0$ (N m)"),
+                 "c_inf": ("c_inf", r"c_{\infty,%d}", r"$c_\infty$ (N m)")}
+
+
+def draw_panels(result, ax, states=None) -> dict:
+    """Draw a closed loop on the named panels ``ax`` (name -> Axes) in the layout of Figs 7-9 and 12-15.
+
+    ``"tau"`` (with the limits, dot-dashed), ``"c0"``, ``"c_inf"`` (the four wheels), ``"J"``,
+    ``"t_exec"`` (:func:`plot_exec_time`) or a state: the panel's name or ``states[name]``, a position
+    with its dashed reference, another state with its limits.  The last two panels get the time
+    label.  Returns the artists by panel name.
+    """
+    t, limits, art = result.t, result.settings.get("output_limits") or {}, {}
+    for name, a in ax.items():
+        if name == "t_exec":
+            art[name] = plot_exec_time(result, ax=a).artists["t_exec"]
+            continue
+        if name in _WHEEL_PANELS:
+            field, sub, label = _WHEEL_PANELS[name]
+            wheels = [f"${sub % (j + 1)}$" for j in range(4)]
+            art[name] = draw_series(a, t, getattr(result, field), wheels, "steps-post")
+            if name == "tau":
+                art[name] += limit_lines(a, result.settings.get("torque_limit"))
+                a.legend(ncol=2, loc="best")
+        elif name == "J":
+            art[name], label = draw_series(a, t, result.J, None), r"$J$"
+        else:
+            state = (states or {}).get(name, name)
+            i, label = STATE_NAMES.index(state), STATE_LABELS[STATE_NAMES.index(state)]
+            art[name] = draw_series(a, t, result.x[:, i], None)
+            if i < 3:
+                art[name] += a.plot(t, result.ref[:, i], drawstyle="steps-post", **REFERENCE)
+            else:
+                art[name] += limit_lines(a, limits.get(state))
+        a.set_ylabel(label)
+    for a in list(ax.values())[-2:]:
+        a.set_xlabel("t (s)")
+    return art
 
 
 def _response(result, axis, axes):
     names = ("tau", "c0", "c_inf", "J", "position", "theta_p", "velocity", "t_exec")
     fig, ax = axes_grid(axes, names, 4, 2, (7.2, 7.5))
-    t = result.t
-    limits = result.settings.get("output_limits") or {}
-    wheels = [rf"$\tau_{j + 1}$" for j in range(4)]
-    art = {"tau": draw_series(ax["tau"], t, result.u, wheels, "steps-post")
-           + limit_lines(ax["tau"], result.settings.get("torque_limit"))}
-    ax["tau"].set_ylabel(r"$\tau$ (N m)")
-    ax["tau"].legend(ncol=2, loc="best")
-    art["c0"] = draw_series(ax["c0"], t, result.c0, [rf"$c_{{0,{j + 1}}}$" for j in range(4)], "steps-post")
-    ax["c0"].set_ylabel(r"$c_0$ (N m)")
-    art["c_inf"] = draw_series(ax["c_inf"], t, result.c_inf, [rf"$c_{{\infty,{j + 1}}}$" for j in range(4)], "steps-post")
-    ax["c_inf"].set_ylabel(r"$c_\infty$ (N m)")
-    art["J"] = draw_series(ax["J"], t, result.J, None)
-    ax["J"].set_ylabel(r"$J$")
-    i = _AXIS_INDEX[axis]
-    art["position"] = draw_series(ax["position"], t, result.x[:, i], None) + ax["position"].plot(
-        t, result.ref[:, i], drawstyle="steps-post", **REFERENCE)
-    ax["position"].set_ylabel(_POSITION_LABEL[axis])
-    art["theta_p"] = draw_series(ax["theta_p"], t, result.x[:, 3], None) + limit_lines(ax["theta_p"], limits.get("theta_p"))
-    ax["theta_p"].set_ylabel(r"$\theta_p$ (rad)")
-    vname, vi, vlabel = _VELOCITY[axis]
-    art["velocity"] = draw_series(ax["velocity"], t, result.x[:, vi], None) + limit_lines(ax["velocity"], limits.get(vname))
-    ax["velocity"].set_ylabel(vlabel)
-    art["t_exec"] = plot_exec_time(result, ax=ax["t_exec"]).artists["t_exec"]
-    for name in ("velocity", "t_exec"):
-        ax[name].set_xlabel("t (s)")
-    return Drawn(fig, ax, art)
+    return Drawn(fig, ax, draw_panels(result, ax, {"position": STATE_NAMES[_AXIS_INDEX[axis]],
+                                                   "velocity": _VELOCITY[axis]}))
 
 
 def plot_step_response(result, *, axis: str | None = None, axes=None) -> Drawn:

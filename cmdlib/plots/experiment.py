@@ -9,8 +9,8 @@ from __future__ import annotations
 from cmdlib.analysis.montecarlo import MonteCarloStudy
 from cmdlib.closedloop import scenario_settings
 
-from .closedloop import plot_exec_time
-from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, axes_grid, axes_or_new, limit_lines
+from .closedloop import draw_panels
+from .style import CONSTRAINT, SERIES, Drawn, axes_grid, axes_or_new
 
 __all__ = ["FIGURE_PANELS", "plot_figure_panels", "plot_beside", "plot_offset_zoom", "plot_monte_carlo"]
 
@@ -28,13 +28,6 @@ FIGURE_PANELS = {
 _BLOCK_WIDTH_IN = 7.2
 _ROW_HEIGHT_IN = 1.55
 
-_PANEL_STATE = {"x": 0, "y": 1, "theta_p": 3, "v_x": 4, "v_y": 5}
-_PANEL_LABEL = {
-    "tau": r"$\tau$ (N m)", "c0": r"$c_0$ (N m)", "c_inf": r"$c_\infty$ (N m)", "J": r"$J$",
-    "x": r"$x$ (m)", "y": r"$y$ (m)", "theta_p": r"$\theta_p$ (rad)", "v_x": r"$v_x$ (m/s)",
-    "v_y": r"$v_y$ (m/s)",
-}
-
 
 def plot_figure_panels(result, figure: int, *, axes=None):
     """One run in the panel layout of the paper's Fig 12, 13, 14 or 15 (:data:`FIGURE_PANELS`) on ``axes``,
@@ -45,33 +38,7 @@ def plot_figure_panels(result, figure: int, *, axes=None):
     names = FIGURE_PANELS[figure]
     nrows = len(names) // 2
     fig, ax = axes_grid(axes, names, nrows, 2, (_BLOCK_WIDTH_IN, _ROW_HEIGHT_IN * nrows + 0.3))
-    t, limits, art = result.t, result.settings.get("output_limits") or {}, {}
-    for name in names:
-        a = ax[name]
-        if name == "t_exec":
-            art[name] = plot_exec_time(result, ax=a).artists["t_exec"]
-            continue
-        if name in ("tau", "c0", "c_inf"):
-            Y = {"tau": result.u, "c0": result.c0, "c_inf": result.c_inf}[name]
-            sub = {"tau": r"\tau_{%d}", "c0": r"c_{0,%d}", "c_inf": r"c_{\infty,%d}"}[name]
-            art[name] = [a.plot(t, Y[:, j], drawstyle="steps-post", label=f"${sub % (j + 1)}$", **SERIES[j])[0]
-                         for j in range(4)]
-            if name == "tau":
-                art[name] += limit_lines(a, result.settings.get("torque_limit"))
-                a.legend(ncol=2, loc="best")
-        elif name == "J":
-            art[name] = [a.plot(t, result.J, **SERIES[0])[0]]
-        else:
-            i = _PANEL_STATE[name]
-            art[name] = [a.plot(t, result.x[:, i], **SERIES[0])[0]]
-            if i < 3:
-                art[name].append(a.plot(t, result.ref[:, i], drawstyle="steps-post", **REFERENCE)[0])
-            else:
-                art[name] += limit_lines(a, limits.get(name))
-        a.set_ylabel(_PANEL_LABEL[name])
-    for name in names[-2:]:
-        ax[name].set_xlabel("t (s)")
-    return Drawn(fig, ax, art)
+    return Drawn(fig, ax, draw_panels(result, ax))
 
 
 def plot_beside(nominal, experiment, figure: int, *, labels=("simulation (Section IV)", "experiment-like plant"),
