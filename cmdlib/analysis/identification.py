@@ -38,11 +38,9 @@ __all__ = [
 ]
 
 #: The coefficients identified, with what each damps (fields of :class:`cmdlib.model.ViscousFriction`).
-DAMPING_TERMS = {
-    "k_vw": "axles: theta_i' - theta_p' (N m s/rad)",
-    "K_rw": "wheel-ground: theta_i' (v_x, v_y, phi') (N m s/rad)",
-    "k_vr": "rollers: v_x, along the axle (N m s/rad)",
-}
+DAMPING_TERMS = {"k_vw": "axles: theta_i' - theta_p' (N m s/rad)",
+                 "K_rw": "wheel-ground: theta_i' (v_x, v_y, phi') (N m s/rad)",
+                 "k_vr": "rollers: v_x, along the axle (N m s/rad)"}
 #: Runs the fit uses: (scenario, noise seed) on :func:`cmdlib.analysis.experiment.prototype_settings`.
 TRAINING_RUNS = (("step-y", 11), ("step-phi", 12), ("figure8", 13))
 #: Held-out runs of the validation (other scenarios, other seeds; "step-x" is Fig 14).
@@ -78,10 +76,8 @@ class RunData:
 
 
 def collect_run(scenario: str, seed: int, *, duration: float | None = None) -> RunData:
-    """A run of ``scenario`` on the prototype stand-in with noise seed ``seed`` (cached on disk).
-
-    ``duration`` in s (default the scenario's).
-    """
+    """A run of ``scenario`` on the prototype stand-in with noise seed ``seed``, ``duration`` s (default the
+    scenario's), cached on disk."""
     seed = check_count("seed", seed)
     settings = prototype_settings(seed=seed)
 
@@ -157,9 +153,8 @@ def fit_damping(runs: Sequence[RunData], params=TABLE_I) -> DampingFit:
     ValueError for none."""
     if not runs:
         raise ValueError("runs must hold at least one RunData")
-    parts = [damping_regressors(r, params) for r in runs]
-    y = np.concatenate([p[0] for p in parts])
-    Phi = np.vstack([p[1] for p in parts])
+    ys, Phis = zip(*(damping_regressors(r, params) for r in runs))
+    y, Phi = np.concatenate(ys), np.vstack(Phis)
     theta, _ = nnls(Phi, y)
     free, *_ = np.linalg.lstsq(Phi, y, rcond=None)
     resid = y - Phi @ theta
@@ -175,13 +170,9 @@ def prediction_errors(data: RunData, model: Model, *, horizon: int = 1) -> dict:
     """Weighted RMS error of ``model``'s velocity prediction ``horizon`` (>= 1) intervals ahead on a run.
 
     From every ``horizon``-th measured state the model's plant is integrated with the recorded
-    torques and compared with the measured velocities ``horizon`` intervals later.
-
-    Returns
-    -------
-    dict
-        ``rms`` (the four velocities, weighted as in the fit) and the plain RMS error of each
-        velocity (``v_x``, ``v_y`` m/s, ``phi_dot``, ``theta_p_dot`` rad/s).
+    torques and compared with the measured velocities ``horizon`` intervals later.  Returns ``rms`` (the
+    four velocities, weighted as in the fit) and the plain RMS error of each velocity (``v_x``, ``v_y``
+    m/s, ``phi_dot``, ``theta_p_dot`` rad/s).
     """
     horizon = check_count("horizon", horizon, 1)
     f = model.plant()
