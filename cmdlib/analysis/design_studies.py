@@ -1,16 +1,6 @@
-r"""Studies of the Section III design choices: the runs and tables of the controller chapter.
-
-Each study either runs closed loops (``*_runs``) or builds table rows from runs or designs
-(``*_rows``), so the rows can be checked on short runs without re-running the scenarios:
-
-* :func:`cinf_weight_runs`, :func:`cinf_weight_rows`: the weight :math:`W` of :math:`c_\infty`
-  (departure D7);
-* :func:`output_start_runs`, :func:`output_start_rows`: output rows from the current state or
-  from the next one (D8);
-* :func:`mas_eps_rows`: the :math:`\epsilon`-tightening of the MAS (D9);
-* :func:`dof_rows`: the degrees of freedom of the three slack schemes (III-G);
-* :func:`slack_ordering_rows`: the ordering of the shared slack weights (III-G);
-* :func:`plant_summaries`: nonlinear against linear plant summaries (Section IV).
+r"""Studies of the Section III design choices (departures D7-D9, III-G, Section IV): the runs and tables
+of the controller chapter.  Each study either runs closed loops (``*_runs``) or builds table rows from
+runs or designs (``*_rows``), so the rows can be checked on short runs without re-running the scenarios.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ import numpy as np
 from cmdlib.analysis.campaign import Campaign
 from cmdlib.analysis.mcas import MCASSection
 from cmdlib.model import STATE_NAMES
-from cmdlib.plots.style import CONSTRAINT, SERIES, STATE_LABELS, Drawn, axes_or_new
+from cmdlib.plots.style import CONSTRAINT, SERIES, STATE_LABELS, Drawn, axes_grid, axes_or_new
 
 __all__ = ["plot_final_errors", "plot_initial_states", "plot_torque", "INITIAL_PANELS"]
 
@@ -21,18 +21,6 @@ _FALL = {"marker": "x", "color": SERIES[1]["color"], "s": 18, "linewidths": 1.0,
 _OUTSIDE = {"marker": "o", "facecolors": "none", "edgecolors": SERIES[2]["color"], "s": 22, "linewidths": 0.8,
             "zorder": 3}
 _ALL = {"marker": ".", "color": "0.6", "s": 2, "linewidths": 0, "zorder": 1, "rasterized": True}
-
-
-def _axes(axes, n, figsize):
-    import matplotlib.pyplot as plt
-
-    if axes is None:
-        _, grid = plt.subplots(1, n, figsize=figsize, squeeze=False)
-        return list(grid.ravel())
-    flat = list(np.ravel(np.asarray(axes, dtype=object)))
-    if len(flat) != n:
-        raise ValueError(f"axes must hold {n} Axes, got {len(flat)}")
-    return flat
 
 
 def _log_bins(values: np.ndarray, floor: float, n: int = 40) -> np.ndarray:
@@ -47,18 +35,17 @@ def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) 
     Runs that fell have no final error and are left out. Errors below ``floor_mm`` (mm or mrad)
     are counted in the first bin; both axes are logarithmic.
     """
-    ax_pos, ax_head = _axes(axes, 2, (7.0, 2.6))
-    fell = campaign.columns["fell"]
-    fe = campaign.columns["final_error"][~fell]
+    fig, panels = axes_grid(axes, ("position", "heading"), 1, 2, (7.0, 2.6), sharex=False)
+    fe = campaign.columns["final_error"][~campaign.columns["fell"]]
     data = {"position": 1e3 * np.hypot(fe[:, 0], fe[:, 1]), "heading": 1e3 * np.abs(fe[:, 2])}
     labels = {"position": "final position error (mm)", "heading": "final heading error (mrad)"}
     art = {}
-    for (name, values), ax in zip(data.items(), (ax_pos, ax_head)):
-        v = np.maximum(values, floor_mm)
+    for name, ax in panels.items():
+        v = np.maximum(data[name], floor_mm)
         _, _, patches = ax.hist(v, bins=_log_bins(v, floor_mm), color=SERIES[0]["color"], alpha=0.85)
         ax.set(xscale="log", yscale="log", xlabel=labels[name], ylabel="runs")
         art[name] = list(patches)
-    return Drawn(ax_pos.figure, {"position": ax_pos, "heading": ax_head}, art)
+    return Drawn(fig, panels, art)
 
 
 def _section_patch(ax, section: MCASSection, label: str):
@@ -84,12 +71,13 @@ def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] 
     each run has all four drawn at once, so a point inside the section can still start outside the
     MCAS: the open circles come from each run's own first QP (``started_feasible``).
     """
-    flat = _axes(axes, len(INITIAL_PANELS), (7.2, 3.4))
+    fig, out_axes = axes_grid(axes, tuple(INITIAL_PANELS), 1, len(INITIAL_PANELS), (7.2, 3.4), sharex=False)
     c = campaign.columns
     fell, outside = c["fell"], ~c["started_feasible"]
     box = campaign.settings.initial_box()
-    out_axes, art = {}, {}
-    for ax, (panel, (sx, sy)) in zip(flat, INITIAL_PANELS.items()):
+    art = {}
+    for panel, (sx, sy) in INITIAL_PANELS.items():
+        ax = out_axes[panel]
         px, py = campaign.state(sx), campaign.state(sy)
         drawn = {"all": [ax.scatter(px, py, label=f"{len(campaign)} runs", **_ALL)]}
         section = (sections or {}).get(panel)
@@ -108,9 +96,8 @@ def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] 
         pad = 0.06 * np.maximum(hi - lo, 1e-3)
         ax.set(xlim=(lo[0] - pad[0], hi[0] + pad[0]), ylim=(lo[1] - pad[1], hi[1] + pad[1]),
                xlabel=STATE_LABELS[ix], ylabel=STATE_LABELS[iy])
-        out_axes[panel], art[panel] = ax, drawn
-    fig = flat[0].figure
-    handles, labels = flat[0].get_legend_handles_labels()
+        art[panel] = drawn
+    handles, labels = next(iter(out_axes.values())).get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=len(handles), fontsize=7, markerscale=1.5)
     return Drawn(fig, out_axes, art)
 
