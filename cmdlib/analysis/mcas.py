@@ -49,12 +49,10 @@ class MCASSection:
 
     def report(self) -> dict:
         """JSON-able dict of everything but the vertices."""
-        return {
-            "axes": list(self.axes), "through": dict(self.through), "slack": self.slack,
-            "area": self.area, "n_vertices": int(self.vertices.shape[0]), "n_lps": self.n_lps,
-            "tol": self.tol, "scale": list(self.scale), "converged": self.converged, "empty": self.empty,
-            "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s,
-        }
+        return {"axes": list(self.axes), "through": dict(self.through), "slack": self.slack, "area": self.area,
+                "n_vertices": int(self.vertices.shape[0]), "n_lps": self.n_lps, "tol": self.tol,
+                "scale": list(self.scale), "converged": self.converged, "empty": self.empty,
+                "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s}
 
 
 def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: Any = None,
@@ -65,7 +63,6 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
 
     Parameters
     ----------
-    design : ControllerDesign
     axes : (2,) sequence of str
         The two states, e.g. ``("v_y", "theta_p")`` as in Figs 5-6.
     through : mapping or (name, value) pairs, optional
@@ -81,10 +78,6 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
         Half-width (scaled units) of the box that clips an unbounded section.
     max_lps : int
         LP budget of the refinement.
-
-    Returns
-    -------
-    MCASSection
     """
     t0 = time.perf_counter()
     axes = tuple(axes)
@@ -101,11 +94,11 @@ def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: A
     A = np.array(poly.A)
     A[:, :2] *= scale
     sec = sets.Polytope(A, poly.b).project((0, 1), tol=tol, box=((-box, box), (-box, box)), max_lps=max_lps)
-    return MCASSection(
-        vertices=np.asarray(sec.vertices, dtype=float).reshape(-1, 2) * scale, axes=axes, through=fixed,
-        slack=slack, area=float(sec.area) * float(scale[0] * scale[1]), n_lps=int(sec.n_lps), tol=float(sec.tol),
-        scale=tuple(float(s) for s in scale), converged=bool(sec.converged), empty=bool(sec.empty),
-        bounded=bool(sec.bounded), max_gap=float(sec.max_gap), time_s=time.perf_counter() - t0)
+    return MCASSection(vertices=np.asarray(sec.vertices, dtype=float).reshape(-1, 2) * scale, axes=axes,
+                       through=fixed, slack=slack, area=float(sec.area) * float(scale[0] * scale[1]),
+                       n_lps=int(sec.n_lps), tol=float(sec.tol), scale=tuple(float(s) for s in scale),
+                       converged=bool(sec.converged), empty=bool(sec.empty), bounded=bool(sec.bounded),
+                       max_gap=float(sec.max_gap), time_s=time.perf_counter() - t0)
 
 
 def v_y_grid(step: float = SECTION_V_Y_STEP) -> np.ndarray:
@@ -141,16 +134,14 @@ def grid_agreement(section: MCASSection, grid: sets.GridSection) -> dict:
     positive outside), ``within_tol`` (all in ``[-1e-7, tol + 1e-7]``) and ``range_mismatches`` (grid
     points whose feasibility disagrees with the polygon's p1-range beyond the tolerance).
     """
-    V = np.asarray(section.vertices, dtype=float)
-    scale = np.asarray(section.scale, dtype=float)
+    V, scale = np.asarray(section.vertices, dtype=float), np.asarray(section.scale, dtype=float)
     W = V / scale
     E = np.roll(W, -1, axis=0) - W
     keep = np.linalg.norm(E, axis=1) > 0
     N = np.column_stack([E[keep, 1], -E[keep, 0]])
     N /= np.linalg.norm(N, axis=1, keepdims=True)
     M = (W + 0.5 * E)[keep]
-    ok = np.asarray(grid.feasible, dtype=bool)
-    p1 = np.asarray(grid.p1, dtype=float)
+    ok, p1 = np.asarray(grid.feasible, dtype=bool), np.asarray(grid.p1, dtype=float)
     pts = np.vstack([np.column_stack([p1[ok], np.asarray(grid.lo)[ok]]),
                      np.column_stack([p1[ok], np.asarray(grid.hi)[ok]])]) / scale
     dist = (pts @ N.T - np.einsum("ij,ij->i", N, M)).max(axis=1) if pts.size else np.zeros(0)
@@ -158,13 +149,11 @@ def grid_agreement(section: MCASSection, grid: sets.GridSection) -> dict:
     lo1, hi1 = (V[:, 0].min(), V[:, 0].max()) if V.size else (np.inf, -np.inf)
     inside = (p1 >= lo1 + margin) & (p1 <= hi1 - margin)
     outside = (p1 < lo1 - margin) | (p1 > hi1 + margin)
-    return {
-        "n_grid": int(ok.sum()), "grid_lps": int(grid.n_lps), "polygon_lps": int(section.n_lps),
-        "max_outside": float(dist.max()) if dist.size else 0.0,
-        "min_outside": float(dist.min()) if dist.size else 0.0,
-        "within_tol": bool(dist.size == 0 or (dist.min() >= -1e-7 and dist.max() <= section.tol + 1e-7)),
-        "range_mismatches": int(np.sum(inside & ~ok) + np.sum(outside & ok)),
-    }
+    return {"n_grid": int(ok.sum()), "grid_lps": int(grid.n_lps), "polygon_lps": int(section.n_lps),
+            "max_outside": float(dist.max()) if dist.size else 0.0,
+            "min_outside": float(dist.min()) if dist.size else 0.0,
+            "within_tol": bool(dist.size == 0 or (dist.min() >= -1e-7 and dist.max() <= section.tol + 1e-7)),
+            "range_mismatches": int(np.sum(inside & ~ok) + np.sum(outside & ok))}
 
 
 def box_coverage(vertices: np.ndarray, half_widths: tuple[float, float]) -> float:

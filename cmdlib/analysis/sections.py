@@ -121,16 +121,12 @@ class SectionResult:
     def row(self) -> dict:
         """One row of a sweep table: the settings, the section's size and the design's."""
         s = self.spec.settings
-        row = {"n_c": s.n_c}
-        row.update({f"Q_{name}": q for name, q in zip(STATE_NAMES, s.Q)})
-        return row | {
-            "R": s.R[0][0], "through": _through_text(self.spec.through),
-            "n_vertices": int(self.section.vertices.shape[0]),
-            "area": self.section.area, "coverage": self.coverage, "covers": self.covers,
-            "mas_rows": self.mas_rows, "mas_output_rows": self.mas_output_rows, "n_s": self.n_s,
-            "dof": self.dof, "mas_build_time_s": self.mas_build_time_s, "n_lps": self.section.n_lps,
-            "section_time_s": self.section.time_s,
-        }
+        return {"n_c": s.n_c, **{f"Q_{name}": q for name, q in zip(STATE_NAMES, s.Q)}, "R": s.R[0][0],
+                "through": _through_text(self.spec.through), "n_vertices": int(self.section.vertices.shape[0]),
+                "area": self.section.area, "coverage": self.coverage, "covers": self.covers,
+                "mas_rows": self.mas_rows, "mas_output_rows": self.mas_output_rows, "n_s": self.n_s,
+                "dof": self.dof, "mas_build_time_s": self.mas_build_time_s, "n_lps": self.section.n_lps,
+                "section_time_s": self.section.time_s}
 
 
 def compute_section(spec: SectionSpec) -> SectionResult:
@@ -251,21 +247,15 @@ def parameter_sweeps(parameters: Sequence[str] = SWEEPS, *, executor: Any = None
     """Several :func:`sweep_specs` sweeps (defaults) as one parallel sweep: parameter -> results in value order."""
     groups = {p: sweep_specs(p) for p in parameters}
     flat = [spec for specs in groups.values() for spec in specs]
-    results = list(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress,
+    results = iter(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress,
                                  refresh=refresh))
-    out, k = {}, 0
-    for p, specs in groups.items():
-        out[p] = results[k:k + len(specs)]
-        k += len(specs)
-    return out
+    return {p: [next(results) for _ in specs] for p, specs in groups.items()}
 
 
 def sweep_table(results: Sequence[SectionResult], columns: Sequence[str] | None = None) -> list[dict]:
     """Rows of a sweep table (:meth:`SectionResult.row`), restricted to ``columns`` (in order; default all)."""
     rows = [r.row() for r in results]
-    if columns is None:
-        return rows
-    return [{c: row[c] for c in columns} for row in rows]
+    return rows if columns is None else [{c: row[c] for c in columns} for row in rows]
 
 
 def sweep_rows(sweeps: Mapping[str, Sequence[SectionResult]], columns: Sequence[str]) -> list[dict]:
@@ -305,14 +295,8 @@ def implied_limit_table(designs: Mapping[str, Any], states: Sequence[str] = ("th
                         slacks: Sequence[str] = SLACK_MODES) -> list[dict]:
     """The implied limits (39) of several labelled designs: one row per design and slack mode, a column
     ``"max <state>"`` per state (the limits are symmetric)."""
-    rows = []
-    for label, d in designs.items():
-        for slack in slacks:
-            row = {"design": label, "slacks": slack}
-            for state in states:
-                row[f"max {state}"] = implied_limit(d, state, slack=slack).upper
-            rows.append(row)
-    return rows
+    return [{"design": label, "slacks": slack, **{f"max {s}": implied_limit(d, s, slack=slack).upper for s in states}}
+            for label, d in designs.items() for slack in slacks]
 
 
 def covering_table(figures: Sequence[str] = FIGURES, throughs: Sequence[Any] = ((), HATCHED),
@@ -338,23 +322,16 @@ def _smallest_covering_task(task: tuple) -> int | None:
 
 def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "free",
                    tol: float = 1e-4) -> dict:
-    """The section of Fig 5/6 at ``n_c`` as JSON data (``python -m cmdlib section``).
-
-    Returns
-    -------
-    dict
-        ``"vertices"``: ``[[v_y, theta_p], ...]`` counter-clockwise; the
-        :meth:`~cmdlib.analysis.mcas.MCASSection.report`; ``figure``, ``n_c``, ``coverage``,
-        ``covers``, ``mas_rows``, ``mas_output_rows``, ``n_s``, ``dof``, ``mas_build_time_s``.
-    """
+    """The section of Fig 5/6 at ``n_c`` as JSON data (``python -m cmdlib section``): ``"vertices"``
+    (``[[v_y, theta_p], ...]`` counter-clockwise), the :meth:`~cmdlib.analysis.mcas.MCASSection.report`,
+    ``figure``, ``n_c``, ``coverage``, ``covers``, ``mas_rows``, ``mas_output_rows``, ``n_s``, ``dof``,
+    ``mas_build_time_s``."""
     res = section_sweep([SectionSpec(figure_settings(figure, n_c), through=through_pairs(through),
                                      slack=slack, tol=tol)], max_workers=1, progress=False)[0]
-    out = {"vertices": res.section.vertices.tolist(), "figure": figure, "n_c": int(n_c)}
-    out.update(res.section.report())
-    out.update({"coverage": res.coverage, "covers": res.covers, "mas_rows": res.mas_rows,
-                "mas_output_rows": res.mas_output_rows, "n_s": res.n_s, "dof": res.dof,
-                "mas_build_time_s": res.mas_build_time_s})
-    return out
+    return {"vertices": res.section.vertices.tolist(), "figure": figure, "n_c": int(n_c), **res.section.report(),
+            "coverage": res.coverage, "covers": res.covers, "mas_rows": res.mas_rows,
+            "mas_output_rows": res.mas_output_rows, "n_s": res.n_s, "dof": res.dof,
+            "mas_build_time_s": res.mas_build_time_s}
 
 
 def rebuild_cache(*, executor: Any = None, max_workers: int | None = None, progress: bool = True,
