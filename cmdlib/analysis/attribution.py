@@ -325,16 +325,16 @@ def _searches(differing) -> dict:
     return out
 
 
-def attribution_study(*, identified: bool = True, progress: bool = False) -> AttributionStudy:
-    """Recompute every differing claim under every factor, the torque searches and the combination.
+def attribution_study(*, progress: bool = False) -> AttributionStudy:
+    """Recompute every differing claim under every factor (with Table I and the damping of
+    :func:`cmdlib.analysis.identification.identified_model`), the torque searches and the combination.
 
     Every value comes from :func:`cmdlib.analysis.scoreboard.evaluate` (cached on disk), so a second
-    call only reads the cache. ``identified`` includes Table I with the damping of
-    :func:`cmdlib.analysis.identification.identified_model`; ``progress`` shows a tqdm bar.
+    call only reads the cache; ``progress`` shows a tqdm bar.
     """
     baseline = {c: claim_value(c, BASELINE) for c in STUDIED}
     differing = tuple(c for c in STUDIED if not _agrees(c, baseline[c]))
-    variants = factor_variants(identification.identified_model() if identified else None)
+    variants = factor_variants(identification.identified_model())
     claims = differing
     if progress:
         from tqdm import tqdm

@@ -46,12 +46,8 @@ class ParameterMismatch:
     Parameters
     ----------
     percent : float
-        Half-width of the draw, percent, ``0 <= percent < 100`` (0: the plant is Table I).
-
-    Raises
-    ------
-    ValueError
-        ``percent`` outside ``[0, 100)``, a negative seed.
+        Half-width of the draw, percent, ``0 <= percent < 100`` (0: the plant is Table I; else ValueError,
+        as for a negative seed).
     """
 
     percent: float = 0.0
@@ -94,12 +90,8 @@ class MeasurementNoise:
     ----------
     std : (8,) tuple of float
         Standard deviation per state in the paper's order; zeros (the default) switch the noise
-        off (:data:`PROTOTYPE_NOISE_STD`: the prototype's).
-
-    Raises
-    ------
-    ValueError
-        Wrong length, negative or non-finite entries, negative seed.
+        off (:data:`PROTOTYPE_NOISE_STD`: the prototype's); ValueError for a wrong length, negative or
+        non-finite entries, or a negative seed.
     """
 
     std: tuple = (0.0,) * 8

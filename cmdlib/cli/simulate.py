@@ -108,12 +108,10 @@ def run(args) -> int:
     summary = closedloop.scenario_summary(result)
     written = result.save(out, csv=args.csv, summary=summary)
     health = result.health
-    print(
-        f"{args.scenario}: {summary['n_samples']} steps, max |tau| = {summary['max_abs_input']:.6g} N m, "
-        f"final error = {summary['final_tracking_error']}, MAS entry = {summary['mas_entry_time']} s, "
-        f"step time median/max = {1e3 * summary['step_time_median']:.3f}/{1e3 * summary['step_time_max']:.3f} ms; "
-        f"wrote {' and '.join(str(p) for p in written.values())}"
-    )
+    print(f"{args.scenario}: {summary['n_samples']} steps, max |tau| = {summary['max_abs_input']:.6g} N m, "
+          f"final error = {summary['final_tracking_error']}, MAS entry = {summary['mas_entry_time']} s, "
+          f"step time median/max = {1e3 * summary['step_time_median']:.3f}/{1e3 * summary['step_time_max']:.3f} ms; "
+          f"wrote {' and '.join(str(p) for p in written.values())}")
     status = EXIT_OK
     viol = summary["input_violation"]
     if viol > INPUT_LIMIT_TOL:
