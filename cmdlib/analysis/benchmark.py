@@ -148,7 +148,7 @@ def time_one_off(config: BenchConfig, log: Callable[[str], None] | None = None) 
         if not config.model_cold:
             _model_probe(tmp, cold=False)          # populate the temporary cache
         out["model"]["cached"] = _model_probe(tmp, cold=False)
-    for nc in config.cold_design_n_c:
+    for nc in config.n_c if config.design_n_c is None else config.design_n_c:
         out["design"][str(nc)] = _time_design(nc)
     if config.feasibility:
         t_all = time.perf_counter()

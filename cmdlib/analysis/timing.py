@@ -143,11 +143,6 @@ class BenchConfig:
             if getattr(self, key) is not None:
                 setv(key, _ints(key, getattr(self, key), 1))
 
-    @property
-    def cold_design_n_c(self) -> tuple[int, ...]:
-        """Horizons whose design is timed from scratch."""
-        return self.n_c if self.design_n_c is None else self.design_n_c
-
     def to_dict(self) -> dict:
         """The settings as a JSON-able dict."""
         return {f.name: to_jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
