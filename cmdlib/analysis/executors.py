@@ -1,12 +1,10 @@
 """Where a sweep runs: in this process, on a local process pool, or on a Dask cluster.
 
-:func:`make_executor` turns two settings into a context manager yielding an executor for
-:func:`cmdlib.analysis.sweep.run_sweep` (or any code using ``submit``), shut down on exit:
-``make_executor()`` is ``$CMDLIB_SCHEDULER`` if set, else a process pool with one worker per
-core; ``workers=1`` this process (:class:`SerialExecutor`); ``workers=N`` a :class:`ProcessPool`;
-``"local"`` a ``distributed.LocalCluster`` of N single-threaded worker processes; an address
-(``"tcp://HOST:PORT"``) the running Dask scheduler there (its cluster decides the workers and
-is left running).  ``workers=...`` alone always means this machine.
+:func:`make_executor` turns two settings (what each means: :func:`resolve_engine`) into a context
+manager yielding an executor for :func:`cmdlib.analysis.sweep.run_sweep` (or any code using
+``submit``), shut down on exit: :class:`SerialExecutor`, :class:`ProcessPool`, or a
+``distributed.LocalCluster`` of single-threaded workers or the running Dask scheduler at an address
+(its cluster decides the workers and is left running) behind a :class:`DaskExecutor`.
 
 Dask (the ``cmdlib[dask]`` extra) is imported only when a Dask engine is asked for.  Every
 worker connected when the executor is handed out must run this ``cmdlib``
