@@ -56,19 +56,16 @@ class _HelpWithScenarios(argparse.Action):
         parser.exit()
 
 
-
 def compiled_controller(design):
     """The design's exported C step (``--controller c``): :func:`cmdlib.export.compiled_controller`."""
     return export.compiled_controller(design)
 
+
 def add_parser(subparsers) -> None:
     """Register ``simulate`` and its options."""
-    p = subparsers.add_parser(
-        "simulate", add_help=False,
-        description="Run a Section IV scenario on the nonlinear (or linear) plant.",
-        epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = subparsers.add_parser("simulate", add_help=False, epilog=_EPILOG,
+                              formatter_class=argparse.RawDescriptionHelpFormatter,
+                              description="Run a Section IV scenario on the nonlinear (or linear) plant.")
     p.add_argument("-h", "--help", action=_HelpWithScenarios, help="show this help message and exit")
     p.add_argument("scenario", metavar="SCENARIO", choices=SCENARIO_NAMES, help="scenario name (listed below)")
     p.add_argument("--nc", type=bounded_int(1, MAX_N_C), default=None, metavar="N",
@@ -111,12 +108,10 @@ def run(args) -> int:
     summary = closedloop.scenario_summary(result)
     written = result.save(out, csv=args.csv, summary=summary)
     health = result.health
-    print(
-        f"{args.scenario}: {summary['n_samples']} steps, max |tau| = {summary['max_abs_input']:.6g} N m, "
-        f"final error = {summary['final_tracking_error']}, MAS entry = {summary['mas_entry_time']} s, "
-        f"step time median/max = {1e3 * summary['step_time_median']:.3f}/{1e3 * summary['step_time_max']:.3f} ms; "
-        f"wrote {' and '.join(str(p) for p in written.values())}"
-    )
+    print(f"{args.scenario}: {summary['n_samples']} steps, max |tau| = {summary['max_abs_input']:.6g} N m, "
+          f"final error = {summary['final_tracking_error']}, MAS entry = {summary['mas_entry_time']} s, "
+          f"step time median/max = {1e3 * summary['step_time_median']:.3f}/{1e3 * summary['step_time_max']:.3f} ms; "
+          f"wrote {' and '.join(str(p) for p in written.values())}")
     status = EXIT_OK
     viol = summary["input_violation"]
     if viol > INPUT_LIMIT_TOL:

@@ -10,7 +10,7 @@ import numpy as np
 from cmdlib.analysis.campaign import Campaign
 from cmdlib.analysis.mcas import MCASSection
 from cmdlib.model import STATE_NAMES
-from cmdlib.plots.style import CONSTRAINT, SERIES, STATE_LABELS, Drawn
+from cmdlib.plots.style import CONSTRAINT, SERIES, STATE_LABELS, Drawn, axes_grid, axes_or_new
 
 __all__ = ["plot_final_errors", "plot_initial_states", "plot_torque", "INITIAL_PANELS"]
 
@@ -23,53 +23,29 @@ _OUTSIDE = {"marker": "o", "facecolors": "none", "edgecolors": SERIES[2]["color"
 _ALL = {"marker": ".", "color": "0.6", "s": 2, "linewidths": 0, "zorder": 1, "rasterized": True}
 
 
-def _axes(axes, n, figsize):
-    import matplotlib.pyplot as plt
-
-    if axes is None:
-        _, grid = plt.subplots(1, n, figsize=figsize, squeeze=False)
-        return list(grid.ravel())
-    flat = list(np.ravel(np.asarray(axes, dtype=object)))
-    if len(flat) != n:
-        raise ValueError(f"axes must hold {n} Axes, got {len(flat)}")
-    return flat
-
-
 def _log_bins(values: np.ndarray, floor: float, n: int = 40) -> np.ndarray:
     hi = max(float(np.max(values)) if values.size else floor * 10, floor * 10)
     return np.geomspace(floor, hi * 1.05, n)
 
 
 def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) -> Drawn:
-    """Histograms of the final position error ``|(e_x, e_y)|`` (mm) and heading error (mrad).
+    """Histograms of the final position error ``|(e_x, e_y)|`` (mm) and heading error (mrad) on 2 ``axes``:
+    panels "position", "heading".
 
     Runs that fell have no final error and are left out. Errors below ``floor_mm`` (mm or mrad)
     are counted in the first bin; both axes are logarithmic.
-
-    Parameters
-    ----------
-    campaign : Campaign
-    floor_mm : float
-        Smallest error drawn, mm (position) and mrad (heading).
-    axes : sequence of 2 Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels "position", "heading".
     """
-    ax_pos, ax_head = _axes(axes, 2, (7.0, 2.6))
-    fell = campaign.columns["fell"]
-    fe = campaign.columns["final_error"][~fell]
+    fig, panels = axes_grid(axes, ("position", "heading"), 1, 2, (7.0, 2.6), sharex=False)
+    fe = campaign.columns["final_error"][~campaign.columns["fell"]]
     data = {"position": 1e3 * np.hypot(fe[:, 0], fe[:, 1]), "heading": 1e3 * np.abs(fe[:, 2])}
     labels = {"position": "final position error (mm)", "heading": "final heading error (mrad)"}
     art = {}
-    for (name, values), ax in zip(data.items(), (ax_pos, ax_head)):
-        v = np.maximum(values, floor_mm)
+    for name, ax in panels.items():
+        v = np.maximum(data[name], floor_mm)
         _, _, patches = ax.hist(v, bins=_log_bins(v, floor_mm), color=SERIES[0]["color"], alpha=0.85)
         ax.set(xscale="log", yscale="log", xlabel=labels[name], ylabel="runs")
         art[name] = list(patches)
-    return Drawn(ax_pos.figure, {"position": ax_pos, "heading": ax_head}, art)
+    return Drawn(fig, panels, art)
 
 
 def _section_patch(ax, section: MCASSection, label: str):
@@ -87,30 +63,21 @@ def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] 
                         axes=None) -> Drawn:
     """The initial states of every run, the falls (x) and the runs that started outside the MCAS (o).
 
-    Parameters
-    ----------
-    campaign : Campaign
-    sections : mapping, optional
-        Panel name of :data:`INITIAL_PANELS` -> the MCAS section in that plane
-        (:func:`cmdlib.analysis.mcas.mcas_section` with the same two states), drawn filled
-        behind the points; the axes then show the whole section.  A section fixes the other
-        states at zero, while each run has all four drawn at once, so a point inside the
-        section can still start outside the MCAS: the open circles come from each run's own
-        first QP (``started_feasible``).
-    axes : sequence of 2 Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panels ``"v_y-theta_p"`` and ``"v_x-phi_dot"``; artists "all", "fell", "outside",
-        "section" and "box" (the range of the draw, dashed) of each.
+    Panels ``"v_y-theta_p"`` and ``"v_x-phi_dot"`` (2 ``axes``, optional); artists "all", "fell",
+    "outside", "section" and "box" (the range of the draw, dashed) of each.  ``sections`` maps a panel
+    name of :data:`INITIAL_PANELS` to the MCAS section in that plane
+    (:func:`cmdlib.analysis.mcas.mcas_section` with the same two states), drawn filled behind the
+    points; the axes then show the whole section.  A section fixes the other states at zero, while
+    each run has all four drawn at once, so a point inside the section can still start outside the
+    MCAS: the open circles come from each run's own first QP (``started_feasible``).
     """
-    flat = _axes(axes, len(INITIAL_PANELS), (7.2, 3.4))
+    fig, out_axes = axes_grid(axes, tuple(INITIAL_PANELS), 1, len(INITIAL_PANELS), (7.2, 3.4), sharex=False)
     c = campaign.columns
     fell, outside = c["fell"], ~c["started_feasible"]
     box = campaign.settings.initial_box()
-    out_axes, art = {}, {}
-    for ax, (panel, (sx, sy)) in zip(flat, INITIAL_PANELS.items()):
+    art = {}
+    for panel, (sx, sy) in INITIAL_PANELS.items():
+        ax = out_axes[panel]
         px, py = campaign.state(sx), campaign.state(sy)
         drawn = {"all": [ax.scatter(px, py, label=f"{len(campaign)} runs", **_ALL)]}
         section = (sections or {}).get(panel)
@@ -129,9 +96,8 @@ def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] 
         pad = 0.06 * np.maximum(hi - lo, 1e-3)
         ax.set(xlim=(lo[0] - pad[0], hi[0] + pad[0]), ylim=(lo[1] - pad[1], hi[1] + pad[1]),
                xlabel=STATE_LABELS[ix], ylabel=STATE_LABELS[iy])
-        out_axes[panel], art[panel] = ax, drawn
-    fig = flat[0].figure
-    handles, labels = flat[0].get_legend_handles_labels()
+        art[panel] = drawn
+    handles, labels = next(iter(out_axes.values())).get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=len(handles), fontsize=7, markerscale=1.5)
     return Drawn(fig, out_axes, art)
 
@@ -140,19 +106,10 @@ def plot_torque(campaign: Campaign, *, ax=None) -> Drawn:
     """The controller's largest ``|tau|`` of every run before the safety clip, against the hard limit.
 
     A run drawn above the limit (dot-dashed) needed the clip: its applied input was moved to
-    the limit (``input_violation`` of its record is the excess).  The axis is logarithmic.
-
-    Parameters
-    ----------
-    campaign : Campaign
-    ax : Axes, optional
-
-    Returns
-    -------
-    Drawn
-        Panel "torque"; artists "runs", "clipped" (the runs that needed the clip, x) and "limit".
+    the limit (``input_violation`` of its record is the excess).  The axis is logarithmic.  Panel
+    "torque"; artists "runs", "clipped" (the runs that needed the clip, x) and "limit".
     """
-    (ax,) = _axes(None if ax is None else [ax], 1, (7.0, 2.4))
+    ax = axes_or_new(ax, (7.0, 2.4))
     c, limit = campaign.columns, campaign.torque_limit
     before = np.maximum(limit + c["input_violation"], 1e-6)
     runs = ax.scatter(c["index"], before, marker=".", s=3, linewidths=0, color=SERIES[0]["color"],
