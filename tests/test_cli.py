@@ -212,7 +212,7 @@ def test_help_lists_subcommands(capsys):
 
 def test_the_names_the_parsers_accept_are_the_library_s():
     """common.py spells the names (parsing imports no numpy); here they meet the library's."""
-    from cmdlib import closedloop, controller, model, qp
+    from cmdlib import closedloop, controller, export, model, qp
     from cmdlib.analysis import campaign, certify, feasibility, timing
     from cmdlib.cli import bench, section
     from cmdlib.cli import certify as cli_certify
@@ -232,6 +232,8 @@ def test_the_names_the_parsers_accept_are_the_library_s():
     assert cli_certify.DEFAULT_BETA == certify.DEFAULT_BETA
     assert (common.CAMPAIGN_PLANTS, common.MAX_RUNS, common.MAX_DURATION) == \
         (campaign.PLANTS, campaign.MAX_RUNS, campaign.MAX_DURATION)
+    assert (common.EXPORT_SETTINGS, common.EXPORT_PARAMS, common.EXPORT_PRECISIONS) == \
+        (export.SETTINGS_NAMES, tuple(export.PARAMS), export.PRECISIONS)
 
 
 # --------------------------------------------------------------------------- interrupts

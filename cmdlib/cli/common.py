@@ -63,6 +63,10 @@ INPUT_LIMIT_TOL = 1e-9
 CAMPAIGN_PLANTS = ("nonlinear", "experiment")
 MAX_RUNS = 10**6
 MAX_DURATION = 600.0
+#: ``cmdlib.export.SETTINGS_NAMES``, ``tuple(cmdlib.export.PARAMS)`` and ``cmdlib.export.PRECISIONS``.
+EXPORT_SETTINGS = ("paper", "fig5", "fig6")
+EXPORT_PARAMS = ("table1", "prototype")
+EXPORT_PRECISIONS = ("double", "single")
 
 
 def scenario_states(name: str) -> tuple:

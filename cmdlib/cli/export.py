@@ -19,10 +19,13 @@ import os
 import shutil
 from pathlib import Path
 
-from cmdlib.analysis.start_tables import campaign_start_table
-from cmdlib.cli.common import EXIT_OK, CLIError, check_output_dir, check_output_file, positive_int
-from cmdlib.export import PARAMS, PRECISIONS, SETTINGS_NAMES, deployment_report, export_controller, named_design
-from cmdlib.report import write_json
+from cmdlib import lazy
+from cmdlib.cli.common import (EXPORT_PARAMS, EXPORT_PRECISIONS, EXPORT_SETTINGS, EXIT_OK, MAX_N_C, MAX_RUNS, CLIError,
+                               bounded_int, check_output_dir, check_output_file)
+
+export = lazy.module("cmdlib.export")
+start_tables = lazy.module("cmdlib.analysis.start_tables")
+report = lazy.module("cmdlib.report")
 
 __all__ = ["add_parser", "run"]
 
@@ -33,11 +36,11 @@ def add_parser(subparsers) -> None:
         "export", help="write a controller design as self-contained C (then: make -C DIR)",
         description="Write one design as a C99 directory: data, allocation-free step, DAQP's C sources, "
                     "Makefile, replay driver.  Build it with make -C DIR.")
-    p.add_argument("--nc", type=positive_int, default=None, metavar="N", help="control horizon n_c = n_r")
-    p.add_argument("--settings", default="paper", choices=SETTINGS_NAMES,
+    p.add_argument("--nc", type=bounded_int(1, MAX_N_C), default=None, metavar="N", help="control horizon n_c = n_r")
+    p.add_argument("--settings", default="paper", choices=EXPORT_SETTINGS,
                    help="controller settings (default: paper, as the campaign uses them)")
-    p.add_argument("--params", default="table1", choices=tuple(PARAMS), help="robot parameters (default table1)")
-    p.add_argument("--precision", default="double", choices=PRECISIONS, help="c_float of the C code (default double)")
+    p.add_argument("--params", default="table1", choices=EXPORT_PARAMS, help="robot parameters (default table1)")
+    p.add_argument("--precision", default="double", choices=EXPORT_PRECISIONS, help="c_float of the C code (default double)")
     p.add_argument("--no-start-table", action="store_true",
                    help="do not export the campaign's stored working sets for the first QP of a run")
     p.add_argument("--daqp-src", type=Path, default=None, metavar="DIR",
@@ -46,7 +49,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output directory (created; must be empty)")
     p.add_argument("--report", type=Path, default=None, metavar="FILE",
                    help="instead: write the deployment report (equality with Python, footprint) as JSON")
-    p.add_argument("--runs", type=positive_int, default=200, help="campaign draws of --report (default 200)")
+    p.add_argument("--runs", type=bounded_int(1, MAX_RUNS), default=200, help="campaign draws of --report (default 200)")
     p.set_defaults(func=run)
 
 
@@ -61,7 +64,7 @@ def run(args) -> int:
     if args.report is not None:
         check_output_file(args.report, "--report")
         _check_compiler()
-        write_json(args.report, deployment_report(args.runs))
+        report.write_json(args.report, export.deployment_report(args.runs))
         print(f"wrote {args.report}")
         return EXIT_OK
     if args.nc is None or args.out is None:
@@ -72,11 +75,11 @@ def run(args) -> int:
     check_output_dir(out, "--out")
     _check_compiler()
     recipe = {"settings": args.settings, "n_c": args.nc, "params": args.params}
-    design = named_design(**recipe)
+    design = export.named_design(**recipe)
     # the campaign's stored working sets belong to the paper's settings on Table I only
-    table = (campaign_start_table(args.nc) if not args.no_start_table and args.settings == "paper"
+    table = (start_tables.campaign_start_table(args.nc) if not args.no_start_table and args.settings == "paper"
              and args.params == "table1" else None)
-    export_controller(design, out, precision=args.precision, start_table=table, daqp_src=args.daqp_src,
+    export.export_controller(design, out, precision=args.precision, start_table=table, daqp_src=args.daqp_src,
                       recipe=recipe)
     what = "no stored working sets" if table is None else f"stored working sets of {table.n_points} points"
     print(f"wrote {out}: {args.settings} settings, n_c = {args.nc}, {args.params}, {args.precision} precision, "
