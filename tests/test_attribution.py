@@ -188,6 +188,8 @@ def test_the_snapshot_is_committed_and_loads_without_computing(monkeypatch):
     """On a clean clone the chapter reads the committed snapshot: loading it computes nothing."""
     monkeypatch.setattr(at, "_compute_book_results", lambda progress: pytest.fail("the snapshot was recomputed"))
     assert isinstance(at.book_results(), at.BookResults)
+    summary = at.rebuild_cache(refresh=False, progress=False)   # cache rebuild --missing-only: read, not recomputed
+    assert summary["claims"] == len(at.book_results().study.differing) > 0
 
 
 def test_the_snapshot_replays_from_the_current_code(book):

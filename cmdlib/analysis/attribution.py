@@ -619,13 +619,14 @@ def rebuild_cache(*, executor=None, progress: bool = True, refresh: bool = False
     ``python -m cmdlib cache rebuild``).
 
     ``refresh`` clears :data:`CACHE_NAMESPACES` first (the MAS and the sections are kept), so every
-    value is computed afresh; ``executor`` is accepted for the interface of ``cache rebuild`` and
+    value is computed afresh; without it (``cache rebuild --missing-only``) a stored snapshot is
+    read, not recomputed.  ``executor`` is accepted for the interface of ``cache rebuild`` and
     unused (the root searches are sequential). Returns sizes and the wall-clock time, s.
     """
     if refresh:
         for namespace in CACHE_NAMESPACES:
             clear_cache(namespace)
     t0 = time.perf_counter()
-    book = book_results(refresh=True, progress=progress)
+    book = book_results(refresh=refresh, progress=progress)
     return {"claims": len(book.study.differing), "factor_results": len(book.study.factors),
             "attribution_s": time.perf_counter() - t0}
