@@ -17,7 +17,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -116,14 +115,29 @@ def test_load_map_reports_invalid_json(tmp_path):
 
 
 def _short_error(call) -> str:
-    """The MapError of ``call()``: one line, short, raised at once."""
-    tic = time.perf_counter()
+    """The MapError of ``call()``: one line, short."""
     with pytest.raises(MapError) as info:
         call()
     message = str(info.value)
     assert "\n" not in message and len(message) <= 200, message[:300]
-    assert time.perf_counter() - tic < 0.5
     return message
+
+
+class _Untouchable(list):
+    """A polygon whose points fail the test when read: its length is all a check may look at."""
+
+    def __iter__(self):
+        pytest.fail("the points of an over-long polygon were read")
+
+    def __getitem__(self, index):
+        pytest.fail("the points of an over-long polygon were read")
+
+
+def test_an_over_long_polygon_is_refused_before_its_points_are_read(doorway_data):
+    """The size is checked first: a 3-million-point polygon answers without looking at a point."""
+    huge = _Untouchable([[0, 0]] * 3_000_000)
+    message = _short_error(lambda: parse_map(_bad(doorway_data, extra_obstacle={"polygon": huge})))
+    assert "has 3000000 points, more than 10000" in message
 
 
 @pytest.mark.parametrize("text, needle", [
@@ -300,14 +314,11 @@ def test_zero_clearance_plans_never_touch(gap, through):
 def test_planning_scales_with_the_obstacles():
     nav = random_map(400, seed=1)
     assert len(nav.obstacles) == 400 and random_map(400, seed=1).to_dict() == nav.to_dict()   # seeded
-    tic = time.perf_counter()
     plan = plan_path(nav)
-    elapsed = time.perf_counter() - tic
     _check_plan(nav, plan)
     n_nodes = 2 + len(planner_nodes(nav))
     assert n_nodes > 4 * NEIGHBOURS                      # the candidate pairs are not all the pairs ...
     assert plan.n_edges < 1.5 * (NEIGHBOURS + 6) * n_nodes  # ... but about NEIGHBOURS (and Delaunay) per node
-    assert elapsed < 5.0                                 # the all-pairs planner took more than 10 s here
 
 
 def test_planning_benchmark_rows():
@@ -474,17 +485,20 @@ def test_cli_navigate_benchmark_writes_the_timings(with_navigate, tmp_path, caps
     ("[" * 200_000, "nesting 200000 levels deep"),                        # the schema: no numpy needed
     (None, "goal (1.2, 1.8) lies inside obstacle 'table'"),               # the geometry: shapely
 ])
-def test_cli_answers_a_bad_map_within_a_second(tmp_path, doorway_data, content, needle):
+def test_cli_answers_a_bad_map_before_any_heavy_import(tmp_path, doorway_data, content, needle):
+    """The map is checked before the planner, the controller or the closed loop is imported (numpy
+    too, for a file that fails its schema): what makes a bad map's answer fast (0.1-0.3 s here; the
+    navigation chapter's benchmark and the README give the measurements)."""
     path = tmp_path / "bad.json"
     path.write_text(content if content is not None else json.dumps(_bad(doorway_data, goal=[1.2, 1.8, 0.0])))
     out = tmp_path / "out"
-    best = math.inf
-    for _ in range(2):                       # the better of two: the first may meet cold files
-        tic = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "cmdlib", "navigate", str(path), "--out", str(out)],
-                              capture_output=True, text=True, timeout=120, env=dict(os.environ))
-        best = min(best, time.perf_counter() - tic)
-        err = proc.stderr.strip().splitlines()
-        assert proc.returncode == 2 and len(err) == 1 and needle in err[0], proc.stderr[-500:]
+    probe = ("import sys\nfrom cmdlib.cli import main\nrc = main(['navigate', sys.argv[1], '--out', sys.argv[2]])\n"
+             "heavy = ('numpy', 'scipy', 'cmdlib.controller', 'cmdlib.closedloop', 'cmdlib.analysis.planner')\n"
+             "print(rc, *sorted(m for m in heavy if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", probe, str(path), str(out)], capture_output=True, text=True,
+                          timeout=120, env=dict(os.environ))
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], proc.stderr[-500:]
+    rc, *imported = proc.stdout.split()
+    assert rc == "2" and imported == ([] if content is not None else ["numpy"]), proc.stdout
     assert not out.exists()
-    assert best < 1.0, f"a bad map took {best:.2f} s to answer"
