@@ -187,19 +187,25 @@ def test_import_cmdlib_loads_nothing_heavy_and_the_front_door_resolves():
         cmdlib.no_such_name                                                          # noqa: B018
 
 
-def _best_time(args, tries=3) -> float:
-    best = float("inf")
-    for _ in range(tries):
-        start = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "cmdlib", *args], capture_output=True, text=True, timeout=60)
-        best = min(best, time.perf_counter() - start)
-        assert proc.returncode in (0, 2), proc.stderr
-    return best
+#: Imported by a parser or an argument check, these would make every one-line answer wait (numpy
+#: and python-control's signal stack take 1-2 s to import; the answers take 0.05-0.1 s without them).
+HEAVY_MODULES = ("numpy", "scipy", "control", "cvxpy", "sympy", "matplotlib")
 
 
-@pytest.mark.parametrize("args", [["--help"], ["simulate", "step-y", "--out", ""], ["bench", "--nc", "100000"]])
-def test_help_and_argument_errors_answer_in_under_half_a_second(args):
-    assert _best_time(args) < 0.5
+@pytest.mark.parametrize("args", [["--help"], ["simulate", "step-y", "--out", ""], ["bench", "--nc", "100000"],
+                                  ["campaign", "--help"], ["campaign", "--runs", "99999999999", "--out", "c"],
+                                  ["montecarlo", "--help"], ["montecarlo", "--runs", "0"], ["export", "--help"],
+                                  ["export", "--nc", "100000", "--out", "e"], ["navigate", "--help"],
+                                  ["certify", "--help"], ["section", "--help"], ["cache", "--help"]])
+def test_help_and_argument_errors_import_nothing_heavy(args, tmp_path):
+    """``--help`` and argument errors answer before any numerical library is imported."""
+    probe = ("import sys\nfrom cmdlib.cli import main\ntry:\n    rc = main(sys.argv[1:])\n"
+             "except SystemExit as exc:\n    rc = exc.code\n"
+             f"print('RESULT', rc, *sorted(m for m in {HEAVY_MODULES!r} if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, timeout=60,
+                          cwd=tmp_path)
+    rc, *imported = proc.stdout.split("RESULT", 1)[1].split()
+    assert rc in ("0", "2") and imported == [], (proc.stdout[-300:], proc.stderr[-300:])
 
 
 def test_help_lists_subcommands(capsys):
