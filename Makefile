@@ -21,8 +21,10 @@ PYTEST_ARGS ?=
 BOOK_JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 BOOK_FLAGS ?= -W --keep-going
 BOOK_HTML := book/_build/html
-# Where book/check.py puts one full-page PNG per page and its JSON report (build artefacts).
-BOOK_SHOTS := book/_build/screenshots
+# Where book/check.py puts one full-page PNG per page and its JSON report (build artefacts).  The
+# screenshots are for a reader of the artefacts, not part of the check: `make test` leaves them out
+# (BOOK_SHOTS empty; they take about half of the check's time).
+BOOK_SHOTS ?= book/_build/screenshots
 BOOK_REPORT := book/_build/book-check.json
 # JupyterLab refuses to start as root unless told to (containers, CI machines).
 LAB_FLAGS ?= $(if $(filter 0,$(shell id -u)),--allow-root)
@@ -78,7 +80,7 @@ $(STAMP): pyproject.toml
 # With PYTEST_ARGS (a selection of tests) the book is not built: `make book-check` does that.
 test: install
 	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist load --maxschedchunk 1 $(PYTEST_ARGS)
-	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check BOOK_EXECUTED_NOTHING=1; \
+	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check BOOK_EXECUTED_NOTHING=1 BOOK_SHOTS=; \
 	else echo "make test: PYTEST_ARGS given, book check skipped (run make book-check)"; fi
 
 # The notebooks are executed first, BOOK_JOBS at a time (book/execute.py: every one the execution
@@ -103,8 +105,8 @@ book: install
 # outside the book, unrendered math, a broken image, a raw repr or traceback in an output,
 # a ragged table.  Needs /usr/bin/chromium (or CHROMIUM=/path); .ci/run installs it.
 book-check: book
-	rm -rf "$(BOOK_SHOTS)"
-	"$(PY)" book/check.py "$(BOOK_HTML)" --screenshots "$(BOOK_SHOTS)" --report "$(BOOK_REPORT)"
+	$(if $(BOOK_SHOTS),rm -rf "$(BOOK_SHOTS)")
+	"$(PY)" book/check.py "$(BOOK_HTML)" $(if $(BOOK_SHOTS),--screenshots "$(BOOK_SHOTS)") --report "$(BOOK_REPORT)"
 
 lab: install
 	"$(VENV)/bin/jupyter" lab $(LAB_FLAGS) notebooks/

@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import functools
 import http.server
-import json
 import os
 import shutil
 import sys
@@ -455,8 +454,10 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     results = check_book(args.html, args.screenshots, chromium, explorers=explorers)
     if args.report is not None:
+        from cmdlib.report import write_json  # atomic: a report is never half-written
+
         args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(results, indent=1) + "\n")
+        write_json(args.report, results)
     bad = {p: v for p, v in results.items() if v}
     for page, problems in bad.items():
         for problem in problems:
