@@ -79,7 +79,7 @@ $(STAMP): pyproject.toml
 # must execute nothing itself (BOOK_EXECUTED_NOTHING), and checked as a reader sees it.
 # With PYTEST_ARGS (a selection of tests) the book is not built: `make book-check` does that.
 test: install
-	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist load --maxschedchunk 1 $(PYTEST_ARGS)
+	MPLBACKEND=Agg "$(PY)" -m pytest -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder $(PYTEST_ARGS)
 	@if [ -z "$(strip $(PYTEST_ARGS))" ]; then $(MAKE) --no-print-directory book-check BOOK_EXECUTED_NOTHING=1 BOOK_SHOTS=; \
 	else echo "make test: PYTEST_ARGS given, book check skipped (run make book-check)"; fi
 

@@ -53,10 +53,10 @@ KERNEL_NAME = "python3"
 BOOK_EXECUTION_CACHE = REPO_ROOT / "book" / "_build" / ".jupyter_cache"
 #: The kernels draw as in the book (the Makefile's ``make book`` sets the same backend).
 INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
-#: The notebooks that take longest, slowest first: started first, so that several at a time
-#: finish together (the others follow in file order).
-SLOW_FIRST = ("05_experiment", "09_attribution", "00_scoreboard", "04_timing", "03h_feasibility",
-              "06_beyond", "07_navigation", "08_campaign", "04_simulation")
+#: The notebooks, slowest first (their times in a clean-clone ``make test``): started first, so that
+#: several at a time finish together (the others follow in file order).
+SLOW_FIRST = ("04_timing", "10_deploy", "00_scoreboard", "03h_feasibility", "06_beyond", "05_experiment",
+              "07_navigation", "04_simulation", "02_model", "08_campaign", "03_controller", "09_attribution")
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 

@@ -48,7 +48,8 @@ book_execute = _book_execute()
 
 def pytest_collection_modifyitems(config, items):
     """Notebook executions first, the slowest first (``book/execute.py``'s ``SLOW_FIRST``: so that the
-    two workers, ``--dist load --maxschedchunk 1``, finish together); the rest in file order."""
+    two workers finish together: ``--dist loadgroup --no-loadscope-reorder`` hands them out in this
+    order, a module marked ``xdist_group`` as one unit); the rest in file order."""
     def rank(item):
         if item.get_closest_marker("notebook") is None:
             return len(book_execute.SLOW_FIRST) + 1

@@ -28,6 +28,9 @@ def _load(name: str, path: Path):
     return module
 
 
+#: One worker runs this module (``--dist loadgroup``), so its browser fixtures run once, not once per worker.
+pytestmark = pytest.mark.xdist_group("book_check")
+
 check = _load("book_check", REPO_ROOT / "book" / "check.py")
 offline_book = _load("offline_book", REPO_ROOT / "book" / "_ext" / "offline_book.py")
 
