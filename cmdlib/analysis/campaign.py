@@ -42,7 +42,7 @@ from cmdlib.validate import check_count, check_pos, check_seed
 from . import experiment as experiment_module
 from . import uncertainty
 from .campaign_store import (CAMPAIGN_FILE, FORMAT, RUNS_FILE, SUMMARY_FILE, CampaignDirectoryError, holds_campaign,
-                             read_directory, read_runs, salvage, settings_of, write_directory)
+                             read_directory, salvage, settings_of, write_directory)
 from .executors import executor_label, make_executor
 from .experiment import ExperimentController, ExperimentPlant, design_for, prototype_settings
 from .sweep import SweepResult, run_sweep
@@ -288,14 +288,10 @@ def _controller(controller_settings, backend: str) -> DualModeMPC:
 
 def closed_loop(controller_settings, backend: str, x0, reference, duration: float, *, fall_angle: float,
                 experiment=None, name: str | None = None, progress: bool = False) -> SimulationResult:
-    """The closed loop of every randomised run: :func:`cmdlib.closedloop.simulate` of the dual-mode MPC.
-
-    The design of ``controller_settings`` (memoised per process) with the QP ``backend``, from
-    ``x0`` (8,) with ``reference`` (sampled at the design's ``T_s``) for ``duration`` s, stopped
-    as a fall when ``|theta_p|`` reaches ``fall_angle``; on the nonlinear plant (11) or, with
-    ``experiment`` (ExperimentSettings: mismatch, friction, noise, delay, update period), the
-    experiment-like plant.  Returns the SimulationResult.
-    """
+    """The closed loop of every randomised run: :func:`cmdlib.closedloop.simulate` of the dual-mode MPC
+    of ``controller_settings`` (designed once per process) from ``x0`` (8,) with ``reference`` (at the
+    design's ``T_s``), stopped as a fall at ``|theta_p| >= fall_angle``; on the nonlinear plant (11), or
+    with ``experiment`` (ExperimentSettings) on the experiment-like plant."""
     mpc = _controller(controller_settings, backend)
     kw = {"name": name, "fall_angle": fall_angle, "progress": progress}
     if experiment is None:
@@ -309,11 +305,8 @@ def closed_loop(controller_settings, backend: str, x0, reference, duration: floa
 
 @dataclass(frozen=True, eq=False)
 class RunRecord:
-    """What one run measured, the same for every distribution (vectors as tuples of float).
-
-    Two records are equal when their cases and every figure but ``wall_s`` are equal, NaN
-    equal to NaN.
-    """
+    """What one run measured, the same for every distribution (vectors as tuples of float); equal
+    when their cases and every figure but ``wall_s`` are equal, NaN equal to NaN."""
 
     case: Any                      # the CampaignCase or MonteCarloCase that was run
     n_steps: int                   # controller steps computed
@@ -388,11 +381,8 @@ def measure_run(case: Any, result: SimulationResult) -> RunRecord:
 
 
 def run_case(case: Any) -> RunRecord:
-    """The :class:`RunRecord` of a case (anything with ``simulate()``); pure, ``wall_s`` aside.
-
-    The loop's one warning per failing run is held back: falls, failures and clipped inputs are
-    results, counted in the record.
-    """
+    """The :class:`RunRecord` of a case (anything with ``simulate()``); pure, ``wall_s`` aside.  The
+    loop's warning per failing run is held back: falls, failures and clipped inputs are counted results."""
     log = logging.getLogger(simulate.__module__)
     level = log.level
     log.setLevel(logging.ERROR)
@@ -409,12 +399,9 @@ def _code_version(*cases) -> str:
 
 
 def run_cases(cases: Sequence[Any], *, cache_namespace: str | None = None, **sweep) -> SweepResult:
-    """:func:`run_case` of every case through :func:`cmdlib.analysis.sweep.run_sweep`: a :class:`SweepResult`.
-
-    With ``cache_namespace`` every record is cached there, keyed by its case and
-    :func:`cmdlib.cache.code_version` of the modules a run depends on; ``sweep`` are the other
-    arguments of ``run_sweep`` (executor, max_workers, progress, refresh, cache_root, desc).
-    """
+    """:func:`run_case` of every case through :func:`cmdlib.analysis.sweep.run_sweep` (``sweep``: its other
+    arguments); with ``cache_namespace`` every record is cached there, keyed by its case and the
+    :func:`cmdlib.cache.code_version` of the modules a run depends on."""
     cases = list(cases)
     version = _code_version(*cases) if cache_namespace else None
     return run_sweep(run_case, cases, cache_namespace=cache_namespace, version=version, **sweep)
@@ -434,10 +421,9 @@ def record_columns(records: Sequence[RunRecord]) -> dict[str, np.ndarray]:
 class Campaign:
     """The records of a campaign as columns (:data:`RECORD_FIELDS`, row ``i`` = run ``i``).
 
-    ``wall_time_s``, ``executor`` and ``n_computed`` describe the call that produced it (the
-    runs it computed; the rest were read from its directory); ``n_recomputed`` of the computed
-    runs replaced runs of a damaged directory, and ``repairs`` says what was damaged (empty if
-    nothing was).
+    ``wall_time_s``, ``executor`` and ``n_computed`` describe the call that produced it (the rest
+    were read from its directory); ``n_recomputed`` of the computed runs replaced runs of a damaged
+    directory, and ``repairs`` says what was damaged.
     """
 
     settings: CampaignSettings
@@ -479,20 +465,6 @@ class Campaign:
         return {**self.columns, "settings_json": np.array(json.dumps(to_jsonable(self.settings))),
                 "seed": np.array(self.seed), "format": np.array(FORMAT)}
 
-    @classmethod
-    def from_npz(cls, path) -> Campaign:
-        """The runs of one ``runs.npz`` alone (not checked against a manifest: :func:`load_campaign` does).
-
-        Raises
-        ------
-        CampaignDirectoryError
-            The file is missing, unreadable or not a campaign file of this format.
-        """
-        columns, settings, seed = read_runs(path, RECORD_FIELDS)
-        try:
-            return cls(CampaignSettings.from_dict(settings), seed, columns)
-        except ValueError as exc:
-            raise CampaignDirectoryError(f"{path}: settings_json: {exc}") from None
 
 
 #: What :mod:`cmdlib.analysis.campaign_store` needs to verify a directory of this module.
@@ -541,32 +513,17 @@ def _write(out: Path, campaign: Campaign, header: dict) -> None:
 def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, seed: int = 0,
                  out: str | Path | None = None, executor: Any = None, max_workers: int = 1,
                  chunk: int = DEFAULT_CHUNK, progress: bool = False, recompute_damaged: bool = False) -> Campaign:
-    """Run (or continue) a campaign: run ``i`` is :func:`run_case` of ``CampaignCase(settings, seed, i)``.
+    """Run (or continue) ``runs`` (``1 .. MAX_RUNS``) runs of a campaign: run ``i`` is :func:`run_case` of
+    ``CampaignCase(settings, seed, i)``; returns the first ``runs`` (a directory holding more keeps them).
 
-    Parameters
-    ----------
-    settings : CampaignSettings, optional
-    runs, seed : int
-        Number of runs (``1 .. MAX_RUNS``) and campaign seed (``>= 0``).
-    out : path, optional
-        Directory of the results, rewritten atomically every ``chunk`` runs
-        (:func:`~cmdlib.analysis.campaign_store.write_directory`).  Runs of this campaign already
-        in it are kept once the directory verifies; another campaign there is a ValueError.
-    recompute_damaged : bool
-        A directory that does not verify is a :class:`CampaignDirectoryError` unless this is
-        set: then runs whose file does not verify are discarded and recomputed (they are
-        deterministic), a damaged or missing manifest or summary is rewritten from the runs, and
-        the result's ``n_recomputed`` and ``repairs`` (and the manifest's ``repairs``) say so.
-    executor : object, optional
-        For :func:`~cmdlib.analysis.sweep.run_sweep` (not shut down); without it ``max_workers``
-        processes (1: serially here).
-    progress : bool
-        tqdm progress bar on stderr.
-
-    Returns
-    -------
-    Campaign
-        The first ``runs`` runs (a directory holding more keeps them).
+    ``out`` is rewritten atomically every ``chunk`` runs (:func:`~.campaign_store.write_directory`);
+    runs of this campaign already in it are kept once it verifies, another campaign there is a
+    ValueError.  A directory that does not verify is a :class:`CampaignDirectoryError` unless
+    ``recompute_damaged``: then runs whose file does not verify are recomputed (they are
+    deterministic), a damaged or missing manifest or summary is rewritten from the runs, and the
+    result's ``n_recomputed`` and ``repairs`` (and the manifest's ``repairs``) say so.  ``executor``
+    goes to :func:`~cmdlib.analysis.sweep.run_sweep` (not shut down); without it ``max_workers``
+    processes (1: serially here).  ``progress``: a tqdm bar on stderr.
     """
     settings = CampaignSettings() if settings is None else settings
     if not isinstance(settings, CampaignSettings):
@@ -589,7 +546,6 @@ def run_campaign(settings: CampaignSettings | None = None, runs: int = 100, *, s
     bar = None
     if progress:
         from tqdm import tqdm
-
         bar = tqdm(total=runs, initial=min(start, runs), desc="campaign", unit="run", file=sys.stderr)
     own = make_executor(workers=max_workers) if executor is None else contextlib.nullcontext(executor)
     try:
@@ -621,9 +577,8 @@ def load_campaign(directory: str | Path = CAMPAIGN_DIR) -> Campaign:
     Raises
     ------
     CampaignDirectoryError
-        ``directory`` holds no campaign, or a file that does not verify (the message names it:
-        :func:`~cmdlib.analysis.campaign_store.read_directory`); a missing ``summary.json`` is
-        such a file (:func:`run_campaign` with ``recompute_damaged=True`` rebuilds it).
+        No campaign there, or a file that does not verify, a missing ``summary.json`` included (the
+        message names it; :func:`run_campaign` with ``recompute_damaged=True`` rebuilds it).
     """
     if not holds_campaign(directory):
         raise CampaignDirectoryError(f"directory {directory} holds no campaign ({RUNS_FILE} missing)")
@@ -751,12 +706,10 @@ def fall_rows(campaign: Campaign, *, limit: int = 50) -> list[dict]:
 
 def fall_rates(campaign: Campaign, state: str, edges: Sequence[float], *, mask: Any = None,
                absolute: bool = True) -> list[dict]:
-    """Fall rate of the runs binned by the initial value (by default its absolute value) of one state.
-
-    ``edges`` are increasing bin edges (the last bin closed), ``mask`` selects runs (e.g.
-    :func:`lean_into_motion`).  Rows: the bin (``|state|`` or ``state``), ``runs``, ``falls``,
-    ``rate``, ``upper_95`` (one-sided Clopper-Pearson; None for an empty bin).
-    """
+    """Fall rate of the runs (``mask``, e.g. :func:`lean_into_motion`) binned by the initial value
+    (``absolute``: its absolute value) of one state at increasing ``edges`` (the last bin closed).
+    Rows: the bin (``|state|`` or ``state``), ``runs``, ``falls``, ``rate``, ``upper_95`` (one-sided
+    Clopper-Pearson; None for an empty bin)."""
     if state not in STATE_NAMES:
         raise ValueError(f"state must be one of {STATE_NAMES}, got {state!r}")
     e = np.asarray(edges, dtype=float)

@@ -2,18 +2,15 @@
 
 A directory of :func:`cmdlib.analysis.campaign.run_campaign` holds ``runs.npz`` (the run columns,
 the settings and the seed), ``summary.json`` (:func:`~cmdlib.analysis.campaign.campaign_summary`
-of those runs) and ``campaign.json``, the manifest: file format, settings, seed, the number of
-runs and the SHA-256 of ``runs.npz``.  :func:`write_directory` writes them in that order, each
-atomically, so the manifest is written last and names the exact runs file it describes; a
-``runs.npz`` changed, cut or replaced after it (or a write interrupted between the two files)
-no longer matches it.  :func:`read_directory` checks, before a campaign is used: the manifest's
-format, its settings re-validated by the caller's parser (a ``duration`` of -5 or a seed
-``"abc"`` is refused naming the file and the field), the seed, the run count and the checksum;
-that ``runs.npz`` reads, has every column with its dtype and width, the runs ``0 .. n-1`` in
-order, and the manifest's settings, seed and run count; that ``summary.json`` equals the
-summary recomputed from the runs.  Any failure is one :class:`CampaignDirectoryError` naming
-the file and what is wrong.  The checks detect accidents and edits of one file; they are not a
-signature (anyone who rewrites the runs and recomputes the checksum and summary is not detected).
+of those runs) and last, atomically like the others, ``campaign.json``, the manifest: format,
+settings, seed, run count and the SHA-256 of the exact ``runs.npz`` it describes (one changed,
+cut or replaced after it, or a write interrupted between the two, no longer matches).
+:func:`read_directory` checks before a campaign is used: the manifest's fields (its settings
+re-validated by the caller's parser) and checksum; that ``runs.npz`` has every column with its
+dtype and width, the runs ``0 .. n-1`` in order, the manifest's settings, seed and run count; that
+``summary.json`` equals the summary recomputed from the runs.  Any failure is one
+:class:`CampaignDirectoryError` naming the file and what is wrong.  The checks detect accidents
+and edits of one file; they are not a signature.
 """
 
 from __future__ import annotations
@@ -92,20 +89,9 @@ def _column(path: Path, arrays: Mapping, name: str, dtype, width: int) -> np.nda
 
 
 def read_runs(path: str | Path, fields: Mapping[str, tuple], *, sha256: str | None = None) -> tuple:
-    """The run columns of ``path`` (a ``runs.npz``), its settings (the JSON dict) and its seed.
-
-    Parameters
-    ----------
-    path : path
-    fields : mapping
-        Column name -> ``(dtype, width)`` (0 for a scalar column), e.g. ``RECORD_FIELDS``.
-    sha256 : str, optional
-        The checksum the file must have (checked before the file is parsed).
-
-    Returns
-    -------
-    tuple
-        ``(columns, settings_data, seed)``.
+    """``(columns, settings_data, seed)`` of ``path`` (a ``runs.npz``): the columns of ``fields`` (name ->
+    ``(dtype, width)``, 0 for a scalar, e.g. ``RECORD_FIELDS``), the settings' JSON dict and the seed;
+    with ``sha256`` the file's checksum is checked before it is parsed.
 
     Raises
     ------
@@ -165,18 +151,11 @@ def _manifest(path: Path, parse_settings: Callable) -> tuple:
 
 def read_directory(directory: str | Path, *, fields: Mapping[str, tuple], parse_settings: Callable,
                    summarise: Callable) -> StoredCampaign:
-    """Read and verify the campaign in ``directory`` (see the module docstring): a :class:`StoredCampaign`.
+    """Read and verify the campaign in ``directory`` (module docstring): a :class:`StoredCampaign`.
 
-    Parameters
-    ----------
-    directory : path
-    fields : mapping
-        The columns of ``runs.npz`` (:func:`read_runs`).
-    parse_settings : callable
-        Settings from their JSON dict, raising ValueError naming a bad field
-        (``CampaignSettings.from_dict``).
-    summarise : callable
-        ``summarise(settings, seed, columns)``: the summary ``summary.json`` must equal.
+    ``fields`` are the columns of ``runs.npz`` (:func:`read_runs`), ``parse_settings`` the settings
+    from their JSON dict (ValueError naming a bad field: ``CampaignSettings.from_dict``),
+    ``summarise(settings, seed, columns)`` the summary ``summary.json`` must equal.
 
     Raises
     ------

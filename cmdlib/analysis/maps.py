@@ -20,22 +20,16 @@ omits it is refused, so a forgotten outline is not read as open space. ``robot``
 ``description`` are optional; obstacles are simple polygons and may overlap.
 
 :func:`load_map` / :func:`parse_map` check a map before anything is planned and raise one
-:class:`MapError` (a ``ValueError``) naming the field and a short excerpt of the value. A map
-is bounded by what a floor plan can hold: :data:`MAX_FILE_BYTES`, nesting no deeper than the
-format's own :data:`MAX_NESTING` levels (checked before the JSON is decoded), :data:`MAX_OBSTACLES`,
-:data:`MAX_VERTICES` per polygon and :data:`MAX_TOTAL_VERTICES` in all, every length within
-:data:`MAX_LENGTH` and every heading within :data:`MAX_HEADING`, names and descriptions within
-:data:`MAX_NAME` and :data:`MAX_DESCRIPTION` characters. The schema is checked in plain Python
-before numpy is imported, then the geometry (simple polygons, free start and goal: shapely).
+:class:`MapError` (a ``ValueError``) naming the field and a short excerpt of the value. A map is
+bounded by what a floor plan can hold (the ``MAX_*`` limits below; the size and nesting are checked
+before the JSON is decoded). The schema is checked in plain Python before numpy is imported, then
+the geometry (simple polygons, free start and goal: shapely).
 
-Free space has one definition, :meth:`NavigationMap.is_clear`: a shape is clear with clearance
-``c`` when its distance to every obstacle (and to the outside of the boundary) exceeds
-``c (1 - CLEARANCE_RTOL)``; touching is never clear. The planner
+Free space has one definition, :meth:`NavigationMap.is_clear`, which the planner
 (:mod:`cmdlib.analysis.planner`) and the check of a run's swept footprint
-(:func:`cmdlib.analysis.navigation.footprint_clearance`) both use it, through one spatial index
-of the obstacles. The robot's :class:`Footprint` is a rectangle: its length along the wheel axis
-(body x) spans the outer wheels of Table I plus a wheel width, its depth lies along the balancing
-direction (body y); the paper gives neither the wheel width nor the depth
+(:func:`cmdlib.analysis.navigation.footprint_clearance`) both use. The robot's :class:`Footprint`
+is a rectangle: its length along the wheel axis (body x) spans the outer wheels of Table I plus a
+wheel width, its depth lies along the balancing direction (body y); the paper gives neither
 (:data:`DEFAULT_WHEEL_WIDTH`, :data:`DEFAULT_DEPTH` are assumptions).
 """
 
@@ -199,13 +193,10 @@ class NavigationMap:
         return shapely.STRtree(self._geoms)
 
     def is_clear(self, geoms: Any, clearance: float) -> np.ndarray:
-        """Whether each shapely geometry of ``geoms`` (n,) keeps ``clearance`` (m) from every obstacle:
-        the one definition of free space, ``distance > clearance (1 - CLEARANCE_RTOL)``, so that a shape
-        touching an obstacle is never clear, not even with zero clearance; (n,) bool ndarray.
-
-        Equal to ``obstacle_distance(geoms) > clearance * (1 - CLEARANCE_RTOL)``, computed as one
-        ``dwithin`` query of :attr:`obstacle_index`.
-        """
+        """(n,) bool: whether each shapely geometry of ``geoms`` (n,) keeps ``clearance`` (m) from every
+        obstacle (and the outside of the boundary), the one definition of free space:
+        ``obstacle_distance(geoms) > clearance * (1 - CLEARANCE_RTOL)``, so a shape touching an obstacle
+        is never clear, not even with zero clearance (one ``dwithin`` query of :attr:`obstacle_index`)."""
         geoms = np.atleast_1d(np.asarray(geoms, dtype=object))
         clear = np.ones(len(geoms), dtype=bool)
         if len(self._geoms) and len(geoms):
@@ -225,10 +216,8 @@ class NavigationMap:
 
     def bounds(self) -> tuple[float, float, float, float]:
         """``(xmin, ymin, xmax, ymax)`` of the boundary (or of the obstacles, start and goal)."""
-        if self.boundary is not None:
-            pts = self.boundary
-        else:
-            pts = np.vstack([r for _, r in self.obstacles] + [self.start[None, :2], self.goal[None, :2]])
+        pts = self.boundary if self.boundary is not None else \
+            np.vstack([r for _, r in self.obstacles] + [self.start[None, :2], self.goal[None, :2]])
         return (float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max()))
 
     def to_dict(self) -> dict:
@@ -391,10 +380,9 @@ def parse_map(data: Mapping) -> NavigationMap:
     Raises
     ------
     MapError
-        Naming the field: an unknown or missing key (``boundary`` included: ``null`` declares
-        none), a value beyond the limits of the module docstring, a malformed or self-intersecting
-        polygon, a non-finite number, a start or goal inside an obstacle or outside the boundary,
-        a footprint there that overlaps an obstacle, a negative clearance.
+        Naming the field: an unknown or missing key (``boundary`` included), a value beyond the
+        ``MAX_*`` limits, a malformed or self-intersecting polygon, a non-finite number, a start or
+        goal (or the footprint there) not in free space, a negative clearance.
     """
     fields = _schema(data)
     _check_polygons(fields)
@@ -411,11 +399,7 @@ def parse_map(data: Mapping) -> NavigationMap:
 
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
 _NOT_BRACKET = bytes(sorted(set(range(256)) - set(b"[]{}")))
-_DEPTH_STEP = [0] * 256
-for _c in b"[{":
-    _DEPTH_STEP[_c] = 1
-for _c in b"]}":
-    _DEPTH_STEP[_c] = -1
+_DEPTH_STEP = [1 if c in b"[{" else -1 if c in b"]}" else 0 for c in range(256)]
 
 
 def _nesting_depth(raw: bytes) -> int:
@@ -427,15 +411,12 @@ def _nesting_depth(raw: bytes) -> int:
 def load_map(path: str | Path) -> NavigationMap:
     """Read and check a map file (JSON, the module docstring's format).
 
-    The size and the nesting are checked before the JSON is decoded, the schema before any
-    geometry.
-
     Raises
     ------
     MapError
-        For a file larger than :data:`MAX_FILE_BYTES`, nested deeper than :data:`MAX_NESTING`,
-        not UTF-8 or not JSON (with the line and column), or any error of :func:`parse_map`;
-        the message starts with the file name.
+        For a file larger than :data:`MAX_FILE_BYTES`, nested deeper than :data:`MAX_NESTING` (both
+        checked before decoding), not UTF-8 or not JSON (with the line and column), or any error of
+        :func:`parse_map`; the message starts with the file name.
     OSError
         For a file that cannot be read.
     """
@@ -463,15 +444,9 @@ def load_map(path: str | Path) -> NavigationMap:
 
 
 def random_map(n_obstacles: int, *, seed: int = 0, spacing: float = 2.0) -> NavigationMap:
-    """A seeded random floor: ``n_obstacles`` rectangles of 0.2-0.8 m sides at random headings, one per
-    ``spacing**2`` m^2 of a square room, the start and goal in opposite corners (for
-    :func:`cmdlib.analysis.planner.planning_benchmark`).
-
-    Raises
-    ------
-    MapError
-        For ``n_obstacles`` outside ``[0, MAX_OBSTACLES]``.
-    """
+    """A seeded random floor: ``n_obstacles`` (MapError outside ``[0, MAX_OBSTACLES]``) rectangles of
+    0.2-0.8 m sides at random headings, one per ``spacing**2`` m^2 of a square room, the start and goal
+    in opposite corners (for :func:`cmdlib.analysis.planner.planning_benchmark`)."""
     if not 0 <= n_obstacles <= MAX_OBSTACLES:
         raise MapError(f"n_obstacles must be in [0, {MAX_OBSTACLES}], got {n_obstacles!r}")
     rng = np.random.default_rng(seed)

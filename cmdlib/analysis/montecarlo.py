@@ -138,17 +138,11 @@ class MonteCarloStudy:
     executor: str = "serial"
 
     def table(self) -> list:
-        """One row per (mismatch level, noise scale).
-
-        Returns
-        -------
-        list of dict
-            The fractions of runs upright and feasible (``fraction_ok``), upright, feasible; the
-            worst applied torque, the runs that needed the safety clip and the largest excess
-            before it (N m); over the upright runs (a fallen run violates by construction) the
-            worst soft-limit violation (relative, and per state), the RMS and final position
-            errors (m).
-        """
+        """One row per (mismatch level, noise scale): the fractions of runs upright and feasible
+        (``fraction_ok``), upright, feasible; the worst applied torque, the runs that needed the safety
+        clip and the largest excess before it (N m); over the upright runs (a fallen run violates by
+        construction) the worst soft-limit violation (relative, and per state), the RMS and final
+        position errors (m)."""
         groups = {}
         for r in self.results:
             groups.setdefault((r.case.mismatch_percent, r.case.noise_scale), []).append(run_figures(r))
@@ -181,14 +175,8 @@ class MonteCarloStudy:
         return markdown_table(self.summary_rows(), SUMMARY_HEADERS, SUMMARY_FORMATS)
 
     def failed_rows(self) -> list:
-        """The runs that did not stay upright and feasible, with their drawn plant factors.
-
-        Returns
-        -------
-        list of dict
-            The keys of :data:`FAILED_HEADERS`; ``plant_factors`` of
-            :meth:`ParameterMismatch.total_factors` to 2 decimals, as text.
-        """
+        """The runs that did not stay upright and feasible (keys of :data:`FAILED_HEADERS`), with their
+        drawn plant factors (:meth:`ParameterMismatch.total_factors` to 2 decimals, as text)."""
         rows = []
         for r in self.results:
             f = run_figures(r)
@@ -237,23 +225,11 @@ def monte_carlo(levels: Sequence[float] = (0.0, 10.0, 20.0), runs: int = 8, *,
                 noise_scales: Sequence[float] = (1.0,), seed: int = 0, executor=None,
                 max_workers: int | None = None, progress: bool = True, cache: bool = True,
                 refresh: bool = False, cache_root=None, **case_fields) -> MonteCarloStudy:
-    """Seeded Monte Carlo over parameter mismatch and noise (cached, parallel).
-
-    Parameters
-    ----------
-    levels, runs, noise_scales, seed, **case_fields
-        The cases (:func:`monte_carlo_cases`).
-    executor, max_workers, progress
-        Where the runs are computed (:func:`cmdlib.analysis.sweep.run_sweep`: an executor of
-        :func:`cmdlib.analysis.executors.make_executor`, default ``$CMDLIB_SCHEDULER`` or a
-        local process pool of ``max_workers``).
-    cache, refresh, cache_root
-        Cache every run under ``montecarlo`` of the cache root; ``refresh`` recomputes.
-
-    Returns
-    -------
-    MonteCarloStudy
-    """
+    """Seeded Monte Carlo over parameter mismatch and noise: the cases of :func:`monte_carlo_cases`
+    (``levels``, ``runs``, ``noise_scales``, ``seed``, ``case_fields``) through
+    :func:`~cmdlib.analysis.campaign.run_cases` (``executor``, ``max_workers``, ``progress`` as in
+    :func:`cmdlib.analysis.sweep.run_sweep`), with ``cache`` every run cached under ``montecarlo`` of
+    the cache root (``refresh`` recomputes)."""
     cases = monte_carlo_cases(levels, runs, noise_scales=noise_scales, seed=seed, **case_fields)
     sweep = run_cases(cases, executor=executor, max_workers=max_workers, progress=progress, refresh=refresh,
                       cache_namespace="montecarlo" if cache else None, cache_root=cache_root, desc="monte carlo")

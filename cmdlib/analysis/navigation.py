@@ -56,16 +56,10 @@ def _near(x: np.ndarray, target: Any, tol: float, heading_tol: float) -> np.ndar
 
 def primitive_time(design: ControllerDesign, kind: str, axis: str | None, amount: float, *,
                    tol: float = ARRIVAL_TOL, heading_tol: float = HEADING_TOL) -> float:
-    """Settling time (s) of one primitive of a plan from rest, on the linear model (12) at ``phi = 0``.
-
-    A sideways move is a step of ``amount`` (m) in ``r_x``, a forward move in ``r_y``, a turn
-    (rad) in ``r_phi``; settled: the pose stays within ``tol`` and ``heading_tol`` of the target.
-
-    Raises
-    ------
-    RuntimeError
-        If the step has not settled at the end of its run.
-    """
+    """Settling time (s) of one primitive of a plan from rest, on the linear model (12) at ``phi = 0``:
+    a sideways move is a step of ``amount`` (m) in ``r_x``, a forward move in ``r_y``, a turn (rad) in
+    ``r_phi``; settled: the pose stays within ``tol`` and ``heading_tol`` of the target (RuntimeError
+    if it has not at the end of its run)."""
     target = np.zeros(3)
     target[2 if kind == "turn" else 0 if axis == "sideways" else 1] = amount
     duration = 3.0 + 2.0 * abs(amount)
@@ -110,12 +104,9 @@ def waypoint_schedule(design: ControllerDesign, plan: Plan, *, pad: float | None
 # --------------------------------------------------------------------------- checks of a run
 def footprint_clearance(nav: NavigationMap, result: SimulationResult) -> np.ndarray:
     """Distance (m, (N,) ndarray) from the swept footprint of each sample interval to the nearest obstacle
-    (:meth:`~cmdlib.analysis.maps.NavigationMap.obstacle_distance`).
-
-    Interval ``k`` is the convex hull of the footprints at ``x_k`` and ``x_{k+1}`` (the last
-    ends at ``x_end``); zero where it touches or overlaps an obstacle, the planner's definition
-    of touching (:meth:`~cmdlib.analysis.maps.NavigationMap.is_clear` with zero clearance).
-    """
+    (:meth:`~cmdlib.analysis.maps.NavigationMap.obstacle_distance`): interval ``k`` is the convex hull of
+    the footprints at ``x_k`` and ``x_{k+1}`` (the last ends at ``x_end``); zero where it touches an
+    obstacle (:meth:`~cmdlib.analysis.maps.NavigationMap.is_clear` with zero clearance)."""
     poses = np.vstack([result.x[:, :3], np.asarray(result.x_end, dtype=float)[None, :3]])
     if not np.all(np.isfinite(poses)):
         poses = poses[:-1]
@@ -136,12 +127,9 @@ def waypoint_arrival_times(result: SimulationResult, waypoints: Any, *, tol: flo
 
 
 def waypoint_rows(waypoints: Any, dwell: float | Sequence[float], arrivals: Sequence, *, tol: float) -> list[dict]:
-    """When each waypoint became the reference and when it was reached, as table rows.
-
-    ``dwell`` (s, one or per waypoint) as given to the reference, ``arrivals`` from
-    :func:`waypoint_arrival_times` with position tolerance ``tol`` (m). Keys ``waypoint``
-    ("(x, y)"), ``active from (s)`` and ``reached within <tol> cm at (s)``.
-    """
+    """When each waypoint became the reference (``dwell``, s, one or per waypoint, as given to the
+    reference) and when it was reached (``arrivals`` of :func:`waypoint_arrival_times` with ``tol``, m),
+    as rows ``waypoint`` ("(x, y)"), ``active from (s)`` and ``reached within <tol> cm at (s)``."""
     W = np.asarray(waypoints, dtype=float)
     d = np.broadcast_to(np.asarray(dwell, dtype=float), (W.shape[0],))
     starts = np.concatenate([[0.0], np.cumsum(d)[:-1]])
@@ -151,11 +139,9 @@ def waypoint_rows(waypoints: Any, dwell: float | Sequence[float], arrivals: Sequ
 
 
 def limit_rows(result: SimulationResult) -> list[dict]:
-    """A run's peak applied input, the steps whose input needed the safety clip and the largest
-    excess before it, its peak outputs beside their limits, its final error and safe actions.
-
-    Keys ``quantity``, ``value`` and ``limit`` (``None`` where there is none).
-    """
+    """A run's peak applied input, the steps whose input needed the safety clip and the largest excess
+    before it, its peak outputs beside their limits, its final error and safe actions: rows
+    ``quantity``, ``value`` and ``limit`` (``None`` where there is none)."""
     s = result.summary()
     return [
         {"quantity": "max abs(tau) (N m)", "value": s["max_abs_input"], "limit": s["torque_limit"]},
@@ -244,21 +230,9 @@ def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign 
     """Plan ``nav`` (or take ``plan``), run the heading-aware MPC through the waypoints on the nonlinear
     plant (11) and check the run.
 
-    Parameters
-    ----------
-    nav : NavigationMap
-    mode : {"cmd", "twip"}
-        Planner mode (:func:`cmdlib.analysis.planner.plan_path`); the robot is the CMD either way.
-    design : ControllerDesign, optional
-        Default :func:`cmdlib.controller.paper_settings`.
-    plan : Plan, optional
-    costs : PlannerCosts, optional
-        Default :func:`calibrated_costs` of the design.
-    backend : str
-
-    Returns
-    -------
-    NavigationRun
+    ``mode`` is the planner's (:func:`cmdlib.analysis.planner.plan_path`; the robot is the CMD
+    either way); ``design`` defaults to that of :func:`cmdlib.controller.paper_settings`, ``costs``
+    to its :func:`calibrated_costs`.
 
     Raises
     ------
@@ -281,18 +255,12 @@ def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign 
 
 def mode_comparison_rows(nav: NavigationMap, design: ControllerDesign | None = None, *,
                          runs: dict | None = None) -> tuple[list[dict], dict]:
-    """The CMD's plan against a TWIP-style plan (forward moves only) on one map, both driven by the CMD.
+    """The CMD's plan against a TWIP-style plan (forward moves only) on one map, both driven by the CMD:
+    ``(rows, runs)``, ``runs`` ``{mode: NavigationRun or NoPathError}`` (given ones are reused).
 
-    ``runs``: already computed ``{mode: NavigationRun}`` to reuse.
-
-    Returns
-    -------
-    rows : list of dict
-        One row per mode: plan length, turning, waypoints, estimated and simulated time to
-        goal, minimum clearance, max |tau|, the largest soft-limit excess of (37) (the output and
-        its largest value minus its limit; positive: exceeded); "no path" where there is none.
-    runs : dict
-        ``{mode: NavigationRun or NoPathError}``.
+    A row per mode: plan length, turning, waypoints, estimated and simulated time to goal, minimum
+    clearance, max |tau|, the largest soft-limit excess of (37) (the output and its largest value
+    minus its limit; positive: exceeded); "no path" where there is none.
     """
     design = design_controller(paper_settings()) if design is None else design
     runs = dict(runs or {})
@@ -325,16 +293,9 @@ def mode_comparison_rows(nav: NavigationMap, design: ControllerDesign | None = N
 # --------------------------------------------------------------------------- heading studies
 def heading_step_study(phis: Sequence[float], design: ControllerDesign | None = None) -> tuple[list[dict], dict]:
     """The ``heading-step`` scenario at several headings ``phis`` on the nonlinear plant, with the
-    paper's controller (linearised at ``phi = 0``) and with the heading-aware one.
-
-    Returns
-    -------
-    rows : list of dict
-        Per heading: final position error and max |tau| of each controller, and whether the
-        robot fell.
-    results : dict
-        ``{(phi, "paper" | "heading-aware"): SimulationResult}``.
-    """
+    paper's controller (linearised at ``phi = 0``) and with the heading-aware one: ``(rows, results)``,
+    a row per heading (each controller's final position error, max |tau|, fall) and
+    ``{(phi, "paper" | "heading-aware"): SimulationResult}``."""
     sc = get_scenario("heading-step")
     design = design_controller(scenario_settings("heading-step")) if design is None else design
     rows, results = [], {}
@@ -382,15 +343,9 @@ def figure8_heading_study(design: ControllerDesign | None = None) -> tuple[list[
 
     One lap of ``figure8`` on the nonlinear plant from rest on the reference's first pose: the
     paper's run (heading held at 0); the references of :data:`TANGENT_OFFSETS` with the
-    heading-aware controller; the forward one with the paper's controller.
-
-    Returns
-    -------
-    rows : list of dict
-        Per run: RMS and max position error (m), max heading error (rad), max |tau|, the
-        largest soft-limit excess (positive: violated) and whether it fell.
-    results : dict
-        ``{label: SimulationResult}``, in the order of the rows.
+    heading-aware controller; the forward one with the paper's controller.  Returns ``(rows,
+    results)``: per run RMS and max position error (m), max heading error (rad), max |tau|, the
+    largest soft-limit excess (positive: violated) and whether it fell; ``{label: SimulationResult}``.
     """
     sc = get_scenario("figure8")
     design = design_controller(scenario_settings("figure8")) if design is None else design

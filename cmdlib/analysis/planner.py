@@ -263,19 +263,14 @@ def _move_edges(nav: NavigationMap, P: np.ndarray, axes: tuple, costs: PlannerCo
     segments = shapely.linestrings(np.stack([P[i], P[j]], axis=1))
     maybe = np.nonzero(nav.is_clear(segments, (inscribed + nav.clearance) * (1 - 1e-6)) & (length > 1e-9))[0]
     theta = np.arctan2(d[maybe, 1], d[maybe, 0])
-    out = {"i": [], "j": [], "axis": [], "key": [], "cost": []}
+    parts = []
     for n_axis, axis in enumerate(axes):
         phi = theta + AXIS_HEADING_OFFSET[axis]
-        a = np.column_stack([P[i[maybe]], phi])
-        b = np.column_stack([P[j[maybe]], phi])
+        a, b = np.column_stack([P[i[maybe]], phi]), np.column_stack([P[j[maybe]], phi])
         free = np.nonzero(nav.is_clear(nav.footprint.swept(a, b), nav.clearance))[0]
         k = maybe[free]
-        out["i"].append(i[k])
-        out["j"].append(j[k])
-        out["axis"].append(np.full(len(k), n_axis))
-        out["key"].append(_heading_keys(phi[free]))
-        out["cost"].append(costs.move(axis, length[k]))
-    return {name: np.concatenate(v) for name, v in out.items()}
+        parts.append((i[k], j[k], np.full(len(k), n_axis), _heading_keys(phi[free]), costs.move(axis, length[k])))
+    return {name: np.concatenate(v) for name, v in zip(("i", "j", "axis", "key", "cost"), zip(*parts))}
 
 
 @dataclass(frozen=True, eq=False)
@@ -426,15 +421,9 @@ def plan_path(nav: NavigationMap, *, mode: str = "cmd", costs: PlannerCosts | No
 def planning_benchmark(sizes: Sequence[int] = (40, 400, 2000), *, seed: int = 0, mode: str = "cmd") -> list[dict]:
     """Planning time against obstacle count: :func:`plan_path` (default costs) on the seeded
     :func:`~cmdlib.analysis.maps.random_map` of each size, timed by the wall clock after one plan of an
-    empty map (imports).
-
-    Returns
-    -------
-    list of dict
-        One row per size: ``obstacles``, ``nodes`` (turning nodes and the start and goal),
-        ``graph poses``, ``graph edges``, ``map check (s)`` (:func:`~cmdlib.analysis.maps.parse_map`
-        of the map's data), ``planning time (s)``, ``waypoints`` and ``estimated time (s)``
-        (``None`` for a map without a path).
+    empty map (imports).  One row per size: ``obstacles``, ``nodes`` (turning nodes, start and goal),
+    ``graph poses``, ``graph edges``, ``map check (s)`` (:func:`~cmdlib.analysis.maps.parse_map` of the
+    map's data), ``planning time (s)``, ``waypoints`` and ``estimated time (s)`` (``None``: no path).
     """
     plan_path(random_map(0, seed=seed), mode=mode)
     rows = []

@@ -79,12 +79,8 @@ class CLIError(Exception):
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """``argparse.ArgumentParser`` whose errors are a single line on stderr (exit 2).
-
-    argparse prints the usage block before the message; here only
-    ``"<prog>: error: <message> (see --help)"`` is printed, so a batch log keeps one line
-    per failure.
-    """
+    """``argparse.ArgumentParser`` whose errors are a single line on stderr (exit 2), without argparse's
+    usage block, so a batch log keeps one line per failure."""
 
     def error(self, message):
         """Print ``"<prog>: error: <message> (see --help)"`` on one line and exit with 2."""
@@ -97,13 +93,7 @@ def excerpt(text: str, limit: int = 40) -> str:
 
 
 def bounded_int(minimum: int = 1, maximum: int | None = None):
-    """argparse type: an integer in ``[minimum, maximum]``.
-
-    Parameters
-    ----------
-    minimum, maximum : int
-        Inclusive bounds (``maximum=None``: no upper bound).
-    """
+    """argparse type: an integer in ``[minimum, maximum]`` (``maximum=None``: no upper bound)."""
     span = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
 
     def parse(text: str) -> int:
@@ -163,15 +153,8 @@ def _writable_dir(directory: Path, option: str) -> None:
 
 
 def check_output_file(path: Path | None, option: str) -> None:
-    """Raise :class:`CLIError` unless ``path`` can be written as a file (checked before any work).
-
-    Parameters
-    ----------
-    path : Path or None
-        The output file (None: nothing to check).
-    option : str
-        The option's name for the message, e.g. ``"--json"``.
-    """
+    """Raise :class:`CLIError`, naming ``option`` (``"--json"``), unless ``path`` (None: nothing to check)
+    can be written as a file (checked before any work)."""
     if path is None:
         return
     path = Path(path)
@@ -189,13 +172,8 @@ def check_output_dir(path: Path, option: str = "--out") -> None:
 
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--scheduler ADDRESS`` and ``--workers N`` (where the work runs) to ``parser``.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser
-        The subcommand's parser; read the options back with :func:`executor_from_args`.
-    """
+    """Add ``--scheduler ADDRESS`` and ``--workers N`` (where the work runs) to the subcommand's ``parser``;
+    read them back with :func:`executor_from_args`."""
     group = parser.add_argument_group("where the work runs")
     group.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help=f"run on the Dask scheduler at ADDRESS (tcp://HOST:PORT), or {executors.LOCAL!r} for a "
@@ -222,9 +200,8 @@ def executor_from_args(args: argparse.Namespace):
 
 
 def parse_assignments(items, option: str, names) -> dict:
-    """Parse repeated ``NAME=VALUE`` options (``--through``, ``--x0``) into ``{name: value}``.
-
-    ``option`` names the option in the messages (``"--x0"``), ``names`` are the accepted names.
+    """Parse repeated ``NAME=VALUE`` options (``option``: ``--through``, ``--x0``) into ``{name: value}``,
+    the names among ``names``.
 
     Raises
     ------

@@ -67,13 +67,8 @@ def _check(args) -> None:
 
 
 def run(args) -> int:
-    """Run the study, print its table, optionally write the JSON.
-
-    Returns
-    -------
-    int
-        0, or 1 if a run's input needed the safety clip (module docstring).
-    """
+    """Run the study, print its table, optionally write the JSON; 0, or 1 if a run's input exceeded the
+    torque limit before the safety clip (module docstring)."""
     _check(args)
     with executor_from_args(args) as executor:
         study = montecarlo.monte_carlo(args.levels, args.runs, noise_scales=args.noise_scales, seed=args.seed,

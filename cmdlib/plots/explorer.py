@@ -131,24 +131,11 @@ def explorer_page(name: str, controls: Sequence[Control], cases: Mapping[tuple, 
                   sources: Mapping[str, ColumnDataSource], targets: Mapping[str, tuple], body) -> ExplorerPage:
     """The explorer engine: controls above ``body``, one callback, standalone HTML with BokehJS inline.
 
-    Parameters
-    ----------
-    name : str
-        Identifier of the explorer on its page (model names are prefixed with it).
-    controls : sequence of Control
-    cases : mapping
-        ``{labels: ExplorerCase}`` for every combination of the controls' labels (a tuple of one
-        label per control, in order).
-    sources : mapping of str to ColumnDataSource
-        The sources the figures of ``body`` draw; each case gives their columns.
-    targets : mapping of str to (model, attribute)
-        Texts each case sets (a Div's ``"text"``, an axis' ``"axis_label"``).
-    body : bokeh layout
-        The figures and text the sources and targets belong to.
-
-    Returns
-    -------
-    ExplorerPage
+    ``name`` identifies the explorer on its page (model names are prefixed with it); ``cases`` maps
+    every combination of the controls' labels (a tuple of one label per control, in order) to its
+    :class:`ExplorerCase`, which gives the columns of each of ``sources`` (drawn by the figures of
+    ``body``) and the text of each of ``targets``, ``name -> (model, attribute)`` (a Div's ``"text"``,
+    an axis' ``"axis_label"``).
 
     Raises
     ------
@@ -232,27 +219,16 @@ def _section_text(case: SectionCase, s) -> str:
 
 
 def section_explorer(data: ExplorerData) -> ExplorerPage:
-    """The MCAS section explorer (Figs 5-6): the exact polygon of every case of
-    :data:`cmdlib.analysis.explorer.SECTION_GRID`, the paper's weights at the same n_c, figure and
-    plane as a dashed outline, and the expected violation box of Section III-H.
-
-    Parameters
-    ----------
-    data : ExplorerData
-        :func:`cmdlib.analysis.explorer.explorer_data`.
-
-    Returns
-    -------
-    ExplorerPage
-    """
+    """The MCAS section explorer (Figs 5-6) of :func:`cmdlib.analysis.explorer.explorer_data`: the exact
+    polygon of every case of :data:`~cmdlib.analysis.explorer.SECTION_GRID`, the paper's weights at the
+    same n_c, figure and plane as a dashed outline, and the expected violation box of Section III-H."""
     g = SECTION_GRID
     labels = {"n_c": [str(n) for n in g["n_c"]],
               "q_scale": [_scale_label(v, PAPER_SECTION["q_scale"]) for v in g["q_scale"]],
               "r_scale": [_scale_label(v, PAPER_SECTION["r_scale"]) for v in g["r_scale"]],
               "figure": [_FIGURE_LABELS[f] for f in g["figure"]], "plane": [_PLANE_LABELS[p] for p in g["plane"]]}
-    columns = {}
-    for case, s in zip(section_cases(), data.sections):
-        columns[case] = {"v_y": s.vertices[:, 0], "theta_p": s.vertices[:, 1]}
+    columns = {case: {"v_y": s.vertices[:, 0], "theta_p": s.vertices[:, 1]}
+               for case, s in zip(section_cases(), data.sections)}
     cases = {}
     for case, s in zip(section_cases(), data.sections):
         paper = SectionCase(case.n_c, PAPER_SECTION["q_scale"], PAPER_SECTION["r_scale"], case.figure, case.plane)
@@ -350,18 +326,9 @@ def _run_figures(sources: dict):
 
 
 def run_explorer(data: ExplorerData) -> ExplorerPage:
-    """The closed-loop explorer (Section IV): the panels of Figs 7-9 for every case of
-    :data:`cmdlib.analysis.explorer.RUN_GRID`, with the run's health and the scenario's metrics.
-
-    Parameters
-    ----------
-    data : ExplorerData
-        :func:`cmdlib.analysis.explorer.explorer_data`.
-
-    Returns
-    -------
-    ExplorerPage
-    """
+    """The closed-loop explorer (Section IV) of :func:`cmdlib.analysis.explorer.explorer_data`: the panels
+    of Figs 7-9 for every case of :data:`~cmdlib.analysis.explorer.RUN_GRID`, with the run's health and
+    the scenario's metrics."""
     g = RUN_GRID
     labels = {"scenario": [_SCENARIO_LABELS[s] for s in g["scenario"]],
               "n_c": [f"{n}" + (" (paper)" if n == PAPER_RUN["n_c"] else "") for n in g["n_c"]],

@@ -59,11 +59,8 @@ def draw_map(nav: NavigationMap, ax, *, names: bool = False) -> list:
         art += ax.plot(b[:, 0], b[:, 1], color="0.25", lw=2.0)
     xmin, ymin, xmax, ymax = nav.bounds()
     pad = 0.05 * max(xmax - xmin, ymax - ymin)
-    ax.set_xlim(xmin - pad, xmax + pad)
-    ax.set_ylim(ymin - pad, ymax + pad)
-    ax.set_aspect("equal")
-    ax.set_xlabel("$x$ (m)")
-    ax.set_ylabel("$y$ (m)")
+    ax.set(xlim=(xmin - pad, xmax + pad), ylim=(ymin - pad, ymax + pad), aspect="equal", xlabel="$x$ (m)",
+           ylabel="$y$ (m)")
     return art
 
 
@@ -94,15 +91,8 @@ def plot_plans(nav: NavigationMap, plans: Mapping, *, ax=None):
 
 
 def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
-    """A run on its map: the swept footprint, the path, footprints every ``every`` samples, the waypoints.
-
-    The point of least clearance is marked with a red cross.
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panel ``"map"``.
-    """
+    """A run on its map: the swept footprint, the path, footprints every ``every`` samples, the waypoints
+    and a red cross at the point of least clearance; a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
     import matplotlib.pyplot as plt
     import shapely
 
@@ -140,21 +130,14 @@ def plot_clearance(runs: Mapping, *, ax=None):
                 art.append(ax.axvline(a, color=st["color"], lw=0.4, alpha=0.5))
     clearance = next(iter(runs.values())).nav.clearance
     art.append(ax.axhline(100 * clearance, label="planning clearance", **CONSTRAINT))
-    ax.set_xlabel("$t$ (s)")
-    ax.set_ylabel("clearance (cm)")
-    ax.set_ylim(bottom=0)
+    ax.set(xlabel="$t$ (s)", ylabel="clearance (cm)", ylim=(0, None))
     ax.legend(loc="upper right", fontsize="small")
     return Drawn(ax.figure, {"clearance": ax}, {"clearance": art})
 
 
 def animate_navigation(run: NavigationRun, *, n_frames: int = 50, figsize=(7, 5), dpi: int = 72):
-    """An animation of the run: the robot's footprint moving over the map, its trail and the active waypoint.
-
-    Returns
-    -------
-    matplotlib.animation.FuncAnimation
-        With ``n_frames`` frames evenly spaced over the run.
-    """
+    """An animation of the run, a ``FuncAnimation`` of ``n_frames`` frames evenly spaced over it: the
+    robot's footprint moving over the map, its trail and the active waypoint."""
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation
     from matplotlib.patches import Polygon
@@ -184,10 +167,8 @@ def animate_navigation(run: NavigationRun, *, n_frames: int = 50, figsize=(7, 5)
 
 
 def navigation_animation_html(run: NavigationRun, **kw) -> str:
-    """:func:`animate_navigation` as self-contained HTML that plays offline.
-
-    ``to_jshtml`` (frames embedded as PNG) made self-contained by :func:`offline_jshtml`.
-    """
+    """:func:`animate_navigation` as HTML that plays offline (``to_jshtml``, frames embedded as PNG,
+    made self-contained by :func:`offline_jshtml`)."""
     import matplotlib
     import matplotlib.pyplot as plt
 
@@ -213,8 +194,7 @@ def plot_planning_times(benchmarks: Mapping, *, targets: Mapping | None = None, 
                          label=label, **SERIES[k % len(SERIES)])
     if targets:
         art += ax.loglog(list(targets), list(targets.values()), "kv", ms=7, linestyle="none", label="target")
-    ax.set_xlabel("obstacles")
-    ax.set_ylabel("planning time (s)")
+    ax.set(xlabel="obstacles", ylabel="planning time (s)")
     ax.legend(loc="upper left", fontsize="small")
     return Drawn(ax.figure, {"time": ax}, {"time": art})
 
@@ -245,13 +225,9 @@ def plot_heading_steps(results: Mapping, *, axes=None):
 
 
 def plot_figure8_heading(results: Mapping, *, axes=None):
-    """The figure-of-8 runs of :func:`cmdlib.analysis.navigation.figure8_heading_study`: path and heading.
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panels ``"path"`` (x-y, the reference dashed) and ``"heading"`` (phi and r_phi against time).
-    """
+    """The figure-of-8 runs of :func:`cmdlib.analysis.navigation.figure8_heading_study`: a
+    :class:`cmdlib.plots.Drawn` with panels ``"path"`` (x-y, the reference dashed) and ``"heading"``
+    (phi and r_phi against time)."""
     import matplotlib.pyplot as plt
 
     if axes is None:
@@ -266,12 +242,8 @@ def plot_figure8_heading(results: Mapping, *, axes=None):
         art["heading"] += head.plot(res.t, res.x[:, 2], **st)
         art["heading"] += head.plot(res.t, res.ref[:, 2], color=st["color"], lw=0.6, ls="--")
     lo, hi = first.ref[:, :2].min(axis=0) - 0.4, first.ref[:, :2].max(axis=0) + 0.4
-    path.set_xlim(lo[0], hi[0])     # a run that leaves the reference is cut at the frame
-    path.set_ylim(lo[1], hi[1])
-    path.set_aspect("equal")
-    path.set_xlabel("$x$ (m)")
-    path.set_ylabel("$y$ (m)")
-    head.set_xlabel("$t$ (s)")
-    head.set_ylabel(r"$\phi$ (rad)")
+    # a run that leaves the reference is cut at the frame
+    path.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal", xlabel="$x$ (m)", ylabel="$y$ (m)")
+    head.set(xlabel="$t$ (s)", ylabel=r"$\phi$ (rad)")
     path.figure.legend(handles=art["path"], loc="outside lower center", ncols=3, fontsize="small")
     return Drawn(path.figure, {"path": path, "heading": head}, art)
