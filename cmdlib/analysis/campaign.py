@@ -2,14 +2,11 @@ r"""Randomised closed loops: the one engine of the reliability campaign and of t
 
 A case is one seeded draw of a distribution: :class:`CampaignCase` (random initial states and
 reference steps, this module) or :class:`cmdlib.analysis.montecarlo.MonteCarloCase` (a scenario
-with drawn plant parameters and noise).  :func:`run_case` runs it (:func:`closed_loop`, the
-dual-mode MPC of Section III) and measures it once, through :mod:`cmdlib.closedloop.metrics`,
-into a :class:`RunRecord`: the applied torque and, before the safety clip, the steps that
-needed it and the largest excess over the hard limit (37); falls, failed QPs, MAS, errors and
-soft limits.  :func:`run_cases` maps cases through :func:`cmdlib.analysis.sweep.run_sweep`.
-:func:`run_campaign` writes ``campaign.json``, ``runs.npz`` and ``summary.json`` after every
-chunk (an interrupted campaign resumes); figures in :mod:`cmdlib.plots.campaign`, the chapter
-``notebooks/08_campaign.md``.
+with drawn plant parameters and noise).  :func:`run_case` runs it (:func:`closed_loop`) and
+measures it once, through :mod:`cmdlib.closedloop.metrics`, into a :class:`RunRecord`;
+:func:`run_cases` maps cases through :func:`cmdlib.analysis.sweep.run_sweep`.  :func:`run_campaign`
+writes its directory (:mod:`.campaign_store`) after every chunk (an interrupted campaign resumes);
+figures in :mod:`cmdlib.plots.campaign`, the chapter ``notebooks/08_campaign.md``.
 """
 
 from __future__ import annotations
@@ -123,15 +120,14 @@ class CampaignSettings:
     controller at horizon ``n_c = n_r`` on ``plant`` (:data:`PLANTS`) and the QP ``backend``, and
     stops as a fall when ``|theta_p|`` reaches ``fall_angle`` (rad).
 
-    Every range is bounded: the initial states by :data:`INITIAL_BOUNDS` (``theta_p`` strictly
-    inside ``fall_angle``), the steps by :data:`STEP_BOUND`, ``duration`` by :data:`MAX_DURATION`,
-    ``fall_angle`` by pi/2 (the body horizontal).
-
     Raises
     ------
     ValueError
-        Naming the field: a bad or unbounded range or state, a probability outside [0, 1], a step
-        window outside the run, an unknown plant or backend.
+        Naming the field: a bad range or state, a range beyond its bound (the initial states
+        :data:`INITIAL_BOUNDS`, ``theta_p`` strictly inside ``fall_angle``; the steps
+        :data:`STEP_BOUND`; ``duration`` :data:`MAX_DURATION`; ``fall_angle`` pi/2, the body
+        horizontal), a probability outside [0, 1], a step window outside the run, an unknown
+        plant or backend.
     """
 
     initial: Any = DEFAULT_INITIAL

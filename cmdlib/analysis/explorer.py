@@ -63,9 +63,10 @@ _WALL_CLOCK = ("timing", "solve_time_median", "solve_time_max", "step_time_media
                "step_time_peak_at", "step_time_max_after_first")
 
 
-def _check(value: Any, name: str, allowed: tuple) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+def _check_grid(case, grid: dict) -> None:
+    for name, allowed in grid.items():
+        if getattr(case, name) not in allowed:
+            raise ValueError(f"{name} must be one of {allowed}, got {getattr(case, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,7 @@ class SectionCase:
     plane: str
 
     def __post_init__(self) -> None:
-        for name, allowed in SECTION_GRID.items():
-            _check(getattr(self, name), name, allowed)
+        _check_grid(self, SECTION_GRID)
 
     def spec(self) -> SectionSpec:
         """The section spec of this case (free slacks, as in Figs 5-6)."""
@@ -102,8 +102,7 @@ class RunCase:
     model: str
 
     def __post_init__(self) -> None:
-        for name, allowed in RUN_GRID.items():
-            _check(getattr(self, name), name, allowed)
+        _check_grid(self, RUN_GRID)
 
     @property
     def axis(self) -> str:
@@ -231,14 +230,9 @@ def _snapshot_settings() -> dict:
 
 def explorer_data(*, executor: Any = None, max_workers: int | None = None, progress: bool = True,
                   refresh: bool = False, root: str | os.PathLike | None = None) -> ExplorerData:
-    """The explorers' cases from the committed snapshot (``refresh``: recomputed and stored again).
-
-    A :func:`cmdlib.cache.snapshot` keyed by :func:`_snapshot_settings`, verified on load; computed by
+    """The explorers' cases from the committed snapshot (``refresh``: recomputed and stored again): a
+    :func:`cmdlib.cache.snapshot` keyed by :func:`_snapshot_settings`, verified on load; computed by
     :func:`compute_explorer_data` (``executor``, ``max_workers``, ``progress``) when missing or refreshed.
-
-    Returns
-    -------
-    ExplorerData
     """
     return snapshot(SNAPSHOT_NAMESPACE, _snapshot_settings(),
                     lambda: compute_explorer_data(executor=executor, max_workers=max_workers, progress=progress),

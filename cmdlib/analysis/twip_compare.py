@@ -122,14 +122,12 @@ def _manoeuvre(robot: str, manoeuvre: str, design, n_x: int, targets: list, fram
     """The legs to ``targets`` (world poses), each run in its frame ``(origin, psi)``, concatenated."""
     controller = DualModeMPC(design)
     x = np.zeros(n_x)
-    poses, inputs, excess, times = [], [], [], []
+    legs = []
     for i, (target, (origin, psi)) in enumerate(zip(targets, frames)):
         t_s, pose, u, e, x = _leg(controller, x, target, origin, psi, duration, f"{robot} sideways leg {i + 1}")
         keep = slice(None) if i == len(targets) - 1 else slice(None, -1)   # the next leg starts at the cut
-        poses.append(pose[keep])
-        inputs.append(u[keep])
-        excess.append(e[keep])
-        times.append(t_s)
+        legs.append((pose[keep], u[keep], e[keep], t_s))
+    poses, inputs, excess, times = zip(*legs)
     pose = np.vstack(poses)
     return SidewaysRun(robot, manoeuvre, np.round(np.arange(len(pose)) * design.settings.Ts, 12), pose,
                        np.vstack(inputs), float(design.settings.limits.torque),
