@@ -462,15 +462,9 @@ class Campaign:
                 "seed": np.array(self.seed), "format": np.array(FORMAT)}
 
 
-
-#: What :mod:`cmdlib.analysis.campaign_store` needs to verify a directory of this module.
+#: What :mod:`cmdlib.analysis.campaign_store` needs to verify a directory of this module: columns, settings, summary.
 _SCHEMA = {"fields": RECORD_FIELDS, "parse_settings": lambda data: CampaignSettings.from_dict(data),
            "summarise": lambda s, seed, columns: campaign_summary(Campaign(s, seed, columns))}
-
-
-def _read(directory: Path):
-    """:func:`cmdlib.analysis.campaign_store.read_directory` with this module's columns, settings and summary."""
-    return read_directory(directory, **_SCHEMA)
 
 
 def _resume(out: Path | None, settings: CampaignSettings, seed: int, recompute_damaged: bool) -> tuple:
@@ -479,7 +473,7 @@ def _resume(out: Path | None, settings: CampaignSettings, seed: int, recompute_d
     if out is None or not holds_campaign(out):
         return record_columns([]), header, None
     try:
-        stored = _read(out)
+        stored = read_directory(out, **_SCHEMA)
     except CampaignDirectoryError as exc:
         if not recompute_damaged:
             raise CampaignDirectoryError(f"{exc} (recompute_damaged=True, on the command line --recompute-damaged, "
@@ -578,7 +572,7 @@ def load_campaign(directory: str | Path = CAMPAIGN_DIR) -> Campaign:
     """
     if not holds_campaign(directory):
         raise CampaignDirectoryError(f"directory {directory} holds no campaign ({RUNS_FILE} missing)")
-    stored = _read(Path(directory))
+    stored = read_directory(directory, **_SCHEMA)
     return Campaign(stored.settings, stored.seed, stored.columns)
 
 

@@ -8,12 +8,10 @@
   (scenario, n_c, torque limit, model), computed by :func:`compute_run` through
   :func:`cmdlib.analysis.sweep.run_sweep`.
 
-Both sweeps are cached, run on any executor (a process pool, a Dask cluster) and show progress.
-:func:`explorer_data` keeps the result as a :func:`cmdlib.cache.snapshot` (keyed by the grids and the
-paper's settings, not by the code version), so the book reads it instead of recomputing it;
-``python -m cmdlib.analysis.explorer`` (``make explorer-data``) recomputes it. The book draws it
-with :mod:`cmdlib.plots.explorer`; ``tests/test_explorer.py`` recomputes a few cases and requires
-them equal to the stored ones.
+Both sweeps are cached and run on any executor. :func:`explorer_data` keeps the result as a
+:func:`cmdlib.cache.snapshot` that the book reads (``make explorer-data`` recomputes it) and draws
+with :mod:`cmdlib.plots.explorer`; ``tests/test_explorer.py`` requires a few recomputed cases equal
+to the stored ones.
 """
 
 from __future__ import annotations

@@ -9,13 +9,11 @@ fastest sequence of two primitives the MPC tracks as single-axis steps of the bo
 moves only. Headings are planned modulo pi (the footprint is symmetric under a half turn);
 walls must be separate polygons for their gaps to be searched.
 
-Free space is :meth:`NavigationMap.is_clear <cmdlib.analysis.maps.NavigationMap.is_clear>`, the
-definition the run's footprint check uses, evaluated through the map's spatial index of the
-obstacles. Each node is tested for a move against its :data:`NEIGHBOURS` nearest nodes and its
-Delaunay neighbours (every pair on a map of up to ``NEIGHBOURS + 1`` nodes), so the work grows
-about linearly with the obstacles; the search is Dijkstra's on the graph of poses ``(node,
-heading)`` (scipy's csgraph). :func:`planning_benchmark` times it against the obstacle count.
-Chapter: ``07_navigation``.
+Free space is :meth:`NavigationMap.is_clear <cmdlib.analysis.maps.NavigationMap.is_clear>`. Each
+node is tested for a move against its :data:`NEIGHBOURS` nearest nodes and its Delaunay neighbours
+(:func:`_candidate_pairs`), so the work grows about linearly with the obstacles; the search is
+Dijkstra's on the graph of poses ``(node, heading)`` (scipy's csgraph). :func:`planning_benchmark`
+times it against the obstacle count. Chapter: ``07_navigation``.
 """
 
 from __future__ import annotations

@@ -8,11 +8,10 @@ with its own settings and seed.  ``--only I`` re-runs run ``I`` alone (settings 
 with the run's record under ``"campaign"`` of its ``summary.json``.
 
 Every campaign directory read (``--from``, or ``--out`` to continue) is verified first
-(:mod:`cmdlib.analysis.campaign_store`): a damaged one is one error line naming the file (exit 2).
-``--recompute-damaged`` continues it instead, recomputing the runs whose file does not verify and
-rewriting a damaged or missing manifest or summary; the last line says how many were recomputed.
-``--only I`` with ``--from`` must name a run of that campaign; without it, any run ``I`` of the
-distribution (below ``MAX_RUNS``) is valid: run ``I`` of ``(settings, seed)`` depends on nothing else.
+(:mod:`cmdlib.analysis.campaign_store`): a damaged one is one error line naming the file (exit 2),
+unless ``--recompute-damaged`` repairs it (:func:`~cmdlib.analysis.campaign.run_campaign`).
+``--only I`` with ``--from`` must name a run of that campaign; without it, any run ``I`` below
+``MAX_RUNS`` is valid: run ``I`` of ``(settings, seed)`` depends on nothing else.
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """``navigate MAP --out DIR``: plan a known map and drive the plan with the heading-aware MPC (Section VI).
 
-``MAP`` is a JSON map (:mod:`cmdlib.analysis.maps`; examples in ``data/maps/``); the run is
-:func:`cmdlib.analysis.navigation.navigate`. Writes ``DIR/plan.json`` (the map, the plan, the
-time each waypoint was the reference), ``DIR/timeseries.npz`` and ``DIR/summary.json`` as
-``simulate`` does (plus ``navigation``: clearance, time to goal, arrivals, limits) and, with
-``--csv``, ``DIR/timeseries.csv``. The map is read and checked (:mod:`cmdlib.analysis.maps`,
-which imports neither numpy nor shapely for a malformed file) before the planner, the
-controller or the closed loop is imported, so a bad map answers at once.
+``MAP`` is a JSON map (:mod:`cmdlib.analysis.maps`; examples in ``data/maps/``), read and checked
+before the planner, the controller or the closed loop is imported, so a bad map answers at once; the
+run is :func:`cmdlib.analysis.navigation.navigate`, its directory that of
+:meth:`~cmdlib.analysis.navigation.NavigationRun.save` (``plan.json`` and the files of ``simulate``).
 
 ``navigate --benchmark N [N ...] --out DIR`` times the planner on seeded random maps of ``N``
 obstacles (:func:`cmdlib.analysis.planner.planning_benchmark`) and writes
