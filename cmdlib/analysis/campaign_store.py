@@ -218,13 +218,8 @@ def salvage(directory: str | Path, settings: Any, seed: int, damage: Exception, 
 def settings_of(directory: str | Path, *, fields: Mapping[str, tuple], parse_settings: Callable,
                 summarise: Callable) -> tuple:
     """``(settings, seed, runs)`` of the campaign in ``directory``: verified by :func:`read_directory`,
-    else from its manifest alone, else from its ``runs.npz`` alone (to resume a damaged directory).
-
-    Raises
-    ------
-    CampaignDirectoryError
-        Neither file gives them (the error of :func:`read_directory`, and so).
-    """
+    else from its manifest alone, else from its ``runs.npz`` alone (to resume a damaged directory);
+    CampaignDirectoryError (that of :func:`read_directory`, and so) if neither file gives them."""
     directory = Path(directory)
     try:
         stored = read_directory(directory, fields=fields, parse_settings=parse_settings, summarise=summarise)

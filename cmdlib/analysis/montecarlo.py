@@ -44,9 +44,8 @@ class MonteCarloCase:
     :data:`PROTOTYPE_NOISE_STD` times ``noise_scale``, both from ``seed`` (independent streams);
     ``friction``, ``delay_samples`` and ``update_period`` (s) as in
     :class:`~cmdlib.analysis.experiment.ExperimentSettings`.  The run lasts ``duration`` s (at most
-    :data:`~cmdlib.analysis.campaign.MAX_DURATION`) and
-    falls (and stops) when ``|theta_p|`` reaches ``fall_angle`` (rad; twice the 0.3 rad lean
-    limit, past the 0.4 rad the paper expects to recover from).
+    :data:`~cmdlib.analysis.campaign.MAX_DURATION`) and falls (and stops) when ``|theta_p|`` reaches
+    ``fall_angle`` (rad; twice the 0.3 rad lean limit, past the 0.4 rad the paper expects to recover from).
     """
 
     scenario: str = "step-y"
@@ -244,12 +243,10 @@ BOOK_SNAPSHOT_VERSION = "1"
 
 
 def book_study(*, refresh: bool = False, progress: bool = False, root=None) -> MonteCarloStudy:
-    """The Monte Carlo of the Section V chapter (:data:`BOOK_MONTE_CARLO`), from its committed snapshot.
-
-    Several CPU minutes from an empty cache, so it is a :func:`cmdlib.cache.snapshot` (``data/studies/``)
-    keyed by :data:`BOOK_MONTE_CARLO`; ``refresh=True`` (``python -m cmdlib cache rebuild``) recomputes
-    it, and the tests replay some of its runs from the current code.
-    """
+    """The Monte Carlo of the Section V chapter (:data:`BOOK_MONTE_CARLO`) from its committed
+    :func:`cmdlib.cache.snapshot` (``data/studies/``, keyed by :data:`BOOK_MONTE_CARLO`; costly from an
+    empty cache); ``refresh=True`` (``python -m cmdlib cache rebuild``) recomputes it, and the tests
+    replay some of its runs from the current code."""
     return snapshot("montecarlo-book", BOOK_MONTE_CARLO, lambda: monte_carlo(**BOOK_MONTE_CARLO, progress=progress),
                     version=BOOK_SNAPSHOT_VERSION, refresh=refresh, root=root)
 

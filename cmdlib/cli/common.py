@@ -97,12 +97,11 @@ def bounded_int(minimum: int = 1, maximum: int | None = None):
     span = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
 
     def parse(text: str) -> int:
-        """Parse ``text`` as an integer within the bounds, else raise ``ArgumentTypeError``."""
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {excerpt(text)}") from None
-        if value < minimum or (maximum is not None and value > maximum):
+            value = None
+        if value is None or value < minimum or (maximum is not None and value > maximum):
             raise argparse.ArgumentTypeError(f"must be an integer {span}, got {excerpt(text)}")
         return value
 
@@ -184,15 +183,10 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def executor_from_args(args: argparse.Namespace):
-    """The executor of ``--scheduler`` / ``--workers`` (options of :func:`add_executor_arguments`),
-    as the context manager of :func:`cmdlib.analysis.executors.make_executor` (an unreachable
-    scheduler raises its one-line ``SchedulerError`` on entering).
-
-    Raises
-    ------
-    CLIError
-        A malformed address, ``--workers`` with an address, or Dask not installed.
-    """
+    """The executor of ``--scheduler`` / ``--workers`` (options of :func:`add_executor_arguments`), as the
+    context manager of :func:`cmdlib.analysis.executors.make_executor` (an unreachable scheduler raises its
+    one-line ``SchedulerError`` on entering); CLIError for a malformed address, ``--workers`` with an
+    address, or Dask not installed."""
     try:
         return executors.make_executor(args.scheduler, args.workers)
     except (ValueError, ModuleNotFoundError) as exc:
