@@ -97,6 +97,7 @@ def bounded_int(minimum: int = 1, maximum: int | None = None):
     span = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
 
     def parse(text: str) -> int:
+        """Parse ``text`` as an integer within the bounds, else raise ``ArgumentTypeError``."""
         try:
             value = int(text)
         except ValueError:

@@ -107,10 +107,6 @@ def fingerprint(values) -> list:
     return [len(flat)] + [None if s != s else s for s in (s1, s2)]
 
 
-def _key(labels: Sequence[str]) -> str:
-    return "|".join(labels)
-
-
 def _store(cases: Mapping[str, ExplorerCase]) -> tuple[ColumnDataSource, dict]:
     """Every distinct column of the cases (bit for bit) in one store, and per case and source the
     index of each of its columns there."""
@@ -150,9 +146,9 @@ def explorer_page(name: str, controls: Sequence[Control], cases: Mapping[tuple, 
     for key, case in cases.items():
         if set(case.sources) != set(sources) or set(case.texts) != set(targets):
             raise ValueError(f"case {key} must give the sources {sorted(sources)} and texts {sorted(targets)}")
-    by_key = {_key(k): cases[k] for k in combos}
+    by_key = {"|".join(k): cases[k] for k in combos}   # the callback's key of a combination
     store, index = _store(by_key)
-    initial = _key(c.labels[c.active] for c in controls)
+    initial = "|".join(c.labels[c.active] for c in controls)
     for n, src in sources.items():
         src.name = f"{name}-{n}"
         src.data = {c: np.asarray(v, dtype=float) for c, v in by_key[initial].sources[n].items()}
