@@ -48,8 +48,9 @@ from typing import Any
 
 from cmdlib import lazy
 
-# Reading a map and checking its schema needs neither: a malformed map answers before they load.
+# Reading a map and checking its schema needs none of them: a malformed map answers before they load.
 np = lazy.module("numpy")
+shapely = lazy.module("shapely")
 params = lazy.module("cmdlib.params")
 
 __all__ = ["MODES", "MapError", "Footprint", "NavigationMap", "parse_map", "load_map", "random_map", "DEFAULT_WHEEL_WIDTH",
@@ -139,15 +140,11 @@ class Footprint:
 
     def polygons(self, poses: Any) -> np.ndarray:
         """The footprint at each pose as shapely polygons, shape (n,)."""
-        import shapely
-
         return shapely.polygons(self.corners(poses))
 
     def swept(self, poses_a: Any, poses_b: Any) -> np.ndarray:
         """Convex hull of the footprints at ``poses_a[i]`` and ``poses_b[i]``, shape (n,): exactly the area
         swept by a translation at a constant heading, and for nearby poses up to the bulge of a rotation."""
-        import shapely
-
         pts = np.concatenate([self.corners(poses_a), self.corners(poses_b)], axis=1)
         return shapely.convex_hull(shapely.linestrings(pts))     # the hull of the eight corners
 
@@ -175,8 +172,6 @@ class NavigationMap:
 
     @cached_property
     def _geoms(self) -> np.ndarray:
-        import shapely
-
         shapes = [shapely.Polygon(ring) for _, ring in self.obstacles]
         if self.boundary is not None:
             inner = shapely.Polygon(self.boundary)
@@ -188,8 +183,6 @@ class NavigationMap:
     @cached_property
     def obstacle_index(self):
         """A shapely ``STRtree`` of the geometries of :meth:`obstacle_shapes`, in their order."""
-        import shapely
-
         return shapely.STRtree(self._geoms)
 
     def is_clear(self, geoms: Any, clearance: float) -> np.ndarray:
@@ -336,9 +329,6 @@ def _schema(data: Any) -> dict:
 # --------------------------------------------------------------------------- the geometry (shapely)
 def _check_polygons(fields: dict) -> None:
     """Every ring is a simple polygon of positive area."""
-    import shapely
-    from shapely.validation import explain_validity
-
     labels = [f"obstacle {_excerpt(name)} (obstacles[{i}].polygon)" for i, (name, _) in enumerate(fields["obstacles"])]
     rings = [ring for _, ring in fields["obstacles"]]
     if fields["boundary"] is not None:
@@ -349,14 +339,12 @@ def _check_polygons(fields: dict) -> None:
     if len(bad):
         k = int(bad[0])
         if not polys[k].is_valid:
-            raise MapError(f"{labels[k]} is not a simple polygon: {explain_validity(polys[k])[:100]}")
+            raise MapError(f"{labels[k]} is not a simple polygon: {shapely.is_valid_reason(polys[k])[:100]}")
         raise MapError(f"{labels[k]} has zero area")
 
 
 def _check_pose_free(nav: NavigationMap, which: str) -> None:
     """The pose's point and its footprint must lie in free space."""
-    import shapely
-
     pose = getattr(nav, which)
     names, geoms = nav._names, nav._geoms
     if not len(geoms):

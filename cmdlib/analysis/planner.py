@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay, KDTree, QhullError
@@ -136,8 +137,6 @@ class Plan:
 def _first_free_along(nav: NavigationMap, origin: np.ndarray, normal: np.ndarray, turn: float) -> list:
     """For each ray ``origin[k] + s normal[k]`` (s = 1 cm, 2 cm, ... up to :data:`_MAX_EXTEND`): the first
     point where the robot can turn (clear by ``turn``), if no point before it touches an obstacle."""
-    import shapely
-
     s = np.arange(_EXTEND_STEP, _MAX_EXTEND, _EXTEND_STEP)
     out = [None] * len(origin)
     todo = np.arange(len(origin))
@@ -159,8 +158,6 @@ def _first_free_along(nav: NavigationMap, origin: np.ndarray, normal: np.ndarray
 
 def _doorway_nodes(nav: NavigationMap, turn: float) -> list:
     """Points on the line through each narrow gap where turning clearance is first reached."""
-    import shapely
-
     geoms = nav._geoms
     need = nav.footprint.depth + 2.0 * nav.clearance
     near = nav.obstacle_index.query(geoms, predicate="dwithin", distance=2.0 * turn)
@@ -188,8 +185,6 @@ def planner_nodes(nav: NavigationMap) -> np.ndarray:
     inflated (mitred) by the footprint's circumradius plus the clearance, and the two points where the
     line through each doorway (a gap narrower than that, wider than the footprint's depth) first
     reaches that distance; every node keeps it to every obstacle (:meth:`NavigationMap.is_clear`)."""
-    import shapely
-
     turn = _turn_radius(nav)
     inflated = shapely.buffer(nav._geoms, turn * (1 + 1e-6), join_style="mitre", mitre_limit=2.0)
     pts = [shapely.get_coordinates(shapely.boundary(inflated)), np.reshape(_doorway_nodes(nav, turn), (-1, 2))]
@@ -252,8 +247,6 @@ def _move_edges(nav: NavigationMap, P: np.ndarray, axes: tuple, costs: PlannerCo
     segment nearer an obstacle than that radius plus the clearance (less a margin far above rounding)
     is blocked without building the footprint.
     """
-    import shapely
-
     i, j = _candidate_pairs(P)
     d = P[j] - P[i]
     length = np.hypot(d[:, 0], d[:, 1])
@@ -310,8 +303,6 @@ class _Graph:
 def _turn_edges(nav: NavigationMap, P: np.ndarray, node: np.ndarray, key: np.ndarray, costs: PlannerCosts):
     """The turns linking each node's headings around the circle: ``(a, b, delta, cost)`` arrays over the
     poses ``(node, key)`` (sorted), the shorter of the two ways when a node has only two headings."""
-    import shapely
-
     same = node[1:] == node[:-1]
     a, b = np.nonzero(same)[0], np.nonzero(same)[0] + 1
     first = np.nonzero(np.r_[True, ~same])[0]

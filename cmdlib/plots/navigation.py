@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+import shapely
 
 from cmdlib.analysis.maps import NavigationMap
 from cmdlib.analysis.navigation import NavigationRun
@@ -45,8 +46,6 @@ def _geometry_patch(geom, **kw):
 
 def draw_map(nav: NavigationMap, ax, *, names: bool = False) -> list:
     """Draw the boundary and the obstacles of ``nav`` on ``ax`` (equal aspect); returns the artists."""
-    import shapely
-
     art = []
     ax.set_axisbelow(True)
     for name, ring in nav.obstacles:
@@ -94,7 +93,6 @@ def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
     """A run on its map: the swept footprint, the path, footprints every ``every`` samples, the waypoints
     and a red cross at the point of least clearance; a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
     import matplotlib.pyplot as plt
-    import shapely
 
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 5))
