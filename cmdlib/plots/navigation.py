@@ -19,7 +19,7 @@ from cmdlib.analysis.maps import NavigationMap
 from cmdlib.analysis.navigation import NavigationRun
 from cmdlib.closedloop import tracking_error
 
-from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, offline_jshtml
+from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, axes_grid, axes_or_new, offline_jshtml
 
 __all__ = ["draw_map", "plot_plans", "plot_navigation", "plot_clearance", "animate_navigation",
            "offline_jshtml", "navigation_animation_html", "plot_planning_times", "plot_heading_steps",
@@ -73,10 +73,7 @@ def _footprint_outlines(ax, nav: NavigationMap, poses, **kw) -> list:
 def plot_plans(nav: NavigationMap, plans: Mapping, *, ax=None):
     """The map with each plan (label -> Plan) of ``plans``: waypoints, path and the footprint at every
     waypoint; returns a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 5))
+    ax = axes_or_new(ax, (7, 5))
     art = {"map": draw_map(nav, ax, names=True)}
     for k, (label, plan) in enumerate(plans.items()):
         st = SERIES[k % len(SERIES)]
@@ -92,10 +89,7 @@ def plot_plans(nav: NavigationMap, plans: Mapping, *, ax=None):
 def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
     """A run on its map: the swept footprint, the path, footprints every ``every`` samples, the waypoints
     and a red cross at the point of least clearance; a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 5))
+    ax = axes_or_new(ax, (7, 5))
     nav, res = run.nav, run.result
     art = {"map": draw_map(nav, ax)}
     poses = np.vstack([res.x[:, :3], np.asarray(res.x_end, dtype=float)[None, :3]])
@@ -115,10 +109,7 @@ def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
 def plot_clearance(runs: Mapping, *, ax=None):
     """Clearance (cm) of the swept footprint over time of each run (label -> NavigationRun), with the
     planning clearance and the arrivals; returns a :class:`cmdlib.plots.Drawn` with panel ``"clearance"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 2.6))
+    ax = axes_or_new(ax, (7, 2.6))
     art = []
     for k, (label, run) in enumerate(runs.items()):
         st = SERIES[k % len(SERIES)]
@@ -181,10 +172,7 @@ def plot_planning_times(benchmarks: Mapping, *, targets: Mapping | None = None, 
     """Planning time (s) against obstacle count, log-log, for each label -> rows of
     :func:`cmdlib.analysis.planner.planning_benchmark` in ``benchmarks``; ``targets`` (obstacles ->
     seconds) drawn as markers. Returns a :class:`cmdlib.plots.Drawn` with panel ``"time"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 3.2))
+    ax = axes_or_new(ax, (5.5, 3.2))
     art = []
     for k, (label, rows) in enumerate(benchmarks.items()):
         rows = [r for r in rows if r["obstacles"] > 0]
@@ -226,11 +214,8 @@ def plot_figure8_heading(results: Mapping, *, axes=None):
     """The figure-of-8 runs of :func:`cmdlib.analysis.navigation.figure8_heading_study`: a
     :class:`cmdlib.plots.Drawn` with panels ``"path"`` (x-y, the reference dashed) and ``"heading"``
     (phi and r_phi against time)."""
-    import matplotlib.pyplot as plt
-
-    if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(9, 3.8))
-    path, head = np.ravel(np.asarray(axes, dtype=object))
+    _, panels = axes_grid(axes, ("path", "heading"), 1, 2, (9, 3.8), sharex=False)
+    path, head = panels.values()
     art = {"path": [], "heading": []}
     first = next(iter(results.values()))
     art["path"] += path.plot(first.ref[:, 0], first.ref[:, 1], label="reference", **REFERENCE)
