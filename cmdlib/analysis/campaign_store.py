@@ -151,16 +151,12 @@ def _manifest(path: Path, parse_settings: Callable) -> tuple:
 
 def read_directory(directory: str | Path, *, fields: Mapping[str, tuple], parse_settings: Callable,
                    summarise: Callable) -> StoredCampaign:
-    """Read and verify the campaign in ``directory`` (module docstring): a :class:`StoredCampaign`.
+    """Read and verify the campaign in ``directory`` (module docstring): a :class:`StoredCampaign`, or a
+    CampaignDirectoryError naming the first file that does not verify and what is wrong with it.
 
     ``fields`` are the columns of ``runs.npz`` (:func:`read_runs`), ``parse_settings`` the settings
     from their JSON dict (ValueError naming a bad field: ``CampaignSettings.from_dict``),
     ``summarise(settings, seed, columns)`` the summary ``summary.json`` must equal.
-
-    Raises
-    ------
-    CampaignDirectoryError
-        The first file that does not verify, and what is wrong with it.
     """
     directory = Path(directory)
     mpath, rpath, spath = (directory / name for name in (CAMPAIGN_FILE, RUNS_FILE, SUMMARY_FILE))

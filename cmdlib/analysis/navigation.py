@@ -227,17 +227,12 @@ class NavigationRun:
 
 def navigate(nav: NavigationMap, *, mode: str = "cmd", design: ControllerDesign | None = None,
              plan: Plan | None = None, costs: PlannerCosts | None = None, backend: str = "daqp") -> NavigationRun:
-    """Plan ``nav`` (or take ``plan``), run the heading-aware MPC through the waypoints on the nonlinear
-    plant (11) and check the run.
+    """Plan ``nav`` (or take ``plan``; NoPathError if there is none), run the heading-aware MPC through
+    the waypoints on the nonlinear plant (11) and check the run.
 
     ``mode`` is the planner's (:func:`cmdlib.analysis.planner.plan_path`; the robot is the CMD
     either way); ``design`` defaults to that of :func:`cmdlib.controller.paper_settings`, ``costs``
     to its :func:`calibrated_costs`.
-
-    Raises
-    ------
-    NoPathError
-        When the planner finds no path.
     """
     design = design_controller(paper_settings()) if design is None else design
     if plan is None:
