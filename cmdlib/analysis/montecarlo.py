@@ -44,9 +44,8 @@ class MonteCarloCase:
     :data:`PROTOTYPE_NOISE_STD` times ``noise_scale``, both from ``seed`` (independent streams);
     ``friction``, ``delay_samples`` and ``update_period`` (s) as in
     :class:`~cmdlib.analysis.experiment.ExperimentSettings`.  The run lasts ``duration`` s (at most
-    :data:`~cmdlib.analysis.campaign.MAX_DURATION`) and
-    falls (and stops) when ``|theta_p|`` reaches ``fall_angle`` (rad; twice the 0.3 rad lean
-    limit, past the 0.4 rad the paper expects to recover from).
+    :data:`~cmdlib.analysis.campaign.MAX_DURATION`) and falls (and stops) when ``|theta_p|`` reaches
+    ``fall_angle`` (rad; twice the 0.3 rad lean limit, past the 0.4 rad the paper expects to recover from).
     """
 
     scenario: str = "step-y"
@@ -138,17 +137,11 @@ class MonteCarloStudy:
     executor: str = "serial"
 
     def table(self) -> list:
-        """One row per (mismatch level, noise scale).
-
-        Returns
-        -------
-        list of dict
-            The fractions of runs upright and feasible (``fraction_ok``), upright, feasible; the
-            worst applied torque, the runs that needed the safety clip and the largest excess
-            before it (N m); over the upright runs (a fallen run violates by construction) the
-            worst soft-limit violation (relative, and per state), the RMS and final position
-            errors (m).
-        """
+        """One row per (mismatch level, noise scale): the fractions of runs upright and feasible
+        (``fraction_ok``), upright, feasible; the worst applied torque, the runs that needed the safety
+        clip and the largest excess before it (N m); over the upright runs (a fallen run violates by
+        construction) the worst soft-limit violation (relative, and per state), the RMS and final
+        position errors (m)."""
         groups = {}
         for r in self.results:
             groups.setdefault((r.case.mismatch_percent, r.case.noise_scale), []).append(run_figures(r))
@@ -181,14 +174,8 @@ class MonteCarloStudy:
         return markdown_table(self.summary_rows(), SUMMARY_HEADERS, SUMMARY_FORMATS)
 
     def failed_rows(self) -> list:
-        """The runs that did not stay upright and feasible, with their drawn plant factors.
-
-        Returns
-        -------
-        list of dict
-            The keys of :data:`FAILED_HEADERS`; ``plant_factors`` of
-            :meth:`ParameterMismatch.total_factors` to 2 decimals, as text.
-        """
+        """The runs that did not stay upright and feasible (keys of :data:`FAILED_HEADERS`), with their
+        drawn plant factors (:meth:`ParameterMismatch.total_factors` to 2 decimals, as text)."""
         rows = []
         for r in self.results:
             f = run_figures(r)
@@ -237,23 +224,11 @@ def monte_carlo(levels: Sequence[float] = (0.0, 10.0, 20.0), runs: int = 8, *,
                 noise_scales: Sequence[float] = (1.0,), seed: int = 0, executor=None,
                 max_workers: int | None = None, progress: bool = True, cache: bool = True,
                 refresh: bool = False, cache_root=None, **case_fields) -> MonteCarloStudy:
-    """Seeded Monte Carlo over parameter mismatch and noise (cached, parallel).
-
-    Parameters
-    ----------
-    levels, runs, noise_scales, seed, **case_fields
-        The cases (:func:`monte_carlo_cases`).
-    executor, max_workers, progress
-        Where the runs are computed (:func:`cmdlib.analysis.sweep.run_sweep`: an executor of
-        :func:`cmdlib.analysis.executors.make_executor`, default ``$CMDLIB_SCHEDULER`` or a
-        local process pool of ``max_workers``).
-    cache, refresh, cache_root
-        Cache every run under ``montecarlo`` of the cache root; ``refresh`` recomputes.
-
-    Returns
-    -------
-    MonteCarloStudy
-    """
+    """Seeded Monte Carlo over parameter mismatch and noise: the cases of :func:`monte_carlo_cases`
+    (``levels``, ``runs``, ``noise_scales``, ``seed``, ``case_fields``) through
+    :func:`~cmdlib.analysis.campaign.run_cases` (``executor``, ``max_workers``, ``progress`` as in
+    :func:`cmdlib.analysis.sweep.run_sweep`), with ``cache`` every run cached under ``montecarlo`` of
+    the cache root (``refresh`` recomputes)."""
     cases = monte_carlo_cases(levels, runs, noise_scales=noise_scales, seed=seed, **case_fields)
     sweep = run_cases(cases, executor=executor, max_workers=max_workers, progress=progress, refresh=refresh,
                       cache_namespace="montecarlo" if cache else None, cache_root=cache_root, desc="monte carlo")
@@ -268,12 +243,10 @@ BOOK_SNAPSHOT_VERSION = "1"
 
 
 def book_study(*, refresh: bool = False, progress: bool = False, root=None) -> MonteCarloStudy:
-    """The Monte Carlo of the Section V chapter (:data:`BOOK_MONTE_CARLO`), from its committed snapshot.
-
-    Several CPU minutes from an empty cache, so it is a :func:`cmdlib.cache.snapshot` (``data/studies/``)
-    keyed by :data:`BOOK_MONTE_CARLO`; ``refresh=True`` (``python -m cmdlib cache rebuild``) recomputes
-    it, and the tests replay some of its runs from the current code.
-    """
+    """The Monte Carlo of the Section V chapter (:data:`BOOK_MONTE_CARLO`) from its committed
+    :func:`cmdlib.cache.snapshot` (``data/studies/``, keyed by :data:`BOOK_MONTE_CARLO`; costly from an
+    empty cache); ``refresh=True`` (``python -m cmdlib cache rebuild``) recomputes it, and the tests
+    replay some of its runs from the current code."""
     return snapshot("montecarlo-book", BOOK_MONTE_CARLO, lambda: monte_carlo(**BOOK_MONTE_CARLO, progress=progress),
                     version=BOOK_SNAPSHOT_VERSION, refresh=refresh, root=root)
 

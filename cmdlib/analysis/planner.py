@@ -9,13 +9,11 @@ fastest sequence of two primitives the MPC tracks as single-axis steps of the bo
 moves only. Headings are planned modulo pi (the footprint is symmetric under a half turn);
 walls must be separate polygons for their gaps to be searched.
 
-Free space is :meth:`NavigationMap.is_clear <cmdlib.analysis.maps.NavigationMap.is_clear>`, the
-definition the run's footprint check uses, evaluated through the map's spatial index of the
-obstacles. Each node is tested for a move against its :data:`NEIGHBOURS` nearest nodes and its
-Delaunay neighbours (every pair on a map of up to ``NEIGHBOURS + 1`` nodes), so the work grows
-about linearly with the obstacles; the search is Dijkstra's on the graph of poses ``(node,
-heading)`` (scipy's csgraph). :func:`planning_benchmark` times it against the obstacle count.
-Chapter: ``07_navigation``.
+Free space is :meth:`NavigationMap.is_clear <cmdlib.analysis.maps.NavigationMap.is_clear>`. Each
+node is tested for a move against its :data:`NEIGHBOURS` nearest nodes and its Delaunay neighbours
+(:func:`_candidate_pairs`), so the work grows about linearly with the obstacles; the search is
+Dijkstra's on the graph of poses ``(node, heading)`` (scipy's csgraph). :func:`planning_benchmark`
+times it against the obstacle count. Chapter: ``07_navigation``.
 """
 
 from __future__ import annotations
@@ -27,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay, KDTree, QhullError
@@ -138,8 +137,6 @@ class Plan:
 def _first_free_along(nav: NavigationMap, origin: np.ndarray, normal: np.ndarray, turn: float) -> list:
     """For each ray ``origin[k] + s normal[k]`` (s = 1 cm, 2 cm, ... up to :data:`_MAX_EXTEND`): the first
     point where the robot can turn (clear by ``turn``), if no point before it touches an obstacle."""
-    import shapely
-
     s = np.arange(_EXTEND_STEP, _MAX_EXTEND, _EXTEND_STEP)
     out = [None] * len(origin)
     todo = np.arange(len(origin))
@@ -161,8 +158,6 @@ def _first_free_along(nav: NavigationMap, origin: np.ndarray, normal: np.ndarray
 
 def _doorway_nodes(nav: NavigationMap, turn: float) -> list:
     """Points on the line through each narrow gap where turning clearance is first reached."""
-    import shapely
-
     geoms = nav._geoms
     need = nav.footprint.depth + 2.0 * nav.clearance
     near = nav.obstacle_index.query(geoms, predicate="dwithin", distance=2.0 * turn)
@@ -190,8 +185,6 @@ def planner_nodes(nav: NavigationMap) -> np.ndarray:
     inflated (mitred) by the footprint's circumradius plus the clearance, and the two points where the
     line through each doorway (a gap narrower than that, wider than the footprint's depth) first
     reaches that distance; every node keeps it to every obstacle (:meth:`NavigationMap.is_clear`)."""
-    import shapely
-
     turn = _turn_radius(nav)
     inflated = shapely.buffer(nav._geoms, turn * (1 + 1e-6), join_style="mitre", mitre_limit=2.0)
     pts = [shapely.get_coordinates(shapely.boundary(inflated)), np.reshape(_doorway_nodes(nav, turn), (-1, 2))]
@@ -254,8 +247,6 @@ def _move_edges(nav: NavigationMap, P: np.ndarray, axes: tuple, costs: PlannerCo
     segment nearer an obstacle than that radius plus the clearance (less a margin far above rounding)
     is blocked without building the footprint.
     """
-    import shapely
-
     i, j = _candidate_pairs(P)
     d = P[j] - P[i]
     length = np.hypot(d[:, 0], d[:, 1])
@@ -263,19 +254,14 @@ def _move_edges(nav: NavigationMap, P: np.ndarray, axes: tuple, costs: PlannerCo
     segments = shapely.linestrings(np.stack([P[i], P[j]], axis=1))
     maybe = np.nonzero(nav.is_clear(segments, (inscribed + nav.clearance) * (1 - 1e-6)) & (length > 1e-9))[0]
     theta = np.arctan2(d[maybe, 1], d[maybe, 0])
-    out = {"i": [], "j": [], "axis": [], "key": [], "cost": []}
+    parts = []
     for n_axis, axis in enumerate(axes):
         phi = theta + AXIS_HEADING_OFFSET[axis]
-        a = np.column_stack([P[i[maybe]], phi])
-        b = np.column_stack([P[j[maybe]], phi])
+        a, b = np.column_stack([P[i[maybe]], phi]), np.column_stack([P[j[maybe]], phi])
         free = np.nonzero(nav.is_clear(nav.footprint.swept(a, b), nav.clearance))[0]
         k = maybe[free]
-        out["i"].append(i[k])
-        out["j"].append(j[k])
-        out["axis"].append(np.full(len(k), n_axis))
-        out["key"].append(_heading_keys(phi[free]))
-        out["cost"].append(costs.move(axis, length[k]))
-    return {name: np.concatenate(v) for name, v in out.items()}
+        parts.append((i[k], j[k], np.full(len(k), n_axis), _heading_keys(phi[free]), costs.move(axis, length[k])))
+    return {name: np.concatenate(v) for name, v in zip(("i", "j", "axis", "key", "cost"), zip(*parts))}
 
 
 @dataclass(frozen=True, eq=False)
@@ -317,8 +303,6 @@ class _Graph:
 def _turn_edges(nav: NavigationMap, P: np.ndarray, node: np.ndarray, key: np.ndarray, costs: PlannerCosts):
     """The turns linking each node's headings around the circle: ``(a, b, delta, cost)`` arrays over the
     poses ``(node, key)`` (sorted), the shorter of the two ways when a node has only two headings."""
-    import shapely
-
     same = node[1:] == node[:-1]
     a, b = np.nonzero(same)[0], np.nonzero(same)[0] + 1
     first = np.nonzero(np.r_[True, ~same])[0]
@@ -426,15 +410,9 @@ def plan_path(nav: NavigationMap, *, mode: str = "cmd", costs: PlannerCosts | No
 def planning_benchmark(sizes: Sequence[int] = (40, 400, 2000), *, seed: int = 0, mode: str = "cmd") -> list[dict]:
     """Planning time against obstacle count: :func:`plan_path` (default costs) on the seeded
     :func:`~cmdlib.analysis.maps.random_map` of each size, timed by the wall clock after one plan of an
-    empty map (imports).
-
-    Returns
-    -------
-    list of dict
-        One row per size: ``obstacles``, ``nodes`` (turning nodes and the start and goal),
-        ``graph poses``, ``graph edges``, ``map check (s)`` (:func:`~cmdlib.analysis.maps.parse_map`
-        of the map's data), ``planning time (s)``, ``waypoints`` and ``estimated time (s)``
-        (``None`` for a map without a path).
+    empty map (imports).  One row per size: ``obstacles``, ``nodes`` (turning nodes, start and goal),
+    ``graph poses``, ``graph edges``, ``map check (s)`` (:func:`~cmdlib.analysis.maps.parse_map` of the
+    map's data), ``planning time (s)``, ``waypoints`` and ``estimated time (s)`` (``None``: no path).
     """
     plan_path(random_map(0, seed=seed), mode=mode)
     rows = []

@@ -13,12 +13,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+import shapely
 
 from cmdlib.analysis.maps import NavigationMap
 from cmdlib.analysis.navigation import NavigationRun
 from cmdlib.closedloop import tracking_error
 
-from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, offline_jshtml
+from .style import CONSTRAINT, REFERENCE, SERIES, Drawn, axes_grid, axes_or_new, offline_jshtml
 
 __all__ = ["draw_map", "plot_plans", "plot_navigation", "plot_clearance", "animate_navigation",
            "offline_jshtml", "navigation_animation_html", "plot_planning_times", "plot_heading_steps",
@@ -45,8 +46,6 @@ def _geometry_patch(geom, **kw):
 
 def draw_map(nav: NavigationMap, ax, *, names: bool = False) -> list:
     """Draw the boundary and the obstacles of ``nav`` on ``ax`` (equal aspect); returns the artists."""
-    import shapely
-
     art = []
     ax.set_axisbelow(True)
     for name, ring in nav.obstacles:
@@ -59,11 +58,8 @@ def draw_map(nav: NavigationMap, ax, *, names: bool = False) -> list:
         art += ax.plot(b[:, 0], b[:, 1], color="0.25", lw=2.0)
     xmin, ymin, xmax, ymax = nav.bounds()
     pad = 0.05 * max(xmax - xmin, ymax - ymin)
-    ax.set_xlim(xmin - pad, xmax + pad)
-    ax.set_ylim(ymin - pad, ymax + pad)
-    ax.set_aspect("equal")
-    ax.set_xlabel("$x$ (m)")
-    ax.set_ylabel("$y$ (m)")
+    ax.set(xlim=(xmin - pad, xmax + pad), ylim=(ymin - pad, ymax + pad), aspect="equal", xlabel="$x$ (m)",
+           ylabel="$y$ (m)")
     return art
 
 
@@ -77,10 +73,7 @@ def _footprint_outlines(ax, nav: NavigationMap, poses, **kw) -> list:
 def plot_plans(nav: NavigationMap, plans: Mapping, *, ax=None):
     """The map with each plan (label -> Plan) of ``plans``: waypoints, path and the footprint at every
     waypoint; returns a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 5))
+    ax = axes_or_new(ax, (7, 5))
     art = {"map": draw_map(nav, ax, names=True)}
     for k, (label, plan) in enumerate(plans.items()):
         st = SERIES[k % len(SERIES)]
@@ -94,20 +87,9 @@ def plot_plans(nav: NavigationMap, plans: Mapping, *, ax=None):
 
 
 def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
-    """A run on its map: the swept footprint, the path, footprints every ``every`` samples, the waypoints.
-
-    The point of least clearance is marked with a red cross.
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panel ``"map"``.
-    """
-    import matplotlib.pyplot as plt
-    import shapely
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 5))
+    """A run on its map: the swept footprint, the path, footprints every ``every`` samples, the waypoints
+    and a red cross at the point of least clearance; a :class:`cmdlib.plots.Drawn` with panel ``"map"``."""
+    ax = axes_or_new(ax, (7, 5))
     nav, res = run.nav, run.result
     art = {"map": draw_map(nav, ax)}
     poses = np.vstack([res.x[:, :3], np.asarray(res.x_end, dtype=float)[None, :3]])
@@ -127,10 +109,7 @@ def plot_navigation(run: NavigationRun, *, ax=None, every: int = 8):
 def plot_clearance(runs: Mapping, *, ax=None):
     """Clearance (cm) of the swept footprint over time of each run (label -> NavigationRun), with the
     planning clearance and the arrivals; returns a :class:`cmdlib.plots.Drawn` with panel ``"clearance"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 2.6))
+    ax = axes_or_new(ax, (7, 2.6))
     art = []
     for k, (label, run) in enumerate(runs.items()):
         st = SERIES[k % len(SERIES)]
@@ -140,21 +119,14 @@ def plot_clearance(runs: Mapping, *, ax=None):
                 art.append(ax.axvline(a, color=st["color"], lw=0.4, alpha=0.5))
     clearance = next(iter(runs.values())).nav.clearance
     art.append(ax.axhline(100 * clearance, label="planning clearance", **CONSTRAINT))
-    ax.set_xlabel("$t$ (s)")
-    ax.set_ylabel("clearance (cm)")
-    ax.set_ylim(bottom=0)
+    ax.set(xlabel="$t$ (s)", ylabel="clearance (cm)", ylim=(0, None))
     ax.legend(loc="upper right", fontsize="small")
     return Drawn(ax.figure, {"clearance": ax}, {"clearance": art})
 
 
 def animate_navigation(run: NavigationRun, *, n_frames: int = 50, figsize=(7, 5), dpi: int = 72):
-    """An animation of the run: the robot's footprint moving over the map, its trail and the active waypoint.
-
-    Returns
-    -------
-    matplotlib.animation.FuncAnimation
-        With ``n_frames`` frames evenly spaced over the run.
-    """
+    """An animation of the run, a ``FuncAnimation`` of ``n_frames`` frames evenly spaced over it: the
+    robot's footprint moving over the map, its trail and the active waypoint."""
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation
     from matplotlib.patches import Polygon
@@ -184,10 +156,8 @@ def animate_navigation(run: NavigationRun, *, n_frames: int = 50, figsize=(7, 5)
 
 
 def navigation_animation_html(run: NavigationRun, **kw) -> str:
-    """:func:`animate_navigation` as self-contained HTML that plays offline.
-
-    ``to_jshtml`` (frames embedded as PNG) made self-contained by :func:`offline_jshtml`.
-    """
+    """:func:`animate_navigation` as HTML that plays offline (``to_jshtml``, frames embedded as PNG,
+    made self-contained by :func:`offline_jshtml`)."""
     import matplotlib
     import matplotlib.pyplot as plt
 
@@ -202,10 +172,7 @@ def plot_planning_times(benchmarks: Mapping, *, targets: Mapping | None = None, 
     """Planning time (s) against obstacle count, log-log, for each label -> rows of
     :func:`cmdlib.analysis.planner.planning_benchmark` in ``benchmarks``; ``targets`` (obstacles ->
     seconds) drawn as markers. Returns a :class:`cmdlib.plots.Drawn` with panel ``"time"``."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 3.2))
+    ax = axes_or_new(ax, (5.5, 3.2))
     art = []
     for k, (label, rows) in enumerate(benchmarks.items()):
         rows = [r for r in rows if r["obstacles"] > 0]
@@ -213,8 +180,7 @@ def plot_planning_times(benchmarks: Mapping, *, targets: Mapping | None = None, 
                          label=label, **SERIES[k % len(SERIES)])
     if targets:
         art += ax.loglog(list(targets), list(targets.values()), "kv", ms=7, linestyle="none", label="target")
-    ax.set_xlabel("obstacles")
-    ax.set_ylabel("planning time (s)")
+    ax.set(xlabel="obstacles", ylabel="planning time (s)")
     ax.legend(loc="upper left", fontsize="small")
     return Drawn(ax.figure, {"time": ax}, {"time": art})
 
@@ -245,18 +211,11 @@ def plot_heading_steps(results: Mapping, *, axes=None):
 
 
 def plot_figure8_heading(results: Mapping, *, axes=None):
-    """The figure-of-8 runs of :func:`cmdlib.analysis.navigation.figure8_heading_study`: path and heading.
-
-    Returns
-    -------
-    cmdlib.plots.Drawn
-        Panels ``"path"`` (x-y, the reference dashed) and ``"heading"`` (phi and r_phi against time).
-    """
-    import matplotlib.pyplot as plt
-
-    if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(9, 3.8))
-    path, head = np.ravel(np.asarray(axes, dtype=object))
+    """The figure-of-8 runs of :func:`cmdlib.analysis.navigation.figure8_heading_study`: a
+    :class:`cmdlib.plots.Drawn` with panels ``"path"`` (x-y, the reference dashed) and ``"heading"``
+    (phi and r_phi against time)."""
+    _, panels = axes_grid(axes, ("path", "heading"), 1, 2, (9, 3.8), sharex=False)
+    path, head = panels.values()
     art = {"path": [], "heading": []}
     first = next(iter(results.values()))
     art["path"] += path.plot(first.ref[:, 0], first.ref[:, 1], label="reference", **REFERENCE)
@@ -266,12 +225,8 @@ def plot_figure8_heading(results: Mapping, *, axes=None):
         art["heading"] += head.plot(res.t, res.x[:, 2], **st)
         art["heading"] += head.plot(res.t, res.ref[:, 2], color=st["color"], lw=0.6, ls="--")
     lo, hi = first.ref[:, :2].min(axis=0) - 0.4, first.ref[:, :2].max(axis=0) + 0.4
-    path.set_xlim(lo[0], hi[0])     # a run that leaves the reference is cut at the frame
-    path.set_ylim(lo[1], hi[1])
-    path.set_aspect("equal")
-    path.set_xlabel("$x$ (m)")
-    path.set_ylabel("$y$ (m)")
-    head.set_xlabel("$t$ (s)")
-    head.set_ylabel(r"$\phi$ (rad)")
+    # a run that leaves the reference is cut at the frame
+    path.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal", xlabel="$x$ (m)", ylabel="$y$ (m)")
+    head.set(xlabel="$t$ (s)", ylabel=r"$\phi$ (rad)")
     path.figure.legend(handles=art["path"], loc="outside lower center", ncols=3, fontsize="small")
     return Drawn(path.figure, {"path": path, "heading": head}, art)
