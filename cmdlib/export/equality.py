@@ -56,7 +56,7 @@ CAMPAIGN_SEED = 0
 #: The embedded target class the footprint is compared with: a Cortex-M7 microcontroller board
 #: (e.g. an STM32H7 with 2 MB flash; 512 KB of its RAM in one block).
 EMBEDDED_TARGET = {"name": "Cortex-M7 board", "ram": 512 * 1024, "flash": 2 * 1024 * 1024}
-#: Targets of the C step (issue 20, this machine): worst whole step at n_c = 10 and 28 and the
+#: Targets of the C step, set when the export was built (this machine): worst whole step at n_c = 10 and 28 and the
 #: median at n_c = 10, ms, over the bench's scenarios (``bench --c --start-table``).
 C_TARGETS = ({"nc": 10, "field": "max_ms", "limit": 0.25}, {"nc": 28, "field": "max_ms", "limit": 0.8},
              {"nc": 10, "field": "median_ms", "limit": 0.010})
