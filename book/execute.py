@@ -156,6 +156,7 @@ def execute_notebook(path: Path, *, timeout: int = CELL_TIMEOUT, book: bool = Fa
         kernel_name=KERNEL_NAME,
         allow_errors=False,
         record_timing=False,  # per-cell timings in the metadata would change the book cache's hash
+        extra_arguments=["--IPKernelApp.log_level=ERROR"],  # no start-up warnings on the terminal
         resources={"metadata": {"path": str(path.parent)}},
         on_cell_start=lambda cell, cell_index: started.append(cell_index),
     )
