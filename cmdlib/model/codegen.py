@@ -229,5 +229,4 @@ def numeric_functions() -> types.ModuleType:
     """The generated numeric model functions of :func:`generate_source`, loaded by
     :func:`verified_module` from :func:`cache_path` (module docstring; ``CMDLIB_CACHE_DIR`` moves
     the cache)."""
-    return verified_module(cache_path(), GENERATED_SHA256, generated_source,
-                           "GENERATED_SHA256 in cmdlib.model.codegen")
+    return verified_module(cache_path(), GENERATED_SHA256, generated_source, "GENERATED_SHA256 in cmdlib.model.codegen")

@@ -28,21 +28,13 @@ def linearise(params: RobotParams | None = None, *, friction: ViscousFriction | 
     differences): at rest ``w = 0``, so ``zeta'' = M(0)^{-1} w`` has Jacobian
     ``M(0)^{-1} dw``; the rotation between global and body velocities is the identity at
     ``phi = 0`` and its derivative multiplies zero velocity. :func:`discretise` turns the
-    result into the prediction model (12).
+    result into the prediction model (12): ``A`` (8, 8) in the state order
+    ``[x, y, phi, theta_p, v_x, v_y, phi_dot, theta_p_dot]``, ``B`` (8, 4) in the input order
+    ``[tau_1, tau_2, tau_3, tau_4]``.
 
-    Parameters
-    ----------
-    friction : ViscousFriction, optional
-        Viscous friction ``Q = -D(phi) zeta'`` added to (11) (the authors' prototype model,
-        :mod:`cmdlib.model.friction`): its Jacobian ``-M(0)^{-1} D(0)`` joins the velocity
-        block. ``None`` (default): the paper's frictionless model, computed exactly as before.
-
-    Returns
-    -------
-    A : (8, 8) ndarray
-        State order ``[x, y, phi, theta_p, v_x, v_y, phi_dot, theta_p_dot]``.
-    B : (8, 4) ndarray
-        Input order ``[tau_1, tau_2, tau_3, tau_4]``.
+    ``friction`` (a ViscousFriction) adds ``Q = -D(phi) zeta'`` to (11) (the authors' prototype
+    model, :mod:`cmdlib.model.friction`): its Jacobian ``-M(0)^{-1} D(0)`` joins the velocity
+    block. ``None`` (default): the paper's frictionless model, computed exactly as before.
     """
     pr = params if params is not None else TABLE_I
     M0, Jz, Jzd, Jt = numeric_functions().linear_terms(pr.as_vector())
@@ -81,22 +73,13 @@ def uncontrollable_modes(A, B, *, tol: float = 1e-9) -> list[tuple[complex, np.n
 
     ``lambda`` is uncontrollable when ``rank [A - lambda I, B] < n``; the left null space of
     that matrix holds the directions ``w`` with ``w^T A = lambda w^T`` and ``w^T B = 0``,
-    which no input reaches.
+    which no input reaches.  ``A`` is (n, n), ``B`` (n, m); ``tol`` is relative to the largest
+    entry of ``[A, B]`` on the singular values of ``[A - lambda I, B]``, and eigenvalues closer
+    than ``sqrt(tol)`` are one mode.
 
-    Parameters
-    ----------
-    A : (n, n) array_like
-    B : (n, m) array_like
-    tol : float
-        Relative tolerance on the singular values of ``[A - lambda I, B]`` (relative to the
-        largest entry of ``[A, B]``); eigenvalues closer than ``sqrt(tol)`` are one mode.
-
-    Returns
-    -------
-    list of (complex, (n, k) ndarray)
-        One ``(lambda, W)`` per uncontrollable distinct eigenvalue; the columns of ``W`` are
-        an orthonormal basis of the uncontrollable left directions. Empty when ``(A, B)``
-        is controllable.
+    Returns one ``(lambda, W)`` per uncontrollable distinct eigenvalue, the (n, k) columns of ``W``
+    an orthonormal basis of the uncontrollable left directions; empty when ``(A, B)`` is
+    controllable.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -117,21 +100,11 @@ def uncontrollable_modes(A, B, *, tol: float = 1e-9) -> list[tuple[complex, np.n
 
 
 def separation_index(x_nonlinear, x_linear, *, state: int = 3, rel: float = 0.01) -> int | None:
-    """First sample where a nonlinear run leaves its linearisation by more than ``rel``.
+    """First sample where a nonlinear run leaves its linearisation by more than ``rel``, or None.
 
-    Parameters
-    ----------
-    x_nonlinear, x_linear : (n, N_X) array_like
-        The same initial value response of (11) and of its linearisation, on one time grid.
-    state : int
-        State column compared (default 3, ``theta_p``).
-    rel : float
-        Relative difference, ``|x_nl - x_lin| > rel |x_lin|`` (default 1 %).
-
-    Returns
-    -------
-    int or None
-        Index of the first such sample, None if the runs never separate.
+    ``x_nonlinear``, ``x_linear`` (n, N_X) are the same initial value response of (11) and of its
+    linearisation on one time grid; ``state`` is the column compared (default 3, ``theta_p``),
+    ``rel`` the relative difference ``|x_nl - x_lin| > rel |x_lin|`` (default 1 %).
     """
     x_nl, x_lin = np.asarray(x_nonlinear, float), np.asarray(x_linear, float)
     if x_nl.shape != x_lin.shape:

@@ -125,12 +125,7 @@ def as_model(value: Model | TwipModel | RobotParams | None = None):
     ``as_model(None)`` is :data:`TABLE_I_MODEL`, ``as_model(params)`` is
     ``Model("custom", params)`` (or :data:`TABLE_I_MODEL` when ``params`` is Table I); a
     :class:`Model` or :class:`TwipModel` is returned unchanged. Every result linearises
-    exactly as :func:`cmdlib.model.linearise` of the parameters.
-
-    Raises
-    ------
-    TypeError
-        For any other value.
+    exactly as :func:`cmdlib.model.linearise` of the parameters.  TypeError for any other value.
     """
     if value is None:
         return TABLE_I_MODEL

@@ -49,9 +49,7 @@ def paper_christoffel_C(zeta, zeta_dot, params=None):
 
     Not the reduced dynamics of the nonholonomic system; kept for comparison.
     """
-    return numeric_functions().paper_christoffel_C(
-        np.asarray(zeta, float), np.asarray(zeta_dot, float), _pvec(params)
-    )
+    return numeric_functions().paper_christoffel_C(np.asarray(zeta, float), np.asarray(zeta_dot, float), _pvec(params))
 
 
 def gravity_vector(zeta, params=None):
@@ -160,23 +158,11 @@ def full_model_accelerations(q, qd, tau, params=None):
     """Accelerations and multipliers of the full eight-coordinate model (3).
 
     Solves ``[[M_q, -A_c^T], [A_c, 0]] [q''; lambda] = [E tau - C_q q' - g_q; -A_c' q']``,
-    an independent route to the reduced model (11) used by the tests.
-
-    Parameters
-    ----------
-    q, qd : (8,) array_like
-        ``[x, y, phi, theta_p, theta_1..4]`` and their rates (global frame).
-    tau : (4,) array_like
-
-    Returns
-    -------
-    qdd : (8,) ndarray
-    lam : (4,) ndarray
-        Constraint forces (Lagrange multipliers).
+    an independent route to the reduced model (11) used by the tests.  ``q``, ``qd`` (8,) are
+    ``[x, y, phi, theta_p, theta_1..4]`` and their rates (global frame), ``tau`` (4,); returns
+    ``(qdd, lam)``, (8,) and the (4,) constraint forces (Lagrange multipliers).
     """
-    Mq, cq, gq, E, Ac, Adq = numeric_functions().full_terms(
-        np.asarray(q, float), np.asarray(qd, float), _pvec(params)
-    )
+    Mq, cq, gq, E, Ac, Adq = numeric_functions().full_terms(np.asarray(q, float), np.asarray(qd, float), _pvec(params))
     kkt = np.zeros((12, 12))
     kkt[:8, :8] = Mq
     kkt[:8, 8:] = -Ac.T
@@ -188,7 +174,7 @@ def full_model_accelerations(q, qd, tau, params=None):
 
 def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eval=None, rtol=1e-10, atol=1e-12,
                        plant=None, substeps=None):
-    """Integrate the nonlinear model (11) under a constant torque.
+    """Integrate the nonlinear model (11) under a constant torque: ``(t, x)``, (k,) and (k, 8).
 
     Parameters
     ----------
@@ -210,11 +196,6 @@ def simulate_open_loop(x0, u, t_end, *, params=None, coriolis="projected", t_eva
     substeps : int, optional
         Classical fixed-step RK4 with this many steps between consecutive output times
         instead of the adaptive DOP853.
-
-    Returns
-    -------
-    t : (k,) ndarray
-    x : (k, 8) ndarray
     """
     _check_coriolis(coriolis)
     u = np.asarray(u, dtype=float)

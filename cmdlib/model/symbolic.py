@@ -147,13 +147,9 @@ def rotation_x(t):
 def constraint_matrix(c: Coordinates):
     """The no-slip constraints (1) of all four wheels as the Pfaffian matrix of (3)-(4).
 
-    Returns
-    -------
-    M4 : (4, 4) sympy Matrix
-        The matrix of (2) and (4): row ``i`` is
-        ``[cos(alpha_i + phi) / sin(alpha_i), sin(alpha_i + phi) / sin(alpha_i), l_i, 0]``.
-    A_c : (4, 8) sympy Matrix
-        ``[M4, r_w I_4]`` over all eight coordinates, ``A_c q' = 0`` being (1) row by row.
+    Returns ``(M4, A_c)``: the (4, 4) matrix of (2) and (4), row ``i``
+    ``[cos(alpha_i + phi) / sin(alpha_i), sin(alpha_i + phi) / sin(alpha_i), l_i, 0]``, and the (4, 8)
+    ``[M4, r_w I_4]`` over all eight coordinates, ``A_c q' = 0`` being (1) row by row.
     """
     import sympy as sp
 
@@ -183,31 +179,22 @@ def null_space_basis(c: Coordinates, M4, A_c):
 def angular_velocities(c: Coordinates):
     """Angular velocities (6) of the pendulum and the wheels, each in its own frame.
 
-    Returns
-    -------
-    omega_p : (3,) sympy Matrix
-        ``R_bp^T omega_b + theta_p' p_x`` with ``omega_b = phi' b_z``.
-    omega_w : list of (3,) sympy Matrix
-        ``R_bw_i^T omega_b + theta_i' w_x`` for wheels 1..4.
+    ``omega_p = R_bp^T omega_b + theta_p' p_x`` with ``omega_b = phi' b_z``, and the list of
+    ``R_bw_i^T omega_b + theta_i' w_x`` for wheels 1..4, each (3,).
     """
     import sympy as sp
 
     omega_b = sp.Matrix([0, 0, c.qd[2]])
     omega_p = rotation_x(c.q[3]).T * omega_b + sp.Matrix([c.qd[3], 0, 0])
-    omega_w = [rotation_x(th).T * omega_b + sp.Matrix([thd, 0, 0])
-               for th, thd in zip(c.wheel_angles, c.wheel_rates)]
+    omega_w = [rotation_x(th).T * omega_b + sp.Matrix([thd, 0, 0]) for th, thd in zip(c.wheel_angles, c.wheel_rates)]
     return omega_p, omega_w
 
 
 def linear_velocities(c: Coordinates, omega_p, omega_w):
     """Centre-of-mass velocities (8) of the pendulum and the wheels, each in its own frame.
 
-    Returns
-    -------
-    v_p : (3,) sympy Matrix
-        ``R_bp^T R_eb^T [x', y', 0]^T + omega_p x h_p p_z``.
-    v_w : list of (3,) sympy Matrix
-        ``R_bw_i^T R_eb^T [x', y', 0]^T + omega_w_i x l_i w_x``.
+    ``v_p = R_bp^T R_eb^T [x', y', 0]^T + omega_p x h_p p_z`` and the list of
+    ``R_bw_i^T R_eb^T [x', y', 0]^T + omega_w_i x l_i w_x``, each (3,).
     """
     import sympy as sp
 
@@ -289,14 +276,9 @@ def christoffel_matrix(Mm, coords, vels):
 def lagrange_equations(c: Coordinates, K, U):
     """The Euler-Lagrange equations (3) of ``L = K - U`` in matrix form.
 
-    Returns
-    -------
-    M_q : (8, 8) sympy Matrix
-        Inertia matrix, the Hessian of ``K`` in ``q'``.
-    C_q : (8, 8) sympy Matrix
-        Christoffel Coriolis matrix of ``M_q``.
-    g_q : (8,) sympy Matrix
-        ``dU/dq``; (3) reads ``M_q q'' + C_q q' + g_q = E tau + A_c^T lambda``.
+    Returns ``(M_q, C_q, g_q)``: the (8, 8) inertia matrix (the Hessian of ``K`` in ``q'``), its
+    (8, 8) Christoffel Coriolis matrix and the (8,) ``dU/dq``; (3) reads
+    ``M_q q'' + C_q q' + g_q = E tau + A_c^T lambda``.
     """
     import sympy as sp
 
@@ -312,13 +294,9 @@ def reduced_model(c: Coordinates, M_q, C_q, g_q, E, Lam):
     Every rate of ``q`` that is not one of ``zeta_dot`` is replaced by its row of
     ``Lambda zeta_dot`` (the wheel rates of the CMD; for the TWIP also ``x'``, ``y'``).
     ``Lambda`` may depend on the configuration only through ``phi``, as for (1) and for the
-    TWIP's constraints, so ``Lambda' = dLambda/dphi phi'``.
-
-    Returns
-    -------
-    M, C, G, H : sympy Matrix
-        ``Lambda^T M_q Lambda``, ``Lambda^T (M_q Lambda' + C_q Lambda)``, ``Lambda^T g_q``,
-        ``Lambda^T E`` (the projected ``C``, see the module docstring).
+    TWIP's constraints, so ``Lambda' = dLambda/dphi phi'``.  Returns ``M, C, G, H``:
+    ``Lambda^T M_q Lambda``, ``Lambda^T (M_q Lambda' + C_q Lambda)`` (the projected ``C``, see the
+    module docstring), ``Lambda^T g_q``, ``Lambda^T E``.
     """
     assert not Lam.free_symbols & (set(c.q) - {c.q[2]}), "Lambda must depend on q through phi only"
     sub_qd = {v: e for v, e in zip(c.qd, list(Lam * c.zeta_dot)) if v != e}
@@ -376,10 +354,7 @@ def paper_coriolis_matrix(sm: SymbolicModel):
 def linearisation_terms(sm: SymbolicModel):
     """``M(0)`` and the Jacobians of ``w`` at upright rest, for the linearisation of (11) (Section III).
 
-    Returns
-    -------
-    M0, dw_dzeta, dw_dzeta_dot, dw_dtau : (4, 4) sympy Matrix
-        Evaluated at ``zeta = zeta' = tau = 0``.
+    ``M0, dw_dzeta, dw_dzeta_dot, dw_dtau``, (4, 4) each, at ``zeta = zeta' = tau = 0``.
     """
     w = generalised_force_balance(sm)
     zero = {s: 0 for s in list(sm.zeta) + list(sm.zeta_dot) + list(sm.tau)}
@@ -396,7 +371,8 @@ def reduced_model_expressions(params: RobotParams | None = None, *, digits: int 
     r"""The reduced model (11) as sympy matrices with parameter values substituted.
 
     For display: ``M(zeta)``, ``G(zeta)``, ``H(zeta)`` with the Table I values (or
-    ``params``), trigonometrically simplified and rounded to ``digits`` significant figures.
+    ``params``), trigonometrically simplified and rounded to ``digits`` significant figures:
+    ``{"M": (4, 4), "G": (4, 1), "H": (4, 4)}`` in ``zeta = [x, y, phi, theta_p]``.
 
     Parameters
     ----------
@@ -406,12 +382,6 @@ def reduced_model_expressions(params: RobotParams | None = None, *, digits: int 
         Return each matrix as one LaTeX equation, ``"M(\zeta) = \begin{bmatrix} ... \end{bmatrix}"``
         (rows separated by ``\\``), ready for ``IPython.display.Math``, instead of the sympy
         matrix; ``s_a`` and ``c_a`` stand for ``sin a`` and ``cos a``.
-
-    Returns
-    -------
-    dict
-        ``{"M": (4, 4), "G": (4, 1), "H": (4, 4)}`` sympy matrices in
-        ``zeta = [x, y, phi, theta_p]``, or their LaTeX equations if ``latex``.
     """
     import sympy as sp
 

@@ -284,12 +284,8 @@ def twip_linearise(params: TwipParams | None = None):
 
     As :func:`cmdlib.model.linearise`: ``nu'' = M(0)^{-1} dw`` from the symbolic Jacobians;
     the configuration rates ``x' = -sin(phi) v``, ``y' = cos(phi) v`` linearise to
-    ``x' = 0``, ``y' = v``.
-
-    Returns
-    -------
-    A, B : (7, 7), (7, 2) ndarray
-        State order :data:`TWIP_STATE_NAMES`; row and column 0 (``x``, uncontrollable) are zero.
+    ``x' = 0``, ``y' = v``.  Returns ``A, B``, (7, 7) and (7, 2) in the state order
+    :data:`TWIP_STATE_NAMES`; row and column 0 (``x``, uncontrollable) are zero.
     """
     M0, Jz, Jnu, Jt = twip_numeric_functions().linear_terms(_pvec(params))
     Minv = np.linalg.inv(M0)

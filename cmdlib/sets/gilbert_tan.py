@@ -163,10 +163,7 @@ class MASBuilder:
         nz = Psi.shape[0]
         self.Psi, self.G, self.f, self.tol = Psi, G, f, tol
         self.g_norm = np.linalg.norm(G, axis=1)
-        self.active_rows = [
-            int(i)
-            for i in np.nonzero(self.g_norm > ZERO_ROW_RTOL * max(self.g_norm.max(), 1e-300))[0]
-        ]
+        self.active_rows = [int(i) for i in np.nonzero(self.g_norm > ZERO_ROW_RTOL * max(self.g_norm.max(), 1e-300))[0]]
         # Every row G Psi^j (and G Pi) lies in the observable row space: work in an orthonormal
         # basis Q of it (w = Q' Z). This removes the unobservable directions (e.g. a common
         # translation of positions and reference), which are unbounded in the set and make the
@@ -195,8 +192,7 @@ class MASBuilder:
 
     def hint_points(self) -> np.ndarray:
         """Known points of the set (pool and witnesses), for the final redundancy pass."""
-        return np.vstack([self.pool.P[: self.pool.size]]
-                         + [np.reshape(self.witnesses, (-1, self.nr))])
+        return np.vstack([self.pool.P[: self.pool.size]] + [np.reshape(self.witnesses, (-1, self.nr))])
 
     def _add_row(self, a, rhs, a_red, na, step, i):
         a_unit, rhs_unit = a_red / na, rhs / na

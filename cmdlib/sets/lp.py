@@ -30,8 +30,7 @@ __all__ = ["LPResult", "maximise_linear"]
 _INF = highspy.kHighsInf
 _MS = highspy.HighsModelStatus
 _BASIS_LOWER = highspy.HighsBasisStatus.kLower
-_DEFINITE_STATUSES = (_MS.kOptimal, _MS.kInfeasible, _MS.kUnbounded, _MS.kUnboundedOrInfeasible,
-                      _MS.kModelEmpty)
+_DEFINITE_STATUSES = (_MS.kOptimal, _MS.kInfeasible, _MS.kUnbounded, _MS.kUnboundedOrInfeasible, _MS.kModelEmpty)
 _FALLBACK_SOLVERS = (("simplex_strategy", 4, 1), ("solver", "ipm", "simplex"))
 
 
@@ -186,8 +185,7 @@ class PrimalLP:
         self._ridx = np.arange(m, dtype=np.int32)
         if m:
             starts, cols, values = _csr(A)
-            self._h.addRows(m, np.full(m, -_INF), np.asarray(b, dtype=float), int(values.size),
-                            starts, cols, values)
+            self._h.addRows(m, np.full(m, -_INF), np.asarray(b, dtype=float), int(values.size), starts, cols, values)
         self._rhs = np.asarray(b, dtype=float).copy()
 
     @classmethod

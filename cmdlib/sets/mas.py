@@ -21,8 +21,7 @@ from .gilbert_tan import MASBuilder
 from .polytope import Polytope, halfspace_contains
 from .redundancy import RAY_SEED, redundancy_pass
 
-__all__ = ["DEFAULT_EPS", "MASResult", "MASNotConverged", "limit_projector",
-           "maximal_admissible_set"]
+__all__ = ["DEFAULT_EPS", "MASResult", "MASNotConverged", "limit_projector", "maximal_admissible_set"]
 
 #: Default relative tightening of the steady-state rows of the MAS (see maximal_admissible_set).
 DEFAULT_EPS = 1e-3
@@ -213,8 +212,7 @@ def _final_removal(builder: MASBuilder, tol: float):
     An, bn = store.unit[:m], store.unit_rhs[:m]
     order = np.lexsort((store.step[:m], store.row[:m]))
     rng = np.random.default_rng(RAY_SEED)
-    return redundancy_pass(builder.lp, An, bn, tol, np.zeros(builder.nr), builder.hint_points(),
-                           order, rng)
+    return redundancy_pass(builder.lp, An, bn, tol, np.zeros(builder.nr), builder.hint_points(), order, rng)
 
 
 def maximal_admissible_set(Psi, G, f, *, eps: float = DEFAULT_EPS, tol: float = 1e-9, max_steps: int = 1000,

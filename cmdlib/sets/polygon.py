@@ -53,17 +53,9 @@ def _as_vertices(vertices) -> np.ndarray:
 
 
 def polygon_area(vertices) -> float:
-    """Area of a simple polygon (shoelace formula).
+    """Non-negative area of a simple polygon (shoelace formula).
 
-    Parameters
-    ----------
-    vertices : (k, 2) array_like
-        Vertices in order (either orientation); k < 3 gives 0.
-
-    Returns
-    -------
-    float
-        The (non-negative) area.
+    ``vertices`` (k, 2) in order (either orientation); k < 3 gives 0.
     """
     V = _as_vertices(vertices)
     if V.shape[0] < 3:

@@ -47,13 +47,9 @@ def halfspace_contains(A: np.ndarray, b: np.ndarray, points, tol: float = 1e-9):
 class Polytope:
     """The polyhedron ``{z : A z <= b}`` (possibly unbounded or empty).
 
-    ``A`` (m, n) and ``b`` (m,) are stored as read-only copies (``m`` may be 0).
-
-    Raises
-    ------
-    ValueError
-        If ``A`` is not a finite 2-D array with at least one column, or ``b`` is not a finite
-        vector with one entry per row of ``A``.
+    ``A`` (m, n) and ``b`` (m,) are stored as read-only copies (``m`` may be 0).  ValueError if
+    ``A`` is not a finite 2-D array with at least one column, or ``b`` is not a finite vector with
+    one entry per row of ``A``.
     """
 
     A: np.ndarray
@@ -167,12 +163,7 @@ class Polytope:
         n = 1: the interval length. n = 2: the area of the exact projection polygon
         (:meth:`project`). 3 <= n <= :data:`MAX_VOLUME_DIM`: vertex enumeration
         (``scipy.spatial.HalfspaceIntersection`` from the Chebyshev centre) and the volume of
-        their convex hull.
-
-        Raises
-        ------
-        ValueError
-            If the set is bounded with interior and ``n > MAX_VOLUME_DIM``.
+        their convex hull.  ValueError if the set is bounded with interior and ``n > MAX_VOLUME_DIM``.
         """
         if self._unit_rows() is None:
             return 0.0

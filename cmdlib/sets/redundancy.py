@@ -154,22 +154,9 @@ def remove_redundant_rows(A, b, *, tol: float = 1e-9) -> np.ndarray:
     rest are decided by warm-started HiGHS LPs on one persistent model. This is how the minimal
     MAS constraint set of Section III-F is obtained from the stack (38).
 
-    Parameters
-    ----------
-    A : (m, n) array_like
-    b : (m,) array_like
-    tol : float
-        Redundancy tolerance in normalised units (a distance in z).
-
-    Returns
-    -------
-    (k,) ndarray of int
-        Sorted indices of the kept rows.
-
-    Raises
-    ------
-    ValueError
-        For bad shapes or non-finite data, or if the polyhedron is empty.
+    ``A`` is (m, n), ``b`` (m,), ``tol`` in normalised units (a distance in z).  Returns the sorted
+    (k,) indices of the kept rows; ValueError for bad shapes or non-finite data, or if the
+    polyhedron is empty.
     """
     A = as_matrix(A, "A")
     b = as_vector(b, "b", A.shape[0])
