@@ -72,12 +72,8 @@ def blas_threads() -> dict[str, int]:
 
     Reads ``/proc/self/maps`` for loaded ``*openblas*`` shared objects and calls their
     ``*_get_num_threads`` function through :mod:`ctypes` (numpy's and scipy's wheels each
-    bundle one, with prefixed symbol names).
-
-    Returns
-    -------
-    dict
-        File name of each library -> thread count (empty if none could be queried).
+    bundle one, with prefixed symbol names).  File name of each library -> thread count (empty if
+    none could be queried).
     """
     out: dict[str, int] = {}
     for name, fn in _openblas_functions("get").items():

@@ -238,8 +238,7 @@ def code_version(*modules: ModuleType) -> str:
 def package_version() -> str:
     """:func:`source_version` of the whole ``cmdlib`` package (every ``.py`` file): what a worker
     of a cluster must share with the client (:class:`cmdlib.analysis.executors.DaskExecutor`)."""
-    return _digest({f"cmdlib/{p.relative_to(_PACKAGE_DIR).as_posix()}": p
-                    for p in sorted(_PACKAGE_DIR.rglob("*.py"))})
+    return _digest({f"cmdlib/{p.relative_to(_PACKAGE_DIR).as_posix()}": p for p in sorted(_PACKAGE_DIR.rglob("*.py"))})
 
 
 # ------------------------------------------------------------------- schema codec: values <-> (JSON structure, arrays)
@@ -573,6 +572,8 @@ def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: s
            version: str = "1", refresh: bool = False, check: Callable[[Any], Any] | None = None) -> Any:
     """Return ``compute()``, loading it from the on-disk cache when a valid entry is stored.
 
+    The value, as computed or loaded, has identical types, dtypes, shapes and bits.
+
     Parameters
     ----------
     namespace : str
@@ -592,11 +593,6 @@ def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: s
         is another entry's passes every checksum, and fails here.  A failed check is a miss
         with one warning.  Not applied to a computed value.
 
-    Returns
-    -------
-    object
-        The value, as computed or loaded (identical types, dtypes, shapes and bits).
-
     Raises
     ------
     TypeError
@@ -606,8 +602,7 @@ def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: s
     """
     key, canonical = _identity(namespace, settings, version)
     path = cache_root(root) / namespace / f"{key}{_SUFFIX}"
-    expected = {"format": FORMAT_VERSION, "namespace": namespace, "key": key, "version": version,
-                "settings": canonical}
+    expected = {"format": FORMAT_VERSION, "namespace": namespace, "key": key, "version": version, "settings": canonical}
     if not refresh:
         found, value = _load(path, expected, check)
         if found:

@@ -64,13 +64,8 @@ def round_floats(obj: Any, digits: int = 5) -> Any:
 def json_text(obj: Any, *, records_per_line: bool = False, digits: int | None = None) -> str:
     """Strict JSON text of ``obj`` (converted by :func:`to_jsonable`), ending in a newline.
 
-    Parameters
-    ----------
-    records_per_line : bool
-        Write lists of dicts one record a line (compact, diff-friendly benchmark files);
-        otherwise indent by 1.
-    digits : int, optional
-        Round floats to this many significant digits first.
+    ``records_per_line`` writes lists of dicts one record a line (compact, diff-friendly benchmark
+    files), otherwise indent by 1; ``digits`` rounds floats to this many significant digits first.
     """
     data = to_jsonable(obj)
     if digits is not None:
@@ -194,8 +189,7 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], headers: Mapping[str, str]
     keys = list(rows[0])
     headers = dict(headers or {})
     formats = dict(formats or {})
-    lines = ["| " + " | ".join(_escape_cell(str(headers.get(k, k))) for k in keys) + " |",
-             "|" + "---|" * len(keys)]
+    lines = ["| " + " | ".join(_escape_cell(str(headers.get(k, k))) for k in keys) + " |", "|" + "---|" * len(keys)]
     for row in rows:
         lines.append("| " + " | ".join(_escape_cell(_cell_text(row[k], formats.get(k))) for k in keys) + " |")
     return "\n".join(lines)

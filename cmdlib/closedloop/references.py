@@ -136,14 +136,8 @@ def lemniscate_reference(a: float = SCENARIO["figure8_a"], lap_time: float = SCE
 
     for ``k = 0 .. laps N`` (the closing sample ``k = laps N`` is included, so the held value
     past the end is the origin). It starts at the origin heading down and left, reaches
-    ``|r_x| = sqrt(2) a`` and ``|r_y| = a / 2``.
-
-    Parameters
-    ----------
-    a, lap_time, Ts : float
-        Size parameter (m), duration of one lap and sample time (s).
-    laps : int
-        Number of laps, ``>= 1``.
+    ``|r_x| = sqrt(2) a`` and ``|r_y| = a / 2``.  ``a`` is the size parameter (m), ``lap_time`` the
+    duration of one lap and ``Ts`` the sample time (s), ``laps >= 1``.
     """
     a = check_pos("a", a)
     Ts = check_pos("Ts", Ts)

@@ -42,8 +42,7 @@ __all__ = ["Scenario", "SCENARIOS", "scenario_names", "get_scenario", "scenario_
            "scenario_summary", "scenario_rows", "HEADING_STEP", "heading_step_reference"]
 
 #: The heading-step manoeuvre (beyond the paper): times (s), step sizes (m) and the default heading (rad).
-HEADING_STEP = MappingProxyType({"t_phi": 0.5, "t_x": 3.0, "t_y": 6.0, "amplitude": 1.0, "duration": 16.0,
-                                 "phi": 1.5})
+HEADING_STEP = MappingProxyType({"t_phi": 0.5, "t_x": 3.0, "t_y": 6.0, "amplitude": 1.0, "duration": 16.0, "phi": 1.5})
 
 
 def _origin(*, Ts: float) -> Reference:
@@ -283,7 +282,7 @@ def scenario_settings(name: str, *, n_c: int | None = None, settings=None):
 def run_scenario(name: str, *, n_c: int | None = None, backend: str = "daqp", plant: str = "nonlinear",
                  settings=None, params=None, design=None, preview: bool = True, progress: bool = False,
                  options=None, x0=None, make_controller=None) -> SimulationResult:
-    """Design the controller for a scenario and run its closed loop.
+    """Design the controller for a scenario and run its closed loop (``settings["scenario"] = name``).
 
     Parameters
     ----------
@@ -311,11 +310,6 @@ def run_scenario(name: str, *, n_c: int | None = None, backend: str = "daqp", pl
     make_controller : callable, optional
         ``make_controller(design)`` in place of ``DualModeMPC(design, backend=backend)`` (e.g.
         :func:`cmdlib.export.compiled_controller`, the exported C step).
-
-    Returns
-    -------
-    SimulationResult
-        With ``settings["scenario"] = name``.
 
     Raises
     ------

@@ -161,8 +161,7 @@ def blocked_design(design: ControllerDesign, blocks: Sequence[int]) -> BlockedDe
     w_s = slice(n_b4 + n_cinf, n_b4 + n_rest)
     for a in (E, T, H, F_w):
         a.flags.writeable = False
-    reduced = dataclasses.replace(design, H=H, F_w=F_w, w_c_hat=w_c_hat, w_c_inf=w_c_inf, w_s=w_s,
-                                  dof=int(H.shape[0]))
+    reduced = dataclasses.replace(design, H=H, F_w=F_w, w_c_hat=w_c_hat, w_c_inf=w_c_inf, w_s=w_s, dof=int(H.shape[0]))
     return BlockedDesign(base=design, blocks=blocks, E=E, T=T, reduced=reduced)
 
 

@@ -21,8 +21,7 @@ from cmdlib.controller.layout import ZLayout, block_selector
 from cmdlib.controller.settings import ControllerSettings, Limits, TwipLimits
 from cmdlib.sets import MASResult, maximal_admissible_set
 
-__all__ = ["MAS_CACHE_NAMESPACE", "MASKey", "QPData", "constraint_rows", "terminal_set", "slack_columns",
-           "qp_data"]
+__all__ = ["MAS_CACHE_NAMESPACE", "MASKey", "QPData", "constraint_rows", "terminal_set", "slack_columns", "qp_data"]
 
 logger = logging.getLogger(__name__)
 
@@ -99,8 +98,7 @@ def terminal_set(Psi: np.ndarray, G: np.ndarray, f: np.ndarray, settings: Contro
     (:meth:`~cmdlib.sets.MASResult.check_rows`) is a miss.
     """
     def compute() -> MASResult:
-        mas = maximal_admissible_set(Psi, G, f, eps=settings.mas_eps, tol=settings.mas_tol,
-                                     accept_outer=accept_outer)
+        mas = maximal_admissible_set(Psi, G, f, eps=settings.mas_eps, tol=settings.mas_tol, accept_outer=accept_outer)
         if not mas.converged:
             raise _NotConverged(mas)
         return mas
@@ -128,16 +126,8 @@ def slack_columns(mas: MASResult, settings: ControllerSettings,
     shared slack per output for the rest of the infinite horizon (the steady-state rows
     included); "individual": one slack per output row; "none": no slack.  Columns no row uses
     are trimmed (III-G); predicted step 0 is the current state with ``output_start = 0``
-    (departure 8 of :mod:`cmdlib.controller`).
-
-    Returns
-    -------
-    col_of_row : (m,) int ndarray
-        Slack column of each MAS row, -1 for unsoftened rows.
-    labels : list of str
-        Label per column (only columns some row uses: trimmed).
-    weights : list of float
-        S_s diagonal per column.
+    (departure 8 of :mod:`cmdlib.controller`).  Returns ``(col_of_row, labels, weights)``: the (m,)
+    slack column of each MAS row (-1 for unsoftened rows), and the label and S_s diagonal per column.
     """
     rows = np.asarray(mas.row, dtype=int)
     steps = np.asarray(mas.step, dtype=int)

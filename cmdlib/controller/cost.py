@@ -93,18 +93,9 @@ def stage_costs(x_next: np.ndarray, u: np.ndarray, r_next: np.ndarray, M_x: np.n
 
     .. math::  l_k = |x_{k+1} - M_x r_{k+1}|_Q^2 + |u_k - M_u r_{k+1}|_R^2 .
 
-    Parameters
-    ----------
-    x_next : (N, 8) array_like
-        States :math:`x_{k+1}`, k = 0..N-1.
-    u : (N, 4) array_like
-        Inputs :math:`u_k`.
-    r_next : (N, 3) array_like
-        The reference each step targets, :math:`r_{k+1}` (departure 1).
-
-    Returns
-    -------
-    (N,) ndarray
+    ``x_next`` (N, 8) holds the states :math:`x_{k+1}`, k = 0..N-1, ``u`` (N, 4) the inputs
+    :math:`u_k`, ``r_next`` (N, 3) the reference each step targets, :math:`r_{k+1}` (departure 1);
+    the result is (N,).
     """
     x_next, u, r_next = (np.asarray(a, dtype=float) for a in (x_next, u, r_next))
     if x_next.ndim != 2 or u.ndim != 2 or r_next.ndim != 2 or not x_next.shape[0] == u.shape[0] == r_next.shape[0]:
@@ -122,17 +113,9 @@ def cost_matrix(Phi: np.ndarray, B: np.ndarray, K: np.ndarray, M_x: np.ndarray, 
     The Lyapunov series (27) of the stage cost :func:`stage_cost_rows` is summed exactly by a
     discrete Lyapunov solve in the strictly stable deviation coordinates
     (:func:`deviation_coordinates`, departure 5) and mapped back,
-    :math:`S = T_{dev}^T S_{dev} T_{dev}`.
-
-    Returns
-    -------
-    S : (n, n) ndarray
-        Symmetric, ``n = 8 + 4 n_c + 3 (n_r + 1)``, blocks ``[[S_x, S_xc, S_xr], [., S_c, S_cr], [., ., S_r]]``.
-
-    Raises
-    ------
-    ValueError
-        If the Lyapunov equation is solved inaccurately (relative residual > 1e-8).
+    :math:`S = T_{dev}^T S_{dev} T_{dev}`: symmetric (n, n), ``n = 8 + 4 n_c + 3 (n_r + 1)``, blocks
+    ``[[S_x, S_xc, S_xr], [., S_c, S_cr], [., ., S_r]]``.  ValueError if the Lyapunov equation is
+    solved inaccurately (relative residual > 1e-8).
     """
     T_dev = deviation_coordinates(M_x, n_c, n_r, B.shape[1])
     A_dev = _deviation_model(Phi, B, M_x, n_c, n_r)
@@ -164,12 +147,8 @@ def feedforward(S_c: np.ndarray, S_cr: np.ndarray, K: np.ndarray, M_x: np.ndarra
     (:math:`S_{xc} = 0`); (32): :math:`u = -K x + P \\underline r + \\hat c_0` with
     :math:`P = (K M_x + M_u) D_{r1} + D_{c1} L_r`.
 
-    ``S_c``, ``S_cr`` are the blocks of (28) (:func:`cost_blocks`), S_c positive definite.
-
-    Returns
-    -------
-    L_r : (4 n_c, 3 (n_r + 1)) ndarray
-    P : (4, 3 (n_r + 1)) ndarray
+    ``S_c``, ``S_cr`` are the blocks of (28) (:func:`cost_blocks`), S_c positive definite.  Returns
+    ``(L_r, P)``, (4 n_c, 3 (n_r + 1)) and (4, 3 (n_r + 1)).
     """
     cho = scipy.linalg.cho_factor(S_c)
     L_r = -scipy.linalg.cho_solve(cho, S_cr)
@@ -186,16 +165,9 @@ def feedforward_model(Psi0: np.ndarray, L_r: np.ndarray, Phi: np.ndarray, B: np.
     :math:`(D_c L_r - L_r D_r)` that (34) omits (departure 6).
 
     ``Psi0`` and ``L_r`` come from :func:`cmdlib.controller.design.prediction_model` and
-    :func:`feedforward`.
-
-    Returns
-    -------
-    Psi : (n_z, n_z) ndarray
-        Exact prediction model on Zh.
-    T_ff : (n_z, n_z) ndarray
-        Change of variables Zh = T_ff Z.
-    Gamma : (8, 3 (n_r + 1)) ndarray
-        Reference block of the x row of (34), :math:`B D_{c1} L_r + (I - \\Phi) M_x D_{r1}`.
+    :func:`feedforward`.  Returns ``(Psi, T_ff, Gamma)``: the exact prediction model on Zh and the
+    change of variables Zh = T_ff Z, both (n_z, n_z), and the (8, 3 (n_r + 1)) reference block of the
+    x row of (34), :math:`B D_{c1} L_r + (I - \\Phi) M_x D_{r1}`.
     """
     Gamma = B @ block_selector(lay.n_c, lay.model.n_u, 0) @ L_r \
         + (np.eye(lay.model.n_x) - Phi) @ M_x @ block_selector(lay.n_r + 1, lay.model.n_y, 0)

@@ -54,8 +54,7 @@ __all__ = ["MAS_SETTING_FIELDS", "ControllerDesign", "design_controller", "check
 #: The :class:`ControllerSettings` fields that determine the MAS (38) (with the model):
 #: everything entering Psi, G and f, and the set computation's eps and tol.  The slack scheme,
 #: its weights and W do not: designs that differ only in those share one MAS.
-MAS_SETTING_FIELDS = ("Ts", "n_c", "n_preview", "Q", "R", "limits", "use_c_inf", "output_start", "mas_eps",
-                      "mas_tol")
+MAS_SETTING_FIELDS = ("Ts", "n_c", "n_preview", "Q", "R", "limits", "use_c_inf", "output_start", "mas_eps", "mas_tol")
 
 
 # --------------------------------------------------------------------------- (12)-(16)
@@ -98,8 +97,7 @@ def check_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, layout: ModelLayout
     Q_half = (V * np.sqrt(np.clip(w, 0, None))) @ V.T
     bad = _pbh_defect(A, Q_half, rows=True)
     if bad:
-        raise ValueError(
-            f"Q does not make (Q^(1/2), A) detectable: modes with |lambda| >= 1 unseen by Q: {bad}")
+        raise ValueError(f"Q does not make (Q^(1/2), A) detectable: modes with |lambda| >= 1 unseen by Q: {bad}")
 
 
 def output_matrix(layout: ModelLayout = CMD_LAYOUT) -> np.ndarray:
@@ -141,8 +139,7 @@ def steady_state_maps(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.n
     rhs = np.vstack([np.eye(n_y), np.zeros((n_x, n_y))])
     resid = np.abs(Mbig @ M - rhs).max()
     if resid > 1e-9:
-        raise ValueError(
-            f"A, B: the steady state (14) cannot reach an arbitrary output C x = r (residual {resid:.2e})")
+        raise ValueError(f"A, B: the steady state (14) cannot reach an arbitrary output C x = r (residual {resid:.2e})")
     return M[:n_x], M[n_x:]
 
 

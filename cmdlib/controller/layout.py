@@ -16,8 +16,7 @@ import numpy as np
 
 from cmdlib.model import TABLE_I_MODEL, TWIP_MODEL
 
-__all__ = ["ModelLayout", "model_layout", "CMD_LAYOUT", "TWIP_LAYOUT", "ZLayout", "block_selector",
-           "shift_matrix"]
+__all__ = ["ModelLayout", "model_layout", "CMD_LAYOUT", "TWIP_LAYOUT", "ZLayout", "block_selector", "shift_matrix"]
 
 #: The pose reference ``[r_x, r_y, r_phi]`` of the closed loop is the first three states of every model.
 _POSE_STATES = 3

@@ -50,16 +50,9 @@ def input_disturbance_basis(B: Any, *, tol: float = 1e-9) -> np.ndarray:
 class DisturbanceObserver:
     """Input-disturbance estimator d_k from the one-step prediction error (module docstring).
 
-    Parameters
-    ----------
-    A, B : (8, 8), (8, 4) array_like
-        Discrete model at the loop period.
-    V : (4, p) array_like
-        Disturbance directions (:func:`input_disturbance_basis`).
-    gain : float
-        alpha in (0, 1]: the estimation error shrinks by (1 - alpha) per sample.
-
-    The current estimate is ``d`` (p,).
+    ``A, B`` (8, 8), (8, 4) are the discrete model at the loop period, ``V`` (4, p) the disturbance
+    directions (:func:`input_disturbance_basis`), ``gain`` alpha in (0, 1]: the estimation error
+    shrinks by (1 - alpha) per sample.  The current estimate is ``d`` (p,).
     """
 
     def __init__(self, A: Any, B: Any, V: Any, gain: float) -> None:
@@ -104,8 +97,7 @@ def offset_free_design(settings: Any = None, *, margin: float = 0.01, params: An
     tau = s.limits.torque
     if not (isinstance(margin, (int, float, np.floating)) and 0 < margin < tau):
         raise ValueError(f"margin must satisfy 0 < margin < torque = {tau}, got {margin!r}")
-    return design_controller(dataclasses.replace(s, limits=dataclasses.replace(s.limits, torque=tau - margin)),
-                             params)
+    return design_controller(dataclasses.replace(s, limits=dataclasses.replace(s.limits, torque=tau - margin)), params)
 
 
 class OffsetFreeMPC:
@@ -209,18 +201,10 @@ def offset_free_controller(settings: Any = None, *, margin: float = 0.01, time_c
                            backend: str = "daqp") -> OffsetFreeMPC:
     """The offset-free MPC: :func:`offset_free_design`, its :class:`DualModeMPC` and the observer.
 
-    Parameters
-    ----------
-    settings, margin
-        As :func:`offset_free_design`.
-    time_constant : float
-        Observer error time constant, s (:func:`observer_gain` at ``period``).
-    period : float, optional
-        Loop period, s: the observer's model is discretised at it (default the design's ``T_s``).
-    delay_samples : int
-        Computation delay of the loop, samples.
-    params : RobotParams or Model, optional
-        The prediction model of the design and of the observer (Table I).
+    ``settings``, ``margin`` as :func:`offset_free_design`; ``time_constant`` (s) is the observer's
+    error time constant (:func:`observer_gain` at ``period``); ``period`` (s) the loop period the
+    observer's model is discretised at (default the design's ``T_s``); ``delay_samples`` the
+    computation delay of the loop; ``params`` the prediction model of design and observer (Table I).
     """
     design = offset_free_design(settings, margin=margin, params=params)
     period = design.settings.Ts if period is None else period

@@ -285,8 +285,7 @@ class DualModeMPC:
             w = np.array(w, dtype=float)
             cost = float(sol.objective)
         else:
-            logger.warning("QP solve failed (backend %s, status %s): applying the safe action",
-                           self.backend, status)
+            logger.warning("QP solve failed (backend %s, status %s): applying the safe action", self.backend, status)
             w = self._safe_w(r, b)
             cost = float(w @ d.H @ w)
             status = f"safe-action:{status}"

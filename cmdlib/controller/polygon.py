@@ -73,18 +73,9 @@ def _polygon_constraints(design, vertices):
 def polygon_design(settings: ControllerSettings, model: Model = TABLE_I_MODEL, vertices=AUTHOR_VELOCITY_OCTAGON):
     """The controller of ``settings`` on ``model`` with a polygon velocity limit (module docstring).
 
-    Parameters
-    ----------
-    settings : ControllerSettings
-        ``limits.v_x`` and ``limits.v_y`` scale the polygon.
-    model : Model
-    vertices : sequence of (a, b)
-        Unit polygon, counter-clockwise (default the authors' octagon).
-
-    Returns
-    -------
-    ControllerDesign
-        With the polygon's ``G``, ``f``, MAS and QP; everything else from the box design.
+    ``vertices`` (a, b) are the unit polygon, counter-clockwise (default the authors' octagon), scaled
+    by ``limits.v_x`` and ``limits.v_y``.  The design has the polygon's ``G``, ``f``, MAS and QP;
+    everything else comes from the box design.
     """
     box = design_controller(settings, model)
     with single_blas_thread():          # as design_controller: the same bits whatever the BLAS threads

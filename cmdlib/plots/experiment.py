@@ -116,8 +116,7 @@ def plot_monte_carlo(study: MonteCarloStudy, *, axes=None):
         sel = [r for r in rows if r["noise_scale"] == ns]
         lev = [r["mismatch_percent"] for r in sel]
         for ax, n in zip(axes, names):
-            art[n] += ax.plot(lev, [r[n] for r in sel], marker="o", label=f"noise x {ns:g}",
-                              **SERIES[j % len(SERIES)])
+            art[n] += ax.plot(lev, [r[n] for r in sel], marker="o", label=f"noise x {ns:g}", **SERIES[j % len(SERIES)])
     for ax, lab in zip(axes, ylabels):
         ax.set_ylabel(lab)
     for ax in axes[2:]:

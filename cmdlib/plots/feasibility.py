@@ -104,5 +104,4 @@ def plot_ni_comparison(runs: Sequence[NiRun], *, axes=None):
 
 def plot_figure_sections(figures: FigureSections, figure: str, *, ax=None):
     """Fig 5 or Fig 6 (``figure``) of :func:`cmdlib.analysis.sections.figure_sections`: its :func:`plot_sections`."""
-    return plot_sections(figures.sections(figure), figures.sections(figure, hatched=True),
-                         labels=figures.labels, ax=ax)
+    return plot_sections(figures.sections(figure), figures.sections(figure, hatched=True), labels=figures.labels, ax=ax)

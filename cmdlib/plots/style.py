@@ -175,12 +175,8 @@ def offline_jshtml(html: str) -> str:
 
     ``to_jshtml`` embeds the frames and the player's script but links its button icons from a
     CDN stylesheet (Font Awesome); the link is removed and each icon replaced by a Unicode
-    symbol, so the player works with no network.
-
-    Raises
-    ------
-    ValueError
-        If an outside link or an unknown icon is left (a changed matplotlib template).
+    symbol, so the player works with no network.  ValueError if an outside link or an unknown icon
+    is left (a changed matplotlib template).
     """
     html = _ICON.sub(lambda m: _ICONS.get(m.group(1), m.group(0)), _CDN_LINK.sub("", html))
     left = re.findall(r"https?://[^\s\"'>]+|<i class=\"fa [^\"]*\">", html)

@@ -96,8 +96,7 @@ def plot_scaling(pooled: Sequence[Mapping], *, ax=None) -> Drawn:
         art[name] = ax.plot(nc, [r["max_ms"] for r in recs], marker="o", markersize=4, label=f"{name}", **style)
         art[name] += ax.plot(nc, [r["p99_ms"] for r in recs], marker="x", markersize=4, linestyle="none",
                              color=style["color"])
-        art[name] += ax.plot(nc, [r["qp_median_ms"] for r in recs], marker=".", linestyle="none",
-                             color=style["color"])
+        art[name] += ax.plot(nc, [r["qp_median_ms"] for r in recs], marker=".", linestyle="none", color=style["color"])
     peaks = TIMING["peak_s"]
     art["paper"] = ax.plot(list(peaks), [1e3 * v for v in peaks.values()], "k*", markersize=9,
                            label=f"paper ({TIMING['solver']})")

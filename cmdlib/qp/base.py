@@ -129,8 +129,7 @@ class QPSolver(abc.ABC):
         else:
             w, obj, status, raw, iterations, fallback = self._solve_loaded()
         t1 = time.perf_counter()
-        return QPSolution(w, obj, status, raw, status == "optimal", iterations, t1 - t0,
-                          self.backend, fallback)
+        return QPSolution(w, obj, status, raw, status == "optimal", iterations, t1 - t0, self.backend, fallback)
 
     def reset(self) -> None:
         """Forget any warm-start information (a no-op for cold backends)."""

@@ -84,8 +84,7 @@ class ClarabelSolver(QPSolver):
         for key, value in settings.clarabel_dict().items():
             setattr(st, key, value)
         self._st = st
-        self._solver = clarabel.DefaultSolver(self._P, self._f, self._Acsc, self._b,
-                                              self._cones, st)
+        self._solver = clarabel.DefaultSolver(self._P, self._f, self._Acsc, self._b, self._cones, st)
         if not self._solver.is_data_update_allowed():  # pragma: no cover - presolve is off
             raise RuntimeError("clarabel does not allow data updates with these settings")
 
@@ -100,8 +99,7 @@ class ClarabelSolver(QPSolver):
         status = _CLARABEL_STATUSES.get(raw, "numerical_error")
         if status not in ("optimal", "optimal_inaccurate"):
             return self._failed(status, raw, sol.iterations)
-        return (np.asarray(sol.x, dtype=float), float(sol.obj_val), status, raw,
-                int(sol.iterations), "")
+        return (np.asarray(sol.x, dtype=float), float(sol.obj_val), status, raw, int(sol.iterations), "")
 
 
 class CvxpyClarabelSolver(QPSolver):
@@ -146,5 +144,4 @@ class CvxpyClarabelSolver(QPSolver):
         iterations = int(stats.num_iters) if stats is not None and stats.num_iters else 0
         if status not in ("optimal", "optimal_inaccurate") or self._w.value is None:
             return self._failed(status, raw, iterations)
-        return (np.array(self._w.value, dtype=float), float(self._problem.value), status,
-                raw, iterations, "")
+        return (np.array(self._w.value, dtype=float), float(self._problem.value), status, raw, iterations, "")
