@@ -20,8 +20,7 @@ from cmdlib import lazy
 
 #: Front-door name -> where it is defined.
 _FRONT_DOOR = {
-    "paper": "cmdlib.paper",
-    "RobotParams": "cmdlib.params:RobotParams",
+    "paper": "cmdlib.paper", "RobotParams": "cmdlib.params:RobotParams",
     "linearise": "cmdlib.model:linearise", "discretise": "cmdlib.model:discretise", "plant": "cmdlib.model:plant",
     "ControllerSettings": "cmdlib.controller:ControllerSettings", "Limits": "cmdlib.controller:Limits",
     "paper_settings": "cmdlib.controller:paper_settings", "fig5_settings": "cmdlib.controller:fig5_settings",

@@ -161,16 +161,11 @@ class RobotParams:
         """
         rows = [
             (r"\alpha_1, \alpha_4", f"{self.alpha[0]:.4f}, {self.alpha[3]:.4f}", "rad"),
-            (r"\alpha_2, \alpha_3", f"{self.alpha[1]:.4f}, {self.alpha[2]:.4f}", "rad"),
-            ("m_p", f"{self.m_p:g}", "kg"),
-            ("m_w", f"{self.m_w:g}", "kg"),
-            ("I_{px}", f"{self.I_p[0]:g}", "kg m^2"),
-            ("I_{py}, I_{pz}", f"{self.I_p[1]:g}, {self.I_p[2]:g}", "kg m^2"),
-            ("I_{wx}", f"{self.I_wx:g}", "kg m^2"),
-            ("I_{wyz}", f"{self.I_wyz:g}", "kg m^2"),
-            ("l_1, l_2, l_3, l_4", ", ".join(f"{v:g}" for v in self.l), "m"),
-            ("r_w", f"{self.r_w:g}", "m"),
-            ("h_p", f"{self.h_p:g}", "m"),
+            (r"\alpha_2, \alpha_3", f"{self.alpha[1]:.4f}, {self.alpha[2]:.4f}", "rad"), ("m_p", f"{self.m_p:g}", "kg"),
+            ("m_w", f"{self.m_w:g}", "kg"), ("I_{px}", f"{self.I_p[0]:g}", "kg m^2"),
+            ("I_{py}, I_{pz}", f"{self.I_p[1]:g}, {self.I_p[2]:g}", "kg m^2"), ("I_{wx}", f"{self.I_wx:g}", "kg m^2"),
+            ("I_{wyz}", f"{self.I_wyz:g}", "kg m^2"), ("l_1, l_2, l_3, l_4", ", ".join(f"{v:g}" for v in self.l), "m"),
+            ("r_w", f"{self.r_w:g}", "m"), ("h_p", f"{self.h_p:g}", "m"),
         ]
         return [{"parameter": f"${sym}$", "value": value, "unit": unit} for sym, value, unit in rows]
 

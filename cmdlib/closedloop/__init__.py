@@ -25,8 +25,7 @@ __all__ = [
     # references
     "Reference", "step_reference", "lemniscate_reference", "constant_reference", "waypoint_reference",
     # the loop and its result (the run directory's file names)
-    "Controller", "simulate", "FALL_THETA_P", "SimulationResult", "FELL_STATUS", "NPZ_NAME", "CSV_NAME",
-    "SUMMARY_NAME",
+    "Controller", "simulate", "FALL_THETA_P", "SimulationResult", "FELL_STATUS", "NPZ_NAME", "CSV_NAME", "SUMMARY_NAME",
     # measurements
     "max_abs_input", "input_violation", "output_violation", "stopping_distance_and_time", "mas_entry_time",
     "cross_coupling_peak", "tracking_error", "final_tracking_error", "overshoot", "summary_rows",

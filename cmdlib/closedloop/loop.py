@@ -362,8 +362,7 @@ def _report(result: SimulationResult, held: _HeldBack) -> None:
 
 
 # --------------------------------------------------------------------------- The loop
-def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, Ts, fall_angle, progress, name,
-         robot):
+def _run(controller, x, ref: Reference, t, ref_index, n_r, preview, propagate, Ts, fall_angle, progress, name, robot):
     """Run the loop; ``(series, n rows, x_end, fall (time, reason) or None, timing)``."""
     N = t.shape[0]
     series = _Series(N, x.shape[0], len(robot.input_names), float(controller.design.settings.limits.torque))
@@ -509,13 +508,11 @@ def simulate(controller: Controller, x0, reference, duration: float, *, plant="n
         "n_c": settings.n_c, "n_r": int(design.n_r), "backend": controller.backend, "plant": plant_name,
         "params": to_jsonable(params) if params is not None else "Table I",
         "preview": bool(preview), "reference": ref.name, "x0": x.tolist(), "duration": float(duration),
-        "integrator": None if plant_name == "linear" else dict(integrator),
-        "torque_limit": float(limits.torque),
+        "integrator": None if plant_name == "linear" else dict(integrator), "torque_limit": float(limits.torque),
         "output_limits": {o: float(getattr(limits, o)) for o in robot.output_names},
         "model": {"name": robot.name, "state_names": robot.state_names, "input_names": robot.input_names,
                   "output_names": robot.output_names, "output_state_indices": robot.output_state_indices},
-        "fall_angle": fall_angle,
-        "controller": to_jsonable(settings),
+        "fall_angle": fall_angle, "controller": to_jsonable(settings),
     }
     fall_time, fall_reason = (None, None) if fall is None else fall
     result = SimulationResult(t=t[:n], ref=R, x_end=x_end, settings=to_jsonable(run_settings), timing=timing,

@@ -162,12 +162,10 @@ class SimulationResult:
         return RunHealth(
             fell=self.fell, fall_time=self.fall_time, fall_reason=self.fall_reason,
             truncated=self.fell and requested is not None and float(self.t[-1]) < float(requested) - 1e-9,
-            n_control_steps=n_steps,
-            n_qp_failures=int(np.sum(~self.success[controlled])),
+            n_control_steps=n_steps, n_qp_failures=int(np.sum(~self.success[controlled])),
             longest_safe_action_run=longest_run(safe),
             ended_in_safe_action=bool(last is not None and self.safe_action[last]),
-            ended_in_mas=bool(not self.fell and self.in_mas[-1]),
-            n_clipped=int(np.sum(self.clipped)),
+            ended_in_mas=bool(not self.fell and self.in_mas[-1]), n_clipped=int(np.sum(self.clipped)),
             input_violation=input_violation(self),
         )
 
@@ -248,10 +246,8 @@ class SimulationResult:
         ``iterations``, ``status``, ``success``, ``in_mas``, ``safe_action``, ``clipped``, ``excess``."""
         n_s, n_u = self.slack.shape[1], self.u.shape[1]
         header = (
-            ["t", *self.state_names, *self.input_names, *REFERENCE_NAMES]
-            + [f"c0_{i + 1}" for i in range(n_u)]
-            + [f"c_inf_{i + 1}" for i in range(n_u)]
-            + [f"slack_{i + 1}" for i in range(n_s)]
+            ["t", *self.state_names, *self.input_names, *REFERENCE_NAMES] + [f"c0_{i + 1}" for i in range(n_u)]
+            + [f"c_inf_{i + 1}" for i in range(n_u)] + [f"slack_{i + 1}" for i in range(n_s)]
             + ["J", "solve_time", "step_time", "iterations", "status", "success", "in_mas", "safe_action", "clipped",
                "excess"]
         )

@@ -118,8 +118,7 @@ def equation_checks(design: ControllerDesign, r: Any = (0.3, -0.2, 0.5), *, seed
     r_vec = np.tile(r, d.n_r + 1)
     x = np.random.default_rng(seed).uniform(-0.1, 0.1, lay.model.n_x)
     lqr = -d.K @ (x - d.M_x @ r) + d.M_u @ r
-    return {"K_minus_dare": float(np.abs(d.K - K_dare).max()),
-            "steady_state_34": float(np.abs(d.Psi0 @ Z - Z).max()),
+    return {"K_minus_dare": float(np.abs(d.K - K_dare).max()), "steady_state_34": float(np.abs(d.Psi0 @ Z - Z).max()),
             "steady_state_20": float(np.abs(printed @ Z - Z).max()),
             "unit_eigenvalues": int(np.count_nonzero(np.isclose(np.abs(np.linalg.eigvals(d.Psi0)), 1.0))),
             "S_xc_relative": float(np.abs(d.S_xc).max() / np.abs(d.S).max()),

@@ -189,8 +189,7 @@ class QPData:
     dof: int  # number of decision variables n_w
 
 
-def qp_data(S_c: np.ndarray, S_cinf: np.ndarray, mas: MASResult, lay: ZLayout,
-            settings: ControllerSettings) -> QPData:
+def qp_data(S_c: np.ndarray, S_cinf: np.ndarray, mas: MASResult, lay: ZLayout, settings: ControllerSettings) -> QPData:
     """QP data of (36) on the MAS (38), softened with the slacks of III-G.
 
     The MAS rows :math:`F \\hat Z \\le t` are split by the blocks of

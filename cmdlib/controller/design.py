@@ -170,8 +170,7 @@ def prediction_model(Phi: np.ndarray, B: np.ndarray, M_x: np.ndarray, lay: ZLayo
 
 
 # --------------------------------------------------------------------------- MAS cache key (38)
-def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = None,
-                  B: Any = None) -> MASKey:
+def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = None, B: Any = None) -> MASKey:
     """Canonical cache key of the maximal admissible set (38) of a design.
 
     The MAS is a function of the settings in :data:`MAS_SETTING_FIELDS`, of the model and of
@@ -322,27 +321,16 @@ class ControllerDesign:
         mas = self.mas
         row = np.asarray(mas.row)
         return {
-            "n_c": self.settings.n_c,
-            "n_r": self.layout.n_r,
-            "slack": self.settings.slack,
-            "Psi_shape": tuple(self.Psi.shape),
-            "S_shape": tuple(self.S.shape),
-            "F_shape": tuple(np.asarray(mas.F).shape),
-            "F_w_shape": tuple(self.F_w.shape),
-            "mas_rows": int(row.size),
+            "n_c": self.settings.n_c, "n_r": self.layout.n_r, "slack": self.settings.slack,
+            "Psi_shape": tuple(self.Psi.shape), "S_shape": tuple(self.S.shape),
+            "F_shape": tuple(np.asarray(mas.F).shape), "F_w_shape": tuple(self.F_w.shape), "mas_rows": int(row.size),
             "mas_input_rows": int(np.count_nonzero(row < 2 * self.layout.model.n_u)),
             "mas_output_rows": self.n_output_rows,
             "mas_steady_state_rows": int(np.count_nonzero(np.asarray(mas.step) < 0)),
-            "mas_determinedness": int(mas.determinedness),
-            "mas_converged": bool(mas.converged),
-            "mas_n_lps": int(mas.n_lps),
-            "mas_rows_before_removal": int(mas.n_rows_before_removal),
-            "mas_eps": float(mas.eps),
-            "mas_build_time_s": float(mas.build_time_s),
-            "n_s": self.n_s,
-            "dof": self.dof,
-            "dof_by_scheme": self.dof_by_scheme(),
-            "design_time_s": self.design_time_s,
+            "mas_determinedness": int(mas.determinedness), "mas_converged": bool(mas.converged),
+            "mas_n_lps": int(mas.n_lps), "mas_rows_before_removal": int(mas.n_rows_before_removal),
+            "mas_eps": float(mas.eps), "mas_build_time_s": float(mas.build_time_s), "n_s": self.n_s, "dof": self.dof,
+            "dof_by_scheme": self.dof_by_scheme(), "design_time_s": self.design_time_s,
         }
 
 

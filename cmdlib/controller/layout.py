@@ -105,8 +105,7 @@ def model_layout(model) -> ModelLayout:
     return ModelLayout(state_names=tuple(model.state_names), input_names=tuple(model.input_names),
                        state_indices=tuple(model.controller_state_indices),
                        reference_state_indices=tuple(model.reference_state_indices),
-                       output_state_indices=tuple(model.output_state_indices),
-                       output_names=tuple(model.output_names))
+                       output_state_indices=tuple(model.output_state_indices), output_names=tuple(model.output_names))
 
 
 #: The Collinear Mecanum Drive: 8 states, 4 inputs, references (x, y, phi), outputs (37).

@@ -18,8 +18,7 @@ from cmdlib.model.models import PROTOTYPE_MODEL, TABLE_I_MODEL, TWIP_MODEL, Mode
 from cmdlib.model.plant import Plant, energy, input_map, plant, simulate_open_loop
 from cmdlib.model.prototype import PROTOTYPE_PARAMS
 from cmdlib.model.state import (INPUT_NAMES, N_U, N_X, N_Y, OUTPUT_NAMES, OUTPUT_STATE_INDICES, REFERENCE_NAMES,
-                                STATE_NAMES, inverse_kinematics, pure_motion_wheel_speeds, state_to_zeta,
-                                zeta_to_state)
+                                STATE_NAMES, inverse_kinematics, pure_motion_wheel_speeds, state_to_zeta, zeta_to_state)
 from cmdlib.model.symbolic import derive_symbolic, reduced_model_expressions
 
 __all__ = [

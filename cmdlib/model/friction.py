@@ -121,8 +121,7 @@ class CoulombFriction:
         k = check_nonneg("factor", factor)
         return dataclasses.replace(self, roller_coulomb_torque=k * self.roller_coulomb_torque,
                                    roller_viscous=k * self.roller_viscous,
-                                   axle_coulomb_torque=k * self.axle_coulomb_torque,
-                                   axle_viscous=k * self.axle_viscous)
+                                   axle_coulomb_torque=k * self.axle_coulomb_torque, axle_viscous=k * self.axle_viscous)
 
     def _law(self, params: RobotParams):
         """``Q = -sum_i j_i^T F_i(j_i zeta') - H(zeta) T_a(H^T zeta')`` in closed form: ``j_i =

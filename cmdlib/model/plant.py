@@ -126,9 +126,7 @@ class Plant:
         if info != 0:
             raise np.linalg.LinAlgError(f"singular mass matrix M(zeta) at theta_p = {th!r} (dgesv info {info})")
         return np.array([
-            zd[0], zd[1], phid, thd,
-            c * zdd[0] + s * zdd[1] + phid * vy,
-            -s * zdd[0] + c * zdd[1] - phid * vx,
+            zd[0], zd[1], phid, thd, c * zdd[0] + s * zdd[1] + phid * vy, -s * zdd[0] + c * zdd[1] - phid * vx,
             zdd[2], zdd[3],
         ])
 

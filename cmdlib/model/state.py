@@ -35,8 +35,7 @@ N_X, N_U, N_Y = len(STATE_NAMES), len(INPUT_NAMES), len(REFERENCE_NAMES)
 
 #: Unit body motions shown by :func:`pure_motion_wheel_speeds`: name -> state.
 PURE_MOTIONS = {
-    "v_x = 1 m/s": (0, 0, 0, 0, 1.0, 0, 0, 0),
-    "v_y = 1 m/s": (0, 0, 0, 0, 0, 1.0, 0, 0),
+    "v_x = 1 m/s": (0, 0, 0, 0, 1.0, 0, 0, 0), "v_y = 1 m/s": (0, 0, 0, 0, 0, 1.0, 0, 0),
     "phi_dot = 1 rad/s": (0, 0, 0, 0, 0, 0, 1.0, 0),
 }
 

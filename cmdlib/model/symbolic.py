@@ -33,8 +33,7 @@ __all__ = [
     "constraint_matrix", "null_space_basis", "angular_velocities", "linear_velocities",
     "kinetic_energy", "potential_energy", "generalised_force_map", "christoffel_matrix",
     "lagrange_equations", "reduced_model", "derive_symbolic", "generalised_force_balance",
-    "paper_coriolis_matrix", "linearisation_terms", "constraint_drift",
-    "reduced_model_expressions", "project_model",
+    "paper_coriolis_matrix", "linearisation_terms", "constraint_drift", "reduced_model_expressions", "project_model",
 ]
 
 

@@ -59,8 +59,7 @@ def _section_patch(ax, section: MCASSection, label: str):
     return patch
 
 
-def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] | None = None, *,
-                        axes=None) -> Drawn:
+def plot_initial_states(campaign: Campaign, sections: Mapping[str, MCASSection] | None = None, *, axes=None) -> Drawn:
     """The initial states of every run, the falls (x) and the runs that started outside the MCAS (o).
 
     Panels ``"v_y-theta_p"`` and ``"v_x-phi_dot"`` (2 ``axes``, optional); artists "all", "fell",

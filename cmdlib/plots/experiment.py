@@ -18,8 +18,7 @@ __all__ = ["FIGURE_PANELS", "plot_figure_panels", "plot_beside", "plot_offset_zo
 #: as laid out by the authors' figure scripts (:data:`cmdlib.paper.AUTHOR_REPOSITORY`): Fig 12
 #: as Fig 7; Fig 13 only torques, y, theta_p and v_y; Figs 14-15 both positions and both velocities.
 FIGURE_PANELS = {
-    12: ("tau", "c0", "c_inf", "J", "y", "theta_p", "v_y", "t_exec"),
-    13: ("tau", "y", "theta_p", "v_y"),
+    12: ("tau", "c0", "c_inf", "J", "y", "theta_p", "v_y", "t_exec"), 13: ("tau", "y", "theta_p", "v_y"),
     14: ("tau", "c0", "c_inf", "J", "x", "y", "v_x", "v_y", "theta_p", "t_exec"),
     15: ("tau", "c0", "c_inf", "J", "x", "y", "v_x", "v_y", "theta_p", "t_exec"),
 }

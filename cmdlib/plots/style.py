@@ -34,10 +34,8 @@ STYLE = {"figure.dpi": 110, "savefig.dpi": 200, "font.size": 9, "axes.labelsize"
 #: Styles of successive series in one panel (the four wheels, two controllers, ...):
 #: colour and line style both change, none of them dashed or dot-dashed.
 SERIES = (
-    {"color": "#1f4e9c", "linestyle": "-"},
-    {"color": "#c0392b", "linestyle": (0, (1, 1.2))},
-    {"color": "#2e8b57", "linestyle": (0, (3, 1, 1, 1, 1, 1))},
-    {"color": "#444444", "linestyle": (0, (8, 1.5))},
+    {"color": "#1f4e9c", "linestyle": "-"}, {"color": "#c0392b", "linestyle": (0, (1, 1.2))},
+    {"color": "#2e8b57", "linestyle": (0, (3, 1, 1, 1, 1, 1))}, {"color": "#444444", "linestyle": (0, (8, 1.5))},
 )
 #: References: dashed (the paper's convention).
 REFERENCE = {"color": "black", "linestyle": "--", "linewidth": 1.0}

@@ -33,8 +33,7 @@ def _log_time_axis(ax) -> None:
     ax.yaxis.set_minor_formatter(NullFormatter())
 
 
-def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False,
-                    ax=None) -> Drawn:
+def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False, ax=None) -> Drawn:
     """Per-step time along one closed loop, ms (the t_exec panel of Fig. 7): lines for the every-step
     backends (``backends``, default all), markers for the subset ones, the closed loop's own
     ``step_time`` in grey with ``in_situ``; ``artists`` keyed by backend (and ``"in-situ"``)."""

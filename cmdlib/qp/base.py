@@ -124,8 +124,7 @@ class QPSolver(abc.ABC):
         self._start = None if start is None else self._load_start(start)
         if bad_row >= 0:
             w, obj, status, raw, iterations, fallback = (
-                self._nan_w, math.nan, "infeasible",
-                f"row {bad_row} of A is zero and b[{bad_row}] < 0", 0, "")
+                self._nan_w, math.nan, "infeasible", f"row {bad_row} of A is zero and b[{bad_row}] < 0", 0, "")
         else:
             w, obj, status, raw, iterations, fallback = self._solve_loaded()
         t1 = time.perf_counter()

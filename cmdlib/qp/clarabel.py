@@ -54,10 +54,8 @@ class ClarabelSettings:
     def clarabel_dict(self) -> dict:
         """The settings as clarabel ``DefaultSettings`` attribute names."""
         return {
-            "tol_gap_abs": float(self.tol_gap_abs),
-            "tol_gap_rel": float(self.tol_gap_rel),
-            "tol_feas": float(self.tol_feas),
-            "max_iter": int(self.max_iter),
+            "tol_gap_abs": float(self.tol_gap_abs), "tol_gap_rel": float(self.tol_gap_rel),
+            "tol_feas": float(self.tol_feas), "max_iter": int(self.max_iter),
         }
 
 

@@ -133,8 +133,7 @@ class _DAQPBase(QPSolver):
         worst = float(r.max())
         if not worst <= 0.0:                       # also catches NaN
             i = int(np.argmax(r)) if math.isfinite(worst) else 0
-            return (f"row {i} violated by {worst + self._row_tol[i]:.3e} "
-                    f"(tolerance {self._row_tol[i]:.1e})")
+            return f"row {i} violated by {worst + self._row_tol[i]:.3e} (tolerance {self._row_tol[i]:.1e})"
         if not gap <= self.settings.verify_gap_rtol * (1.0 + abs(fval)):
             return f"duality gap lam'(b - A w) = {gap:.3e} (objective {fval:.6g})"
         if self._f_given:
