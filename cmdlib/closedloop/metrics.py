@@ -201,6 +201,9 @@ def summary_rows(summaries: Mapping[str, Mapping[str, Any]], columns: Mapping[st
                  *, label: str = "run") -> list[dict]:
     """Table rows from the summaries of several runs (for :func:`cmdlib.report.markdown_table`).
 
+    One row per run, ``{label: name, header: value, ...}``; a value below a ``None`` on its path
+    (e.g. ``"stopping.stopping_distance"`` of a run without stopping figures) is ``None``.
+
     Parameters
     ----------
     summaries : mapping
@@ -211,13 +214,6 @@ def summary_rows(summaries: Mapping[str, Mapping[str, Any]], columns: Mapping[st
         or a pair ``(path, scale)`` to multiply a number (``("step_time_max", 1e3)`` for ms).
     label : str
         Header of the first column, which holds the run name.
-
-    Returns
-    -------
-    list of dict
-        One row per run, ``{label: name, header: value, ...}``; a value below a ``None``
-        on its path (e.g. ``"stopping.stopping_distance"`` of a run without stopping
-        figures) is ``None``.
 
     Raises
     ------

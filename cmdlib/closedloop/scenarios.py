@@ -171,66 +171,46 @@ _HEADING_TEXT = (f"heading step to phi at t = {_HS['t_phi']:g} s, then {_HS['amp
 _LAP = f"one {SCENARIO['figure8_lap_time']:g} s lap of the lemniscate (a = {SCENARIO['figure8_a']:g} m, phi = 0)"
 
 _ALL = (
-    Scenario(
-        name="step-y", description="Fig 7: r_y " + _STEP_TEXT.format(unit="m"), x0=_x0(),
-        reference=functools.partial(step_reference, "y", *_STEP), duration=SCENARIO["step_duration"],
-        figure="Fig. 7", paper=(("step_time_max", TIMING["peak_s"][10]),),
-    ),
-    Scenario(
-        name="step-x", description="Fig 8: r_x " + _STEP_TEXT.format(unit="m"), x0=_x0(),
-        reference=functools.partial(step_reference, "x", *_STEP), duration=SCENARIO["step_duration"],
-        figure="Fig. 8",
-    ),
-    Scenario(
-        name="step-phi",
-        description="r_phi " + _STEP_TEXT.format(unit="rad") + " (omitted in the paper as 'very similar')",
-        x0=_x0(), reference=functools.partial(step_reference, "phi", *_STEP), duration=SCENARIO["step_duration"],
-        figure="Section IV-A (text)",
-    ),
-    Scenario(
-        name="disturbance-vy",
-        description=f"Fig 9: initial v_y = {_V_DIST:g} m/s (twice its limit), reference at the origin, "
-                    f"{SCENARIO['step_duration']:g} s",
-        x0=_x0(v_y=_V_DIST), reference=_origin, duration=SCENARIO["step_duration"], figure="Fig. 9",
-        paper=(("stopping.return_overshoot", CLAIMS["fig9_overshoot"].value),),
-    ),
-    Scenario(
-        name="regulation-vy1",
-        description=f"initial v_y = {_V_REG:g} m/s, reference at the origin, {SCENARIO['step_duration']:g} s "
-                    f"(paper: stops in {CLAIMS['stopping_distance'].shown}, enters the MAS after "
-                    f"{CLAIMS['mas_entry_time'].shown})",
-        x0=_x0(v_y=_V_REG), reference=_origin, duration=SCENARIO["step_duration"], figure="Section IV-C (text)",
-        paper=(("stopping.stopping_distance", CLAIMS["stopping_distance"].value),
-               ("stopping.mas_entry_time", CLAIMS["mas_entry_time"].value)),
-    ),
-    Scenario(
-        name="figure8", description=f"Figs 10-11: {_LAP} from the origin", x0=_x0(), reference=_FIGURE8,
-        duration=SCENARIO["figure8_lap_time"], figure="Figs. 10-11",
-        paper=(("cross_coupling_peak", CLAIMS["cross_coupling"].value),),
-    ),
-    Scenario(
-        name="figure8-nc28", description="Fig 10 (red): the figure-8 with the longer horizon", x0=_x0(),
-        reference=_FIGURE8, duration=SCENARIO["figure8_lap_time"],
-        settings_overrides=(("n_c", SCENARIO["figure8_long_n_c"]),), figure="Fig. 10",
-        paper=(("step_time_max", TIMING["peak_s"][SCENARIO["figure8_long_n_c"]]),),
-    ),
-    Scenario(
-        name="heading-step", description=_HEADING_TEXT, x0=_x0(), reference=heading_step_reference,
-        duration=HEADING_STEP["duration"], figure="beyond the paper (Section VI)",
-        options=(("phi", HEADING_STEP["phi"]),), heading_aware=True,
-    ),
-    Scenario(
-        name="twip-step-forward", description="TWIP: r_y (forward) " + _STEP_TEXT.format(unit="m"),
-        x0=_x0(TWIP_STATE_NAMES), reference=functools.partial(step_reference, "y", *_STEP),
-        duration=SCENARIO["step_duration"], figure="beyond the paper (conclusion: the TWIP)",
-        model=TWIP_MODEL, base_settings=twip_settings,
-    ),
-    Scenario(
-        name="twip-step-heading", description="TWIP: r_phi " + _STEP_TEXT.format(unit="rad"),
-        x0=_x0(TWIP_STATE_NAMES), reference=functools.partial(step_reference, "phi", *_STEP),
-        duration=SCENARIO["step_duration"], figure="beyond the paper (conclusion: the TWIP)",
-        model=TWIP_MODEL, base_settings=twip_settings,
-    ),
+    Scenario(name="step-y", description="Fig 7: r_y " + _STEP_TEXT.format(unit="m"), x0=_x0(),
+             reference=functools.partial(step_reference, "y", *_STEP), duration=SCENARIO["step_duration"],
+             figure="Fig. 7", paper=(("step_time_max", TIMING["peak_s"][10]),)),
+    Scenario(name="step-x", description="Fig 8: r_x " + _STEP_TEXT.format(unit="m"), x0=_x0(),
+             reference=functools.partial(step_reference, "x", *_STEP), duration=SCENARIO["step_duration"],
+             figure="Fig. 8"),
+    Scenario(name="step-phi",
+             description="r_phi " + _STEP_TEXT.format(unit="rad") + " (omitted in the paper as 'very similar')",
+             x0=_x0(), reference=functools.partial(step_reference, "phi", *_STEP), duration=SCENARIO["step_duration"],
+             figure="Section IV-A (text)"),
+    Scenario(name="disturbance-vy",
+             description=f"Fig 9: initial v_y = {_V_DIST:g} m/s (twice its limit), reference at the origin, "
+                         f"{SCENARIO['step_duration']:g} s",
+             x0=_x0(v_y=_V_DIST), reference=_origin, duration=SCENARIO["step_duration"], figure="Fig. 9",
+             paper=(("stopping.return_overshoot", CLAIMS["fig9_overshoot"].value),)),
+    Scenario(name="regulation-vy1",
+             description=f"initial v_y = {_V_REG:g} m/s, reference at the origin, {SCENARIO['step_duration']:g} s "
+                         f"(paper: stops in {CLAIMS['stopping_distance'].shown}, enters the MAS after "
+                         f"{CLAIMS['mas_entry_time'].shown})",
+             x0=_x0(v_y=_V_REG), reference=_origin, duration=SCENARIO["step_duration"], figure="Section IV-C (text)",
+             paper=(("stopping.stopping_distance", CLAIMS["stopping_distance"].value),
+                    ("stopping.mas_entry_time", CLAIMS["mas_entry_time"].value))),
+    Scenario(name="figure8", description=f"Figs 10-11: {_LAP} from the origin", x0=_x0(), reference=_FIGURE8,
+             duration=SCENARIO["figure8_lap_time"], figure="Figs. 10-11",
+             paper=(("cross_coupling_peak", CLAIMS["cross_coupling"].value),)),
+    Scenario(name="figure8-nc28", description="Fig 10 (red): the figure-8 with the longer horizon", x0=_x0(),
+             reference=_FIGURE8, duration=SCENARIO["figure8_lap_time"],
+             settings_overrides=(("n_c", SCENARIO["figure8_long_n_c"]),), figure="Fig. 10",
+             paper=(("step_time_max", TIMING["peak_s"][SCENARIO["figure8_long_n_c"]]),)),
+    Scenario(name="heading-step", description=_HEADING_TEXT, x0=_x0(), reference=heading_step_reference,
+             duration=HEADING_STEP["duration"], figure="beyond the paper (Section VI)",
+             options=(("phi", HEADING_STEP["phi"]),), heading_aware=True),
+    Scenario(name="twip-step-forward", description="TWIP: r_y (forward) " + _STEP_TEXT.format(unit="m"),
+             x0=_x0(TWIP_STATE_NAMES), reference=functools.partial(step_reference, "y", *_STEP),
+             duration=SCENARIO["step_duration"], figure="beyond the paper (conclusion: the TWIP)",
+             model=TWIP_MODEL, base_settings=twip_settings),
+    Scenario(name="twip-step-heading", description="TWIP: r_phi " + _STEP_TEXT.format(unit="rad"),
+             x0=_x0(TWIP_STATE_NAMES), reference=functools.partial(step_reference, "phi", *_STEP),
+             duration=SCENARIO["step_duration"], figure="beyond the paper (conclusion: the TWIP)",
+             model=TWIP_MODEL, base_settings=twip_settings),
 )
 
 #: Read-only mapping name -> :class:`Scenario`.
@@ -351,14 +331,10 @@ def scenario_summary(result: SimulationResult) -> dict:
     (the paper's values are for the scenario's horizon; ``paper_horizon`` names it).
 
     ``result`` is a run of :func:`run_scenario` (``settings["scenario"]`` names the scenario).
-
-    Returns
-    -------
-    dict
-        The summary plus ``figure``, ``description``, ``paper`` ({summary key: value}) and
-        ``paper_horizon`` (``{"n_c", "n_r"}`` the paper's values belong to); for a scenario with
-        options or the heading-aware controller also ``reference`` (its name, with the options)
-        and ``controller``.
+    Returns the summary plus ``figure``, ``description``, ``paper`` ({summary key: value}) and
+    ``paper_horizon`` (``{"n_c", "n_r"}`` the paper's values belong to); for a scenario with options
+    or the heading-aware controller also ``reference`` (its name, with the options) and
+    ``controller``.
     """
     sc = get_scenario(result.settings["scenario"])
     own_h = dict(zip(("n_c", "n_r"), _own_horizon(sc.name)))

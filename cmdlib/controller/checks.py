@@ -94,18 +94,14 @@ def equation_checks(design: ControllerDesign, r: Any = (0.3, -0.2, 0.5), *, seed
     """A design against independent routes and the printed equations (Section III chapter).
 
     ``r`` (3,) is the reference of the held steady state and of the constant preview, ``seed``
-    that of the random state of the constant-preview check.
-
-    Returns
-    -------
-    dict
-        ``K_minus_dare``: max |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and
-        ``steady_state_20``: max |Psi0 Z - Z| at the held steady state ``Z = [M_x r; 0; 0; r ...]``
-        with the reference term's sign of (34) (used, D3) and as printed in (20);
-        ``unit_eigenvalues``: eigenvalues of Psi0 on the unit circle; ``S_xc_relative``: max
-        |S_xc| / max |S| (D5, the paper's S_xc = 0); ``feedforward_term``: max |D_c L_r - L_r D_r|,
-        the block of Psi that (34) omits (D6); ``constant_preview_feedforward``: max |L_r r| and
-        ``constant_preview_lqr``: max |(-K x + P r) - LQR tracking law| for a constant preview.
+    that of the random state of the constant-preview check.  The dict holds ``K_minus_dare``: max
+    |K - K| of scipy's Riccati solver (13); ``steady_state_34`` and ``steady_state_20``: max
+    |Psi0 Z - Z| at the held steady state ``Z = [M_x r; 0; 0; r ...]`` with the reference term's sign
+    of (34) (used, D3) and as printed in (20); ``unit_eigenvalues``: eigenvalues of Psi0 on the unit
+    circle; ``S_xc_relative``: max |S_xc| / max |S| (D5, the paper's S_xc = 0); ``feedforward_term``:
+    max |D_c L_r - L_r D_r|, the block of Psi that (34) omits (D6); ``constant_preview_feedforward``:
+    max |L_r r| and ``constant_preview_lqr``: max |(-K x + P r) - LQR tracking law| for a constant
+    preview.
     """
     d, s, lay = design, design.settings, design.layout
     r = np.asarray(r, dtype=float)

@@ -33,14 +33,13 @@ _SOLVER_CLASSES = {"daqp": (DAQPWarmSolver, DAQPSettings), "daqp-cold": (DAQPCol
 def make_qp_solver(H, A, *, backend: str, **options) -> QPSolver:
     """Build a solver for ``min w' H w + f' w  s.t.  A w <= b`` (QP (33)/(36)).
 
-    ``H`` and ``A`` are validated and factorised once; :meth:`QPSolver.solve` takes the new ``b``.
+    ``H`` and ``A`` (m, n) are validated and factorised once; :meth:`QPSolver.solve` takes the new ``b``.
 
     Parameters
     ----------
     H : (n, n) array_like
         Symmetric positive definite Hessian of ``w' H w`` (no factor 1/2; asymmetry up to 1e-10
         relative is symmetrised away).
-    A : (m, n) array_like
     backend : {"daqp", "daqp-cold", "clarabel", "cvxpy-clarabel"}
         See :data:`BACKENDS`.
     **options
