@@ -152,15 +152,11 @@ def _check_namespace(namespace: str) -> None:
                          f"(no '..', not starting with '.' or '-'), got {namespace!r}")
 
 
-def _check_version(version: str) -> None:
-    if not isinstance(version, str) or not version:
-        raise ValueError(f"version must be a non-empty str, got {version!r}")
-
-
 def _identity(namespace: str, settings: Any, version: str) -> tuple[str, Any]:
     """``(key, canonical settings)`` of an entry."""
     _check_namespace(namespace)
-    _check_version(version)
+    if not isinstance(version, str) or not version:
+        raise ValueError(f"version must be a non-empty str, got {version!r}")
     canonical = canonical_settings(settings)
     payload = {"namespace": namespace, "version": version, "settings": canonical}
     key = hashlib.sha256(_canonical_json(payload).encode("ascii")).hexdigest()[:_KEY_LENGTH]

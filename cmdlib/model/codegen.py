@@ -27,10 +27,8 @@ from cmdlib.cache import cache_root
 from cmdlib.model import symbolic
 from cmdlib.report import write_text
 
-__all__ = [
-    "GENERATED_SHA256", "cache_path", "generate_source", "generated_source", "numeric_functions",
-    "printer", "function_source", "split_function_source", "verified_module",
-]
+__all__ = ["GENERATED_SHA256", "cache_path", "generate_source", "generated_source", "numeric_functions", "printer",
+           "function_source", "split_function_source", "verified_module"]
 
 #: SHA-256 of the UTF-8 text :func:`generate_source` produces for this version of the
 #: derivation; a cached file is executed only if it has exactly this digest.

@@ -180,11 +180,6 @@ class FrictionForce:
 
 
 # --------------------------------------------------------------------------- the authors' damping matrix
-def _wheel_rate_map(params: RobotParams) -> np.ndarray:
-    """``L`` (4, 4): ``theta' = L [v_x, v_y, phi', theta_p']``, the inverse kinematics (2)."""
-    return np.column_stack([inverse_kinematics(np.concatenate([np.zeros(4), e]), params) for e in np.eye(4)])
-
-
 def roller_rate_map(params: RobotParams, r_r: float) -> np.ndarray:
     """Roller spin rates from body velocities, ``omega = W [v_x, v_y, phi', theta_p']``.
 
@@ -200,7 +195,8 @@ def roller_rate_map(params: RobotParams, r_r: float) -> np.ndarray:
 def body_damping_matrix(friction: ViscousFriction, params: RobotParams) -> np.ndarray:
     """``D_b`` (4, 4): the friction force in body velocities, ``Q_b = -D_b [v_x, v_y, phi', theta_p']``.
 
-    The sum of the axle term ``k_vw r^T r`` (``r = L - e_theta_p``), the wheel-ground term
+    With ``theta' = L [v_x, v_y, phi', theta_p']`` the inverse kinematics (2), the sum of the axle
+    term ``k_vw r^T r`` (``r = L - e_theta_p``), the wheel-ground term
     ``K_rw L^T L``, the committed roller reaction (``k_vr cos(alpha_i) omega_i`` on wheel
     ``i`` and ``k_vr / (r_r - r_w) sum_j sin(alpha_j) omega_j`` along ``b_x``; not symmetric)
     and, with ``roller_self_damping``, ``k_vr W^T W``.  ValueError unless ``r_r`` is smaller than
@@ -209,7 +205,7 @@ def body_damping_matrix(friction: ViscousFriction, params: RobotParams) -> np.nd
     if params.r_w <= friction.r_r:
         raise ValueError(f"r_r must be smaller than the wheel radius r_w = {params.r_w!r}, got {friction.r_r!r}")
     a = np.asarray(params.alpha)
-    L = _wheel_rate_map(params)
+    L = np.column_stack([inverse_kinematics(np.concatenate([np.zeros(4), e]), params) for e in np.eye(4)])
     W = roller_rate_map(params, friction.r_r)
     rel = L - np.array([0.0, 0.0, 0.0, 1.0])
     D = friction.k_vw * rel.T @ rel + friction.K_rw * L.T @ L

@@ -16,10 +16,8 @@ from cmdlib.model.friction import CoulombFriction, FrictionForce, ViscousFrictio
 from cmdlib.model.state import state_to_zeta, zeta_to_state
 from cmdlib.params import TABLE_I, RobotParams
 
-__all__ = [
-    "CORIOLIS_FORMS", "mass_matrix", "coriolis_matrix", "paper_christoffel_C", "gravity_vector",
-    "input_map", "energy", "Plant", "plant", "full_model_accelerations", "simulate_open_loop",
-]
+__all__ = ["CORIOLIS_FORMS", "mass_matrix", "coriolis_matrix", "paper_christoffel_C", "gravity_vector", "input_map",
+           "energy", "Plant", "plant", "full_model_accelerations", "simulate_open_loop"]
 
 #: The two Coriolis forms of (11): the projected reduced dynamics and the paper's wording.
 CORIOLIS_FORMS = ("projected", "paper")

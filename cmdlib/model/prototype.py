@@ -32,10 +32,8 @@ from cmdlib.model.state import INPUT_NAMES, STATE_NAMES
 from cmdlib.paper import AUTHOR_REPOSITORY
 from cmdlib.params import GRAVITY, RobotParams
 
-__all__ = [
-    "PROTOTYPE_SOURCE", "PROTOTYPE_PARAMS", "PROTOTYPE_FRICTION", "REFERENCE_LINEARISATION",
-    "reference_linearisation", "linearisation_differences",
-]
+__all__ = ["PROTOTYPE_SOURCE", "PROTOTYPE_PARAMS", "PROTOTYPE_FRICTION", "REFERENCE_LINEARISATION",
+           "reference_linearisation", "linearisation_differences"]
 
 #: Where the prototype's values come from.
 PROTOTYPE_SOURCE = f"{AUTHOR_REPOSITORY}, model_derivation.m (function substituteParameters)"

@@ -14,11 +14,8 @@ import numpy as np
 
 from cmdlib.params import TABLE_I, RobotParams
 
-__all__ = [
-    "STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES", "OUTPUT_STATE_INDICES", "REFERENCE_NAMES",
-    "N_X", "N_U", "N_Y", "state_to_zeta", "zeta_to_state", "inverse_kinematics",
-    "PURE_MOTIONS", "pure_motion_wheel_speeds",
-]
+__all__ = ["STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES", "OUTPUT_STATE_INDICES", "REFERENCE_NAMES", "N_X", "N_U", "N_Y",
+           "state_to_zeta", "zeta_to_state", "inverse_kinematics", "PURE_MOTIONS", "pure_motion_wheel_speeds"]
 
 #: Paper's state order (Section III): body-frame velocities v_x, v_y.
 STATE_NAMES = ("x", "y", "phi", "theta_p", "v_x", "v_y", "phi_dot", "theta_p_dot")

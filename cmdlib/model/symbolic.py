@@ -28,13 +28,11 @@ from dataclasses import dataclass
 
 from cmdlib.params import PARAM_NAMES, TABLE_I, RobotParams
 
-__all__ = [
-    "Coordinates", "SymbolicModel", "coordinates", "rotation_z", "rotation_x",
-    "constraint_matrix", "null_space_basis", "angular_velocities", "linear_velocities",
-    "kinetic_energy", "potential_energy", "generalised_force_map", "christoffel_matrix",
-    "lagrange_equations", "reduced_model", "derive_symbolic", "generalised_force_balance",
-    "paper_coriolis_matrix", "linearisation_terms", "constraint_drift", "reduced_model_expressions", "project_model",
-]
+__all__ = ["Coordinates", "SymbolicModel", "coordinates", "rotation_z", "rotation_x", "constraint_matrix",
+           "null_space_basis", "angular_velocities", "linear_velocities", "kinetic_energy", "potential_energy",
+           "generalised_force_map", "christoffel_matrix", "lagrange_equations", "reduced_model", "derive_symbolic",
+           "generalised_force_balance", "paper_coriolis_matrix", "linearisation_terms", "constraint_drift",
+           "reduced_model_expressions", "project_model"]
 
 
 @dataclass(frozen=True)

@@ -31,14 +31,12 @@ from cmdlib.cache import cache_root
 from cmdlib.model import codegen, symbolic
 from cmdlib.params import TWIP_PARAM_NAMES, TWIP_TABLE_I, TwipParams
 
-__all__ = [
-    "TWIP_STATE_NAMES", "TWIP_INPUT_NAMES", "TWIP_OUTPUT_NAMES", "TWIP_OUTPUT_STATE_INDICES",
-    "TWIP_REFERENCE_NAMES", "TWIP_REFERENCE_STATE_INDICES", "TWIP_GENERATED_SHA256",
-    "twip_coordinates", "twip_constraint_matrix", "twip_null_space_basis", "derive_twip_symbolic",
-    "generate_twip_source", "twip_generated_source", "twip_cache_path", "twip_numeric_functions",
-    "twip_configuration_rates", "twip_wheel_rates", "twip_mass_matrix", "twip_energy",
-    "TwipPlant", "twip_full_model_accelerations", "twip_linearise",
-]
+__all__ = ["TWIP_STATE_NAMES", "TWIP_INPUT_NAMES", "TWIP_OUTPUT_NAMES", "TWIP_OUTPUT_STATE_INDICES",
+           "TWIP_REFERENCE_NAMES", "TWIP_REFERENCE_STATE_INDICES", "TWIP_GENERATED_SHA256", "twip_coordinates",
+           "twip_constraint_matrix", "twip_null_space_basis", "derive_twip_symbolic", "generate_twip_source",
+           "twip_generated_source", "twip_cache_path", "twip_numeric_functions", "twip_configuration_rates",
+           "twip_wheel_rates", "twip_mass_matrix", "twip_energy", "TwipPlant", "twip_full_model_accelerations",
+           "twip_linearise"]
 
 #: State of the TWIP: configuration ``zeta`` and the quasi-velocities ``nu`` (``v`` along ``b_y``).
 TWIP_STATE_NAMES = ("x", "y", "phi", "theta_p", "v", "phi_dot", "theta_p_dot")

@@ -23,11 +23,6 @@ _OUTSIDE = {"marker": "o", "facecolors": "none", "edgecolors": SERIES[2]["color"
 _ALL = {"marker": ".", "color": "0.6", "s": 2, "linewidths": 0, "zorder": 1, "rasterized": True}
 
 
-def _log_bins(values: np.ndarray, floor: float, n: int = 40) -> np.ndarray:
-    hi = max(float(np.max(values)) if values.size else floor * 10, floor * 10)
-    return np.geomspace(floor, hi * 1.05, n)
-
-
 def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) -> Drawn:
     """Histograms of the final position error ``|(e_x, e_y)|`` (mm) and heading error (mrad) on 2 ``axes``:
     panels "position", "heading".
@@ -42,7 +37,8 @@ def plot_final_errors(campaign: Campaign, *, floor_mm: float = 1e-3, axes=None) 
     art = {}
     for name, ax in panels.items():
         v = np.maximum(data[name], floor_mm)
-        _, _, patches = ax.hist(v, bins=_log_bins(v, floor_mm), color=SERIES[0]["color"], alpha=0.85)
+        hi = max(float(np.max(v)) if v.size else floor_mm * 10, floor_mm * 10)
+        _, _, patches = ax.hist(v, bins=np.geomspace(floor_mm, hi * 1.05, 40), color=SERIES[0]["color"], alpha=0.85)
         ax.set(xscale="log", yscale="log", xlabel=labels[name], ylabel="runs")
         art[name] = list(patches)
     return Drawn(fig, panels, art)

@@ -18,8 +18,6 @@ from .polytope import MAX_VOLUME_DIM, Polytope
 from .redundancy import remove_redundant_rows
 from .sections import GridSection, Section, grid_section, section_polygon
 
-__all__ = [
-    "DEFAULT_EPS", "LPResult", "MASResult", "MASNotConverged", "Polytope", "MAX_VOLUME_DIM", "Section", "GridSection",
-    "maximise_linear", "remove_redundant_rows", "limit_projector", "maximal_admissible_set", "section_polygon",
-    "grid_section", "polygon_area",
-]
+__all__ = ["DEFAULT_EPS", "LPResult", "MASResult", "MASNotConverged", "Polytope", "MAX_VOLUME_DIM", "Section",
+           "GridSection", "maximise_linear", "remove_redundant_rows", "limit_projector", "maximal_admissible_set",
+           "section_polygon", "grid_section", "polygon_area"]

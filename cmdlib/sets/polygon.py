@@ -45,19 +45,14 @@ def convex_hull(points: np.ndarray, tol: float) -> np.ndarray:
     return pts[hull.vertices]  # counter-clockwise for 2-D input
 
 
-def _as_vertices(vertices) -> np.ndarray:
-    V = np.asarray(vertices, dtype=float)
-    if V.ndim != 2 or V.shape[1] != 2:
-        raise ValueError(f"vertices must have shape (k, 2), got {V.shape}")
-    return V
-
-
 def polygon_area(vertices) -> float:
     """Non-negative area of a simple polygon (shoelace formula).
 
     ``vertices`` (k, 2) in order (either orientation); k < 3 gives 0.
     """
-    V = _as_vertices(vertices)
+    V = np.asarray(vertices, dtype=float)
+    if V.ndim != 2 or V.shape[1] != 2:
+        raise ValueError(f"vertices must have shape (k, 2), got {V.shape}")
     if V.shape[0] < 3:
         return 0.0
     x, y = V[:, 0], V[:, 1]
