@@ -332,7 +332,8 @@ class _Encoder:
 def encode_value(value: Any) -> tuple[Any, dict[str, np.ndarray]]:
     """Encode a value as a JSON structure plus the arrays it references.
 
-    ``value``: the types listed in the module docstring, nested freely.
+    ``value``: the types listed in the module docstring, nested freely (TypeError for a value that
+    cannot be encoded exactly, naming its position and type).
 
     Returns
     -------
@@ -345,11 +346,6 @@ def encode_value(value: Any) -> tuple[Any, dict[str, np.ndarray]]:
         and the members or fields).
     arrays : dict of str to ndarray
         The arrays, named ``"a0"``, ``"a1"``, ...
-
-    Raises
-    ------
-    TypeError
-        For a value that cannot be encoded exactly, naming its position and type.
     """
     encoder = _Encoder()
     structure = encoder.encode(value)
@@ -443,13 +439,9 @@ def decode_value(structure: Any, arrays: Mapping[str, np.ndarray]) -> Any:
     """Rebuild the value of :func:`encode_value` (exactly: types, dtypes, shapes, flags, bits).
 
     Dataclasses and enums are resolved only from ``cmdlib.*`` modules (see the module
-    docstring); dataclasses are rebuilt field by field without running their code.
-
-    Raises
-    ------
-    ValueError
-        If the structure is malformed, names a class outside ``cmdlib.*`` or a class that is
-        not a dataclass (enum), or does not match the arrays.
+    docstring); dataclasses are rebuilt field by field without running their code.  ValueError if
+    the structure is malformed, names a class outside ``cmdlib.*`` or a class that is not a
+    dataclass (enum), or does not match the arrays.
     """
     try:
         return _Decoder(arrays).decode(structure)

@@ -409,6 +409,8 @@ def simulate(controller: Controller, x0, reference, duration: float, *, plant="n
              name: str | None = None, fall_angle: float = FALL_THETA_P) -> SimulationResult:
     """Run the sample-and-hold closed loop of Section IV (module docstring).
 
+    The result is truncated at a fall, which ``result.health`` reports (no exception).
+
     Parameters
     ----------
     controller : Controller
@@ -447,11 +449,6 @@ def simulate(controller: Controller, x0, reference, duration: float, *, plant="n
         Scenario name recorded in ``settings["scenario"]``.
     fall_angle : float
         ``|theta_p|`` at which the run stops as a fall, rad (``math.inf``: never by angle).
-
-    Returns
-    -------
-    SimulationResult
-        Truncated at a fall, which ``result.health`` reports (no exception).
 
     Raises
     ------

@@ -53,10 +53,7 @@ class Reference:
     name : str
         Short label kept in the result's settings.
 
-    Raises
-    ------
-    ValueError
-        For a shape other than ``(M, 3)`` with ``M >= 1``, a non-finite entry or ``Ts <= 0``.
+    ValueError for a shape other than ``(M, 3)`` with ``M >= 1``, a non-finite entry or ``Ts <= 0``.
     """
 
     values: np.ndarray

@@ -122,14 +122,9 @@ def _weight_matrix_R(R: Any, Q: tuple[float, ...], n_u: int) -> tuple[tuple[floa
 class Limits:
     """Constraint limits of Section III-F (37), all symmetric about zero.
 
-    Parameters
-    ----------
-    torque : float
-        Wheel torque limit :math:`\\bar\\tau` (N m), a hard constraint on each of the
-        four inputs.
-    theta_p, v_x, v_y, phi_dot : float
-        Soft output limits on the lean angle (rad), body velocities (m/s) and yaw
-        rate (rad/s).  Defaults from :data:`cmdlib.paper.SIMULATION`.
+    ``torque`` is the wheel torque limit :math:`\\bar\\tau` (N m), a hard constraint on each of the
+    four inputs; ``theta_p``, ``v_x``, ``v_y``, ``phi_dot`` the soft output limits on the lean angle
+    (rad), body velocities (m/s) and yaw rate (rad/s).  Defaults from :data:`cmdlib.paper.SIMULATION`.
     """
 
     torque: float = SIMULATION["torque"]
@@ -377,13 +372,9 @@ def _restricted(values: tuple, indices: list) -> tuple:
 class TwipLimits:
     """Constraint limits (37) of the two-wheeled pendulum (:mod:`cmdlib.model.twip`), symmetric about zero.
 
-    Parameters
-    ----------
-    torque : float
-        Wheel torque limit (N m), hard, on each of the two wheels.
-    theta_p, v, phi_dot : float
-        Soft limits on the lean (rad), the forward speed (m/s) and the yaw rate (rad/s).
-        Defaults: the CMD's of :data:`cmdlib.paper.SIMULATION` (``v`` that of ``v_y``).
+    ``torque`` is the wheel torque limit (N m), hard, on each of the two wheels; ``theta_p``, ``v``,
+    ``phi_dot`` the soft limits on the lean (rad), the forward speed (m/s) and the yaw rate (rad/s).
+    Defaults: the CMD's of :data:`cmdlib.paper.SIMULATION` (``v`` that of ``v_y``).
     """
 
     torque: float = SIMULATION["torque"]

@@ -166,7 +166,8 @@ def section_polygon(A, b, *, tol: float = 1e-6, box=None, max_lps: int = 2000) -
     by support-function LPs ``max d'p`` in adaptively refined directions: from the four axis
     directions, each edge between consecutive support points is tested with its outward normal
     and accepted when the new support value exceeds the edge line by less than ``tol``, else
-    split (about 2 k + 4 LPs for k vertices).
+    split (about 2 k + 4 LPs for k vertices).  ValueError for bad shapes or settings, or if the
+    section is unbounded and no box is given.
 
     Parameters
     ----------
@@ -181,11 +182,6 @@ def section_polygon(A, b, *, tol: float = 1e-6, box=None, max_lps: int = 2000) -
         result is the section intersected with the box).
     max_lps : int
         LP budget; ``converged`` is False if it runs out first.
-
-    Raises
-    ------
-    ValueError
-        For bad shapes or settings, or if the section is unbounded and no box is given.
     """
     A_red, b = _section_data(A, b)
     tol = float(tol)
