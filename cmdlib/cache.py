@@ -152,15 +152,11 @@ def _check_namespace(namespace: str) -> None:
                          f"(no '..', not starting with '.' or '-'), got {namespace!r}")
 
 
-def _check_version(version: str) -> None:
-    if not isinstance(version, str) or not version:
-        raise ValueError(f"version must be a non-empty str, got {version!r}")
-
-
 def _identity(namespace: str, settings: Any, version: str) -> tuple[str, Any]:
     """``(key, canonical settings)`` of an entry."""
     _check_namespace(namespace)
-    _check_version(version)
+    if not isinstance(version, str) or not version:
+        raise ValueError(f"version must be a non-empty str, got {version!r}")
     canonical = canonical_settings(settings)
     payload = {"namespace": namespace, "version": version, "settings": canonical}
     key = hashlib.sha256(_canonical_json(payload).encode("ascii")).hexdigest()[:_KEY_LENGTH]
@@ -238,8 +234,7 @@ def code_version(*modules: ModuleType) -> str:
 def package_version() -> str:
     """:func:`source_version` of the whole ``cmdlib`` package (every ``.py`` file): what a worker
     of a cluster must share with the client (:class:`cmdlib.analysis.executors.DaskExecutor`)."""
-    return _digest({f"cmdlib/{p.relative_to(_PACKAGE_DIR).as_posix()}": p
-                    for p in sorted(_PACKAGE_DIR.rglob("*.py"))})
+    return _digest({f"cmdlib/{p.relative_to(_PACKAGE_DIR).as_posix()}": p for p in sorted(_PACKAGE_DIR.rglob("*.py"))})
 
 
 # ------------------------------------------------------------------- schema codec: values <-> (JSON structure, arrays)
@@ -337,7 +332,8 @@ class _Encoder:
 def encode_value(value: Any) -> tuple[Any, dict[str, np.ndarray]]:
     """Encode a value as a JSON structure plus the arrays it references.
 
-    ``value``: the types listed in the module docstring, nested freely.
+    ``value``: the types listed in the module docstring, nested freely (TypeError for a value that
+    cannot be encoded exactly, naming its position and type).
 
     Returns
     -------
@@ -350,11 +346,6 @@ def encode_value(value: Any) -> tuple[Any, dict[str, np.ndarray]]:
         and the members or fields).
     arrays : dict of str to ndarray
         The arrays, named ``"a0"``, ``"a1"``, ...
-
-    Raises
-    ------
-    TypeError
-        For a value that cannot be encoded exactly, naming its position and type.
     """
     encoder = _Encoder()
     structure = encoder.encode(value)
@@ -448,13 +439,9 @@ def decode_value(structure: Any, arrays: Mapping[str, np.ndarray]) -> Any:
     """Rebuild the value of :func:`encode_value` (exactly: types, dtypes, shapes, flags, bits).
 
     Dataclasses and enums are resolved only from ``cmdlib.*`` modules (see the module
-    docstring); dataclasses are rebuilt field by field without running their code.
-
-    Raises
-    ------
-    ValueError
-        If the structure is malformed, names a class outside ``cmdlib.*`` or a class that is
-        not a dataclass (enum), or does not match the arrays.
+    docstring); dataclasses are rebuilt field by field without running their code.  ValueError if
+    the structure is malformed, names a class outside ``cmdlib.*`` or a class that is not a
+    dataclass (enum), or does not match the arrays.
     """
     try:
         return _Decoder(arrays).decode(structure)
@@ -573,6 +560,8 @@ def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: s
            version: str = "1", refresh: bool = False, check: Callable[[Any], Any] | None = None) -> Any:
     """Return ``compute()``, loading it from the on-disk cache when a valid entry is stored.
 
+    The value, as computed or loaded, has identical types, dtypes, shapes and bits.
+
     Parameters
     ----------
     namespace : str
@@ -592,11 +581,6 @@ def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: s
         is another entry's passes every checksum, and fails here.  A failed check is a miss
         with one warning.  Not applied to a computed value.
 
-    Returns
-    -------
-    object
-        The value, as computed or loaded (identical types, dtypes, shapes and bits).
-
     Raises
     ------
     TypeError
@@ -606,8 +590,7 @@ def cached(namespace: str, settings: Any, compute: Callable[[], Any], *, root: s
     """
     key, canonical = _identity(namespace, settings, version)
     path = cache_root(root) / namespace / f"{key}{_SUFFIX}"
-    expected = {"format": FORMAT_VERSION, "namespace": namespace, "key": key, "version": version,
-                "settings": canonical}
+    expected = {"format": FORMAT_VERSION, "namespace": namespace, "key": key, "version": version, "settings": canonical}
     if not refresh:
         found, value = _load(path, expected, check)
         if found:

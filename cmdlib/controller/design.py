@@ -54,8 +54,7 @@ __all__ = ["MAS_SETTING_FIELDS", "ControllerDesign", "design_controller", "check
 #: The :class:`ControllerSettings` fields that determine the MAS (38) (with the model):
 #: everything entering Psi, G and f, and the set computation's eps and tol.  The slack scheme,
 #: its weights and W do not: designs that differ only in those share one MAS.
-MAS_SETTING_FIELDS = ("Ts", "n_c", "n_preview", "Q", "R", "limits", "use_c_inf", "output_start", "mas_eps",
-                      "mas_tol")
+MAS_SETTING_FIELDS = ("Ts", "n_c", "n_preview", "Q", "R", "limits", "use_c_inf", "output_start", "mas_eps", "mas_tol")
 
 
 # --------------------------------------------------------------------------- (12)-(16)
@@ -98,8 +97,7 @@ def check_model(A: np.ndarray, B: np.ndarray, Q: np.ndarray, layout: ModelLayout
     Q_half = (V * np.sqrt(np.clip(w, 0, None))) @ V.T
     bad = _pbh_defect(A, Q_half, rows=True)
     if bad:
-        raise ValueError(
-            f"Q does not make (Q^(1/2), A) detectable: modes with |lambda| >= 1 unseen by Q: {bad}")
+        raise ValueError(f"Q does not make (Q^(1/2), A) detectable: modes with |lambda| >= 1 unseen by Q: {bad}")
 
 
 def output_matrix(layout: ModelLayout = CMD_LAYOUT) -> np.ndarray:
@@ -141,8 +139,7 @@ def steady_state_maps(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.n
     rhs = np.vstack([np.eye(n_y), np.zeros((n_x, n_y))])
     resid = np.abs(Mbig @ M - rhs).max()
     if resid > 1e-9:
-        raise ValueError(
-            f"A, B: the steady state (14) cannot reach an arbitrary output C x = r (residual {resid:.2e})")
+        raise ValueError(f"A, B: the steady state (14) cannot reach an arbitrary output C x = r (residual {resid:.2e})")
     return M[:n_x], M[n_x:]
 
 
@@ -173,8 +170,7 @@ def prediction_model(Phi: np.ndarray, B: np.ndarray, M_x: np.ndarray, lay: ZLayo
 
 
 # --------------------------------------------------------------------------- MAS cache key (38)
-def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = None,
-                  B: Any = None) -> MASKey:
+def mas_cache_key(settings: ControllerSettings, params: Any = None, *, A: Any = None, B: Any = None) -> MASKey:
     """Canonical cache key of the maximal admissible set (38) of a design.
 
     The MAS is a function of the settings in :data:`MAS_SETTING_FIELDS`, of the model and of
@@ -325,27 +321,16 @@ class ControllerDesign:
         mas = self.mas
         row = np.asarray(mas.row)
         return {
-            "n_c": self.settings.n_c,
-            "n_r": self.layout.n_r,
-            "slack": self.settings.slack,
-            "Psi_shape": tuple(self.Psi.shape),
-            "S_shape": tuple(self.S.shape),
-            "F_shape": tuple(np.asarray(mas.F).shape),
-            "F_w_shape": tuple(self.F_w.shape),
-            "mas_rows": int(row.size),
+            "n_c": self.settings.n_c, "n_r": self.layout.n_r, "slack": self.settings.slack,
+            "Psi_shape": tuple(self.Psi.shape), "S_shape": tuple(self.S.shape),
+            "F_shape": tuple(np.asarray(mas.F).shape), "F_w_shape": tuple(self.F_w.shape), "mas_rows": int(row.size),
             "mas_input_rows": int(np.count_nonzero(row < 2 * self.layout.model.n_u)),
             "mas_output_rows": self.n_output_rows,
             "mas_steady_state_rows": int(np.count_nonzero(np.asarray(mas.step) < 0)),
-            "mas_determinedness": int(mas.determinedness),
-            "mas_converged": bool(mas.converged),
-            "mas_n_lps": int(mas.n_lps),
-            "mas_rows_before_removal": int(mas.n_rows_before_removal),
-            "mas_eps": float(mas.eps),
-            "mas_build_time_s": float(mas.build_time_s),
-            "n_s": self.n_s,
-            "dof": self.dof,
-            "dof_by_scheme": self.dof_by_scheme(),
-            "design_time_s": self.design_time_s,
+            "mas_determinedness": int(mas.determinedness), "mas_converged": bool(mas.converged),
+            "mas_n_lps": int(mas.n_lps), "mas_rows_before_removal": int(mas.n_rows_before_removal),
+            "mas_eps": float(mas.eps), "mas_build_time_s": float(mas.build_time_s), "n_s": self.n_s, "dof": self.dof,
+            "dof_by_scheme": self.dof_by_scheme(), "design_time_s": self.design_time_s,
         }
 
 

@@ -16,8 +16,7 @@ import numpy as np
 
 from cmdlib.model import TABLE_I_MODEL, TWIP_MODEL
 
-__all__ = ["ModelLayout", "model_layout", "CMD_LAYOUT", "TWIP_LAYOUT", "ZLayout", "block_selector",
-           "shift_matrix"]
+__all__ = ["ModelLayout", "model_layout", "CMD_LAYOUT", "TWIP_LAYOUT", "ZLayout", "block_selector", "shift_matrix"]
 
 #: The pose reference ``[r_x, r_y, r_phi]`` of the closed loop is the first three states of every model.
 _POSE_STATES = 3
@@ -106,8 +105,7 @@ def model_layout(model) -> ModelLayout:
     return ModelLayout(state_names=tuple(model.state_names), input_names=tuple(model.input_names),
                        state_indices=tuple(model.controller_state_indices),
                        reference_state_indices=tuple(model.reference_state_indices),
-                       output_state_indices=tuple(model.output_state_indices),
-                       output_names=tuple(model.output_names))
+                       output_state_indices=tuple(model.output_state_indices), output_names=tuple(model.output_names))
 
 
 #: The Collinear Mecanum Drive: 8 states, 4 inputs, references (x, y, phi), outputs (37).

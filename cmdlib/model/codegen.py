@@ -27,10 +27,8 @@ from cmdlib.cache import cache_root
 from cmdlib.model import symbolic
 from cmdlib.report import write_text
 
-__all__ = [
-    "GENERATED_SHA256", "cache_path", "generate_source", "generated_source", "numeric_functions",
-    "printer", "function_source", "split_function_source", "verified_module",
-]
+__all__ = ["GENERATED_SHA256", "cache_path", "generate_source", "generated_source", "numeric_functions", "printer",
+           "function_source", "split_function_source", "verified_module"]
 
 #: SHA-256 of the UTF-8 text :func:`generate_source` produces for this version of the
 #: derivation; a cached file is executed only if it has exactly this digest.
@@ -229,5 +227,4 @@ def numeric_functions() -> types.ModuleType:
     """The generated numeric model functions of :func:`generate_source`, loaded by
     :func:`verified_module` from :func:`cache_path` (module docstring; ``CMDLIB_CACHE_DIR`` moves
     the cache)."""
-    return verified_module(cache_path(), GENERATED_SHA256, generated_source,
-                           "GENERATED_SHA256 in cmdlib.model.codegen")
+    return verified_module(cache_path(), GENERATED_SHA256, generated_source, "GENERATED_SHA256 in cmdlib.model.codegen")

@@ -14,11 +14,8 @@ import numpy as np
 
 from cmdlib.params import TABLE_I, RobotParams
 
-__all__ = [
-    "STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES", "OUTPUT_STATE_INDICES", "REFERENCE_NAMES",
-    "N_X", "N_U", "N_Y", "state_to_zeta", "zeta_to_state", "inverse_kinematics",
-    "PURE_MOTIONS", "pure_motion_wheel_speeds",
-]
+__all__ = ["STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES", "OUTPUT_STATE_INDICES", "REFERENCE_NAMES", "N_X", "N_U", "N_Y",
+           "state_to_zeta", "zeta_to_state", "inverse_kinematics", "PURE_MOTIONS", "pure_motion_wheel_speeds"]
 
 #: Paper's state order (Section III): body-frame velocities v_x, v_y.
 STATE_NAMES = ("x", "y", "phi", "theta_p", "v_x", "v_y", "phi_dot", "theta_p_dot")
@@ -35,8 +32,7 @@ N_X, N_U, N_Y = len(STATE_NAMES), len(INPUT_NAMES), len(REFERENCE_NAMES)
 
 #: Unit body motions shown by :func:`pure_motion_wheel_speeds`: name -> state.
 PURE_MOTIONS = {
-    "v_x = 1 m/s": (0, 0, 0, 0, 1.0, 0, 0, 0),
-    "v_y = 1 m/s": (0, 0, 0, 0, 0, 1.0, 0, 0),
+    "v_x = 1 m/s": (0, 0, 0, 0, 1.0, 0, 0, 0), "v_y = 1 m/s": (0, 0, 0, 0, 0, 1.0, 0, 0),
     "phi_dot = 1 rad/s": (0, 0, 0, 0, 0, 0, 1.0, 0),
 }
 

@@ -33,8 +33,7 @@ def _log_time_axis(ax) -> None:
     ax.yaxis.set_minor_formatter(NullFormatter())
 
 
-def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False,
-                    ax=None) -> Drawn:
+def plot_step_times(case: BenchCase, *, backends: Sequence[str] | None = None, in_situ: bool = False, ax=None) -> Drawn:
     """Per-step time along one closed loop, ms (the t_exec panel of Fig. 7): lines for the every-step
     backends (``backends``, default all), markers for the subset ones, the closed loop's own
     ``step_time`` in grey with ``in_situ``; ``artists`` keyed by backend (and ``"in-situ"``)."""
@@ -96,8 +95,7 @@ def plot_scaling(pooled: Sequence[Mapping], *, ax=None) -> Drawn:
         art[name] = ax.plot(nc, [r["max_ms"] for r in recs], marker="o", markersize=4, label=f"{name}", **style)
         art[name] += ax.plot(nc, [r["p99_ms"] for r in recs], marker="x", markersize=4, linestyle="none",
                              color=style["color"])
-        art[name] += ax.plot(nc, [r["qp_median_ms"] for r in recs], marker=".", linestyle="none",
-                             color=style["color"])
+        art[name] += ax.plot(nc, [r["qp_median_ms"] for r in recs], marker=".", linestyle="none", color=style["color"])
     peaks = TIMING["peak_s"]
     art["paper"] = ax.plot(list(peaks), [1e3 * v for v in peaks.values()], "k*", markersize=9,
                            label=f"paper ({TIMING['solver']})")
