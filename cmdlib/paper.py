@@ -40,17 +40,35 @@ AUTHOR_REPOSITORY = "matthew-t-watson/CollinearMecanumDrive"
 # --------------------------------------------------------------------------- Section II, Table I
 #: Table I of the paper: physical parameters of the Collinear Mecanum Drive (SI units, rad).
 TABLE_I = MappingProxyType({
-    "alpha": (-math.pi / 4, math.pi / 4, math.pi / 4, -math.pi / 4), "l": (0.105, 0.063, -0.063, -0.105), "r_w": 0.03,
-    "m_p": 2.47, "m_w": 0.145, "I_p": (0.0173, 0.025, 0.025), "I_wx": 5.51e-5, "I_wyz": 5e-5, "h_p": 0.055,
+    "alpha": (-math.pi / 4, math.pi / 4, math.pi / 4, -math.pi / 4),
+    "l": (0.105, 0.063, -0.063, -0.105),
+    "r_w": 0.03,
+    "m_p": 2.47,
+    "m_w": 0.145,
+    "I_p": (0.0173, 0.025, 0.025),
+    "I_wx": 5.51e-5,
+    "I_wyz": 5e-5,
+    "h_p": 0.055,
 })
 
 # --------------------------------------------------------------------------- Controller settings behind the figures
 #: Controller of the simulation figures (Figs 7-11, n_c = 10).  Order of Q: (x, y, phi, theta_p,
 #: v_x, v_y, phi_dot, theta_p_dot); of the slack weights and n_i: (theta_p, v_x, v_y, phi_dot).
 SIMULATION = MappingProxyType({
-    "Ts": 0.035, "n_c": 10, "Q": (1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.01), "R": 0.2, "torque": 0.1, "theta_p": 0.3,
-    "v_x": 1.0, "v_y": 1.0, "phi_dot": 4.0, "n_i": (3, 1, 3, 1), "slack_weights_initial": (1e4, 1e-5, 1e-5, 1e-5),
-    "slack_weights_shared": (1e5, 1e5, 1e2, 1e2), "c_inf_weight": 500.0, "mas_tol": 1e-9,
+    "Ts": 0.035,
+    "n_c": 10,
+    "Q": (1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.01),
+    "R": 0.2,
+    "torque": 0.1,
+    "theta_p": 0.3,
+    "v_x": 1.0,
+    "v_y": 1.0,
+    "phi_dot": 4.0,
+    "n_i": (3, 1, 3, 1),
+    "slack_weights_initial": (1e4, 1e-5, 1e-5, 1e-5),
+    "slack_weights_shared": (1e5, 1e5, 1e2, 1e2),
+    "c_inf_weight": 500.0,
+    "mas_tol": 1e-9,
 })
 
 #: Fig. 5 (Section III-E): the weights that differ from :data:`SIMULATION`.
@@ -87,7 +105,9 @@ SCENARIO = MappingProxyType({
 #: Execution-time facts of Section IV (qpOASES on an Intel i7-4720HQ).
 TIMING = MappingProxyType({
     "peak_s": MappingProxyType({10: 3e-3, 28: 6.4e-3}),
-    "peak_scenario": MappingProxyType({10: "step-y", 28: "figure8"}), "loop_period_s": 10e-3, "solver": "qpOASES",
+    "peak_scenario": MappingProxyType({10: "step-y", 28: "figure8"}),
+    "loop_period_s": 10e-3,
+    "solver": "qpOASES",
     "cpu": "Intel i7-4720HQ",
 })
 
@@ -192,9 +212,12 @@ SETTING_SOURCES = (
     SettingSource("T_s", "0.035 s", "paper, Section III-E"),
     SettingSource("n_c = n_r", "10 (28 for the long figure-of-8)", "paper, Section IV"),
     SettingSource("Q", "diag(1, 1, 1, 0, 0, 0, 0, 0.01)", "paper, Section III-H"),
-    SettingSource("R", "0.2 I_4 (Figs 7-11), 0.1 I_4 (Fig 5)", f"{_CODE}; the paper's text first states 0.1 I_4"),
-    SettingSource("torque limit per wheel", "0.1 N m", _CODE), SettingSource("theta_p limit", "0.3 rad", _CODE),
-    SettingSource("v_x, v_y limits", "1 m/s each (box)", f"paper's text (box); {_CODE} uses a 16-row octagon"),
+    SettingSource("R", "0.2 I_4 (Figs 7-11), 0.1 I_4 (Fig 5)",
+                  f"{_CODE}; the paper's text first states 0.1 I_4"),
+    SettingSource("torque limit per wheel", "0.1 N m", _CODE),
+    SettingSource("theta_p limit", "0.3 rad", _CODE),
+    SettingSource("v_x, v_y limits", "1 m/s each (box)",
+                  f"paper's text (box); {_CODE} uses a 16-row octagon"),
     SettingSource("phi_dot limit", "4 rad/s", _CODE),
     SettingSource("MAS", "minimal (redundant rows removed), LP tolerance 1e-9", _CODE),
     SettingSource("slack scheme", "individual slacks for the first n_i steps, one shared per state after",
