@@ -139,7 +139,6 @@ def factor_variants(identified: Model | None = None) -> tuple[Variant, ...]:
     return tuple(out)
 
 
-# --------------------------------------------------------------------------- root search over the torque limit
 def tolerance_edge(claim: PaperClaim, value: float) -> float:
     """The edge of the claim's tolerance band on the side of ``value`` (the target of a search)."""
     kind, _, arg = claim.tolerance.partition(":")
@@ -279,7 +278,6 @@ def torque_for_covering(n_c: int, variant: Variant = BASELINE, *, lo: float = 0.
     return float(bisect(cov, hi, lo, tol=rtol, scale="log"))
 
 
-# --------------------------------------------------------------------------- the study
 @dataclass(frozen=True)
 class FactorResult:
     """One claim under one factor: its value (None: not measurable), whether it reproduces, and whether the
@@ -353,7 +351,6 @@ def attribution_study(*, progress: bool = False) -> AttributionStudy:
                             combination={c: claim_value(c, COMBINATION) for c in differing})
 
 
-# --------------------------------------------------------------------------- tables
 def _fmt(claim: str, value: float | None) -> str:
     if value is None:
         return "n/a"
@@ -487,7 +484,6 @@ def claim_causes(study: AttributionStudy | None = None) -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- sweeps and the authors' scripts
 _SWEEP_VARIANTS = {"Table I, box": BASELINE, "Table I, octagon": Variant("octagon", "limits", velocity="octagon"),
                    "prototype, box": Variant("prototype", "model", PROTOTYPE_MODEL),
                    "prototype, octagon": Variant("prototype, octagon", "limits", PROTOTYPE_MODEL, "octagon")}

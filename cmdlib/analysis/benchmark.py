@@ -56,7 +56,6 @@ _FIGURES = {"fig5": fig5_settings, "fig6": fig6_settings}
 _GRID_CASE = ("fig5", 8, 1001)
 
 
-# -- one-off costs ------------------------------------------------------------
 _MODEL_PROBE = """
 import json
 from time import perf_counter as clock
@@ -192,7 +191,6 @@ def one_off_rows(one_off: Mapping) -> list[dict]:
                     "detail": g["error"] if "error" in g else f"{g.get('case')}, {g.get('n_lps')} LPs"}]
 
 
-# -- targets ------------------------------------------------------------------
 def _target(name: str, value, limit, met, detail: str) -> dict:
     return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met),
             "detail": detail}
@@ -270,7 +268,6 @@ def target_rows(targets: Sequence[Mapping]) -> list[dict]:
              "detail": t["detail"]} for t in targets]
 
 
-# -- report -------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BenchmarkReport:
     """Result of :func:`run_benchmark`; everything but :attr:`cases` is written by :meth:`write`."""
@@ -365,7 +362,6 @@ def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] 
             created=created, wall_time_s=time.perf_counter() - t0, cases=tuple(cases))
 
 
-# -- reading reports ----------------------------------------------------------
 def load_report(path) -> dict:
     """The JSON document of a report written by :meth:`BenchmarkReport.write` (``ValueError`` if it is not one)."""
     with open(path) as fh:

@@ -52,7 +52,6 @@ _KEEP_WORST = 300
 _REFRESH, _RIDGE, _FIRST_RIDGE = 64, 1e-6, 0.05
 
 
-# -- Hit-and-run sampling of a bounded polytope {y : A y <= b} ----------------
 @dataclass(frozen=True, eq=False)
 class ChainSamples:
     """Points recorded by :func:`hit_and_run`."""
@@ -122,24 +121,11 @@ def hit_and_run(poly: Polytope, n_samples: int, *, seed: int = 0, chains: int = 
     objective; ``L`` is the Cholesky factor of the covariance of the ``v_k``, re-estimated after
     each burn-in round, then frozen for the recorded part (a fixed, valid kernel).
 
-    Parameters
-    ----------
-    poly : Polytope
-        The bounded set ``{y : A y <= b}`` with interior.
-    n_samples : int
-        Points to record (``ceil(n_samples / chains)`` per chain, the surplus dropped).
-    seed : int
-        The same seed and parameters give the same points.
-    chains, thin, burn_in, rounds : int
-        Chains run side by side; steps between records; steps before the first (default
-        ``20 * dim``); burn-in rounds of the rounding.
-    progress : callable, optional
-        Called with the number of points recorded so far.
-
-    Raises
-    ------
-    ValueError
-        For bad parameters or an empty, flat or unbounded polytope.
+    ``poly`` is bounded with interior; ``n_samples`` points are recorded (``ceil(n_samples /
+    chains)`` per chain, the surplus dropped), the same for the same seed and parameters;
+    ``chains`` run side by side, ``thin`` steps between records, ``burn_in`` before the first
+    (default ``20 * dim``) in ``rounds`` rounds of the rounding; ``progress(recorded so far)``.
+    ``ValueError`` for bad parameters or an empty, flat or unbounded polytope.
     """
     for name, value in (("n_samples", n_samples), ("chains", chains), ("thin", thin), ("rounds", rounds)):
         if not isinstance(value, (int, np.integer)) or value < 1:
@@ -207,7 +193,6 @@ def lag_autocorrelation(values: np.ndarray, chain: np.ndarray, lag: int = 1) -> 
     return float(np.corrcoef(a, c)[0, 1])
 
 
-# -- The feasible set ---------------------------------------------------------
 def certificate_settings(n_c: int):
     """The controller certified: :func:`paper_settings` with ``n_c = n_r = n_c`` (``n_i`` clipped), as the bench's."""
     base = paper_settings()
@@ -274,7 +259,6 @@ def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSe
                        n_hard=int(hard.sum()))
 
 
-# -- The scenario bound -------------------------------------------------------
 def _unit_interval(name: str, value: float) -> float:
     if not (0 < value < 1):
         raise ValueError(f"{name} must be in (0, 1), got {value!r}")
@@ -317,7 +301,6 @@ def effective_epsilon(report) -> float:
     return math.log(1.0 / report["scenario"]["beta"]) / ess
 
 
-# -- The real control step at a sample ----------------------------------------
 class StepProbe:
     """The real control step at a point ``z = (x, r)``, cold and warm.
 
@@ -390,23 +373,10 @@ def adversarial_search(probe: StepProbe, starts: np.ndarray, start: str = "cold"
 
     A Gaussian perturbation (``sigma * scale``, of all coordinates or of one, clipped to the box)
     is kept when the QP stays solvable and the count does not drop; ``sigma`` then grows by 1.5
-    (on a rejection it shrinks by 0.7).
-
-    Parameters
-    ----------
-    starts : (k, n_z) ndarray
-        Starting points (e.g. the worst samples).
-    start : {"cold", "warm"}
-        The count maximised.
-    steps, seed, sigma : int, int, float
-        Perturbations per start, seed, initial relative step.
-    scale : (n_z,) ndarray, optional
-        Coordinate scale (default half the box width).
-
-    Returns
-    -------
-    dict
-        ``start_worst``, ``found_worst`` (>= it), ``z`` (reaching it), ``per_start``, ``evaluations``.
+    (on a rejection it shrinks by 0.7).  ``starts`` (k, n_z) are the starting points (e.g. the
+    worst samples), ``start`` ("cold" or "warm") the count maximised, ``steps`` the perturbations
+    per start, ``scale`` (n_z,) the coordinate scale (default half the box width).  Returns
+    ``start_worst``, ``found_worst`` (>= it), ``z`` (reaching it), ``per_start``, ``evaluations``.
     """
     if start not in ("cold", "warm"):
         raise ValueError(f"start must be 'cold' or 'warm', got {start!r}")
@@ -518,29 +488,16 @@ def certify(n_c: int, n_samples: int, *, seed: int = 0, beta: float = DEFAULT_BE
     The time bound of a start is the larger of the per-iteration line at the worst count and the
     slowest calibration time; the adversarial bound uses the adversarial count.
 
-    Parameters
-    ----------
-    n_c, n_samples, seed : int
-        Horizon (``n_r = n_c``, :func:`certificate_settings`); hit-and-run samples (>= 1e5 for the
-        committed results); the seed of the sampler and the search (same seed, same counts).
-    beta : float
-        Confidence parameter of the scenario statement.
-    box_scale, chains, thin, burn_in
-        See :func:`state_box` and :func:`hit_and_run`.
-    adversarial_starts, adversarial_steps, calibration_points, repeats : int
-        Worst samples the search starts from and its perturbations per start; random QP-solving
-        samples timed besides the 40 worst, and replays.
-    design : ControllerDesign, optional
-        Default ``design_controller(certificate_settings(n_c))``.
-    start_table : bool
-        The cold step starts from :func:`cmdlib.analysis.start_tables.campaign_start_table`.
-    progress : callable, optional
-        ``progress(stage, done, total)``, stage ``"sample"``, ``"solve"``, ``"search"`` or ``"time"``.
-
-    Returns
-    -------
-    dict
-        The report (JSON-ready via :func:`cmdlib.report.to_jsonable`), keys as in ``data/certify/``.
+    ``n_r = n_c`` (:func:`certificate_settings`); ``n_samples`` hit-and-run samples (>= 1e5 for the
+    committed results); same seed, same counts; ``beta`` the scenario statement's confidence
+    parameter; ``box_scale``, ``chains``, ``thin``, ``burn_in`` as in :func:`state_box` and
+    :func:`hit_and_run`; the search starts from the ``adversarial_starts`` worst samples with
+    ``adversarial_steps`` perturbations each; ``calibration_points`` random QP-solving samples are
+    timed besides the 40 worst, ``repeats`` times; ``design`` defaults to
+    ``design_controller(certificate_settings(n_c))``; ``start_table``: the cold step starts from
+    :func:`cmdlib.analysis.start_tables.campaign_start_table`; ``progress(stage, done, total)``, stage
+    ``"sample"``, ``"solve"``, ``"search"`` or ``"time"``.  Returns the report (JSON-ready via
+    :func:`cmdlib.report.to_jsonable`), keys as in ``data/certify/``.
     """
     t_start = time.perf_counter()
     report = progress or (lambda stage, done, total: None)

@@ -91,7 +91,6 @@ class Claim:
                    pc.describe_tolerance(), verdict(pc, measured_value) if verdict_ is None else verdict_, note)
 
 
-# --------------------------------------------------------------------------- configurations
 @dataclass(frozen=True)
 class Variant:
     """One change of the reproduction's configuration (:data:`BASELINE`: none), named ``label``.
@@ -198,7 +197,6 @@ def _count(key: str, variant: Variant, design) -> float:
     return float(table[label](design))
 
 
-# --------------------------------------------------------------------------- measurements
 def steady_state_rows(variant: Variant = BASELINE) -> dict:
     """Whether the MAS (38) of ``variant`` without its steady-state rows is the plain Gilbert-Tan MAS (cached).
 
@@ -455,7 +453,6 @@ def evaluate(key: str, variant: Variant = BASELINE, *, repeats: int = 3) -> Clai
     return cached(f"{_NAMESPACE}-claim", config, lambda: _MEASURES[key](variant), version=_version())
 
 
-# --------------------------------------------------------------------------- the scoreboard
 def with_causes(claims: list[Claim], causes: Mapping[str, str]) -> list[Claim]:
     """``claims`` with the ``cause`` of every claim that differs from ``causes`` (key -> text; else "not attributed")."""
     return [dataclasses.replace(c, cause=causes.get(c.key, "not attributed (no evaluator in the attribution study)"))

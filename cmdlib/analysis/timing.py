@@ -81,7 +81,6 @@ STEP_BACKENDS: dict[str, Callable[..., Any]] = {**{name: _python_controller for 
                                                 "c": _c_controller, "c-single": _c_controller}
 
 
-# -- configuration ------------------------------------------------------------
 def _ints(name: str, value: Any, minimum: int) -> tuple[int, ...]:
     items = tuple(np.ravel(np.asarray(value, dtype=object)).tolist())
     if not items or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum for v in items):
@@ -159,7 +158,6 @@ def quick_config() -> BenchConfig:
                        subset_repeats=1, stride=10, feasibility_n_c=(8,))
 
 
-# -- the engine ---------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BackendTiming:
     """Step times of one backend replayed on recorded states (:func:`replay`); times in s."""
@@ -190,27 +188,13 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
            skip_qp_in_mas: bool = True, start_table=None) -> BackendTiming:
     """Time the control step of a fresh ``backend`` controller on recorded states (module docstring).
 
-    Parameters
-    ----------
-    design : ControllerDesign or BlockedDesign
-    X, previews : (N, 8) ndarray, sequence of N (n_r + 1, 3) ndarray
-        Recorded states and preview windows.
-    backend : str
-        A key of :data:`STEP_BACKENDS`.
-    steps : (n,) ndarray of int, optional
-        Steps to time, in order (default all N: ``every_step``).
-    repeats : int
-        Replays, each from a reset controller; a step's time is its minimum over them.
-    run_length : int, optional
-        Reset also before every ``run_length``-th timed step (e.g. 2: the certificate's
-        cold/warm pairs); default one run.
-    skip_qp_in_mas, start_table
-        Passed to the controller.
-
-    Raises
-    ------
-    ValueError
-        For an unknown backend, ``repeats`` < 1 or ``X`` and ``previews`` of different lengths.
+    ``design`` a ControllerDesign or BlockedDesign; ``X`` (N, 8) and ``previews`` (N of (n_r + 1, 3))
+    the recorded states and preview windows; ``backend`` a key of :data:`STEP_BACKENDS`; ``steps``
+    (n,) the steps to time, in order (default all N: ``every_step``); ``repeats`` replays, each from a
+    reset controller (a step's time is its minimum over them); ``run_length``: reset also before every
+    ``run_length``-th timed step (e.g. 2: the certificate's cold/warm pairs; default one run);
+    ``skip_qp_in_mas`` and ``start_table`` go to the controller.  ``ValueError`` for an unknown
+    backend, ``repeats`` < 1 or ``X`` and ``previews`` of different lengths.
     """
     if backend not in STEP_BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(STEP_BACKENDS)}, got {backend!r}")
@@ -247,7 +231,6 @@ def replay(design, X: np.ndarray, previews: Sequence[np.ndarray], *, backend: st
                          success=ok, u=np.array(U, dtype=float).reshape(n, -1), every_step=every, qp_solved=solved)
 
 
-# -- closed loops timed -------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BenchCase:
     """One scenario at one horizon: the DAQP closed loop and every backend's replay of it."""
@@ -335,7 +318,6 @@ def time_runs(runs: Mapping[str, tuple[str, int]], *, repeats: int = 5, plant: s
     return out
 
 
-# -- records (their fields: data/benchmarks/README.md) ------------------------
 def _ms(v) -> float:
     return float(1e3 * v)
 
@@ -471,7 +453,6 @@ def first_step_comparison(n_c: Sequence[int] = (10, 28), scenarios: Sequence[str
     return rows
 
 
-# -- table rows (one number format per column: FORMATS) -----------------------
 #: Number format of each column of the tables of this module and :mod:`cmdlib.analysis.benchmark`.
 FORMATS = {**dict.fromkeys(("median ms", "p99 ms", "max ms", "raw max ms", "QP median ms", "fixed (ms)", "median (ms)",
                             "median QP step (ms)", "median solve call (ms)", "median outside the solve call (ms)",
