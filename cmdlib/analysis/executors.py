@@ -72,19 +72,11 @@ def resolve_engine(scheduler: str | None = None, workers: int | None = None, *,
                    environ: Any = os.environ) -> Engine:
     """The :class:`Engine` of the settings, validated.
 
-    Parameters
-    ----------
-    scheduler : str, optional
-        ``"local"`` or a scheduler address (``tcp://host:8786``, ``host:8786``, ``tls://...``).
-        Default: ``environ["CMDLIB_SCHEDULER"]`` when ``workers`` is None too, else a local pool.
-    workers : int, optional
-        Worker processes of a local engine (default ``os.cpu_count()``; 1: serial); not with an
-        address (that cluster has its own workers).
-
-    Raises
-    ------
-    ValueError
-        For a malformed address, ``workers < 1``, or ``workers`` with an address.
+    ``scheduler`` is ``"local"`` or a scheduler address (``tcp://host:8786``, ``host:8786``,
+    ``tls://...``), default ``environ["CMDLIB_SCHEDULER"]`` when ``workers`` is None too, else a
+    local pool; ``workers`` the worker processes of a local engine (default ``os.cpu_count()``; 1:
+    serial), not with an address (that cluster has its own workers).  ValueError for a malformed
+    address, ``workers < 1``, or ``workers`` with an address.
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1):
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
@@ -241,13 +233,9 @@ def make_executor(scheduler: str | None = None, workers: int | None = None, *,
         with make_executor("tcp://10.0.0.5:8786") as executor:
             study = monte_carlo(levels, runs, executor=executor)
 
-    Raises
-    ------
-    ValueError
-        Bad settings (now); its subclass :class:`SchedulerError` on entering, when the
-        scheduler cannot be reached (within ``connect_timeout`` s) or its workers run other code.
-    ModuleNotFoundError
-        A Dask engine without the ``distributed`` package installed (now).
+    ValueError for bad settings (now); its subclass :class:`SchedulerError` on entering, when the
+    scheduler cannot be reached (within ``connect_timeout`` s) or its workers run other code;
+    ModuleNotFoundError for a Dask engine without the ``distributed`` package installed (now).
     """
     engine = resolve_engine(scheduler, workers)
     if engine.kind in ("dask-local", "dask"):

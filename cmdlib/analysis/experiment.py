@@ -45,11 +45,7 @@ class ExperimentSettings:
     ``delay_samples`` (>= 0): the input computed at instant k is applied over
     ``[t_{k+d}, t_{k+d+1})``, zero torque before the first one. ``update_period``: the loop
     period, s (``None``: the controller's ``T_s``, as in Section IV; the prototype: 0.01).
-
-    Raises
-    ------
-    ValueError
-        Wrong types, a negative delay or a non-positive update period.
+    ``ValueError`` for wrong types, a negative delay or a non-positive update period.
     """
 
     mismatch: ParameterMismatch = field(default_factory=ParameterMismatch)   # plant vs the controller's Table I
@@ -126,18 +122,12 @@ class RobotFell(RuntimeError):
 class ExperimentController:
     """A controller seen through the measurement chain: noisy state in, delayed input out.
 
-    Parameters
-    ----------
-    controller : DualModeMPC
-        Or any object with ``design``, ``reset()`` and ``step(x, r_preview)`` returning a
-        dataclass with a ``u`` field.
-    noise : MeasurementNoise, optional
-        Added to the state before every step (none by default).
-    delay_samples : int
-        The input applied at instant k is the one computed at k - d (zero torque before the
-        first); the other fields of the returned step describe the computation made at k.
-    fall_angle : float, optional
-        A true ``|theta_p|`` above it raises :class:`RobotFell` (the model has no floor).
+    ``controller``: a DualModeMPC or any object with ``design``, ``reset()`` and ``step(x,
+    r_preview)`` returning a dataclass with a ``u`` field; ``noise`` is added to the state before
+    every step (none by default); with ``delay_samples`` d the input applied at instant k is the one
+    computed at k - d (zero torque before the first), the other fields of the returned step describe
+    the computation made at k; a true ``|theta_p|`` above ``fall_angle`` raises :class:`RobotFell`
+    (the model has no floor).
     """
 
     def __init__(self, controller, *, noise: MeasurementNoise | None = None, delay_samples: int = 0,
@@ -210,36 +200,18 @@ def run_experiment(scenario: str, settings: ExperimentSettings | None = None, *,
     """Run a Section IV scenario on the experiment-like plant (Figs 12-15).
 
     The controller is designed for Table I at ``T_s`` as in :func:`cmdlib.closedloop.run_scenario`;
-    the plant, the measurement, the delay and the update period follow ``settings``.
+    the plant, the measurement, the delay and the update period follow ``settings`` (default
+    ``ExperimentSettings()``: everything off, the nominal simulation).  ``scenario`` is a name of
+    :func:`cmdlib.closedloop.scenario_names` (:data:`FIGURE_SCENARIOS`); ``n_c`` overrides the
+    horizon (``n_c = n_r``); ``design`` (for the scenario's settings) is reused; ``duration`` in s;
+    ``fall_angle`` stops with :class:`RobotFell` once ``|theta_p|`` exceeds it (default: never);
+    ``controller_out`` receives the :class:`ExperimentController` used (its ``history()`` after a
+    :class:`RobotFell`); ``controller`` runs instead of ``DualModeMPC(design, backend=backend)`` (e.g.
+    an :class:`~cmdlib.controller.OffsetFreeMPC`).
 
-    Parameters
-    ----------
-    scenario : str
-        A name of :func:`cmdlib.closedloop.scenario_names` (:data:`FIGURE_SCENARIOS`).
-    settings : ExperimentSettings, optional
-        Default ``ExperimentSettings()``: everything off, the nominal simulation.
-    n_c, design, duration : optional
-        Horizon override (``n_c = n_r``); a design for the scenario's settings to reuse; run length, s.
-    fall_angle : float, optional
-        Stop with :class:`RobotFell` once ``|theta_p|`` exceeds it (default: never).
-    controller_out : list, optional
-        Receives the :class:`ExperimentController` used (its ``history()`` after a :class:`RobotFell`).
-    controller : optional
-        A controller to run instead of ``DualModeMPC(design, backend=backend)`` (e.g. an
-        :class:`~cmdlib.controller.OffsetFreeMPC`).
-
-    Returns
-    -------
-    SimulationResult
-        Row k at ``t_k = k update_period``; ``x`` is the true state, ``u`` the applied
-        input; ``settings["experiment"]`` records ``settings``.
-
-    Raises
-    ------
-    RobotFell
-        Only with ``fall_angle``.
-    RuntimeError
-        If the integration fails (from :func:`cmdlib.closedloop.simulate`).
+    Returns a SimulationResult, row k at ``t_k = k update_period``, ``x`` the true state, ``u`` the
+    applied input, ``settings["experiment"]`` recording ``settings``.  Raises :class:`RobotFell` (only
+    with ``fall_angle``) and RuntimeError if the integration fails (:func:`cmdlib.closedloop.simulate`).
     """
     settings = ExperimentSettings() if settings is None else settings
     if not isinstance(settings, ExperimentSettings):
@@ -311,15 +283,12 @@ def comparison_rows(nominal, experiment, *, lag_axis: str | tuple | None = None)
         ("steps that needed the clip", lambda r: float(r.health.n_clipped)),
         ("largest excess over the limit before the clip (N m)", input_violation),
         ("longest input saturation (s)", lambda r: saturation_time(r)["longest_s"]),
-        ("theta_p violation (rad)", violation("theta_p")),
-        ("v_x violation (m/s)", violation("v_x")),
+        ("theta_p violation (rad)", violation("theta_p")), ("v_x violation (m/s)", violation("v_x")),
         ("v_y violation (m/s)", violation("v_y")),
         ("x offset, last 0.5 s (m)", lambda r: steady_state_offset(r, "x")),
         ("y offset, last 0.5 s (m)", lambda r: steady_state_offset(r, "y")),
-        ("RMS x error (m)", rms(0)),
-        ("RMS y error (m)", rms(1)),
-        ("failed QP solves", lambda r: float(np.sum(~r.success))),
-    ]
+        ("RMS x error (m)", rms(0)), ("RMS y error (m)", rms(1)),
+        ("failed QP solves", lambda r: float(np.sum(~r.success)))]
     axes = () if lag_axis is None else (lag_axis,) if isinstance(lag_axis, str) else tuple(lag_axis)
     measures += [(f"{ax} lag behind the reference (s)", functools.partial(tracking_lag, axis=ax)) for ax in axes]
     return [{"quantity": label, "simulation": f(nominal), "experiment-like": f(experiment)} for label, f in measures]

@@ -90,25 +90,14 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
               margin: float = 0.02, time_constant: float = 10.0) -> dict:
     """One controller on the x step of Fig 14 on the experiment-like plant (cached on disk).
 
-    Parameters
-    ----------
-    variant : str
-        One of :data:`FIG14_VARIANTS`: the paper's MPC on Table I; the observer on the design
-        tightened by ``margin``; the MPC designed on ``model``; the observer on ``model``'s design.
-    model : Model
-        The friction-aware prediction model (e.g. :func:`cmdlib.analysis.identification.identified_model`).
-    settings : ExperimentSettings, optional
-        Default :func:`cmdlib.analysis.experiment.prototype_settings`.
-    duration, margin, time_constant : float
-        Run length (s), torque margin of the observer variants (N m), observer time constant (s).
-
-    Returns
-    -------
-    dict
-        ``t``, ``error`` (x - r_x, m), ``max_abs_u`` (applied, per instant, N m), ``input_violation``
-        (the MPC's largest excess over its design limit before the safety clip, N m),
-        ``design_torque`` and ``torque_limit`` (the design's and the plant's limit, N m),
-        ``step_time`` (s), ``variant``.
+    ``variant``, one of :data:`FIG14_VARIANTS`: the paper's MPC on Table I; the observer on the
+    design tightened by ``margin`` (N m); the MPC designed on ``model`` (the friction-aware
+    prediction model, e.g. :func:`cmdlib.analysis.identification.identified_model`); the observer on
+    ``model``'s design.  ``settings`` default :func:`cmdlib.analysis.experiment.prototype_settings`;
+    ``duration`` and the observer's ``time_constant`` in s.  Returns ``t``, ``error`` (x - r_x, m),
+    ``max_abs_u`` (applied, per instant, N m), ``input_violation`` (the MPC's largest excess over its
+    design limit before the safety clip, N m), ``design_torque`` and ``torque_limit`` (the design's
+    and the plant's limit, N m), ``step_time`` (s), ``variant``.
     """
     if variant not in FIG14_VARIANTS:
         raise ValueError(f"variant must be one of {FIG14_VARIANTS}, got {variant!r}")

@@ -55,29 +55,18 @@ class MCASSection:
                 "bounded": self.bounded, "max_gap": self.max_gap, "time_s": self.time_s}
 
 
-def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: Any = None,
-                 reference: Any = None, slack: str = "free", tol: float = 1e-4,
-                 scale: Sequence[float] | None = None, box: float = _DEFAULT_BOX,
-                 max_lps: int = 2000) -> MCASSection:
+def mcas_section(design, axes: Sequence[str] = ("v_y", "theta_p"), *, through: Any = None, reference: Any = None,
+                 slack: str = "free", tol: float = 1e-4, scale: Sequence[float] | None = None,
+                 box: float = _DEFAULT_BOX, max_lps: int = 2000) -> MCASSection:
     """Exact 2-D cross-section of the MCAS through two states (Figs 5-6).
 
-    Parameters
-    ----------
-    axes : (2,) sequence of str
-        The two states, e.g. ``("v_y", "theta_p")`` as in Figs 5-6.
-    through : mapping or (name, value) pairs, optional
-        Fixed state values (others zero), e.g. ``{"theta_p_dot": 4.0}`` for the hatched sections.
-    reference : array_like, optional
-        Preview (origin by default).
-    slack : {"free", "zero"}
-    tol : float
-        Refinement tolerance in scaled units (1e-4: 0.3 mm/s in v_y, 4e-5 rad in theta_p).
-    scale : (2,) sequence of float, optional
-        Coordinate scales (default: 3 m/s for v_y, 0.4 rad for theta_p, 1 otherwise).
-    box : float
-        Half-width (scaled units) of the box that clips an unbounded section.
-    max_lps : int
-        LP budget of the refinement.
+    ``axes`` (2,) names the two states, e.g. ``("v_y", "theta_p")`` as in Figs 5-6; ``through`` (a
+    mapping or (name, value) pairs) fixes state values (others zero), e.g. ``{"theta_p_dot": 4.0}``
+    for the hatched sections; ``reference`` is the preview (origin by default); ``slack`` "free" or
+    "zero"; ``tol`` the refinement tolerance in scaled units (1e-4: 0.3 mm/s in v_y, 4e-5 rad in
+    theta_p); ``scale`` (2,) the coordinate scales (default: 3 m/s for v_y, 0.4 rad for theta_p, 1
+    otherwise); ``box`` the half-width (scaled units) of the box that clips an unbounded section;
+    ``max_lps`` the LP budget of the refinement.
     """
     t0 = time.perf_counter()
     axes = tuple(axes)

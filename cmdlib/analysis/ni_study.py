@@ -80,17 +80,11 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
                              final: bool = False) -> float | None:
     """Time at which the output constraints are satisfied again (Fig 4).
 
-    Parameters
-    ----------
-    tol : float
-        Allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP tolerances,
-        below what the figures resolve).
-    states : sequence of str, optional
-        The softly constrained states checked (default all four).
-    final : bool
-        False: the first instant with every state within its limit; True: the first instant
-        from which they stay there to the end (:func:`~cmdlib.analysis.experiment.settling_time`).
-        None if that never happens.
+    ``tol`` is the allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP
+    tolerances, below what the figures resolve); ``states`` the softly constrained states checked
+    (default all four).  ``final`` False: the first instant with every state within its limit; True:
+    the first instant from which they stay there to the end
+    (:func:`~cmdlib.analysis.experiment.settling_time`).  None if that never happens.
     """
     limits = result.settings.get("output_limits") or {}
     names = tuple(limits) if states is None else tuple(states)
@@ -117,25 +111,17 @@ class NiRun:
 
 
 def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=None,
-                  v_y_factor: float = FIG4_V_Y_FACTOR,
-                  duration: float = 4.0, plant: str = "nonlinear", backend: str = "daqp",
-                  executor: Any = None, max_workers: int | None = None, progress: bool = True,
-                  refresh: bool = False) -> list[NiRun]:
+                  v_y_factor: float = FIG4_V_Y_FACTOR, duration: float = 4.0, plant: str = "nonlinear",
+                  backend: str = "daqp", executor: Any = None, max_workers: int | None = None,
+                  progress: bool = True, refresh: bool = False) -> list[NiRun]:
     """Fig 4: regulation from v_y = 2 x its limit for several individual-slack horizons n_i.
 
     The paper's n_i = 1, 2, 3 is applied to theta_p and v_y (``n_i = (n, 1, n, 1)`` in the
     order theta_p, v_x, v_y, phi_dot; v_x and phi_dot keep 1, the paper's value for them, so
     n = 1 is "n_i = 1 for all states"). Runs go through :func:`cmdlib.closedloop.simulate` and
-    are cached by :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Parameters
-    ----------
-    base : ControllerSettings, optional
-        Default :func:`cmdlib.controller.paper_settings` (n_c = 10).
-    v_y_factor, duration, plant, backend
-        See :class:`NiRunSpec`.
-    executor, max_workers, progress, refresh
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
+    are cached by :func:`cmdlib.analysis.sweep.run_sweep` (``executor``, ``max_workers``,
+    ``progress``, ``refresh``); ``base`` defaults to :func:`cmdlib.controller.paper_settings` (n_c =
+    10); ``v_y_factor``, ``duration``, ``plant``, ``backend`` as in :class:`NiRunSpec`.
     """
     base = paper_settings() if base is None else base
     specs = [NiRunSpec(dataclasses.replace(base, n_i=(int(n), min(1, int(n)), int(n), min(1, int(n)))),

@@ -167,33 +167,20 @@ def run_sweep(func: Callable[[Any], Any], settings_list: Sequence[Any], *, execu
               desc: str | None = None) -> SweepResult:
     """Evaluate ``func(settings)`` for every settings value, in parallel and cached.
 
-    Parameters
-    ----------
-    func : callable
-        A pure module-level function of one argument (see :func:`function_name`).
-    settings_list : sequence
-        When caching, values :func:`cmdlib.cache.canonical_settings` accepts.
-    executor : object, optional
-        Anything with ``submit(fn, arg)`` (used, not shut down).  Default: ``$CMDLIB_SCHEDULER``
-        when set and ``max_workers`` is None, else a local pool of ``max_workers`` processes
-        (default one per core; 1, or at most one item to compute: serial in this process).
-    progress : bool, callable or bar
-        A tqdm bar, none, a tqdm-like class called as ``progress(total=..., desc=...)``, or a
-        bar (anything with ``update``) to count on.
-    cache_namespace, version, refresh, cache_root
-        Cache every value under ``cache_namespace`` (None: no cache), keyed with ``version``
-        (default :func:`cmdlib.cache.source_version` of ``func``'s module); ``refresh``
-        recomputes; ``cache_root`` defaults to :func:`cmdlib.cache.cache_root`.
-    desc : str, optional
-        Progress-bar label (default: the function's name).
+    ``func`` is a pure module-level function of one argument (:func:`function_name`); when caching,
+    ``settings_list`` holds values :func:`cmdlib.cache.canonical_settings` accepts.  ``executor``:
+    anything with ``submit(fn, arg)`` (used, not shut down); default ``$CMDLIB_SCHEDULER`` when set
+    and ``max_workers`` is None, else a local pool of ``max_workers`` processes (default one per
+    core; 1, or at most one item to compute: serial in this process).  ``progress``: True (a tqdm
+    bar), False (none), a tqdm-like class called as ``progress(total=..., desc=...)``, or a bar
+    (anything with ``update``) to count on; ``desc`` its label (default: the function's name).
+    Every value is cached under ``cache_namespace`` (None: no cache), keyed with ``version``
+    (default :func:`cmdlib.cache.source_version` of ``func``'s module); ``refresh`` recomputes;
+    ``cache_root`` defaults to :func:`cmdlib.cache.cache_root`.
 
-    Raises
-    ------
-    ValueError
-        ``func`` not a module-level function, ``max_workers < 1``, an unusable ``$CMDLIB_SCHEDULER``.
-    SweepItemError
-        If ``func`` raises for an item; items finished before stay cached, the others are
-        cancelled where possible.
+    ValueError for ``func`` not a module-level function, ``max_workers < 1``, an unusable
+    ``$CMDLIB_SCHEDULER``; :class:`SweepItemError` if ``func`` raises for an item (items finished
+    before stay cached, the others are cancelled where possible).
     """
     t0 = time.perf_counter()
     name = function_name(func)

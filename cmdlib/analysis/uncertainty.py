@@ -41,13 +41,9 @@ class ParameterMismatch:
     ``I_p``, so e.g. ``l_1`` and ``-l_4`` are drawn independently) is multiplied by
     ``1 + (percent / 100) U`` with ``U`` uniform in [-1, 1], drawn from
     ``np.random.default_rng((seed, 1))`` in the order of :data:`TABLE_I_FIELDS`: the same seed
-    gives the same direction at every ``percent`` (common random numbers).
-
-    Parameters
-    ----------
-    percent : float
-        Half-width of the draw, percent, ``0 <= percent < 100`` (0: the plant is Table I; else ValueError,
-        as for a negative seed).
+    gives the same direction at every ``percent`` (common random numbers).  ``percent``, the
+    half-width of the draw, is ``0 <= percent < 100`` (0: the plant is Table I; else ValueError, as
+    for a negative seed).
     """
 
     percent: float = 0.0
@@ -85,13 +81,9 @@ class ParameterMismatch:
 class MeasurementNoise:
     """White Gaussian noise on each measured state, drawn from ``np.random.default_rng((seed, 2))``
     (restarted by every ``reset()`` of :class:`ExperimentController`, so a run is reproducible).
-
-    Parameters
-    ----------
-    std : (8,) tuple of float
-        Standard deviation per state in the paper's order; zeros (the default) switch the noise
-        off (:data:`PROTOTYPE_NOISE_STD`: the prototype's); ValueError for a wrong length, negative or
-        non-finite entries, or a negative seed.
+    ``std`` (8,): the standard deviation per state in the paper's order; zeros (the default) switch
+    the noise off (:data:`PROTOTYPE_NOISE_STD`: the prototype's); ValueError for a wrong length,
+    negative or non-finite entries, or a negative seed.
     """
 
     std: tuple = (0.0,) * 8
