@@ -40,14 +40,12 @@ from .scoreboard import (BASELINE, BASELINE_ONLY, COUNTING, RUN_CLAIMS, Variant,
                          variant_design)
 from .sections import SectionSpec, section_sweep
 
-__all__ = [
-    "AUTHOR_SCRIPT_FACTS", "FAMILY_ORDER", "PROTOTYPE_FRICTIONLESS", "COMBINATION", "ROWS_SWEEP_TORQUES", "STUDIED",
-    "claim_value", "affects", "slack_order_variants", "factor_variants", "tolerance_edge", "TorqueSearch",
-    "torque_search", "torque_for_covering", "FactorResult", "AttributionStudy", "attribution_study", "factor_rows",
-    "search_rows", "combination_rows", "torque_ranges", "attribution_rows", "claim_causes", "rows_sweep",
-    "covering_torque_rows", "author_script_rows", "steady_state_finding", "CACHE_NAMESPACES", "rebuild_cache",
-    "BookResults", "book_results",
-]
+__all__ = ["AUTHOR_SCRIPT_FACTS", "FAMILY_ORDER", "PROTOTYPE_FRICTIONLESS", "COMBINATION", "ROWS_SWEEP_TORQUES",
+           "STUDIED", "claim_value", "affects", "slack_order_variants", "factor_variants", "tolerance_edge",
+           "TorqueSearch", "torque_search", "torque_for_covering", "FactorResult", "AttributionStudy",
+           "attribution_study", "factor_rows", "search_rows", "combination_rows", "torque_ranges", "attribution_rows",
+           "claim_causes", "rows_sweep", "covering_torque_rows", "author_script_rows", "steady_state_finding",
+           "CACHE_NAMESPACES", "rebuild_cache", "BookResults", "book_results"]
 
 #: What the authors' own MATLAB scripts give (repository ``matthew-t-watson/CollinearMecanumDrive``):
 #: ``construct_mas.m`` for the MAS with box limits on Table I values and on their prototype parameters;

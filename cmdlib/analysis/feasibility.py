@@ -33,12 +33,10 @@ from cmdlib.controller import ControllerSettings, design_controller, fig5_settin
 from cmdlib.model import STATE_NAMES, TABLE_I_MODEL, Model
 from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C
 
-__all__ = [
-    "SLACK_MODES", "FIGURES", "STEP_AXES", "VELOCITY_LIMITS", "design_of", "feasibility_polyhedron",
-    "QPFeasibility", "ImpliedLimit", "implied_limit", "StepTranslationLimit", "max_step_translation",
-    "max_step_translation_qp", "max_step_in_mas", "expected_set_covered", "covers", "smallest_covering_n_c",
-    "bisect", "figure_settings", "COVER_NAMESPACE", "through_pairs", "state_index", "check_slack",
-]
+__all__ = ["SLACK_MODES", "FIGURES", "STEP_AXES", "VELOCITY_LIMITS", "design_of", "feasibility_polyhedron",
+           "QPFeasibility", "ImpliedLimit", "implied_limit", "StepTranslationLimit", "max_step_translation",
+           "max_step_translation_qp", "max_step_in_mas", "expected_set_covered", "covers", "smallest_covering_n_c",
+           "bisect", "figure_settings", "COVER_NAMESPACE", "through_pairs", "state_index", "check_slack"]
 
 #: Slack handling of every analysis here (module docstring).
 SLACK_MODES = ("free", "zero")
@@ -135,13 +133,9 @@ def feasibility_polyhedron(design, free_states: Sequence[str] = (), *, through: 
     ``c_hat, c_inf`` (no slacks: ``"zero"`` removes them, ``"free"`` drops their rows). Rows that
     depend on no variable are dropped; None when one of them fails (the QP is infeasible whatever
     the free variables).  ``reference`` and ``reference_direction`` are (3,) (constant) or
-    (n_r + 1, 3) previews (18); ``through`` a mapping or (name, value) pairs.
-
-    Raises
-    ------
-    ValueError
-        Unknown or repeated states, bad shapes, or (``slack="free"``) a slack column entering a
-        row with a positive coefficient (it could then not be eliminated).
+    (n_r + 1, 3) previews (18); ``through`` a mapping or (name, value) pairs.  ValueError for
+    unknown or repeated states, bad shapes, or (``slack="free"``) a slack column entering a row with
+    a positive coefficient (it could then not be eliminated).
     """
     check_slack(slack)
     idx = [state_index(n, "free state") for n in free_states]

@@ -31,11 +31,9 @@ from . import uncertainty as uncertainty_module
 from .experiment import prototype_settings, run_experiment
 from .uncertainty import PROTOTYPE_NOISE_STD
 
-__all__ = [
-    "DAMPING_TERMS", "TRAINING_RUNS", "VALIDATION_RUNS", "RK4_SUBSTEPS", "PREDICTION_HORIZON", "RunData",
-    "collect_run", "damping_regressors", "DampingFit", "fit_damping", "prediction_errors", "IdentificationStudy",
-    "identification_study", "identified_model", "fit_rows", "validation_rows",
-]
+__all__ = ["DAMPING_TERMS", "TRAINING_RUNS", "VALIDATION_RUNS", "RK4_SUBSTEPS", "PREDICTION_HORIZON", "RunData",
+           "collect_run", "damping_regressors", "DampingFit", "fit_damping", "prediction_errors",
+           "IdentificationStudy", "identification_study", "identified_model", "fit_rows", "validation_rows"]
 
 #: The coefficients identified, with what each damps (fields of :class:`cmdlib.model.ViscousFriction`).
 DAMPING_TERMS = {"k_vw": "axles: theta_i' - theta_p' (N m s/rad)",
@@ -103,14 +101,9 @@ def damping_regressors(data: RunData, params=TABLE_I) -> tuple[np.ndarray, np.nd
     For interval ``k`` (period ``T``): ``y_k = (v_{k+1} - v_hat_{k+1}) / sigma`` with ``v_hat`` the
     velocities of ``params`` (frictionless, Table I) integrated from the measured ``x_k`` with ``u_k``,
     and row ``T g_j(x_bar_k) / sigma`` with ``g_j`` the velocity rates that the unit coefficient ``j``
-    adds at ``x_bar_k = (x_k + x_{k+1}) / 2`` (first order in ``T``).
-
-    Returns
-    -------
-    y : (4 (N - 1),) ndarray
-        Rows ``[v_x, v_y, phi', theta_p']`` per interval.
-    Phi : (4 (N - 1), 3) ndarray
-        Columns in the order of :data:`DAMPING_TERMS`.
+    adds at ``x_bar_k = (x_k + x_{k+1}) / 2`` (first order in ``T``).  Returns ``y`` (4 (N - 1),),
+    rows ``[v_x, v_y, phi', theta_p']`` per interval, and ``Phi`` (4 (N - 1), 3), columns in the
+    order of :data:`DAMPING_TERMS`.
     """
     base = plant(params)
     units = [plant(params, friction=ViscousFriction(*e, r_r=_ROLLER_RADIUS)) for e in np.eye(len(DAMPING_TERMS))]

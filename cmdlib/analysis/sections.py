@@ -32,21 +32,14 @@ from cmdlib.controller import ControllerSettings, design_controller, fig5_settin
 from cmdlib.model import STATE_NAMES
 from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT
 
-__all__ = [
-    "SWEEPS", "SWEEP_DEFAULTS", "HATCHED", "SectionSpec", "section_pair", "SectionResult", "compute_section", "section_sweep",
-    "figure_section_specs", "FigureSections", "figure_sections", "sweep_specs", "parameter_sweeps",
-    "sweep_table", "sweep_rows", "step_translation_table", "implied_limit_table", "covering_table",
-    "section_report", "rebuild_cache",
-]
+__all__ = ["SWEEPS", "SWEEP_DEFAULTS", "HATCHED", "SectionSpec", "section_pair", "SectionResult", "compute_section",
+           "section_sweep", "figure_section_specs", "FigureSections", "figure_sections", "sweep_specs",
+           "parameter_sweeps", "sweep_table", "sweep_rows", "step_translation_table", "implied_limit_table",
+           "covering_table", "section_report", "rebuild_cache"]
 
 #: Default values of each sweep of :func:`sweep_specs` (our choices around the paper's settings).
-SWEEP_DEFAULTS = {
-    "n_c": (1, 2, 4, 6, 8, 10, 12, 16),
-    "Q_theta_p_dot": (0.0, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1),
-    "Q_theta_p": (0.0, 0.01, 0.1, 1.0),
-    "Q_y": (0.1, 0.3, 1.0, 3.0),
-    "R": (0.05, 0.1, 0.2, 0.5, 1.0),
-}
+SWEEP_DEFAULTS = {"n_c": (1, 2, 4, 6, 8, 10, 12, 16), "Q_theta_p_dot": (0.0, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1),
+                  "Q_theta_p": (0.0, 0.01, 0.1, 1.0), "Q_y": (0.1, 0.3, 1.0, 3.0), "R": (0.05, 0.1, 0.2, 0.5, 1.0)}
 #: The sweeps of the Section III-D/G/H chapter (parameters of :func:`sweep_specs`).
 SWEEPS = ("n_c", "Q_y", "Q_theta_p", "Q_theta_p_dot", "R")
 _SWEEP_BASE_N_C = 4  # horizon of the base settings of the Q and R sweeps
@@ -150,9 +143,8 @@ def section_sweep(specs: Sequence[SectionSpec], *, executor: Any = None, max_wor
                   progress: bool = True, refresh: bool = False) -> SweepResult:
     """The sections of many specs, in parallel and cached (:func:`cmdlib.analysis.sweep.run_sweep` and its
     arguments); :class:`SectionResult` values in the order of ``specs``."""
-    return run_sweep(compute_section, list(specs), executor=executor, max_workers=max_workers,
-                     progress=progress, cache_namespace=_NS_SECTION, version=_version(),
-                     refresh=refresh, desc="MCAS sections")
+    return run_sweep(compute_section, list(specs), executor=executor, max_workers=max_workers, progress=progress,
+                     cache_namespace=_NS_SECTION, version=_version(), refresh=refresh, desc="MCAS sections")
 
 
 def figure_section_specs(figure: str, n_c_values: Sequence[int] = FIGURE_N_C, *,
@@ -201,8 +193,7 @@ def figure_sections(figures: Sequence[str] = FIGURES, n_c_values: Sequence[int] 
     """The sections of Figs 5-6 (:func:`figure_section_specs`) as one sweep (``run_sweep``'s arguments)."""
     n_c_values = tuple(int(n) for n in n_c_values)
     specs = [spec for f in figures for spec in figure_section_specs(f, n_c_values)]
-    sweep = section_sweep(specs, executor=executor, max_workers=max_workers, progress=progress,
-                          refresh=refresh)
+    sweep = section_sweep(specs, executor=executor, max_workers=max_workers, progress=progress, refresh=refresh)
     k = 2 * len(n_c_values)
     results = {f: sweep[i * k:(i + 1) * k] for i, f in enumerate(figures)}
     return FigureSections(n_c=n_c_values, origin={f: tuple(r[0::2]) for f, r in results.items()},
@@ -308,8 +299,7 @@ def covering_table(figures: Sequence[str] = FIGURES, throughs: Sequence[Any] = (
     # all figures' first fixed state first, so later tasks find the shared designs cached
     tasks = [(f, through_pairs(thr), "free", int(n_c_max)) for thr in throughs for f in figures]
     found = run_sweep(_smallest_covering_task, tasks, executor=executor, max_workers=max_workers,
-                      progress=progress, cache_namespace=_NS_COVER, version=_version(),
-                      desc="covering n_c")
+                      progress=progress, cache_namespace=_NS_COVER, version=_version(), desc="covering n_c")
     return [{"figure": f, "through": _through_text(pairs),
              "smallest n_c": n if n is not None else f"none up to {n_c_max}"}
             for (f, pairs, _, _), n in zip(tasks, found)]
