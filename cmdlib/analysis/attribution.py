@@ -56,8 +56,7 @@ AUTHOR_SCRIPT_FACTS = MappingProxyType({
     "mas_rows": MappingProxyType({"total": 442, "input": 304, "output": 138}),
     "mas_rows_prototype": MappingProxyType({"total": 420, "input": 288, "output": 132}),
     "fig5_areas": MappingProxyType({1: 3.2550, 2: 3.7036, 4: 4.5361, 8: 6.1182}),
-    "velocity_rows": 16,
-    "cinf_weighting": 1e-12,
+    "velocity_rows": 16, "cinf_weighting": 1e-12,
     "source": f"{AUTHOR_REPOSITORY}: construct_mas.m, find_implied_theta_p_max_over_nc_vy_max.m, "
               "get_simulation_controller.m (run on Table I values and the prototype parameters)",
 })
@@ -334,7 +333,6 @@ def attribution_study(*, progress: bool = False) -> AttributionStudy:
     claims = differing
     if progress:
         from tqdm import tqdm
-
         claims = tqdm(differing, desc="attribution", file=sys.stderr)
     results = []
     for claim in claims:

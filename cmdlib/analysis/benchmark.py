@@ -192,8 +192,7 @@ def one_off_rows(one_off: Mapping) -> list[dict]:
 
 
 def _target(name: str, value, limit, met, detail: str) -> dict:
-    return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met),
-            "detail": detail}
+    return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met), "detail": detail}
 
 
 def _step_targets(recs: Sequence[dict], nc: int, limit_s: float) -> list[dict]:
@@ -290,8 +289,7 @@ class BenchmarkReport:
             "schema": SCHEMA, "created": self.created, "config": self.config.to_dict(), "machine": self.machine,
             "load_average": self.load_average, "wall_time_s": self.wall_time_s, "method": _method_text(self.config),
             "records": self.records, "pooled": self.pooled, "one_off": self.one_off, "targets": self.targets,
-            "errors": self.errors,
-        })
+            "errors": self.errors})
 
     def write(self, path) -> Path:
         """Write :meth:`to_dict` atomically to ``path``, one record a line, floats to 5 significant digits."""

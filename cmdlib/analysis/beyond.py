@@ -1,12 +1,9 @@
 r"""Beyond the paper: move blocking (Sections III-H and VI) and the observer's linear test case.
 
 The controllers are in :mod:`cmdlib.controller` (:mod:`~cmdlib.controller.blocking`,
-:mod:`~cmdlib.controller.offset_free`); this module runs and measures them:
-:func:`blocking_study` compares (blocked or full) designs on one scenario
-(:func:`blocking_designs`, :func:`blocking_findings`); :class:`InputDisturbancePlant` is the
-linear model with a constant input disturbance, the case the observer is built for. The
-waypoint runs are measured in :mod:`cmdlib.analysis.navigation`, the observer on the
-experiment-like plant in :mod:`cmdlib.analysis.fig14`. Chapter: ``06_beyond``.
+:mod:`~cmdlib.controller.offset_free`); this module runs and measures them.  The waypoint runs
+are measured in :mod:`cmdlib.analysis.navigation`, the observer on the experiment-like plant in
+:mod:`cmdlib.analysis.fig14`. Chapter: ``06_beyond``.
 """
 
 from __future__ import annotations
@@ -97,8 +94,7 @@ def blocking_study(designs: Mapping[str, ControllerDesign | BlockedDesign], *, s
         base = design.base if isinstance(design, BlockedDesign) else design
         ref = sc.make_reference(base.settings.Ts)
         res = simulate(ctrl, sc.initial_state(), ref, sc.duration, plant=plant, name=scenario)
-        res = dataclasses.replace(res, step_time=replay_step_times(design, res, ref, repeats=repeats,
-                                                                    backend=backend))
+        res = dataclasses.replace(res, step_time=replay_step_times(design, res, ref, repeats=repeats, backend=backend))
         err = np.hypot(res.x[:, 0] - res.ref[:, 0], res.x[:, 1] - res.ref[:, 1])
         rows.append(BlockingRow(
             label=str(label), n_c=base.n_c, n_r=base.n_r,

@@ -212,8 +212,7 @@ def state_box(box_scale: float = 1.0, limits=None) -> dict[str, float]:
     limits = paper_settings().limits if limits is None else limits
     ratio = EXPECTED_VIOLATION["v_y"] / limits.v_y
     half = {"theta_p": EXPECTED_VIOLATION["theta_p"], "v_y": EXPECTED_VIOLATION["v_y"],
-            "v_x": ratio * limits.v_x, "phi_dot": ratio * limits.phi_dot,
-            "theta_p_dot": SECTION_THROUGH_THETA_P_DOT}
+            "v_x": ratio * limits.v_x, "phi_dot": ratio * limits.phi_dot, "theta_p_dot": SECTION_THROUGH_THETA_P_DOT}
     return {name: POSE_BOX if name in _POSE else float(box_scale) * half[name] for name in STATE_NAMES}
 
 
@@ -255,8 +254,7 @@ def feasible_set(design: ControllerDesign, box_scale: float = 1.0) -> FeasibleSe
     eye = np.eye(n_z, F.shape[1])
     A = np.vstack([F, eye, -eye])
     b = np.concatenate([design.t[hard], half, half])
-    return FeasibleSet(design=design, poly=Polytope(A, b), box=box, z_lower=-half, z_upper=half,
-                       n_hard=int(hard.sum()))
+    return FeasibleSet(design=design, poly=Polytope(A, b), box=box, z_lower=-half, z_upper=half, n_hard=int(hard.sum()))
 
 
 def _unit_interval(name: str, value: float) -> float:
@@ -420,8 +418,7 @@ def per_iteration_cost(probe: StepProbe, Z: np.ndarray, repeats: int = 5) -> dic
 
     Returns ``intercept_ms``, ``per_iteration_ms`` (the least-squares line of the QP steps, cold
     and warm pooled), ``r2``, ``n_points``, ``repeats``, ``max_time_ms_<start>`` (the slowest)
-    with ``max_time_iterations_<start>``, and per point ``iterations``, ``min_ms``, ``median_ms``,
-    ``start``.
+    with ``max_time_iterations_<start>``, and per point ``iterations``, ``min_ms``, ``median_ms``, ``start``.
     """
     X, previews = [], []
     for z in Z:
@@ -563,12 +560,8 @@ def _assemble(fs, samples: ChainSamples, Z, counts: StepCounts, adversarial, tim
         "adversarial": {k: {kk: vv for kk, vv in v.items() if kk != "z"} for k, v in adversarial.items()},
         "timing": {k: v for k, v in timing.items() if k not in _CALIBRATION_KEYS},
         "calibration": {k: timing[k] for k in _CALIBRATION_KEYS},
-        "bound": bound,
-        "worst_points": _worst_rows(fs, Z, counts),
-        "worst_z": worst_z,
-        "machine": machine_info(),
-        "wall_time_s": wall,
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "bound": bound, "worst_points": _worst_rows(fs, Z, counts), "worst_z": worst_z, "machine": machine_info(),
+        "wall_time_s": wall, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
 
 

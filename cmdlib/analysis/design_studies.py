@@ -53,12 +53,10 @@ def cinf_weight_rows(runs: Mapping[float, SimulationResult], reference: float = 
     """
     ref, i = runs[reference], _AXES[axis]
     unit = "rad" if axis == "phi" else "m"
-    return [{"W": W,
-             f"max abs({axis} - {axis}_{reference:g}) ({unit})": float(np.abs(res.x[:, i] - ref.x[:, i]).max()),
+    return [{"W": W, f"max abs({axis} - {axis}_{reference:g}) ({unit})": float(np.abs(res.x[:, i] - ref.x[:, i]).max()),
              f"max abs(theta_p - theta_p_{reference:g}) (rad)": float(np.abs(res.x[:, 3] - ref.x[:, 3]).max()),
              f"max abs(u - u_{reference:g}) (N m)": float(np.abs(res.u - ref.u).max()),
-             "peak abs(c_inf) (N m)": float(np.abs(res.c_inf).max()),
-             f"overshoot ({unit})": overshoot(res, axis),
+             "peak abs(c_inf) (N m)": float(np.abs(res.c_inf).max()), f"overshoot ({unit})": overshoot(res, axis),
              f"final abs({axis} - r_{axis}) ({unit})": float(abs(final_tracking_error(res)[i]))}
             for W, res in runs.items()]
 
@@ -78,8 +76,7 @@ def output_start_rows(runs: Mapping[tuple[str, str], SimulationResult], settings
     state, its limit in ``settings`` and its largest absolute value."""
     labels = list(dict.fromkeys(label for _, label in runs))
     limits = settings.limits.output_vector
-    return [{"scenario": name, "output_start": label, "state": state,
-             "limit": limits[OUTPUT_NAMES.index(state)],
+    return [{"scenario": name, "output_start": label, "state": state, "limit": limits[OUTPUT_NAMES.index(state)],
              "max abs(state)": runs[name, label].summary()["max_abs_output"][state]}
             for name, state in cases for label in labels]
 

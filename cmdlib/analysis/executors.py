@@ -68,8 +68,7 @@ def _parse_address(text: str, source: str) -> str:
     return f"{scheme}://{match.group('host')}:{int(match.group('port'))}"
 
 
-def resolve_engine(scheduler: str | None = None, workers: int | None = None, *,
-                   environ: Any = os.environ) -> Engine:
+def resolve_engine(scheduler: str | None = None, workers: int | None = None, *, environ: Any = os.environ) -> Engine:
     """The :class:`Engine` of the settings, validated.
 
     ``scheduler`` is ``"local"`` or a scheduler address (``tcp://host:8786``, ``host:8786``,

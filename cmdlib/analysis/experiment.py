@@ -284,8 +284,7 @@ def comparison_rows(nominal, experiment, *, lag_axis: str | tuple | None = None)
         ("largest excess over the limit before the clip (N m)", input_violation),
         ("longest input saturation (s)", lambda r: saturation_time(r)["longest_s"]),
         ("theta_p violation (rad)", violation("theta_p")), ("v_x violation (m/s)", violation("v_x")),
-        ("v_y violation (m/s)", violation("v_y")),
-        ("x offset, last 0.5 s (m)", lambda r: steady_state_offset(r, "x")),
+        ("v_y violation (m/s)", violation("v_y")), ("x offset, last 0.5 s (m)", lambda r: steady_state_offset(r, "x")),
         ("y offset, last 0.5 s (m)", lambda r: steady_state_offset(r, "y")),
         ("RMS x error (m)", rms(0)), ("RMS y error (m)", rms(1)),
         ("failed QP solves", lambda r: float(np.sum(~r.success)))]

@@ -176,8 +176,7 @@ class QPFeasibility:
     def __init__(self, design, *, slack: str = "free", backend: str = "daqp-cold") -> None:
         self.design = design
         n = design.n_w if check_slack(slack) == "free" else design.w_s.start
-        self._solver = qp.make_qp_solver(np.asarray(design.H)[:n, :n], np.asarray(design.F_w)[:, :n],
-                                         backend=backend)
+        self._solver = qp.make_qp_solver(np.asarray(design.H)[:n, :n], np.asarray(design.F_w)[:, :n], backend=backend)
 
     def feasible(self, x: Any, reference: Any = None) -> bool:
         """Whether the QP at state ``x`` (8,) and preview ``reference`` (origin by default) has a solution;

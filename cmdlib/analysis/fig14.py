@@ -185,6 +185,5 @@ def offset_free_rows(runs: Mapping[str, tuple], *, axis: str = "x", check_at: fl
                      f"{axis} error at {check_at:g} s (mm)": 1e3 * e[np.searchsorted(res.t, check_at)],
                      f"{axis} error at the end (mm)": 1e3 * e[-1],
                      f"mean abs({axis} error) from {settle_from:g} s (mm)":
-                         1e3 * np.abs(e[res.t >= settle_from]).mean(),
-                     "max abs(tau) (N m)": np.abs(res.u).max()})
+                         1e3 * np.abs(e[res.t >= settle_from]).mean(), "max abs(tau) (N m)": np.abs(res.u).max()})
     return rows

@@ -221,8 +221,7 @@ def identification_study(training: Sequence = TRAINING_RUNS, validation: Sequenc
             for h in horizons:
                 base, new = prediction_errors(data, TABLE_I_MODEL, horizon=h), prediction_errors(data, ident, horizon=h)
                 rows.append({"run": f"{s} (seed {seed})", "horizon (intervals)": h, "Table I": base["rms"],
-                             "identified": new["rms"],
-                             **{f"{n} error, Table I / identified": (base[n], new[n])
+                             "identified": new["rms"], **{f"{n} error, Table I / identified": (base[n], new[n])
                                 for n in ("v_x", "v_y", "phi_dot", "theta_p_dot")}})
         return IdentificationStudy(fit, rows)
 

@@ -87,5 +87,4 @@ def machine_info() -> dict:
         "blas_env": {v: os.environ.get(v) for v in BLAS_THREAD_VARS},
         "blas_pinned_by_environment": blas_pinned_by_environment(),
         "threadpoolctl": importlib.util.find_spec("threadpoolctl") is not None,
-        "load_average": list(os.getloadavg()), "git_commit": commit,
-    }
+        "load_average": list(os.getloadavg()), "git_commit": commit}

@@ -3,9 +3,8 @@
 With individual slacks for the first n_i predicted steps and one shared slack per output for
 the rest of the horizon, the paper compares n_i = 1, 2, 3 in regulation from v_y twice its
 limit and reports "a large variation in the time taken to reestablish constraint
-satisfaction".  :func:`ni_comparison` runs the closed loops (:func:`cmdlib.closedloop.simulate`,
-cached by :func:`cmdlib.analysis.sweep.run_sweep`), :func:`constraint_recovery_time` measures
-when the output constraints hold again, :func:`ni_table` gives the rows of the comparison.
+satisfaction": :func:`ni_comparison` runs the closed loops and measures when the output
+constraints hold again.
 """
 
 from __future__ import annotations

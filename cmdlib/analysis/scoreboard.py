@@ -420,8 +420,7 @@ _MEASURES: Mapping[str, Callable[[Variant], Claim]] = {
     "mas_output_rows": _mas_rows, "dof_without_slack": lambda v: _dof("dof_without_slack", v),
     "dof_individual_slack": lambda v: _dof("dof_individual_slack", v), "n_s": _n_s,
     "step_without_cinf": _step_without_cinf, "step_with_cinf": _step_with_cinf, "fig5_min_nc": _fig5_min_nc,
-    "fig6_small_nc": _fig6_small_nc, "input_limit": _input_limit,
-}
+    "fig6_small_nc": _fig6_small_nc, "input_limit": _input_limit}
 #: Claims measured only on the baseline: the execution times and the limit over every named scenario.
 BASELINE_ONLY = ("input_limit", "exec_peak_nc10", "exec_worst_nc28")
 
@@ -470,7 +469,6 @@ def compute_scoreboard(*, repeats: int = 3, progress: bool = False, causes: Mapp
     iterator: Any = list(CLAIMS if keys is None else keys)
     if progress:
         from tqdm import tqdm
-
         iterator = tqdm(iterator, desc="scoreboard", file=sys.stderr)
     claims = [evaluate(key, repeats=repeats) for key in iterator]
     return claims if causes is None else with_causes(claims, causes)

@@ -3,11 +3,8 @@
 The unit of work is a :class:`SectionSpec` (settings, two axes, fixed states, slack handling,
 tolerance); :func:`compute_section` designs the controller and computes its section
 (:func:`cmdlib.analysis.mcas.mcas_section`) with the design statistics, and :func:`section_sweep`
-maps it over many specs through :func:`cmdlib.analysis.sweep.run_sweep` (parallel, cached). On top
-of it: the sections of Figs 5-6 (:func:`figure_sections`), one-parameter sweeps over n_c, a Q weight
-or R (:func:`parameter_sweeps`), the tables of the Section III-D/G/H chapter (rows for
-:func:`cmdlib.report.markdown_table`), the JSON of ``python -m cmdlib section``
-(:func:`section_report`) and :func:`rebuild_cache`.
+maps it over many specs through :func:`cmdlib.analysis.sweep.run_sweep` (parallel, cached); the
+figures, the one-parameter sweeps and the tables of the Section III-D/G/H chapter are built on it.
 """
 
 from __future__ import annotations
@@ -238,8 +235,7 @@ def parameter_sweeps(parameters: Sequence[str] = SWEEPS, *, executor: Any = None
     """Several :func:`sweep_specs` sweeps (defaults) as one parallel sweep: parameter -> results in value order."""
     groups = {p: sweep_specs(p) for p in parameters}
     flat = [spec for specs in groups.values() for spec in specs]
-    results = iter(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress,
-                                 refresh=refresh))
+    results = iter(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress, refresh=refresh))
     return {p: [next(results) for _ in specs] for p, specs in groups.items()}
 
 
@@ -277,8 +273,7 @@ def step_translation_table(settings: Mapping[str, Any], axes: Sequence[str] = ("
                     "free slacks (QP bisection)": max_step_translation_qp(without, axis, preview=preview),
                     "hard outputs (LP)": max_step_translation(without, axis, preview=preview, slack="zero").value,
                     "in the MAS": max_step_in_mas(without, axis, preview=preview),
-                    "with c_inf": "every step" if inf.unbounded else inf.value,
-                })
+                    "with c_inf": "every step" if inf.unbounded else inf.value})
     return rows
 
 
@@ -310,8 +305,7 @@ def _smallest_covering_task(task: tuple) -> int | None:
     return smallest_covering_n_c(figure, through=pairs, slack=slack, n_c_max=n_c_max)
 
 
-def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "free",
-                   tol: float = 1e-4) -> dict:
+def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "free", tol: float = 1e-4) -> dict:
     """The section of Fig 5/6 at ``n_c`` as JSON data (``python -m cmdlib section``): ``"vertices"``
     (``[[v_y, theta_p], ...]`` counter-clockwise), the :meth:`~cmdlib.analysis.mcas.MCASSection.report`,
     ``figure``, ``n_c``, ``coverage``, ``covers``, ``mas_rows``, ``mas_output_rows``, ``n_s``, ``dof``,

@@ -201,7 +201,6 @@ def run_sweep(func: Callable[[Any], Any], settings_list: Sequence[Any], *, execu
         bar = progress
     elif progress and todo:
         from tqdm import tqdm
-
         bar = tqdm(total=len(todo), desc=desc, unit="item", file=sys.stderr)
     try:
         with open_engine(engine) if engine is not None else contextlib.nullcontext(executor) as run_on:

@@ -3,10 +3,8 @@ r"""Timing a control step (Section IV, the :math:`t_{exec}` of Figs 7 and 10): t
 :func:`replay` times the whole step (:math:`b = t - F_x x - F_r \underline r`, QP (36), control
 law (32)) of a fresh controller of a backend of :data:`STEP_BACKENDS` on recorded states and
 previews, ``repeats`` times from a reset with the garbage collector paused; a step's time is its
-minimum over the repeats.  The bench (:func:`time_case`, :mod:`cmdlib.analysis.benchmark`),
-:func:`time_runs` (simulation chapter, scoreboard), :func:`first_step_comparison` and the
-certificate's calibration time through it; :func:`record_rows` and its neighbours format the
-results (fields: ``data/benchmarks/README.md``).
+minimum over the repeats.  The bench, the simulation chapter, the scoreboard and the certificate
+all time through it (record fields: ``data/benchmarks/README.md``).
 """
 
 from __future__ import annotations
