@@ -6,10 +6,8 @@ a time (:func:`factor_variants`: the authors' prototype model with and without f
 with the identified damping of :mod:`cmdlib.analysis.identification`, the authors' velocity octagon,
 the weights, the authors' preview convention, the counting conventions), over the torque limit by a
 root search (:func:`torque_search`) and in the authors' committed configuration (:data:`COMBINATION`).
-:func:`attribution_rows` is the table and :func:`claim_causes` the scoreboard's "cause" column, both
-computed; the only ranking typed here is :data:`FAMILY_ORDER`. Nothing is tuned: every factor is a
-documented alternative or the searched torque limit. :data:`AUTHOR_SCRIPT_FACTS` records what the
-authors' own scripts give (:func:`author_script_rows` sets cmdlib's numbers beside them).
+The table and the "cause" column are computed; the only ranking typed here is :data:`FAMILY_ORDER`.
+Nothing is tuned: every factor is a documented alternative or the searched torque limit.
 
 The whole study takes several CPU minutes from an empty cache, too long for a clean build, so what
 the chapters show is kept as a committed snapshot (:func:`book_results`, ``data/studies/``): keyed by

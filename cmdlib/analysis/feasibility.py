@@ -30,7 +30,7 @@ import numpy as np
 from cmdlib import qp, sets
 from cmdlib.cache import cached, code_version
 from cmdlib.controller import ControllerSettings, design_controller, fig5_settings, fig6_settings, polygon_design
-from cmdlib.model import STATE_NAMES, TABLE_I_MODEL, Model
+from cmdlib.model import N_X, STATE_NAMES, TABLE_I_MODEL, Model
 from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C
 
 __all__ = ["SLACK_MODES", "FIGURES", "STEP_AXES", "VELOCITY_LIMITS", "design_of", "feasibility_polyhedron",
@@ -50,7 +50,6 @@ VELOCITY_LIMITS = ("box", "octagon")
 #: Cache namespace of one coverage probe (:func:`covers`).
 COVER_NAMESPACE = "feasibility-cover-probe"
 _ZERO_ROW_TOL = 1e-9  # units of t: a row that depends on no variable fails below -tol
-_N_X = len(STATE_NAMES)
 
 
 def state_index(name: str, what: str = "state") -> int:
@@ -141,7 +140,7 @@ def feasibility_polyhedron(design, free_states: Sequence[str] = (), *, through: 
     idx = [state_index(n, "free state") for n in free_states]
     if len(set(idx)) != len(idx):
         raise ValueError(f"free_states must be distinct, got {tuple(free_states)!r}")
-    x = np.zeros(_N_X)
+    x = np.zeros(N_X)
     for name, value in through_pairs(through):
         x[STATE_NAMES.index(name)] = value
     x[idx] = 0.0
@@ -183,8 +182,8 @@ class QPFeasibility:
         RuntimeError if the solver says neither ``"optimal"`` nor ``"infeasible"`` (no silent answer)."""
         d = self.design
         x = np.asarray(x, dtype=float)
-        if x.shape != (_N_X,):
-            raise ValueError(f"x must have shape ({_N_X},), got {x.shape}")
+        if x.shape != (N_X,):
+            raise ValueError(f"x must have shape ({N_X},), got {x.shape}")
         r = _preview_vector(d, reference)
         sol = self._solver.solve(np.asarray(d.t) - np.asarray(d.F_x) @ x - np.asarray(d.F_r) @ r)
         if sol.status in ("optimal", "infeasible"):
@@ -270,9 +269,9 @@ def max_step_translation(design, axis: str = "y", *, preview: bool = True, x: An
     to (38) with some ``w``; once the step is in the window the shifted solution stays feasible, so
     this first instant decides. Raises RuntimeError if the QP is infeasible at ``x`` for every step.
     """
-    x0 = np.zeros(_N_X) if x is None else np.asarray(x, dtype=float)
-    if x0.shape != (_N_X,):
-        raise ValueError(f"x must have shape ({_N_X},), got {x0.shape}")
+    x0 = np.zeros(N_X) if x is None else np.asarray(x, dtype=float)
+    if x0.shape != (N_X,):
+        raise ValueError(f"x must have shape ({N_X},), got {x0.shape}")
     poly = feasibility_polyhedron(design, (), through=tuple(zip(STATE_NAMES, x0)), slack=slack,
                                   reference_direction=_step_direction(design, axis, preview))
     if poly is None:
@@ -302,7 +301,7 @@ def max_step_translation_qp(design, axis: str = "y", *, preview: bool = True, sl
     """
     check = QPFeasibility(design, slack=slack, backend=backend)
     d = _step_direction(design, axis, preview)
-    x0 = np.zeros(_N_X)
+    x0 = np.zeros(N_X)
     if not check.feasible(x0, np.zeros_like(d)):
         raise RuntimeError("max_step_translation_qp: the QP is infeasible at rest without a step")
     if check.feasible(x0, upper * d):

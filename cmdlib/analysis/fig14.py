@@ -39,10 +39,6 @@ __all__ = ["friction_band", "friction_scan", "FIG14_VARIANTS", "fig14_run", "fig
 FIG14_VARIANTS = ("plain MPC", "observer", "friction-aware prediction", "both")
 
 
-def _version() -> str:
-    return code_version(sys.modules[__name__], closedloop, experiment, uncertainty)
-
-
 def friction_band(friction: CoulombFriction, design, params: RobotParams | None = None) -> float:
     """Half-width (m) of the x band in which Coulomb friction can hold the robot against the controller.
 
@@ -116,7 +112,8 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
 
     key = {"variant": variant, "model": model, "settings": es, "duration": duration, "margin": margin,
            "time_constant": time_constant}
-    return cached("fig14-run", key, compute, version=_version())
+    version = code_version(sys.modules[__name__], closedloop, experiment, uncertainty)
+    return cached("fig14-run", key, compute, version=version)
 
 
 def fig14_comparison(model: Model, **kwargs) -> dict:

@@ -3,10 +3,8 @@
 A section fixes every state but two (``through``) and the preview (the origin by default) and
 projects the QP's feasible polytope (:func:`cmdlib.analysis.feasibility.feasibility_polyhedron`)
 onto the two states: :func:`mcas_section` by :meth:`cmdlib.sets.Polytope.project` (support LPs in
-adaptively refined directions, to a stated tolerance). :func:`grid_section` is the paper's grid
-method (two LPs per grid point), :func:`grid_agreement` compares the two, and :func:`box_coverage`
-is the fraction of the expected violation set inside a section. Slack handling and the sign
-convention: :mod:`cmdlib.analysis.feasibility`.
+adaptively refined directions, to a stated tolerance), checked by the paper's grid method (two LPs
+per grid point). Slack handling and the sign convention: :mod:`cmdlib.analysis.feasibility`.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ from cmdlib.cache import code_version
 from cmdlib.analysis.sweep import run_sweep
 from cmdlib.closedloop import constant_reference, simulate
 from cmdlib.controller import ControllerSettings, DualModeMPC, design_controller, paper_settings
-from cmdlib.model import STATE_NAMES
+from cmdlib.model import N_X, STATE_NAMES
 from cmdlib.paper import SCENARIO, SIMULATION
 
 __all__ = ["FIG4_V_Y_FACTOR", "NiRunSpec", "NiRun", "simulate_ni_run", "constraint_recovery_time",
@@ -33,14 +33,7 @@ __all__ = ["FIG4_V_Y_FACTOR", "NiRunSpec", "NiRun", "simulate_ni_run", "constrai
 
 #: Initial v_y of Fig 4 as a multiple of the v_y limit (twice the limit).
 FIG4_V_Y_FACTOR = SCENARIO["disturbance_v_y"] / SIMULATION["v_y"]
-#: Cache namespace of the Fig 4 runs.
 _NS_NI = "feasibility-ni"
-
-_N_X = len(STATE_NAMES)
-
-
-def _version() -> str:
-    return code_version(sys.modules[__name__], closedloop)
 
 
 @dataclass(frozen=True)
@@ -69,7 +62,7 @@ class NiRunSpec:
 def simulate_ni_run(spec: NiRunSpec):
     """Regulation from v_y = factor x limit at the origin reference: the SimulationResult of ``spec``."""
     design = design_controller(spec.settings)
-    x0 = np.zeros(_N_X)
+    x0 = np.zeros(N_X)
     x0[STATE_NAMES.index("v_y")] = spec.v_y_factor * spec.settings.limits.v_y
     return simulate(DualModeMPC(design, backend=spec.backend), x0, constant_reference((0.0, 0.0, 0.0)),
                     spec.duration, plant=spec.plant, name=f"fig4-n_i={spec.settings.n_i}")
@@ -127,7 +120,8 @@ def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=No
                        v_y_factor=v_y_factor, duration=duration, plant=plant, backend=backend)
              for n in n_i_values]
     sweep = run_sweep(simulate_ni_run, specs, executor=executor, max_workers=max_workers, progress=progress,
-                      cache_namespace=_NS_NI, version=_version(), refresh=refresh, desc="Fig 4 runs")
+                      cache_namespace=_NS_NI, version=code_version(sys.modules[__name__], closedloop), refresh=refresh,
+                      desc="Fig 4 runs")
     return [NiRun(n_i=int(n), result=res, recovery_time=constraint_recovery_time(res),
                   final_recovery_time=constraint_recovery_time(res, final=True),
                   peak={s: float(np.max(np.abs(res.state(s)))) for s in ("theta_p", "v_y")})
