@@ -56,8 +56,7 @@ AUTHOR_SCRIPT_FACTS = MappingProxyType({
     "fig5_areas": MappingProxyType({1: 3.2550, 2: 3.7036, 4: 4.5361, 8: 6.1182}),
     "velocity_rows": 16, "cinf_weighting": 1e-12,
     "source": f"{AUTHOR_REPOSITORY}: construct_mas.m, find_implied_theta_p_max_over_nc_vy_max.m, "
-              "get_simulation_controller.m (run on Table I values and the prototype parameters)",
-})
+              "get_simulation_controller.m (run on Table I values and the prototype parameters)"})
 
 #: Order in which the factors that reproduce a claim are named (the first is the "cause"): a
 #: counting convention changes no number of the design, the authors' committed model, limits and

@@ -320,8 +320,7 @@ def _method_text(config: BenchConfig) -> str:
         f"One untimed solve per backend before timing; gc disabled while timing. Per-step time = min "
         f"over replays; median/p99/max over steps; *_raw over all samples; qp_* over the steps that solved a QP. "
         f"Ratios to {BASELINE_BACKEND} on the common QP steps; speedup_worst = baseline max / max; "
-        f"speedup_worst_vs_median = baseline median over its QP steps / max."
-    )
+        f"speedup_worst_vs_median = baseline median over its QP steps / max.")
 
 
 def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] | None = None) -> BenchmarkReport:

@@ -93,11 +93,8 @@ def _step(A, b, Y, S, L, rng):
 
 
 def _frozen_rounding(points: np.ndarray, L0: np.ndarray | None, ridge: float = _RIDGE) -> np.ndarray:
-    """Cholesky factor of the covariance of ``points`` plus ``ridge`` times its diagonal.
-
-    ``L0`` (None: the diagonal of the spread) when there are fewer than two points, a
-    coordinate does not vary or the factorisation fails.
-    """
+    """Cholesky factor of the covariance of ``points`` plus ``ridge`` times its diagonal; ``L0`` (None: the
+    diagonal of the spread) for fewer than two points, a constant coordinate or a failed factorisation."""
     fallback = np.diag(np.maximum(np.ptp(points, axis=0), 1e-12)) if L0 is None else L0
     if points.shape[0] < 2:
         return fallback
@@ -561,8 +558,7 @@ def _assemble(fs, samples: ChainSamples, Z, counts: StepCounts, adversarial, tim
         "timing": {k: v for k, v in timing.items() if k not in _CALIBRATION_KEYS},
         "calibration": {k: timing[k] for k in _CALIBRATION_KEYS},
         "bound": bound, "worst_points": _worst_rows(fs, Z, counts), "worst_z": worst_z, "machine": machine_info(),
-        "wall_time_s": wall, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
+        "wall_time_s": wall, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
 def summary_rows(reports) -> list[dict[str, Any]]:

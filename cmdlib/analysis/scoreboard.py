@@ -388,12 +388,9 @@ def _input_limit(v: Variant) -> Claim:
 
 
 def _peak_step_time(name: str, n_c: int, repeats: int) -> tuple[float, float, float]:
-    """Per-instant minimum over repeats of the whole control-step time (s): (peak, time of peak, median).
-
-    Timed by :func:`cmdlib.analysis.timing.time_runs` (the run's states replayed ``repeats``
-    times, the minimum per instant); the first instant is excluded (a cold solve from an empty
-    working set).
-    """
+    """Per-instant minimum over ``repeats`` replays of the run's states (:func:`cmdlib.analysis.timing.time_runs`)
+    of the whole control-step time (s): (peak, time of peak, median); the first instant (a cold solve from
+    an empty working set) is excluded."""
     run = time_runs({name: (name, n_c)}, repeats=repeats)[name]
     st = np.asarray(run.step_time)
     k = 1 + int(np.argmax(st[1:]))
