@@ -6,10 +6,8 @@ a time (:func:`factor_variants`: the authors' prototype model with and without f
 with the identified damping of :mod:`cmdlib.analysis.identification`, the authors' velocity octagon,
 the weights, the authors' preview convention, the counting conventions), over the torque limit by a
 root search (:func:`torque_search`) and in the authors' committed configuration (:data:`COMBINATION`).
-:func:`attribution_rows` is the table and :func:`claim_causes` the scoreboard's "cause" column, both
-computed; the only ranking typed here is :data:`FAMILY_ORDER`. Nothing is tuned: every factor is a
-documented alternative or the searched torque limit. :data:`AUTHOR_SCRIPT_FACTS` records what the
-authors' own scripts give (:func:`author_script_rows` sets cmdlib's numbers beside them).
+The table and the "cause" column are computed; the only ranking typed here is :data:`FAMILY_ORDER`.
+Nothing is tuned: every factor is a documented alternative or the searched torque limit.
 
 The whole study takes several CPU minutes from an empty cache, too long for a clean build, so what
 the chapters show is kept as a committed snapshot (:func:`book_results`, ``data/studies/``): keyed by
@@ -40,14 +38,12 @@ from .scoreboard import (BASELINE, BASELINE_ONLY, COUNTING, RUN_CLAIMS, Variant,
                          variant_design)
 from .sections import SectionSpec, section_sweep
 
-__all__ = [
-    "AUTHOR_SCRIPT_FACTS", "FAMILY_ORDER", "PROTOTYPE_FRICTIONLESS", "COMBINATION", "ROWS_SWEEP_TORQUES", "STUDIED",
-    "claim_value", "affects", "slack_order_variants", "factor_variants", "tolerance_edge", "TorqueSearch",
-    "torque_search", "torque_for_covering", "FactorResult", "AttributionStudy", "attribution_study", "factor_rows",
-    "search_rows", "combination_rows", "torque_ranges", "attribution_rows", "claim_causes", "rows_sweep",
-    "covering_torque_rows", "author_script_rows", "steady_state_finding", "CACHE_NAMESPACES", "rebuild_cache",
-    "BookResults", "book_results",
-]
+__all__ = ["AUTHOR_SCRIPT_FACTS", "FAMILY_ORDER", "PROTOTYPE_FRICTIONLESS", "COMBINATION", "ROWS_SWEEP_TORQUES",
+           "STUDIED", "claim_value", "affects", "slack_order_variants", "factor_variants", "tolerance_edge",
+           "TorqueSearch", "torque_search", "torque_for_covering", "FactorResult", "AttributionStudy",
+           "attribution_study", "factor_rows", "search_rows", "combination_rows", "torque_ranges", "attribution_rows",
+           "claim_causes", "rows_sweep", "covering_torque_rows", "author_script_rows", "steady_state_finding",
+           "CACHE_NAMESPACES", "rebuild_cache", "BookResults", "book_results"]
 
 #: What the authors' own MATLAB scripts give (repository ``matthew-t-watson/CollinearMecanumDrive``):
 #: ``construct_mas.m`` for the MAS with box limits on Table I values and on their prototype parameters;
@@ -58,11 +54,9 @@ AUTHOR_SCRIPT_FACTS = MappingProxyType({
     "mas_rows": MappingProxyType({"total": 442, "input": 304, "output": 138}),
     "mas_rows_prototype": MappingProxyType({"total": 420, "input": 288, "output": 132}),
     "fig5_areas": MappingProxyType({1: 3.2550, 2: 3.7036, 4: 4.5361, 8: 6.1182}),
-    "velocity_rows": 16,
-    "cinf_weighting": 1e-12,
+    "velocity_rows": 16, "cinf_weighting": 1e-12,
     "source": f"{AUTHOR_REPOSITORY}: construct_mas.m, find_implied_theta_p_max_over_nc_vy_max.m, "
-              "get_simulation_controller.m (run on Table I values and the prototype parameters)",
-})
+              "get_simulation_controller.m (run on Table I values and the prototype parameters)"})
 
 #: Order in which the factors that reproduce a claim are named (the first is the "cause"): a
 #: counting convention changes no number of the design, the authors' committed model, limits and
@@ -139,7 +133,6 @@ def factor_variants(identified: Model | None = None) -> tuple[Variant, ...]:
     return tuple(out)
 
 
-# --------------------------------------------------------------------------- root search over the torque limit
 def tolerance_edge(claim: PaperClaim, value: float) -> float:
     """The edge of the claim's tolerance band on the side of ``value`` (the target of a search)."""
     kind, _, arg = claim.tolerance.partition(":")
@@ -279,7 +272,6 @@ def torque_for_covering(n_c: int, variant: Variant = BASELINE, *, lo: float = 0.
     return float(bisect(cov, hi, lo, tol=rtol, scale="log"))
 
 
-# --------------------------------------------------------------------------- the study
 @dataclass(frozen=True)
 class FactorResult:
     """One claim under one factor: its value (None: not measurable), whether it reproduces, and whether the
@@ -338,7 +330,6 @@ def attribution_study(*, progress: bool = False) -> AttributionStudy:
     claims = differing
     if progress:
         from tqdm import tqdm
-
         claims = tqdm(differing, desc="attribution", file=sys.stderr)
     results = []
     for claim in claims:
@@ -353,7 +344,6 @@ def attribution_study(*, progress: bool = False) -> AttributionStudy:
                             combination={c: claim_value(c, COMBINATION) for c in differing})
 
 
-# --------------------------------------------------------------------------- tables
 def _fmt(claim: str, value: float | None) -> str:
     if value is None:
         return "n/a"
@@ -487,7 +477,6 @@ def claim_causes(study: AttributionStudy | None = None) -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- sweeps and the authors' scripts
 _SWEEP_VARIANTS = {"Table I, box": BASELINE, "Table I, octagon": Variant("octagon", "limits", velocity="octagon"),
                    "prototype, box": Variant("prototype", "model", PROTOTYPE_MODEL),
                    "prototype, octagon": Variant("prototype, octagon", "limits", PROTOTYPE_MODEL, "octagon")}

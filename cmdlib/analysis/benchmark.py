@@ -56,7 +56,6 @@ _FIGURES = {"fig5": fig5_settings, "fig6": fig6_settings}
 _GRID_CASE = ("fig5", 8, 1001)
 
 
-# -- one-off costs ------------------------------------------------------------
 _MODEL_PROBE = """
 import json
 from time import perf_counter as clock
@@ -192,10 +191,8 @@ def one_off_rows(one_off: Mapping) -> list[dict]:
                     "detail": g["error"] if "error" in g else f"{g.get('case')}, {g.get('n_lps')} LPs"}]
 
 
-# -- targets ------------------------------------------------------------------
 def _target(name: str, value, limit, met, detail: str) -> dict:
-    return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met),
-            "detail": detail}
+    return {"target": name, "value": value, "limit": limit, "met": None if met is None else bool(met), "detail": detail}
 
 
 def _step_targets(recs: Sequence[dict], nc: int, limit_s: float) -> list[dict]:
@@ -270,7 +267,6 @@ def target_rows(targets: Sequence[Mapping]) -> list[dict]:
              "detail": t["detail"]} for t in targets]
 
 
-# -- report -------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class BenchmarkReport:
     """Result of :func:`run_benchmark`; everything but :attr:`cases` is written by :meth:`write`."""
@@ -293,8 +289,7 @@ class BenchmarkReport:
             "schema": SCHEMA, "created": self.created, "config": self.config.to_dict(), "machine": self.machine,
             "load_average": self.load_average, "wall_time_s": self.wall_time_s, "method": _method_text(self.config),
             "records": self.records, "pooled": self.pooled, "one_off": self.one_off, "targets": self.targets,
-            "errors": self.errors,
-        })
+            "errors": self.errors})
 
     def write(self, path) -> Path:
         """Write :meth:`to_dict` atomically to ``path``, one record a line, floats to 5 significant digits."""
@@ -325,8 +320,7 @@ def _method_text(config: BenchConfig) -> str:
         f"One untimed solve per backend before timing; gc disabled while timing. Per-step time = min "
         f"over replays; median/p99/max over steps; *_raw over all samples; qp_* over the steps that solved a QP. "
         f"Ratios to {BASELINE_BACKEND} on the common QP steps; speedup_worst = baseline max / max; "
-        f"speedup_worst_vs_median = baseline median over its QP steps / max."
-    )
+        f"speedup_worst_vs_median = baseline median over its QP steps / max.")
 
 
 def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] | None = None) -> BenchmarkReport:
@@ -365,7 +359,6 @@ def run_benchmark(config: BenchConfig | None = None, log: Callable[[str], None] 
             created=created, wall_time_s=time.perf_counter() - t0, cases=tuple(cases))
 
 
-# -- reading reports ----------------------------------------------------------
 def load_report(path) -> dict:
     """The JSON document of a report written by :meth:`BenchmarkReport.write` (``ValueError`` if it is not one)."""
     with open(path) as fh:

@@ -30,15 +30,13 @@ import numpy as np
 from cmdlib import qp, sets
 from cmdlib.cache import cached, code_version
 from cmdlib.controller import ControllerSettings, design_controller, fig5_settings, fig6_settings, polygon_design
-from cmdlib.model import STATE_NAMES, TABLE_I_MODEL, Model
+from cmdlib.model import N_X, STATE_NAMES, TABLE_I_MODEL, Model
 from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C
 
-__all__ = [
-    "SLACK_MODES", "FIGURES", "STEP_AXES", "VELOCITY_LIMITS", "design_of", "feasibility_polyhedron",
-    "QPFeasibility", "ImpliedLimit", "implied_limit", "StepTranslationLimit", "max_step_translation",
-    "max_step_translation_qp", "max_step_in_mas", "expected_set_covered", "covers", "smallest_covering_n_c",
-    "bisect", "figure_settings", "COVER_NAMESPACE", "through_pairs", "state_index", "check_slack",
-]
+__all__ = ["SLACK_MODES", "FIGURES", "STEP_AXES", "VELOCITY_LIMITS", "design_of", "feasibility_polyhedron",
+           "QPFeasibility", "ImpliedLimit", "implied_limit", "StepTranslationLimit", "max_step_translation",
+           "max_step_translation_qp", "max_step_in_mas", "expected_set_covered", "covers", "smallest_covering_n_c",
+           "bisect", "figure_settings", "COVER_NAMESPACE", "through_pairs", "state_index", "check_slack"]
 
 #: Slack handling of every analysis here (module docstring).
 SLACK_MODES = ("free", "zero")
@@ -52,7 +50,6 @@ VELOCITY_LIMITS = ("box", "octagon")
 #: Cache namespace of one coverage probe (:func:`covers`).
 COVER_NAMESPACE = "feasibility-cover-probe"
 _ZERO_ROW_TOL = 1e-9  # units of t: a row that depends on no variable fails below -tol
-_N_X = len(STATE_NAMES)
 
 
 def state_index(name: str, what: str = "state") -> int:
@@ -135,19 +132,15 @@ def feasibility_polyhedron(design, free_states: Sequence[str] = (), *, through: 
     ``c_hat, c_inf`` (no slacks: ``"zero"`` removes them, ``"free"`` drops their rows). Rows that
     depend on no variable are dropped; None when one of them fails (the QP is infeasible whatever
     the free variables).  ``reference`` and ``reference_direction`` are (3,) (constant) or
-    (n_r + 1, 3) previews (18); ``through`` a mapping or (name, value) pairs.
-
-    Raises
-    ------
-    ValueError
-        Unknown or repeated states, bad shapes, or (``slack="free"``) a slack column entering a
-        row with a positive coefficient (it could then not be eliminated).
+    (n_r + 1, 3) previews (18); ``through`` a mapping or (name, value) pairs.  ValueError for
+    unknown or repeated states, bad shapes, or (``slack="free"``) a slack column entering a row with
+    a positive coefficient (it could then not be eliminated).
     """
     check_slack(slack)
     idx = [state_index(n, "free state") for n in free_states]
     if len(set(idx)) != len(idx):
         raise ValueError(f"free_states must be distinct, got {tuple(free_states)!r}")
-    x = np.zeros(_N_X)
+    x = np.zeros(N_X)
     for name, value in through_pairs(through):
         x[STATE_NAMES.index(name)] = value
     x[idx] = 0.0
@@ -182,16 +175,15 @@ class QPFeasibility:
     def __init__(self, design, *, slack: str = "free", backend: str = "daqp-cold") -> None:
         self.design = design
         n = design.n_w if check_slack(slack) == "free" else design.w_s.start
-        self._solver = qp.make_qp_solver(np.asarray(design.H)[:n, :n], np.asarray(design.F_w)[:, :n],
-                                         backend=backend)
+        self._solver = qp.make_qp_solver(np.asarray(design.H)[:n, :n], np.asarray(design.F_w)[:, :n], backend=backend)
 
     def feasible(self, x: Any, reference: Any = None) -> bool:
         """Whether the QP at state ``x`` (8,) and preview ``reference`` (origin by default) has a solution;
         RuntimeError if the solver says neither ``"optimal"`` nor ``"infeasible"`` (no silent answer)."""
         d = self.design
         x = np.asarray(x, dtype=float)
-        if x.shape != (_N_X,):
-            raise ValueError(f"x must have shape ({_N_X},), got {x.shape}")
+        if x.shape != (N_X,):
+            raise ValueError(f"x must have shape ({N_X},), got {x.shape}")
         r = _preview_vector(d, reference)
         sol = self._solver.solve(np.asarray(d.t) - np.asarray(d.F_x) @ x - np.asarray(d.F_r) @ r)
         if sol.status in ("optimal", "infeasible"):
@@ -277,9 +269,9 @@ def max_step_translation(design, axis: str = "y", *, preview: bool = True, x: An
     to (38) with some ``w``; once the step is in the window the shifted solution stays feasible, so
     this first instant decides. Raises RuntimeError if the QP is infeasible at ``x`` for every step.
     """
-    x0 = np.zeros(_N_X) if x is None else np.asarray(x, dtype=float)
-    if x0.shape != (_N_X,):
-        raise ValueError(f"x must have shape ({_N_X},), got {x0.shape}")
+    x0 = np.zeros(N_X) if x is None else np.asarray(x, dtype=float)
+    if x0.shape != (N_X,):
+        raise ValueError(f"x must have shape ({N_X},), got {x0.shape}")
     poly = feasibility_polyhedron(design, (), through=tuple(zip(STATE_NAMES, x0)), slack=slack,
                                   reference_direction=_step_direction(design, axis, preview))
     if poly is None:
@@ -309,7 +301,7 @@ def max_step_translation_qp(design, axis: str = "y", *, preview: bool = True, sl
     """
     check = QPFeasibility(design, slack=slack, backend=backend)
     d = _step_direction(design, axis, preview)
-    x0 = np.zeros(_N_X)
+    x0 = np.zeros(N_X)
     if not check.feasible(x0, np.zeros_like(d)):
         raise RuntimeError("max_step_translation_qp: the QP is infeasible at rest without a step")
     if check.feasible(x0, upper * d):

@@ -39,10 +39,6 @@ __all__ = ["friction_band", "friction_scan", "FIG14_VARIANTS", "fig14_run", "fig
 FIG14_VARIANTS = ("plain MPC", "observer", "friction-aware prediction", "both")
 
 
-def _version() -> str:
-    return code_version(sys.modules[__name__], closedloop, experiment, uncertainty)
-
-
 def friction_band(friction: CoulombFriction, design, params: RobotParams | None = None) -> float:
     """Half-width (m) of the x band in which Coulomb friction can hold the robot against the controller.
 
@@ -90,25 +86,14 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
               margin: float = 0.02, time_constant: float = 10.0) -> dict:
     """One controller on the x step of Fig 14 on the experiment-like plant (cached on disk).
 
-    Parameters
-    ----------
-    variant : str
-        One of :data:`FIG14_VARIANTS`: the paper's MPC on Table I; the observer on the design
-        tightened by ``margin``; the MPC designed on ``model``; the observer on ``model``'s design.
-    model : Model
-        The friction-aware prediction model (e.g. :func:`cmdlib.analysis.identification.identified_model`).
-    settings : ExperimentSettings, optional
-        Default :func:`cmdlib.analysis.experiment.prototype_settings`.
-    duration, margin, time_constant : float
-        Run length (s), torque margin of the observer variants (N m), observer time constant (s).
-
-    Returns
-    -------
-    dict
-        ``t``, ``error`` (x - r_x, m), ``max_abs_u`` (applied, per instant, N m), ``input_violation``
-        (the MPC's largest excess over its design limit before the safety clip, N m),
-        ``design_torque`` and ``torque_limit`` (the design's and the plant's limit, N m),
-        ``step_time`` (s), ``variant``.
+    ``variant``, one of :data:`FIG14_VARIANTS`: the paper's MPC on Table I; the observer on the
+    design tightened by ``margin`` (N m); the MPC designed on ``model`` (the friction-aware
+    prediction model, e.g. :func:`cmdlib.analysis.identification.identified_model`); the observer on
+    ``model``'s design.  ``settings`` default :func:`cmdlib.analysis.experiment.prototype_settings`;
+    ``duration`` and the observer's ``time_constant`` in s.  Returns ``t``, ``error`` (x - r_x, m),
+    ``max_abs_u`` (applied, per instant, N m), ``input_violation`` (the MPC's largest excess over its
+    design limit before the safety clip, N m), ``design_torque`` and ``torque_limit`` (the design's
+    and the plant's limit, N m), ``step_time`` (s), ``variant``.
     """
     if variant not in FIG14_VARIANTS:
         raise ValueError(f"variant must be one of {FIG14_VARIANTS}, got {variant!r}")
@@ -127,7 +112,8 @@ def fig14_run(variant: str, model: Model, *, settings: ExperimentSettings | None
 
     key = {"variant": variant, "model": model, "settings": es, "duration": duration, "margin": margin,
            "time_constant": time_constant}
-    return cached("fig14-run", key, compute, version=_version())
+    version = code_version(sys.modules[__name__], closedloop, experiment, uncertainty)
+    return cached("fig14-run", key, compute, version=version)
 
 
 def fig14_comparison(model: Model, **kwargs) -> dict:
@@ -196,6 +182,5 @@ def offset_free_rows(runs: Mapping[str, tuple], *, axis: str = "x", check_at: fl
                      f"{axis} error at {check_at:g} s (mm)": 1e3 * e[np.searchsorted(res.t, check_at)],
                      f"{axis} error at the end (mm)": 1e3 * e[-1],
                      f"mean abs({axis} error) from {settle_from:g} s (mm)":
-                         1e3 * np.abs(e[res.t >= settle_from]).mean(),
-                     "max abs(tau) (N m)": np.abs(res.u).max()})
+                         1e3 * np.abs(e[res.t >= settle_from]).mean(), "max abs(tau) (N m)": np.abs(res.u).max()})
     return rows

@@ -3,9 +3,8 @@
 With individual slacks for the first n_i predicted steps and one shared slack per output for
 the rest of the horizon, the paper compares n_i = 1, 2, 3 in regulation from v_y twice its
 limit and reports "a large variation in the time taken to reestablish constraint
-satisfaction".  :func:`ni_comparison` runs the closed loops (:func:`cmdlib.closedloop.simulate`,
-cached by :func:`cmdlib.analysis.sweep.run_sweep`), :func:`constraint_recovery_time` measures
-when the output constraints hold again, :func:`ni_table` gives the rows of the comparison.
+satisfaction": :func:`ni_comparison` runs the closed loops and measures when the output
+constraints hold again.
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ from cmdlib.cache import code_version
 from cmdlib.analysis.sweep import run_sweep
 from cmdlib.closedloop import constant_reference, simulate
 from cmdlib.controller import ControllerSettings, DualModeMPC, design_controller, paper_settings
-from cmdlib.model import STATE_NAMES
+from cmdlib.model import N_X, STATE_NAMES
 from cmdlib.paper import SCENARIO, SIMULATION
 
 __all__ = ["FIG4_V_Y_FACTOR", "NiRunSpec", "NiRun", "simulate_ni_run", "constraint_recovery_time",
@@ -34,14 +33,7 @@ __all__ = ["FIG4_V_Y_FACTOR", "NiRunSpec", "NiRun", "simulate_ni_run", "constrai
 
 #: Initial v_y of Fig 4 as a multiple of the v_y limit (twice the limit).
 FIG4_V_Y_FACTOR = SCENARIO["disturbance_v_y"] / SIMULATION["v_y"]
-#: Cache namespace of the Fig 4 runs.
 _NS_NI = "feasibility-ni"
-
-_N_X = len(STATE_NAMES)
-
-
-def _version() -> str:
-    return code_version(sys.modules[__name__], closedloop)
 
 
 @dataclass(frozen=True)
@@ -70,7 +62,7 @@ class NiRunSpec:
 def simulate_ni_run(spec: NiRunSpec):
     """Regulation from v_y = factor x limit at the origin reference: the SimulationResult of ``spec``."""
     design = design_controller(spec.settings)
-    x0 = np.zeros(_N_X)
+    x0 = np.zeros(N_X)
     x0[STATE_NAMES.index("v_y")] = spec.v_y_factor * spec.settings.limits.v_y
     return simulate(DualModeMPC(design, backend=spec.backend), x0, constant_reference((0.0, 0.0, 0.0)),
                     spec.duration, plant=spec.plant, name=f"fig4-n_i={spec.settings.n_i}")
@@ -80,17 +72,11 @@ def constraint_recovery_time(result, *, tol: float = 1e-3, states: Sequence[str]
                              final: bool = False) -> float | None:
     """Time at which the output constraints are satisfied again (Fig 4).
 
-    Parameters
-    ----------
-    tol : float
-        Allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP tolerances,
-        below what the figures resolve).
-    states : sequence of str, optional
-        The softly constrained states checked (default all four).
-    final : bool
-        False: the first instant with every state within its limit; True: the first instant
-        from which they stay there to the end (:func:`~cmdlib.analysis.experiment.settling_time`).
-        None if that never happens.
+    ``tol`` is the allowed excess in the units of each state (1 mrad, 1 mm/s: above the QP
+    tolerances, below what the figures resolve); ``states`` the softly constrained states checked
+    (default all four).  ``final`` False: the first instant with every state within its limit; True:
+    the first instant from which they stay there to the end
+    (:func:`~cmdlib.analysis.experiment.settling_time`).  None if that never happens.
     """
     limits = result.settings.get("output_limits") or {}
     names = tuple(limits) if states is None else tuple(states)
@@ -117,32 +103,25 @@ class NiRun:
 
 
 def ni_comparison(n_i_values: Sequence[int] = SCENARIO["n_i_values"], *, base=None,
-                  v_y_factor: float = FIG4_V_Y_FACTOR,
-                  duration: float = 4.0, plant: str = "nonlinear", backend: str = "daqp",
-                  executor: Any = None, max_workers: int | None = None, progress: bool = True,
-                  refresh: bool = False) -> list[NiRun]:
+                  v_y_factor: float = FIG4_V_Y_FACTOR, duration: float = 4.0, plant: str = "nonlinear",
+                  backend: str = "daqp", executor: Any = None, max_workers: int | None = None,
+                  progress: bool = True, refresh: bool = False) -> list[NiRun]:
     """Fig 4: regulation from v_y = 2 x its limit for several individual-slack horizons n_i.
 
     The paper's n_i = 1, 2, 3 is applied to theta_p and v_y (``n_i = (n, 1, n, 1)`` in the
     order theta_p, v_x, v_y, phi_dot; v_x and phi_dot keep 1, the paper's value for them, so
     n = 1 is "n_i = 1 for all states"). Runs go through :func:`cmdlib.closedloop.simulate` and
-    are cached by :func:`cmdlib.analysis.sweep.run_sweep`.
-
-    Parameters
-    ----------
-    base : ControllerSettings, optional
-        Default :func:`cmdlib.controller.paper_settings` (n_c = 10).
-    v_y_factor, duration, plant, backend
-        See :class:`NiRunSpec`.
-    executor, max_workers, progress, refresh
-        See :func:`cmdlib.analysis.sweep.run_sweep`.
+    are cached by :func:`cmdlib.analysis.sweep.run_sweep` (``executor``, ``max_workers``,
+    ``progress``, ``refresh``); ``base`` defaults to :func:`cmdlib.controller.paper_settings` (n_c =
+    10); ``v_y_factor``, ``duration``, ``plant``, ``backend`` as in :class:`NiRunSpec`.
     """
     base = paper_settings() if base is None else base
     specs = [NiRunSpec(dataclasses.replace(base, n_i=(int(n), min(1, int(n)), int(n), min(1, int(n)))),
                        v_y_factor=v_y_factor, duration=duration, plant=plant, backend=backend)
              for n in n_i_values]
     sweep = run_sweep(simulate_ni_run, specs, executor=executor, max_workers=max_workers, progress=progress,
-                      cache_namespace=_NS_NI, version=_version(), refresh=refresh, desc="Fig 4 runs")
+                      cache_namespace=_NS_NI, version=code_version(sys.modules[__name__], closedloop), refresh=refresh,
+                      desc="Fig 4 runs")
     return [NiRun(n_i=int(n), result=res, recovery_time=constraint_recovery_time(res),
                   final_recovery_time=constraint_recovery_time(res, final=True),
                   peak={s: float(np.max(np.abs(res.state(s)))) for s in ("theta_p", "v_y")})

@@ -91,7 +91,6 @@ class Claim:
                    pc.describe_tolerance(), verdict(pc, measured_value) if verdict_ is None else verdict_, note)
 
 
-# --------------------------------------------------------------------------- configurations
 @dataclass(frozen=True)
 class Variant:
     """One change of the reproduction's configuration (:data:`BASELINE`: none), named ``label``.
@@ -198,7 +197,6 @@ def _count(key: str, variant: Variant, design) -> float:
     return float(table[label](design))
 
 
-# --------------------------------------------------------------------------- measurements
 def steady_state_rows(variant: Variant = BASELINE) -> dict:
     """Whether the MAS (38) of ``variant`` without its steady-state rows is the plain Gilbert-Tan MAS (cached).
 
@@ -390,12 +388,9 @@ def _input_limit(v: Variant) -> Claim:
 
 
 def _peak_step_time(name: str, n_c: int, repeats: int) -> tuple[float, float, float]:
-    """Per-instant minimum over repeats of the whole control-step time (s): (peak, time of peak, median).
-
-    Timed by :func:`cmdlib.analysis.timing.time_runs` (the run's states replayed ``repeats``
-    times, the minimum per instant); the first instant is excluded (a cold solve from an empty
-    working set).
-    """
+    """Per-instant minimum over ``repeats`` replays of the run's states (:func:`cmdlib.analysis.timing.time_runs`)
+    of the whole control-step time (s): (peak, time of peak, median); the first instant (a cold solve from
+    an empty working set) is excluded."""
     run = time_runs({name: (name, n_c)}, repeats=repeats)[name]
     st = np.asarray(run.step_time)
     k = 1 + int(np.argmax(st[1:]))
@@ -422,8 +417,7 @@ _MEASURES: Mapping[str, Callable[[Variant], Claim]] = {
     "mas_output_rows": _mas_rows, "dof_without_slack": lambda v: _dof("dof_without_slack", v),
     "dof_individual_slack": lambda v: _dof("dof_individual_slack", v), "n_s": _n_s,
     "step_without_cinf": _step_without_cinf, "step_with_cinf": _step_with_cinf, "fig5_min_nc": _fig5_min_nc,
-    "fig6_small_nc": _fig6_small_nc, "input_limit": _input_limit,
-}
+    "fig6_small_nc": _fig6_small_nc, "input_limit": _input_limit}
 #: Claims measured only on the baseline: the execution times and the limit over every named scenario.
 BASELINE_ONLY = ("input_limit", "exec_peak_nc10", "exec_worst_nc28")
 
@@ -455,7 +449,6 @@ def evaluate(key: str, variant: Variant = BASELINE, *, repeats: int = 3) -> Clai
     return cached(f"{_NAMESPACE}-claim", config, lambda: _MEASURES[key](variant), version=_version())
 
 
-# --------------------------------------------------------------------------- the scoreboard
 def with_causes(claims: list[Claim], causes: Mapping[str, str]) -> list[Claim]:
     """``claims`` with the ``cause`` of every claim that differs from ``causes`` (key -> text; else "not attributed")."""
     return [dataclasses.replace(c, cause=causes.get(c.key, "not attributed (no evaluator in the attribution study)"))
@@ -473,7 +466,6 @@ def compute_scoreboard(*, repeats: int = 3, progress: bool = False, causes: Mapp
     iterator: Any = list(CLAIMS if keys is None else keys)
     if progress:
         from tqdm import tqdm
-
         iterator = tqdm(iterator, desc="scoreboard", file=sys.stderr)
     claims = [evaluate(key, repeats=repeats) for key in iterator]
     return claims if causes is None else with_causes(claims, causes)

@@ -3,11 +3,8 @@
 The unit of work is a :class:`SectionSpec` (settings, two axes, fixed states, slack handling,
 tolerance); :func:`compute_section` designs the controller and computes its section
 (:func:`cmdlib.analysis.mcas.mcas_section`) with the design statistics, and :func:`section_sweep`
-maps it over many specs through :func:`cmdlib.analysis.sweep.run_sweep` (parallel, cached). On top
-of it: the sections of Figs 5-6 (:func:`figure_sections`), one-parameter sweeps over n_c, a Q weight
-or R (:func:`parameter_sweeps`), the tables of the Section III-D/G/H chapter (rows for
-:func:`cmdlib.report.markdown_table`), the JSON of ``python -m cmdlib section``
-(:func:`section_report`) and :func:`rebuild_cache`.
+maps it over many specs through :func:`cmdlib.analysis.sweep.run_sweep` (parallel, cached); the
+figures, the one-parameter sweeps and the tables of the Section III-D/G/H chapter are built on it.
 """
 
 from __future__ import annotations
@@ -32,21 +29,14 @@ from cmdlib.controller import ControllerSettings, design_controller, fig5_settin
 from cmdlib.model import STATE_NAMES
 from cmdlib.paper import EXPECTED_VIOLATION, FIGURE_N_C, SECTION_THROUGH_THETA_P_DOT
 
-__all__ = [
-    "SWEEPS", "SWEEP_DEFAULTS", "HATCHED", "SectionSpec", "section_pair", "SectionResult", "compute_section", "section_sweep",
-    "figure_section_specs", "FigureSections", "figure_sections", "sweep_specs", "parameter_sweeps",
-    "sweep_table", "sweep_rows", "step_translation_table", "implied_limit_table", "covering_table",
-    "section_report", "rebuild_cache",
-]
+__all__ = ["SWEEPS", "SWEEP_DEFAULTS", "HATCHED", "SectionSpec", "section_pair", "SectionResult", "compute_section",
+           "section_sweep", "figure_section_specs", "FigureSections", "figure_sections", "sweep_specs",
+           "parameter_sweeps", "sweep_table", "sweep_rows", "step_translation_table", "implied_limit_table",
+           "covering_table", "section_report", "rebuild_cache"]
 
 #: Default values of each sweep of :func:`sweep_specs` (our choices around the paper's settings).
-SWEEP_DEFAULTS = {
-    "n_c": (1, 2, 4, 6, 8, 10, 12, 16),
-    "Q_theta_p_dot": (0.0, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1),
-    "Q_theta_p": (0.0, 0.01, 0.1, 1.0),
-    "Q_y": (0.1, 0.3, 1.0, 3.0),
-    "R": (0.05, 0.1, 0.2, 0.5, 1.0),
-}
+SWEEP_DEFAULTS = {"n_c": (1, 2, 4, 6, 8, 10, 12, 16), "Q_theta_p_dot": (0.0, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1),
+                  "Q_theta_p": (0.0, 0.01, 0.1, 1.0), "Q_y": (0.1, 0.3, 1.0, 3.0), "R": (0.05, 0.1, 0.2, 0.5, 1.0)}
 #: The sweeps of the Section III-D/G/H chapter (parameters of :func:`sweep_specs`).
 SWEEPS = ("n_c", "Q_y", "Q_theta_p", "Q_theta_p_dot", "R")
 _SWEEP_BASE_N_C = 4  # horizon of the base settings of the Q and R sweeps
@@ -150,9 +140,8 @@ def section_sweep(specs: Sequence[SectionSpec], *, executor: Any = None, max_wor
                   progress: bool = True, refresh: bool = False) -> SweepResult:
     """The sections of many specs, in parallel and cached (:func:`cmdlib.analysis.sweep.run_sweep` and its
     arguments); :class:`SectionResult` values in the order of ``specs``."""
-    return run_sweep(compute_section, list(specs), executor=executor, max_workers=max_workers,
-                     progress=progress, cache_namespace=_NS_SECTION, version=_version(),
-                     refresh=refresh, desc="MCAS sections")
+    return run_sweep(compute_section, list(specs), executor=executor, max_workers=max_workers, progress=progress,
+                     cache_namespace=_NS_SECTION, version=_version(), refresh=refresh, desc="MCAS sections")
 
 
 def figure_section_specs(figure: str, n_c_values: Sequence[int] = FIGURE_N_C, *,
@@ -201,8 +190,7 @@ def figure_sections(figures: Sequence[str] = FIGURES, n_c_values: Sequence[int] 
     """The sections of Figs 5-6 (:func:`figure_section_specs`) as one sweep (``run_sweep``'s arguments)."""
     n_c_values = tuple(int(n) for n in n_c_values)
     specs = [spec for f in figures for spec in figure_section_specs(f, n_c_values)]
-    sweep = section_sweep(specs, executor=executor, max_workers=max_workers, progress=progress,
-                          refresh=refresh)
+    sweep = section_sweep(specs, executor=executor, max_workers=max_workers, progress=progress, refresh=refresh)
     k = 2 * len(n_c_values)
     results = {f: sweep[i * k:(i + 1) * k] for i, f in enumerate(figures)}
     return FigureSections(n_c=n_c_values, origin={f: tuple(r[0::2]) for f, r in results.items()},
@@ -247,8 +235,7 @@ def parameter_sweeps(parameters: Sequence[str] = SWEEPS, *, executor: Any = None
     """Several :func:`sweep_specs` sweeps (defaults) as one parallel sweep: parameter -> results in value order."""
     groups = {p: sweep_specs(p) for p in parameters}
     flat = [spec for specs in groups.values() for spec in specs]
-    results = iter(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress,
-                                 refresh=refresh))
+    results = iter(section_sweep(flat, executor=executor, max_workers=max_workers, progress=progress, refresh=refresh))
     return {p: [next(results) for _ in specs] for p, specs in groups.items()}
 
 
@@ -286,8 +273,7 @@ def step_translation_table(settings: Mapping[str, Any], axes: Sequence[str] = ("
                     "free slacks (QP bisection)": max_step_translation_qp(without, axis, preview=preview),
                     "hard outputs (LP)": max_step_translation(without, axis, preview=preview, slack="zero").value,
                     "in the MAS": max_step_in_mas(without, axis, preview=preview),
-                    "with c_inf": "every step" if inf.unbounded else inf.value,
-                })
+                    "with c_inf": "every step" if inf.unbounded else inf.value})
     return rows
 
 
@@ -308,8 +294,7 @@ def covering_table(figures: Sequence[str] = FIGURES, throughs: Sequence[Any] = (
     # all figures' first fixed state first, so later tasks find the shared designs cached
     tasks = [(f, through_pairs(thr), "free", int(n_c_max)) for thr in throughs for f in figures]
     found = run_sweep(_smallest_covering_task, tasks, executor=executor, max_workers=max_workers,
-                      progress=progress, cache_namespace=_NS_COVER, version=_version(),
-                      desc="covering n_c")
+                      progress=progress, cache_namespace=_NS_COVER, version=_version(), desc="covering n_c")
     return [{"figure": f, "through": _through_text(pairs),
              "smallest n_c": n if n is not None else f"none up to {n_c_max}"}
             for (f, pairs, _, _), n in zip(tasks, found)]
@@ -320,8 +305,7 @@ def _smallest_covering_task(task: tuple) -> int | None:
     return smallest_covering_n_c(figure, through=pairs, slack=slack, n_c_max=n_c_max)
 
 
-def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "free",
-                   tol: float = 1e-4) -> dict:
+def section_report(figure: str, n_c: int, *, through: Any = None, slack: str = "free", tol: float = 1e-4) -> dict:
     """The section of Fig 5/6 at ``n_c`` as JSON data (``python -m cmdlib section``): ``"vertices"``
     (``[[v_y, theta_p], ...]`` counter-clockwise), the :meth:`~cmdlib.analysis.mcas.MCASSection.report`,
     ``figure``, ``n_c``, ``coverage``, ``covers``, ``mas_rows``, ``mas_output_rows``, ``n_s``, ``dof``,
