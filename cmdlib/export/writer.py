@@ -127,21 +127,10 @@ def _fetch(cache: Path, version: str) -> Path:
 def daqp_sources(daqp_src: str | os.PathLike | None = None) -> Path:
     """The unpacked source distribution of the installed DAQP version (``csrc/``, ``LICENSE``).
 
-    Parameters
-    ----------
-    daqp_src : path-like, optional
-        An unpacked ``daqp-VERSION.tar.gz``, or a directory holding that archive.  Without it
-        the sources are taken from (or fetched once into) ``<cache root>/daqp-src``.
-
-    Returns
-    -------
-    pathlib.Path
-
-    Raises
-    ------
-    ValueError
-        ``daqp_src`` holds no DAQP sources or another version, or none are cached and ``pip
-        download`` fails (one line).
+    ``daqp_src`` is an unpacked ``daqp-VERSION.tar.gz`` or a directory holding that archive;
+    without it the sources are taken from (or fetched once into) ``<cache root>/daqp-src``.
+    ValueError (one line) if ``daqp_src`` holds no DAQP sources or another version, or none
+    are cached and ``pip download`` fails.
     """
     version = daqp_version()
     if daqp_src is not None:
@@ -330,15 +319,10 @@ def _readme(sizes: dict, precision: str, comment: str) -> str:
             .replace("@NU@", str(sizes["n_u"])))
 
 
-def _check_out(out_dir: Path) -> None:
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise ValueError(f"out_dir {str(out_dir)!r} exists and is not an empty directory")
-
-
 def export_controller(design: ControllerDesign, out_dir: str | os.PathLike, *, precision: str = "double",
                       start_table=None, daqp_src: str | os.PathLike | None = None,
                       recipe: dict | None = None) -> Path:
-    """Write ``design`` as a self-contained C99 directory (see the module docstring).
+    """Write ``design`` as a self-contained C99 directory (see the module docstring); returns ``out_dir``.
 
     Parameters
     ----------
@@ -352,17 +336,10 @@ def export_controller(design: ControllerDesign, out_dir: str | os.PathLike, *, p
         :data:`SINGLE_SETTINGS`).
     start_table : StartTable, optional
         Stored working sets to export with the design (checked against it).
-    daqp_src : path-like, optional
-        DAQP's sources (:func:`daqp_sources`).
     recipe : dict, optional
         How to remake the design (``{"settings", "n_c", "params"}``, as
         :func:`cmdlib.export.named_design` takes them), recorded so that
         :class:`cmdlib.export.CompiledMPC` can rebuild it from the directory alone.
-
-    Returns
-    -------
-    pathlib.Path
-        ``out_dir``.
 
     Raises
     ------
@@ -373,7 +350,8 @@ def export_controller(design: ControllerDesign, out_dir: str | os.PathLike, *, p
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     out_dir = Path(out_dir)
-    _check_out(out_dir)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise ValueError(f"out_dir {str(out_dir)!r} exists and is not an empty directory")
     _check_design(design)
     if start_table is not None:
         start_table.check(design)
@@ -400,9 +378,8 @@ def export_controller(design: ControllerDesign, out_dir: str | os.PathLike, *, p
         (tmp / "Makefile").write_text((_C_DIR / "Makefile.in").read_text().replace(
             "@PRECISION@", "-DDAQP_SINGLE_PRECISION" if single else ""))
         (tmp / "README.md").write_text(_readme(sizes, precision, comment))
-        shutil.copytree(src / "csrc" / "src", tmp / "daqp" / "src", ignore=shutil.ignore_patterns("CMakeLists.txt"))
-        shutil.copytree(src / "csrc" / "include", tmp / "daqp" / "include",
-                        ignore=shutil.ignore_patterns("CMakeLists.txt"))
+        for part in ("src", "include"):
+            shutil.copytree(src / "csrc" / part, tmp / "daqp" / part, ignore=shutil.ignore_patterns("CMakeLists.txt"))
         shutil.copyfile(src / "LICENSE", tmp / "daqp" / "LICENSE")
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
         os.chmod(tmp, 0o755)
