@@ -190,12 +190,8 @@ class CompiledMPC:
 
         What :func:`cmdlib.analysis.timing.replay` asks of a controller that replays a trace itself:
         the same steps in order, ``repeats`` times from a reset (and every ``run_length`` steps).
-
-        Returns
-        -------
-        dict
-            ``step_time`` (repeats, n) s (``solve_time``: the same, the driver times the whole step),
-            ``iterations``, ``success``, ``qp_solved`` (n,) and ``u`` (n, n_u), of the first repeat.
+        Returns ``step_time`` (repeats, n) s (``solve_time``: the same, the driver times the whole
+        step), ``iterations``, ``success``, ``qp_solved`` (n,) and ``u`` (n, n_u), of the first repeat.
         """
         r = replay_trace(self.out_dir, X, previews, repeats=repeats, run_length=run_length)
         return {"step_time": r.step_time, "solve_time": r.step_time, "iterations": r.iterations,
@@ -264,10 +260,6 @@ class ReplayResult:
     step_time: np.ndarray      # (repeats, N) s, the whole C step
 
 
-def _hex_rows(rows: np.ndarray) -> str:
-    return "\n".join(" ".join(float(v).hex() for v in row) for row in rows.tolist())
-
-
 def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: int = 1,
                  run_length: int | None = None) -> ReplayResult:
     """Run the ``replay`` driver of an exported directory (built if needed) on recorded states and previews.
@@ -290,8 +282,9 @@ def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: 
     driver = build(out_dir, "replay")
     with tempfile.TemporaryDirectory(prefix="cmd_replay_") as tmp:
         trace, out = Path(tmp) / "trace.txt", Path(tmp) / "out.txt"
+        values = np.hstack([X, P.reshape(X.shape[0], -1)]).tolist()
         trace.write_text(f"cmd-trace 1\n{X.shape[0]} {repeats} {run_length or 0}\n"
-                         + _hex_rows(np.hstack([X, P.reshape(X.shape[0], -1)])) + "\n")
+                         + "\n".join(" ".join(float(v).hex() for v in row) for row in values) + "\n")
         proc = subprocess.run([str(driver.resolve()), str(trace), str(out)], capture_output=True, text=True)
         if proc.returncode:
             raise RuntimeError(f"replay failed: {proc.stderr.strip()}")
@@ -310,12 +303,9 @@ def replay_trace(out_dir: str | os.PathLike, X: Any, previews: Any, *, repeats: 
 def footprint(out_dir: str | os.PathLike) -> dict[str, int]:
     """Bytes of the controller linked alone (``make footprint``: ``size -A``, unused sections dropped).
 
-    Returns
-    -------
-    dict
-        ``code`` (.text), ``const_data`` (.rodata: the design's data), ``data`` (.data),
-        ``workspace`` (.bss: DAQP's workspace and the controller's buffers), and ``flash``
-        (code + const data + data) and ``ram`` (data + workspace, stack not counted).
+    ``code`` (.text), ``const_data`` (.rodata: the design's data), ``data`` (.data), ``workspace``
+    (.bss: DAQP's workspace and the controller's buffers), and ``flash`` (code + const data +
+    data) and ``ram`` (data + workspace, stack not counted).
     """
     text = build(out_dir, "footprint").read_text()
     sums = {"code": 0, "const_data": 0, "data": 0, "workspace": 0}

@@ -83,8 +83,7 @@ class RunComparison:
 
     @property
     def limit_tol(self) -> float:
-        """Excess before the clip that counts as the torque limit exceeded, N m: ``INPUT_LIMIT_TOL``, or
-        :data:`SINGLE_LIMIT_TOL` for a single-precision build (float resolves 0.1 N m to 7.5e-9)."""
+        """Excess before the clip that counts as the limit exceeded, N m (:data:`SINGLE_LIMIT_TOL` in single)."""
         return INPUT_LIMIT_TOL if self.precision == "double" else SINGLE_LIMIT_TOL
 
     @property
@@ -151,11 +150,8 @@ def compare_scenarios(precision: str = "double", *, scenarios: Sequence = EQUALI
 
 def compare_campaign(runs: int, precision: str = "double", *, start: int = 0,
                      settings: CampaignSettings | None = None) -> list[RunComparison]:
-    """Draws ``start .. start + runs - 1`` of the committed campaign (seed 0) with the Python and the C step.
-
-    ``settings`` is the campaign's distribution (default: the committed campaign's,
-    ``CampaignSettings()``).
-    """
+    """Draws ``start .. start + runs - 1`` of the committed campaign (seed 0; distribution ``settings``,
+    default the committed campaign's) with the Python and the C step."""
     check_count("runs", runs)
     settings = CampaignSettings() if settings is None else settings
     cs = settings.controller_settings()
