@@ -39,10 +39,7 @@ _WIDTH_OF = {"x": "state_names", "u": "input_names", "c0": "input_names", "c_inf
 
 
 def _model_names(settings: Mapping[str, Any]) -> dict:
-    """The names of the run's model (``settings["model"]``, written by :func:`cmdlib.closedloop.simulate`).
-
-    A result without them (made by hand, or an older run directory) is the CMD's.
-    """
+    """The names of the run's model (``settings["model"]`` of :func:`cmdlib.closedloop.simulate`; else the CMD's)."""
     names = dict(settings.get("model") or {})
     cmd = {"state_names": STATE_NAMES, "input_names": INPUT_NAMES, "output_names": OUTPUT_NAMES,
            "output_state_indices": OUTPUT_STATE_INDICES}
@@ -241,9 +238,7 @@ class SimulationResult:
         return cls(**kwargs)
 
     def csv_text(self) -> str:
-        """The time series as one CSV table, a row per instant: ``t``, the states, the inputs, ``r_x,
-        r_y, r_phi``, ``c0_i``, ``c_inf_i``, ``slack_i``, ``J``, ``solve_time``, ``step_time``,
-        ``iterations``, ``status``, ``success``, ``in_mas``, ``safe_action``, ``clipped``, ``excess``."""
+        """The time series as one CSV table, a row per instant (the columns: ``header`` below)."""
         n_s, n_u = self.slack.shape[1], self.u.shape[1]
         header = (
             ["t", *self.state_names, *self.input_names, *REFERENCE_NAMES] + [f"c0_{i + 1}" for i in range(n_u)]
