@@ -196,13 +196,8 @@ def executor_from_args(args: argparse.Namespace):
 
 def parse_assignments(items, option: str, names) -> dict:
     """Parse repeated ``NAME=VALUE`` options (``option``: ``--through``, ``--x0``) into ``{name: value}``,
-    the names among ``names``.
-
-    Raises
-    ------
-    CLIError
-        For a malformed item, an unknown name, a non-finite value or a name given twice.
-    """
+    the names among ``names``; CLIError for a malformed item, an unknown name, a non-finite value or a
+    name given twice."""
     out: dict[str, float] = {}
     for item in items:
         name, sep, value = str(item).partition("=")
