@@ -177,10 +177,6 @@ def _ints(name: str, size: str, values: Any, ctype: str = "int") -> str:
     return _c_array(ctype, name, size, [str(int(v)) for v in np.asarray(values).ravel()], per_line=16)
 
 
-def _scalar(v: float, single: bool) -> str:
-    return "(" + _hex(np.array([v]), single)[0] + ")"
-
-
 # --------------------------------------------------------------------------- the design's data
 def _check_design(design: ControllerDesign) -> None:
     """What the exported step assumes of a design (else ValueError, one line)."""
@@ -239,7 +235,7 @@ def _header(design: ControllerDesign, sizes: dict, settings: DAQPSettings, table
                "CMD_GAP_RTOL": settings.verify_gap_rtol}
     if table is not None:
         scalars["CMD_TAB_RADIUS"] = table.radius
-    defs += "".join(f"#define {k} {_scalar(v, single)}\n" for k, v in scalars.items())
+    defs += "".join(f"#define {k} ({_hex(np.array([v]), single)[0]})\n" for k, v in scalars.items())
     defs += (f"#define CMD_ITER_LIMIT {int(settings.iter_limit)}\n#define CMD_NRP (CMD_NY * CMD_NBLK)\n"
              f"#define CMD_NT_BYTES {(sizes['m'] + 7) // 8}\n#define CMD_EXPORT_SINGLE {int(single)}\n")
     decl = ["c_float cmd_t[CMD_M]", "c_float cmd_Fz[CMD_M * CMD_NZ]", "c_float cmd_Uz[CMD_NU * CMD_NZ]",
