@@ -12,8 +12,7 @@ full report (``machine``, ``config``, ``method``, ``records``, ``pooled``, ``one
 
 Unless ``--no-pin`` is given or the BLAS variables are already 1, the command re-executes
 itself with :data:`cmdlib.analysis.machine.BLAS_THREAD_VARS` set to 1 (before numpy is
-imported) and returns the child's exit status: 0, 1 if a case or a solve failed, 2 for bad
-arguments (``--report`` together with ``--no-report``, an unwritable path, ...).
+imported) and returns the child's exit status (:func:`run`).
 """
 
 from __future__ import annotations

@@ -10,8 +10,7 @@ per-iteration cost and the bounds in ms.  ``--json FILE`` writes the whole repor
 ``timing``, ``calibration``, ``bound``, ``worst_points``, ``worst_z``, ``machine``,
 ``wall_time_s``, ``created``; the committed ones are ``data/certify/nc<N>.json``), ``--plot
 FILE`` the figure of :func:`cmdlib.plots.certify.plot_worst_cases`.  Output paths are checked
-before any work; a progress bar goes to stderr on runs of 2,000 samples or more.  The same
-``--seed`` gives the same samples and iteration counts.
+before any work.  The same ``--seed`` gives the same samples and iteration counts.
 """
 
 from __future__ import annotations
@@ -89,7 +88,7 @@ class _Progress:
 
 def run(args) -> int:
     """Runner of ``python -m cmdlib certify`` (module docstring); returns 0.  :class:`CLIError` for ``--beta``
-    outside (0, 1) or an output path that cannot be written, before any work."""
+    outside (0, 1) or an output path that cannot be written."""
     if not 0 < args.beta < 1:
         raise CLIError(f"--beta must be in (0, 1), got {args.beta:g}")
     check_output_file(args.json, "--json")

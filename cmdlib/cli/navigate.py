@@ -25,7 +25,6 @@ from cmdlib.cli.common import (BACKENDS, EXIT_FAILED_CHECK, EXIT_FELL, EXIT_OK, 
 
 __all__ = ["add_parser", "run", "BENCHMARK_NAME"]
 
-# The planner, the controller and the closed loop, imported once the map has been read and checked.
 navigation = lazy.module("cmdlib.analysis.navigation")
 planner = lazy.module("cmdlib.analysis.planner")
 machine = lazy.module("cmdlib.analysis.machine")
