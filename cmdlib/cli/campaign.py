@@ -54,7 +54,6 @@ def add_parser(subparsers) -> None:
     """Register ``campaign`` and its options."""
     p = subparsers.add_parser(
         "campaign",
-        help="reliability campaign: randomised closed loops, seeded and resumable (falls are results)",
         description="Randomised closed loops of the dual-mode MPC on the nonlinear plant (see\n"
                     "cmdlib.analysis.campaign for the distribution). Defaults: theta_p in [-0.3, 0.3] rad,\n"
                     "v_x in [-1, 1] m/s, v_y in [-2, 2] m/s, phi_dot in [-3, 3] rad/s, one step of each of\n"

@@ -32,10 +32,8 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(subparsers) -> None:
     """Register ``export`` and its options."""
-    p = subparsers.add_parser(
-        "export", help="write a controller design as self-contained C (then: make -C DIR)",
-        description="Write one design as a C99 directory: data, allocation-free step, DAQP's C sources, "
-                    "Makefile, replay driver.  Build it with make -C DIR.")
+    p = subparsers.add_parser("export", description="Write one design as a C99 directory: data, allocation-free "
+                              "step, DAQP's C sources, Makefile, replay driver.  Build it with make -C DIR.")
     p.add_argument("--nc", type=bounded_int(1, MAX_N_C), default=None, metavar="N", help="control horizon n_c = n_r")
     p.add_argument("--settings", default="paper", choices=EXPORT_SETTINGS,
                    help="controller settings (default: paper, as the campaign uses them)")

@@ -29,7 +29,6 @@ def add_parser(subparsers) -> None:
     """Register the ``montecarlo`` subcommand."""
     p = subparsers.add_parser(
         "montecarlo",
-        help="seeded Monte Carlo over parameter mismatch and noise on the experiment-like plant (cached)",
         description="Robustness study of Section V; see cmdlib.analysis.montecarlo. Prints the table "
                     "per mismatch level; --json writes it with every run.",
     )

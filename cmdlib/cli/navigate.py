@@ -49,7 +49,6 @@ def add_parser(subparsers) -> None:
     """Register ``navigate`` and its options."""
     p = subparsers.add_parser(
         "navigate",
-        help="plan a JSON map and drive the waypoints with the heading-aware MPC",
         description="Plan waypoints on a known map and run the heading-aware MPC through them on the nonlinear "
                     "plant; check the swept footprint against the obstacles.",
         epilog=_EPILOG,

@@ -1,10 +1,9 @@
 """``simulate SCENARIO --out DIR``: run a named closed-loop scenario of Section IV and write its run directory.
 
-Writes ``DIR/timeseries.npz`` (arrays ``t`` (N,), ``x`` (N, 8) in the paper's state order,
-``u`` (N, 4), ``ref`` (N, 3) at the controller instants, plus ``c0``, ``c_inf``, ``slack``,
-``J``, ``solve_time``, ``step_time``, ``iterations``, ``status``, ``success``, ``in_mas``,
-``safe_action``, ``clipped``, ``excess`` (max |u| - limit before the safety clip), ``x_end``, ``settings_json``, ``timing_json`` and
-``health_json``), ``DIR/summary.json`` (:func:`cmdlib.closedloop.scenario_summary`: the
+Writes ``DIR/timeseries.npz`` (every series of :class:`cmdlib.closedloop.SimulationResult` under
+its field name, e.g. ``t`` (N,), ``x`` (N, 8) in the paper's state order, ``u`` (N, 4), ``ref``
+(N, 3), ``excess`` (max |u| - limit before the safety clip), and ``settings_json``,
+``timing_json`` and ``health_json``), ``DIR/summary.json`` (:func:`cmdlib.closedloop.scenario_summary`: the
 measured figures, ``health``, ``figure``, ``description``, ``paper`` and ``files``) and, with
 ``--csv``, ``DIR/timeseries.csv``.  Outside checks read these names: keep them.
 
