@@ -15,10 +15,8 @@ backend (:attr:`cmdlib.qp.daqp.DAQPWarmSolver.row_tolerance`), ``L_r`` and the s
 safe action), the torque limit, and optionally a :class:`cmdlib.controller.StartTable` (points,
 scale, radius, working sets as bit sets).
 
-DAQP's sources come from the source distribution of the installed ``daqp`` version:
-``pip download --no-binary daqp --no-deps daqp==VERSION`` into ``<cache root>/daqp-src`` once
-(:func:`daqp_sources`), or a directory given as ``daqp_src`` (an unpacked source distribution
-or one holding its ``.tar.gz``).  Nothing of DAQP is part of cmdlib.
+DAQP's sources come from the source distribution of the installed ``daqp`` version, fetched once
+with ``pip download`` or given as ``daqp_src`` (:func:`daqp_sources`).  Nothing of DAQP is part of cmdlib.
 """
 
 from __future__ import annotations
