@@ -267,10 +267,8 @@ class SimulationResult:
         The directory never mixes two runs: an earlier ``summary.json`` is removed first and
         written last (without it the directory holds an interrupted write), an earlier
         ``timeseries.csv`` is removed when this run writes none; ``summary.json`` lists the
-        files under ``"files"``.
-
-        ``directory`` is created if missing; ``summary`` (default :meth:`summary`) may add, e.g.,
-        a scenario's figure and paper values.  Returns file name -> path of every file written.
+        files under ``"files"``.  ``summary`` (default :meth:`summary`) may add, e.g., a
+        scenario's figure and paper values.  Returns file name -> path of every file written.
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
@@ -289,15 +287,12 @@ class SimulationResult:
     def summary(self) -> dict:
         """Measured figures of the run, JSON-able (``None`` where a figure does not apply).
 
-        The run's settings (scenario, horizons, backend, plant, preview), ``health``
-        (:class:`RunHealth`), ``max_abs_input`` (applied), ``input_violation`` (largest excess
-        before the safety clip) and ``torque_limit``; per constrained state ``max_abs_output``
-        and ``output_violation`` (positive = violated); the tracking figures of
-        :mod:`cmdlib.closedloop.metrics` (final, RMS and largest error, MAS entry,
-        cross-coupling, overshoot of single steps, ``stopping`` for a start with v_y != 0); the
-        solver's times (``step_time_max_after_first`` leaves out the cold first step),
-        iterations, failures, ``n_safe_actions``, ``n_clipped``, ``max_slack``,
-        ``n_steps_in_mas``; ``timing``.
+        The run's settings, ``health`` (:class:`RunHealth`), ``max_abs_input`` (applied),
+        ``input_violation`` (largest excess before the safety clip); per constrained state
+        ``max_abs_output`` and ``output_violation`` (positive = violated); the tracking figures of
+        :mod:`cmdlib.closedloop.metrics` (``overshoot`` of single steps, ``stopping`` for a start
+        with v_y != 0); the solver's (``step_time_max_after_first`` leaves out the cold first
+        step); ``timing``.
         """
         s = self.settings
         health = self.health
