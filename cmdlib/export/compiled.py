@@ -104,11 +104,10 @@ class _Info(ctypes.Structure):
                 ("cost", ctypes.c_double), ("solve_time_s", ctypes.c_double), ("step_time_s", ctypes.c_double)]
 
 
-def _info_type(single: bool) -> type:
-    if not single:
-        return _Info
-    fields = [(n, ctypes.c_float if n in ("excess", "cost") else t) for n, t in _Info._fields_]
-    return type("_InfoSingle", (ctypes.Structure,), {"_fields_": fields})
+class _InfoSingle(ctypes.Structure):
+    """``cmd_mpc_info`` of a single-precision build (``excess`` and ``cost`` are float)."""
+
+    _fields_ = [(n, ctypes.c_float if n in ("excess", "cost") else t) for n, t in _Info._fields_]
 
 
 def _load_private(lib: Path) -> ctypes.CDLL:
@@ -168,7 +167,7 @@ class CompiledMPC:
 
     def _bind(self) -> None:
         lib, ptr = self._lib, ctypes.POINTER(self._ctype)
-        self._Info = _info_type(self.single)
+        self._Info = _InfoSingle if self.single else _Info
         lib.cmd_mpc_init.restype = ctypes.c_int
         lib.cmd_mpc_reset.restype = None
         lib.cmd_mpc_step.argtypes = [ptr, ptr, ptr, ctypes.POINTER(self._Info)]
