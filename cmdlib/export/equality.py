@@ -53,11 +53,9 @@ FOOTPRINT_N_C = (10, 28)
 SINGLE_LIMIT_TOL = SINGLE_ROW_FLOOR
 #: Seed of the committed campaign, whose first draws are compared.
 CAMPAIGN_SEED = 0
-#: The embedded target class the footprint is compared with: a Cortex-M7 microcontroller board
-#: (e.g. an STM32H7 with 2 MB flash; 512 KB of its RAM in one block).
+#: The embedded target class the footprint is compared with: a Cortex-M7 board (e.g. an STM32H7).
 EMBEDDED_TARGET = {"name": "Cortex-M7 board", "ram": 512 * 1024, "flash": 2 * 1024 * 1024}
-#: Targets of the C step, set when the export was built (this machine): worst whole step at n_c = 10 and 28 and the
-#: median at n_c = 10, ms, over the bench's scenarios (``bench --c --start-table``).
+#: Targets of the C step, ms over the bench's scenarios (``bench --c --start-table``), set when the export was built.
 C_TARGETS = ({"nc": 10, "field": "max_ms", "limit": 0.25}, {"nc": 28, "field": "max_ms", "limit": 0.8},
              {"nc": 10, "field": "median_ms", "limit": 0.010})
 #: The committed report (``python -m cmdlib export --report data/export/report.json``).
