@@ -79,12 +79,10 @@ class SimulationResult:
 
     The state columns follow the run model's ``state_names`` (``settings["model"]``: the paper's
     :data:`cmdlib.model.STATE_NAMES`, or the TWIP's seven), the input columns its
-    ``input_names``.  ``u`` is the applied (clipped) input; ``excess`` measures the controller's
-    own input before that clip (:func:`cmdlib.closedloop.input_violation`).  ``x_end`` is the
-    state at ``t_N`` reached with the last input (for a run that fell: the fallen state, maybe
-    non-finite).  ``settings`` is the JSON-able record of the run (controller settings, plant,
-    backend, reference, initial state; read-only); ``timing`` the wall-clock totals
-    (``controller_s``, ``integration_s``, ``total_s``).
+    ``input_names``.  ``x_end`` is the state at ``t_N`` reached with the last input (for a run
+    that fell: the fallen state, maybe non-finite).  ``settings`` is the JSON-able record of the
+    run (controller settings, plant, backend, reference, initial state; read-only); ``timing``
+    the wall-clock totals (``controller_s``, ``integration_s``, ``total_s``).
     """
 
     t: np.ndarray              # (N,) instants, s
