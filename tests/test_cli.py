@@ -2,12 +2,13 @@
 
 Bad input is one line on stderr and exit status 2, found before any work and without importing
 numpy (the table :data:`BAD_INPUT`, run in this process, then once more in a fresh one that
-checks what it imported); ``--help`` and argument errors answer in under 0.5 s; an interrupt
+checks what it imported); ``--help`` and argument errors import no numerical library; an interrupt
 at any moment is one line and exit status 130.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -243,9 +244,15 @@ def test_the_names_the_parsers_accept_are_the_library_s():
 
 
 # --------------------------------------------------------------------------- interrupts
+def _as_in_a_terminal() -> None:
+    """The child takes Ctrl-C as a command run from a terminal does, whatever this process inherited
+    (a runner started as a background job ignores SIGINT, and its children would too)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _interrupt(args, delay: float, cwd) -> subprocess.CompletedProcess:
     proc = subprocess.Popen([sys.executable, "-m", "cmdlib", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=cwd)
+                            text=True, cwd=cwd, preexec_fn=_as_in_a_terminal)
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
@@ -256,15 +263,35 @@ def _interrupt(args, delay: float, cwd) -> subprocess.CompletedProcess:
 def test_an_interrupt_at_any_moment_is_one_line_and_exit_130(tmp_path, delay):
     """From the imports (the first seconds) to the run itself: never a traceback.  (Before the
     interpreter runs the first line of cmdlib, about 0.1 s here, an interrupt is Python's own.)  The
-    run is the longest scenario stepped through cvxpy + clarabel, the slowest backend (about 5 s on a
-    quiet machine), so that no delay outlasts it."""
-    proc = _interrupt(["simulate", "heading-step", "--backend", "cvxpy-clarabel",
+    run is the longest scenario at n_c = 28 stepped through cvxpy + clarabel, the slowest backend
+    (minutes), so that no delay outlasts it."""
+    proc = _interrupt(["simulate", "heading-step", "--nc", "28", "--backend", "cvxpy-clarabel",
                        "--out", str(tmp_path / "o")], delay, tmp_path)
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 130, (proc.returncode, proc.stderr)
     assert proc.stderr.strip().splitlines()[-1] in ("cmdlib simulate: interrupted", "cmdlib: interrupted")
     assert len([line for line in proc.stderr.splitlines() if "interrupted" in line]) == 1
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_an_interrupt_a_library_turned_into_its_own_error_is_an_interrupt():
+    """A library that catches Ctrl-C while it is imported and raises its own error from it is still
+    an interrupt (one line, exit 130), not a traceback; any other foreign error stays a traceback."""
+    from cmdlib import cli
+
+    def interrupted(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise ImportError("cannot import name 'x'") from exc
+
+    def bug(args):
+        raise ImportError("cannot import name 'y'")
+
+    with pytest.raises(KeyboardInterrupt):
+        cli._run(argparse.Namespace(func=interrupted, command="simulate"))
+    with pytest.raises(ImportError, match="'y'"):
+        cli._run(argparse.Namespace(func=bug, command="simulate"))
 
 
 def test_an_interrupt_of_the_pinned_bench_is_one_line(tmp_path):

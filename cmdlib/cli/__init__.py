@@ -74,6 +74,17 @@ def _one_line(exc: BaseException) -> str:
     return text.splitlines()[0][:500] if text else type(exc).__name__
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a ``KeyboardInterrupt`` is in the cause or context chain of ``exc``."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _run(args) -> int:
     try:
         return int(args.func(args) or 0)
@@ -85,6 +96,8 @@ def _run(args) -> int:
     except MemoryError:
         print(f"cmdlib {args.command}: error: out of memory (ask for fewer samples, runs or steps)", file=sys.stderr)
     except Exception as exc:
+        if _caused_by_interrupt(exc):  # a library that turned Ctrl-C into its own error (while importing)
+            raise KeyboardInterrupt from None
         if not type(exc).__module__.startswith("cmdlib."):
             raise  # not an error the library names: a bug, whose traceback is wanted
         print(f"cmdlib {args.command}: error: {_one_line(exc)}", file=sys.stderr)  # MASNotConverged, ...
