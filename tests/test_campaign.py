@@ -299,6 +299,20 @@ def _one_error_line(capsys, *needles):
     return err[0]
 
 
+def _refused(directory, tmp_path, capsys, *needles, resume: bool = True) -> None:
+    """``directory`` is refused with one error line holding ``needles`` by ``load_campaign``, by
+    ``--from DIR --only 0`` (nothing written) and, with ``resume``, by continuing it."""
+    with pytest.raises(camp.CampaignDirectoryError, match=re.escape(needles[-1])):
+        load_campaign(directory)
+    replay = ["campaign", "--from", str(directory), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]
+    assert main(replay) == 2
+    _one_error_line(capsys, *needles)
+    assert not (tmp_path / "r").exists()
+    if resume:
+        assert main(["campaign", "--no-progress", "--workers", "1", "--out", str(directory)]) == 2
+        _one_error_line(capsys, *needles)
+
+
 def _edit_json(path, edit):
     data = json.loads(path.read_text())
     edit(data)
@@ -329,11 +343,7 @@ def test_a_truncated_runs_file_is_one_error_line_on_from_and_on_resume(copy_of, 
         _edit_json(copy_of / camp.CAMPAIGN_FILE,
                    lambda m: m.update(runs_sha256=hashlib.sha256(runs.read_bytes()).hexdigest()))
     needle = "not a readable campaign file" if recorded else "SHA-256"
-    with pytest.raises(camp.CampaignDirectoryError, match=needle):
-        load_campaign(copy_of)
-    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
-    _one_error_line(capsys, f"{runs}: ", needle)
-    assert not (tmp_path / "r").exists()
+    _refused(copy_of, tmp_path, capsys, f"{runs}: ", needle, resume=False)
     assert main(["campaign", "--runs", "4", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 2
     _one_error_line(capsys, f"{runs}: ", "--recompute-damaged")
     assert runs.stat().st_size == len(payload) // 2        # refused: nothing rewritten
@@ -374,12 +384,7 @@ def test_an_edited_runs_file_is_detected_by_its_checksum(copy_of, tiny_dir):
 ], ids=["duration", "seed-abc", "seed-negative", "other-seed", "runs", "no-checksum", "format"])
 def test_an_edited_manifest_is_refused_naming_the_file_and_field(copy_of, tmp_path, capsys, edit, message):
     _edit_json(copy_of / camp.CAMPAIGN_FILE, edit)
-    with pytest.raises(camp.CampaignDirectoryError, match=re.escape(message)):
-        load_campaign(copy_of)
-    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
-    _one_error_line(capsys, message)
-    assert main(["campaign", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 2   # resume
-    _one_error_line(capsys, message)
+    _refused(copy_of, tmp_path, capsys, message)
 
 
 def test_recompute_damaged_keeps_runs_that_verify_and_rewrites_the_manifest(copy_of, tiny_dir, capsys):
@@ -400,20 +405,12 @@ def test_recompute_damaged_keeps_runs_that_verify_and_rewrites_the_manifest(copy
 ], ids=["counts-and-seed", "falls"])
 def test_an_edited_summary_is_refused(copy_of, tmp_path, capsys, edit, message):
     _edit_json(copy_of / camp.SUMMARY_FILE, edit)
-    with pytest.raises(camp.CampaignDirectoryError, match=re.escape(message)):
-        load_campaign(copy_of)
-    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
-    _one_error_line(capsys, message)
+    _refused(copy_of, tmp_path, capsys, message, resume=False)
 
 
 def test_a_deleted_summary_is_refused_and_rebuilt_only_on_request(copy_of, tiny_dir, tmp_path, capsys):
     (copy_of / camp.SUMMARY_FILE).unlink()
-    with pytest.raises(camp.CampaignDirectoryError, match="summary.json: missing"):
-        load_campaign(copy_of)
-    assert main(["campaign", "--from", str(copy_of), "--only", "0", "--no-progress", "--out", str(tmp_path / "r")]) == 2
-    _one_error_line(capsys, "summary.json: missing")
-    assert main(["campaign", "--no-progress", "--workers", "1", "--out", str(copy_of)]) == 2
-    _one_error_line(capsys, "summary.json: missing")
+    _refused(copy_of, tmp_path, capsys, "summary.json: missing")
     resumed = run_campaign(TINY, 4, seed=3, out=copy_of, recompute_damaged=True)
     assert resumed.n_computed == 0 and resumed.n_recomputed == 0 and "summary.json: missing" in resumed.repairs[0]
     assert (copy_of / camp.SUMMARY_FILE).read_bytes() == (tiny_dir / camp.SUMMARY_FILE).read_bytes()
